@@ -13,6 +13,9 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
+BATTERY_CLASSES = ("cylindrical", "pouch", "button", "other")
+"""The paper's battery classes, in label order (YOLO and COCO ids 0..3)."""
+
 
 @dataclass(frozen=True)
 class Battery:

@@ -1,3 +1,5 @@
-"""The battery classes of the paper, in label order (YOLO and COCO ids 0..3)."""
+"""The battery classes of the paper, in label order (YOLO and COCO ids 0..3); the job record's list."""
 
-CLASSES = ("cylindrical", "pouch", "button", "other")
+from cell.io.jobs import BATTERY_CLASSES
+
+CLASSES = BATTERY_CLASSES
