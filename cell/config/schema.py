@@ -236,6 +236,30 @@ class EndpointConfig:
 
 
 @dataclass(frozen=True)
+class VisionConfig:
+    """The vision worker: models, fusion of detections with device masks, the queues to the controller."""
+
+    backend: str = setting("onnx", doc="inference backend: onnx (ONNX Runtime) or torch", choices=("onnx", "torch"))
+    threads: int = setting(2, 1, 64, "intra-op threads of the models")
+    score_threshold: float = setting(0.0, 0.0, 1.0, "battery score from which a device becomes a job "
+                                     "(0: the shipped detector's own)")
+    min_device_area_mm2: float = setting(300.0, 0.0, 1e6, "mask blobs smaller than this are not devices")
+    battery_tolerance_mm: float = setting(2.0, 0.0, 50.0, "a battery whose centre is this close to a device's "
+                                          "mask belongs to it")
+    merge_distance_mm: float = setting(15.0, 0.1, 200.0, "two jobs whose belt positions are this close are one "
+                                       "device (overlapping windows, a restarted worker)")
+    max_device_length_mm: float = setting(700.0, 50.0, 5000.0, "a mask blob still open after this much belt is "
+                                          "closed and reported")
+    job_slots: int = setting(256, 4, 65536, "slots of the shared-memory job ring")
+    line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
+                              "(8192 = 9.4 s at 875 lines/s)")
+    heartbeat_ms: float = setting(100.0, 1.0, 10000.0, "how often the worker says it is alive")
+    link_host: str = setting("127.0.0.1", doc="address the WebSocket job link binds to")
+    link_port: int = setting(8766, 1, 65535, "TCP port of the WebSocket job link")
+    link_token_env: str = setting("CELL_LINK_TOKEN", doc="environment variable that holds the link's token")
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """Everything about the robot arm."""
 
@@ -258,3 +282,4 @@ class CellConfig:
     pick: PickConfig = field(default_factory=PickConfig)
     ethercat: EthercatConfig = field(default_factory=EthercatConfig)
     endpoint: EndpointConfig = field(default_factory=EndpointConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)

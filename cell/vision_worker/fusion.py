@@ -1,0 +1,352 @@
+"""Fusion: device masks and battery detections of overlapping windows → one job per battery device.
+
+Windows overlap by half (DESIGN.md §1), and a device may be longer than half a window (a tablet is 300 mm,
+a window 350 mm), so no single window is sure to hold every device whole. The fusion therefore works on a
+**strip**: the belt as a continuous band of rows (one row per detector line), into which each window writes
+the rows it sees best — its middle half (the first window after a start also its first quarter) — so every
+row comes from exactly one window, the one in which it lies farthest from an edge. Battery detections are
+taken from every window whose inner three quarters hold their centre, and the same battery seen by two
+windows (boxes overlapping by IoU > 0.3) is kept once, with the higher score: a rule by rows alone would
+lose a battery whose centre the two windows place a pixel apart on either side of the boundary.
+
+After each window, the strip's mask is split into connected blobs (OpenCV). A blob that does not reach the
+strip's newest row is a whole device: its rotated rectangle gives centre, size and angle; a battery
+belongs to it when the battery's centre lies on the blob (or within ``battery_tolerance_mm``). A device with
+a battery becomes a job; its pixels are cleared, and rows no open blob needs are dropped. A battery on no
+device (the segmenter missed the device) still becomes a job, centred on the battery: a wasted pick costs
+less than a battery in the shredder. A blob still open after ``max_device_length_mm`` is closed as it is
+(counted). Every job is compared with the recent jobs (:meth:`Fusion.remember`, also fed with what a
+restarted worker finds in the job ring): one within ``merge_distance_mm`` of belt position is the same
+device and is not sent again.
+
+**Position** (DESIGN.md §3): a line is triggered by belt travel; when row k's line completed, the strip's
+boundary k + 1 was on the scan line. A job carries the encoder count c_k of the row k under the device's
+centre, and its centre's belt-frame x at that count, (k + 1 − u)·pitch for the centre's row coordinate u;
+y is the column coordinate × pitch. The controller adds the belt travel since c_k, so a belt that slowed
+or stopped in between is followed. The belt position s = c_k / counts_per_mm − x identifies a device on
+the belt (used for the merge).
+
+The fusion never reads the clock, raises nothing for odd input (an empty mask, a detection outside the
+window) and keeps its buffers between windows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from cell.io.jobs import BATTERY_CLASSES, Battery, Job
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """Geometry and thresholds of the fusion (from ``CellConfig.vision`` and the detector)."""
+
+    pitch_mm: float  # belt travel per line = pixel size across (0.4 mm binned)
+    counts_per_mm: float
+    score_threshold: float
+    min_device_area_mm2: float = 300.0
+    battery_tolerance_mm: float = 2.0
+    merge_distance_mm: float = 15.0
+    max_device_length_mm: float = 700.0
+    remember_jobs: int = 512
+
+
+@dataclass(frozen=True)
+class BatteryBox:
+    """A detection in one window: class index, score, box in window pixels (x across, y along rows)."""
+
+    cls: int
+    score: float
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+
+@dataclass
+class FusionStats:
+    """What the fusion saw."""
+
+    windows: int = 0
+    devices: int = 0
+    jobs: int = 0
+    merged: int = 0  # jobs not sent again: the same device as a recent job
+    orphan_batteries: int = 0  # batteries on no device mask, sent as jobs of their own
+    forced_closed: int = 0  # blobs closed because they were longer than max_device_length_mm
+    cut_at_start: int = 0  # blobs that began before the strip did (at a start or restart)
+    low_score: int = 0  # detections under the threshold
+
+
+@dataclass
+class _Pending:
+    row: float  # centre, strip-global rows
+    col: float
+    box: BatteryBox  # in global rows: y0/y1 global
+
+
+@dataclass
+class Fusion:
+    """The strip of the module docstring; :meth:`add_window` returns the jobs a window completed."""
+
+    settings: FusionSettings
+    width_px: int
+    next_job_id: int = 1
+    stats: FusionStats = field(default_factory=FusionStats)
+
+    def __post_init__(self) -> None:
+        s = self.settings
+        self._cap = max(math.ceil(s.max_device_length_mm / s.pitch_mm) * 2 + 4096, 8192)
+        self._mask = np.zeros((self._cap, self.width_px), dtype=np.uint8)
+        self._counts = np.zeros(self._cap, dtype=np.int64)
+        self._times = np.zeros(self._cap, dtype=np.int64)
+        self._start: int | None = None  # global row of strip row 0
+        self._end = 0  # global row after the last written one
+        self._began = 0  # global row where this strip began (rows before it were never seen)
+        self._pending: list[_Pending] = []
+        self._recent: deque[tuple[float, float]] = deque(maxlen=s.remember_jobs)
+        self._min_area_px = s.min_device_area_mm2 / (s.pitch_mm ** 2)
+        self._tol_px = s.battery_tolerance_mm / s.pitch_mm
+        self._max_rows = math.ceil(s.max_device_length_mm / s.pitch_mm)
+
+    # --- what the worker calls --------------------------------------------------------------------------
+    def remember(self, job: Job) -> None:
+        """Take ``job`` as already sent (a restarted worker feeds in the job ring's history)."""
+        self._recent.append(self._belt_position(job))
+        self.next_job_id = max(self.next_job_id, job.job_id + 1)
+
+    @property
+    def restart_row(self) -> int:
+        """The earliest global row a restarted worker must see again so that no device is lost."""
+        return self._end if self._start is None else self._start
+
+    def add_window(self, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
+                   encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64], window_id: int) -> list[Job]:
+        """Take one window (its first global row, device mask, detections, per-row encoder counts and times)
+        and return the jobs of the devices it completed."""
+        h = mask.shape[0]
+        q, stride = h // 4, h // 2
+        self.stats.windows += 1
+        if self._start is None or first_row > self._end:  # the first window, or a gap: start a new strip
+            own0 = first_row
+            if self._start is not None:
+                self._pending.clear()
+            self._start, self._end, self._began = first_row, first_row, first_row
+        else:
+            own0 = max(self._end, first_row + q)
+        own1 = first_row + q + stride
+        self._write_rows(first_row, own0, own1, mask, encoder_counts, t_ns)
+        self._take_detections(first_row, detections, lo=first_row if own0 == first_row else first_row + h // 8,
+                              hi=first_row + h - h // 8)
+        return self._close(window_id, final=False)
+
+    def flush(self, window_id: int, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
+              encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64]) -> list[Job]:
+        """The stream ended after this window: take the rest of it and close every open device."""
+        jobs = self.add_window(first_row, mask, detections, encoder_counts, t_ns, window_id)
+        h = mask.shape[0]
+        own0 = max(self._end, first_row)
+        self._write_rows(first_row, own0, first_row + h, mask, encoder_counts, t_ns)
+        self._take_detections(first_row, detections, lo=first_row, hi=first_row + h)
+        return jobs + self._close(window_id, final=True)
+
+    def _take_detections(self, first_row: int, detections: list[BatteryBox], lo: float, hi: float) -> None:
+        """Detections whose centre lies in [lo, hi) (global rows); one that overlaps a detection already taken
+        from the previous window (IoU > 0.3) is the same battery: the higher score stays."""
+        for d in detections:
+            if d.score < self.settings.score_threshold:
+                self.stats.low_score += 1
+                continue
+            cy = first_row + (d.y0 + d.y1) / 2.0
+            if not lo <= cy < hi:
+                continue
+            box = BatteryBox(d.cls, d.score, d.x0, first_row + d.y0, d.x1, first_row + d.y1)
+            new = _Pending(cy, (d.x0 + d.x1) / 2.0, box)
+            for i, p in enumerate(self._pending):
+                if _iou(p.box, box) > 0.3:
+                    if box.score > p.box.score:
+                        self._pending[i] = new
+                    break
+            else:
+                self._pending.append(new)
+
+    # --- the strip --------------------------------------------------------------------------------------
+    def _write_rows(self, first_row: int, own0: int, own1: int, mask: NDArray[np.bool_],
+                    counts: NDArray[np.int64], t_ns: NDArray[np.int64]) -> None:
+        assert self._start is not None
+        own1 = min(own1, first_row + mask.shape[0])
+        if own1 <= own0:
+            return
+        need = own1 - self._start
+        if need > self._cap:  # a blob longer than the strip: close everything first (counted)
+            self._drop_to(own0)
+            need = own1 - self._start
+        a, b = own0 - self._start, own1 - self._start
+        self._mask[a:b] = mask[own0 - first_row: own1 - first_row]
+        self._counts[a:b] = counts[own0 - first_row: own1 - first_row]
+        self._times[a:b] = t_ns[own0 - first_row: own1 - first_row]
+        self._end = own1
+
+    def _drop_to(self, row: int) -> None:
+        assert self._start is not None
+        k = min(max(row - self._start, 0), self._end - self._start)
+        if k == 0:
+            return
+        n = self._end - self._start - k
+        self._mask[:n] = self._mask[k:k + n]
+        self._mask[n:n + k] = 0
+        self._counts[:n] = self._counts[k:k + n]
+        self._times[:n] = self._times[k:k + n]
+        self._start += k
+        self._pending = [p for p in self._pending if p.row >= self._start]
+
+    def _close(self, window_id: int, *, final: bool) -> list[Job]:
+        assert self._start is not None
+        n = self._end - self._start
+        jobs: list[Job] = []
+        if n <= 0:
+            return jobs
+        strip = self._mask[:n]
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(strip, connectivity=8)
+        open_top = n
+        used: set[int] = set()
+        for lab in range(1, count):
+            x, y, w, h, area = (int(v) for v in stats[lab])
+            if area < self._min_area_px:
+                strip[labels == lab] = 0
+                continue
+            reaches_end = y + h >= n
+            too_long = h >= self._max_rows
+            if reaches_end and not final and not too_long:
+                open_top = min(open_top, y)
+                continue
+            if too_long and reaches_end and not final:
+                self.stats.forced_closed += 1
+            blob = labels[y:y + h, x:x + w] == lab
+            if y == 0 and self._start == self._began and self._began > 0:  # began before a (re)start
+                self.stats.cut_at_start += 1
+                strip[y:y + h, x:x + w][blob] = 0
+                self._claim(blob, x, y, used)
+                continue
+            self.stats.devices += 1
+            job = self._device_job(blob, x, y, used, window_id)
+            strip[y:y + h, x:x + w][blob] = 0
+            if job is not None:
+                jobs.append(job)
+        # batteries nobody claimed whose rows are settled: a device the segmenter missed
+        settled = self._start + (n if final else open_top)
+        keep: list[_Pending] = []
+        for i, p in enumerate(self._pending):
+            if i in used:
+                continue
+            if p.row < settled - (0 if final else self._tol_px + 1):
+                self.stats.orphan_batteries += 1
+                job = self._orphan_job(p, window_id)
+                if job is not None:
+                    jobs.append(job)
+            else:
+                keep.append(p)
+        self._pending = keep
+        self._drop_to(self._start + open_top if open_top < n else self._end)
+        return jobs
+
+    def _claim(self, blob: NDArray[np.bool_], x: int, y: int, used: set[int]) -> list[_Pending]:
+        assert self._start is not None
+        h, w = blob.shape
+        mine = []
+        if self._tol_px > 0:
+            k = math.ceil(self._tol_px)
+            grown = cv2.dilate(blob.astype(np.uint8), np.ones((2 * k + 1, 2 * k + 1), np.uint8)) > 0
+        else:
+            grown = blob
+        for i, p in enumerate(self._pending):
+            if i in used:
+                continue
+            r = math.floor(p.row) - self._start - y
+            c = math.floor(p.col) - x
+            if 0 <= r < h and 0 <= c < w and grown[r, c]:
+                used.add(i)
+                mine.append(p)
+        return mine
+
+    def _device_job(self, blob: NDArray[np.bool_], x: int, y: int, used: set[int], window_id: int) -> Job | None:
+        assert self._start is not None
+        batteries = self._claim(blob, x, y, used)
+        if not batteries:
+            return None
+        contours, _ = cv2.findContours(blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        pts = np.concatenate(contours).reshape(-1, 2).astype(np.float32)
+        (cc, cr), (a, b), _ang = cv2.minAreaRect(pts)
+        box = cv2.boxPoints(((cc, cr), (a, b), _ang))
+        # centre in global continuous coordinates (pixel i spans [i, i + 1))
+        col = x + cc + 0.5
+        row = self._start + y + cr + 0.5
+        e1, e2 = box[1] - box[0], box[2] - box[1]
+        long_v = e1 if np.hypot(*e1) >= np.hypot(*e2) else e2
+        length = float(max(np.hypot(*e1), np.hypot(*e2)) + 1.0) * self.settings.pitch_mm
+        width = float(min(np.hypot(*e1), np.hypot(*e2)) + 1.0) * self.settings.pitch_mm
+        angle = _belt_angle(float(long_v[0]), float(long_v[1]))
+        return self._job(row, col, (length, width), angle, batteries, window_id)
+
+    def _orphan_job(self, p: _Pending, window_id: int) -> Job | None:
+        b = p.box
+        length = (b.y1 - b.y0) * self.settings.pitch_mm
+        width = (b.x1 - b.x0) * self.settings.pitch_mm
+        size = (max(length, width), min(length, width))
+        angle = 0.0 if length >= width else math.pi / 2
+        return self._job(p.row, p.col, size, angle, [p], window_id)
+
+    def _job(self, row: float, col: float, size: tuple[float, float], angle: float, batteries: list[_Pending],
+             window_id: int) -> Job | None:
+        assert self._start is not None
+        pitch = self.settings.pitch_mm
+        k = min(max(math.floor(row), self._start), self._end - 1)
+        count = int(self._counts[k - self._start])
+        x = (k + 1 - row) * pitch
+        bats = tuple(Battery(BATTERY_CLASSES[p.box.cls] if 0 <= p.box.cls < len(BATTERY_CLASSES) else "other",
+                             ((k + 1 - p.row) * pitch, p.col * pitch),
+                             ((p.box.y1 - p.box.y0) * pitch, (p.box.x1 - p.box.x0) * pitch), float(p.box.score))
+                     for p in batteries)
+        job = Job(self.next_job_id, self.next_job_id, (x, col * pitch), size, angle, count,
+                  int(self._times[k - self._start]), window_id, bats)
+        key = self._belt_position(job)
+        d = self.settings.merge_distance_mm
+        if any(abs(key[0] - s) <= d and abs(key[1] - y) <= d for s, y in self._recent):
+            self.stats.merged += 1
+            return None
+        self._recent.append(key)
+        self.next_job_id += 1
+        self.stats.jobs += 1
+        return job
+
+    def _belt_position(self, job: Job) -> tuple[float, float]:
+        return job.encoder_count / self.settings.counts_per_mm - job.centre_mm[0], job.centre_mm[1]
+
+
+def _iou(a: BatteryBox, b: BatteryBox) -> float:
+    iw = min(a.x1, b.x1) - max(a.x0, b.x0)
+    ih = min(a.y1, b.y1) - max(a.y0, b.y0)
+    if iw <= 0 or ih <= 0:
+        return 0.0
+    inter = iw * ih
+    return inter / ((a.x1 - a.x0) * (a.y1 - a.y0) + (b.x1 - b.x0) * (b.y1 - b.y0) - inter)
+
+
+def _belt_angle(d_col: float, d_row: float) -> float:
+    """The belt-frame angle of an image direction (columns → +y, rows → −x), folded into (−π/2, π/2]."""
+    a = math.atan2(d_col, -d_row)
+    while a <= -math.pi / 2:
+        a += math.pi
+    while a > math.pi / 2:
+        a -= math.pi
+    return a
+
+
+def belt_position_mm(job: Job, counts_per_mm: float) -> tuple[float, float]:
+    """Where on the belt a job's device is: belt travel when its centre crossed the scan line, and y."""
+    return job.encoder_count / counts_per_mm - job.centre_mm[0], job.centre_mm[1]

@@ -1,0 +1,120 @@
+"""The vision worker's pipeline, line in → jobs out: acquisition → models → fusion → belt-frame position.
+
+:class:`VisionPipeline` is the whole per-line path with no I/O and no clock: the worker process
+(:mod:`cell.vision_worker.worker`) feeds it lines from a line source and hands its jobs to the job ring or
+the WebSocket link; tests and benchmarks feed it the twin's lines directly.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from cell.config import CellConfig
+from cell.io.jobs import Job
+from cell.io.lines import Line
+from cell.vision_worker.acquisition import Acquisition, Calibration, Window
+from cell.vision_worker.fusion import Fusion, FusionSettings
+from cell.vision_worker.inference import WindowModels
+
+
+def window_rows(cfg: CellConfig) -> int:
+    """Rows of an analysis window (even, so that it overlaps by exactly half)."""
+    rows = round(cfg.detector.window_length_mm / cfg.detector.binned_pixel_mm)
+    return rows + rows % 2
+
+
+@dataclass
+class PipelineStats:
+    """Time spent per stage (seconds of the process's own CPU-bound work, measured by perf_counter)."""
+
+    lines: int = 0
+    windows: int = 0
+    jobs: int = 0
+    acquisition_s: float = 0.0
+    models_s: float = 0.0
+    fusion_s: float = 0.0
+    window_ms: list[float] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-able figures."""
+        return {k: v for k, v in self.__dict__.items() if k != "window_ms"}
+
+
+class VisionPipeline:
+    """Lines in, jobs out (see the module docstring).
+
+    ``history``: jobs already sent (a restarted worker reads them from the job ring) — the same devices
+    are not sent again.
+    """
+
+    def __init__(self, cfg: CellConfig, calibration: Calibration, models: WindowModels, *, score_threshold: float,
+                 history: Sequence[Job] = ()) -> None:
+        det = cfg.detector
+        binned_pixels = round(det.active_width_mm / det.binned_pixel_mm)
+        if calibration.pixels % binned_pixels:
+            raise ValueError(f"a calibration of {calibration.pixels} pixels does not bin to {binned_pixels}")
+        binning = calibration.pixels // binned_pixels
+        pitch = det.binned_pixel_mm
+        self.cfg = cfg
+        self.acquisition = Acquisition(calibration, binning=binning, window_rows=window_rows(cfg), with_ratio=True,
+                                       counts_per_line=round(pitch / binning * cfg.belt.encoder_counts_per_mm))
+        v = cfg.vision
+        self.fusion = Fusion(FusionSettings(pitch, cfg.belt.encoder_counts_per_mm, score_threshold,
+                                            v.min_device_area_mm2, v.battery_tolerance_mm, v.merge_distance_mm,
+                                            v.max_device_length_mm), binned_pixels)
+        for job in history:
+            self.fusion.remember(job)
+        self.models = models
+        self.binning = binning
+        self.stats = PipelineStats()
+        self._line0: int | None = None
+        self._last: Window | None = None
+
+    @property
+    def restart_line(self) -> int:
+        """The detector line a restarted worker must begin at so that no device is lost (the first line this
+        pipeline saw until it has formed a window)."""
+        if self._line0 is None:
+            return 0
+        return self._line0 + self.fusion.restart_row * self.binning if self._last is not None else self._line0
+
+    def push(self, line: Line) -> list[Job]:
+        """Take one detector line; the jobs it completed (usually none)."""
+        if self._line0 is None:
+            self._line0 = line.line_index
+        self.stats.lines += 1
+        t0 = time.perf_counter()
+        windows = self.acquisition.push(line.he, line.te, line.line_index, line.encoder_count, line.t_ns)
+        self.stats.acquisition_s += time.perf_counter() - t0
+        jobs: list[Job] = []
+        for w in windows:
+            jobs += self._window(w, final=False)
+        return jobs
+
+    def finish(self) -> list[Job]:
+        """The stream ended: close every device still open in the last window."""
+        if self._last is None:
+            return []
+        return self._window(self._last, final=True)
+
+    def _window(self, w: Window, *, final: bool) -> list[Job]:
+        t0 = time.perf_counter()
+        boxes, mask = self.models.run(w.image)
+        t1 = time.perf_counter()
+        first = w.first_row
+        if final:
+            jobs = self.fusion.flush(w.index, first, mask, boxes, w.encoder_counts, w.t_ns)
+        else:
+            jobs = self.fusion.add_window(first, mask, boxes, w.encoder_counts, w.t_ns, w.index)
+            self._last = w
+            self.stats.windows += 1
+        t2 = time.perf_counter()
+        self.stats.models_s += t1 - t0
+        self.stats.fusion_s += t2 - t1
+        self.stats.window_ms.append(1e3 * (t2 - t0))
+        del self.stats.window_ms[:-1000]
+        self.stats.jobs += len(jobs)
+        return jobs

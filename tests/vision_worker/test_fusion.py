@@ -1,0 +1,182 @@
+"""Fusion on hand-made belts: one job per battery device across overlapping windows, exact positions."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from cell.io.jobs import Job
+from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings, belt_position_mm
+
+PITCH = 0.4
+CPM = 10.0
+H, W = 876, 500
+
+
+def _settings(**kw: float) -> FusionSettings:
+    return FusionSettings(PITCH, CPM, 0.3, **kw)  # type: ignore[arg-type]
+
+
+class Belt:
+    """A global mask and battery boxes in global rows; cut into windows of H rows every H/2."""
+
+    def __init__(self, rows: int) -> None:
+        self.mask = np.zeros((rows, W), dtype=np.uint8)
+        self.batteries: list[BatteryBox] = []
+        self.counts = 4 * (np.arange(rows, dtype=np.int64) + 1)  # 0.4 mm per line at 10 counts/mm
+
+    def rect(self, row: float, col: float, length_px: float, width_px: float, angle_deg: float = 0.0) -> None:
+        """A device: centre (row, col), long side along rows at 0°, turned by angle_deg."""
+        box = cv2.boxPoints(((col, row), (width_px, length_px), angle_deg))
+        cv2.fillPoly(self.mask, [np.round(box - 0.5).astype(np.int32)], 1)
+
+    def battery(self, row: float, col: float, size: float = 30.0, score: float = 0.8, cls: int = 1) -> None:
+        self.batteries.append(BatteryBox(cls, score, col - size / 2, row - size / 2, col + size / 2, row + size / 2))
+
+    def run(self, fusion: Fusion, start: int = 0, jitter_px: float = 0.0) -> list[Job]:
+        jobs: list[Job] = []
+        rows = len(self.mask)
+        first = start
+        k = 0
+        last = None
+        while first + H <= rows:
+            dets = [BatteryBox(b.cls, b.score, b.x0, b.y0 - first + (jitter_px if k % 2 else -jitter_px), b.x1,
+                               b.y1 - first + (jitter_px if k % 2 else -jitter_px))
+                    for b in self.batteries if b.y1 > first and b.y0 < first + H]
+            win = (first, self.mask[first:first + H].astype(bool), dets, self.counts[first:first + H],
+                   np.zeros(H, dtype=np.int64))
+            jobs += fusion.add_window(win[0], win[1], win[2], win[3], win[4], k)
+            last = win
+            first += H // 2
+            k += 1
+        assert last is not None
+        jobs += fusion.flush(k, last[0], last[1], last[2], last[3], last[4])
+        return jobs
+
+
+def _truth_s(row: float) -> float:
+    return row * PITCH
+
+
+def test_a_device_longer_than_half_a_window_gives_one_job_with_its_exact_centre() -> None:
+    belt = Belt(5000)
+    belt.rect(1500.0, 250.0, 750.0, 300.0)  # 300 mm long: no window holds it away from an edge
+    belt.battery(1400.0, 240.0)
+    jobs = belt.run(Fusion(_settings(), W))
+    assert len(jobs) == 1
+    s, y = belt_position_mm(jobs[0], CPM)
+    assert s == pytest.approx(_truth_s(1500.0), abs=0.25)
+    assert y == pytest.approx(250.0 * PITCH, abs=0.25)
+    assert jobs[0].size_mm == pytest.approx((300.0, 120.0), abs=0.5)
+    assert jobs[0].angle_rad == pytest.approx(0.0, abs=0.01) or abs(jobs[0].angle_rad) == pytest.approx(math.pi / 2,
+                                                                                                          abs=0.01)
+    (bat,) = jobs[0].batteries
+    assert bat.cls == "pouch" and bat.confidence == 0.8
+    assert jobs[0].encoder_count / CPM - bat.centre_mm[0] == pytest.approx(_truth_s(1400.0), abs=0.25)
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 30.0, -30.0, 60.0])
+def test_the_device_angle_is_measured_in_the_belt_frame(angle_deg: float) -> None:
+    belt = Belt(3000)
+    belt.rect(1300.0, 250.0, 300.0, 120.0, angle_deg)
+    belt.battery(1300.0, 250.0)
+    (job,) = belt.run(Fusion(_settings(), W))
+    # image rows run upstream (−x), columns along +y; OpenCV turns the long side (0, 1) in (col, row) to
+    # (−sin a, cos a), which in the belt frame is (−cos a, −sin a): the same axis as angle +a.
+    assert math.degrees(job.angle_rad) == pytest.approx(angle_deg, abs=1.0)
+    assert job.size_mm == pytest.approx((120.0, 48.0), abs=0.8)
+
+
+def test_a_battery_on_a_window_boundary_seen_by_both_windows_counts_once() -> None:
+    belt = Belt(4000)
+    boundary = H // 4 + H // 2  # where window 0's owned rows end and window 1's begin
+    belt.rect(boundary, 250.0, 200.0, 150.0)
+    belt.battery(boundary, 250.0)
+    fusion = Fusion(_settings(), W)
+    jobs = belt.run(fusion, jitter_px=1.0)  # the two windows place it a pixel apart, on either side
+    assert len(jobs) == 1 and len(jobs[0].batteries) == 1
+
+
+def test_devices_without_batteries_give_no_job_and_a_battery_on_no_device_still_does() -> None:
+    belt = Belt(4000)
+    belt.rect(900.0, 150.0, 200.0, 100.0)
+    belt.rect(1800.0, 350.0, 200.0, 100.0)
+    belt.battery(2600.0, 100.0)  # the segmenter missed this device
+    fusion = Fusion(_settings(), W)
+    jobs = belt.run(fusion)
+    assert len(jobs) == 1
+    s, y = belt_position_mm(jobs[0], CPM)
+    assert s == pytest.approx(_truth_s(2600.0), abs=0.25) and y == pytest.approx(40.0, abs=0.25)
+    assert fusion.stats.orphan_batteries == 1 and fusion.stats.devices == 2
+
+
+def test_a_detection_under_the_threshold_does_not_make_a_job() -> None:
+    belt = Belt(3000)
+    belt.rect(1200.0, 250.0, 200.0, 100.0)
+    belt.battery(1200.0, 250.0, score=0.2)
+    fusion = Fusion(_settings(), W)
+    assert belt.run(fusion) == []
+    assert fusion.stats.low_score > 0
+
+
+def test_a_job_is_tied_to_the_encoder_count_of_its_own_row() -> None:
+    belt = Belt(3000)
+    belt.counts[1000:] += 5000  # the count moved on by 500 mm between two lines (lines lost, belt jolted)
+    belt.rect(1200.0, 250.0, 200.0, 100.0)
+    belt.battery(1200.0, 250.0)
+    (job,) = belt.run(Fusion(_settings(), W))
+    # the job is tied to the count of the row under its centre, whatever happened to the belt before
+    k = math.floor(1200.0)
+    assert job.encoder_count == belt.counts[k]
+    assert job.centre_mm[0] == pytest.approx((k + 1 - 1200.0) * PITCH, abs=0.25)
+
+
+def test_a_job_already_sent_is_not_sent_again() -> None:
+    belt = Belt(3000)
+    belt.rect(1200.0, 250.0, 200.0, 100.0)
+    belt.battery(1200.0, 250.0)
+    (first,) = belt.run(Fusion(_settings(), W))
+    again = Fusion(_settings(), W)
+    again.remember(first)
+    assert belt.run(again) == []
+    assert again.stats.merged == 1 and again.next_job_id == first.job_id + 1
+
+
+def test_a_strip_that_begins_inside_a_device_after_a_restart_does_not_send_its_remnant() -> None:
+    belt = Belt(4000)
+    belt.rect(1000.0, 250.0, 400.0, 100.0)  # rows 800..1200
+    belt.battery(1100.0, 250.0)
+    belt.rect(2200.0, 250.0, 200.0, 100.0)
+    belt.battery(2200.0, 250.0)
+    fusion = Fusion(_settings(), W)
+    jobs = belt.run(fusion, start=1000)  # the worker came back at row 1000
+    assert len(jobs) == 1
+    assert belt_position_mm(jobs[0], CPM)[0] == pytest.approx(_truth_s(2200.0), abs=0.25)
+    assert fusion.stats.cut_at_start == 1
+
+
+def test_restart_row_never_passes_an_open_device() -> None:
+    belt = Belt(4000)
+    belt.rect(1300.0, 250.0, 700.0, 100.0)  # rows 950..1650
+    fusion = Fusion(_settings(), W)
+    first = 0
+    seen = []
+    while first + H <= 1800:
+        fusion.add_window(first, belt.mask[first:first + H].astype(bool), [], belt.counts[first:first + H],
+                          np.zeros(H, dtype=np.int64), 0)
+        seen.append(fusion.restart_row)
+        first += H // 2
+    assert all(r <= 950 for r in seen)
+
+
+def test_odd_input_gives_no_job_and_no_error() -> None:
+    fusion = Fusion(_settings(), W)
+    empty = np.zeros((H, W), dtype=bool)
+    dets = [BatteryBox(9, 0.9, -50.0, -50.0, -10.0, -10.0), BatteryBox(0, 0.9, 600.0, 100.0, 700.0, 200.0)]
+    jobs = fusion.add_window(0, empty, dets, np.arange(H, dtype=np.int64), np.zeros(H, dtype=np.int64), 0)
+    jobs += fusion.flush(1, 0, empty, [], np.arange(H, dtype=np.int64), np.zeros(H, dtype=np.int64))
+    assert all(isinstance(j, Job) for j in jobs)
+    assert all(b.cls in ("cylindrical", "pouch", "button", "other") for j in jobs for b in j.batteries)
