@@ -2,7 +2,8 @@
 
 Subcommands so far: ``config show``, ``config check FILE``, ``bench motion``, ``bench bus``,
 ``bench cycle``, ``bench xray``, ``bus scan``, ``sim net up|down``, ``plant ethercat``, ``cycles show``,
-``dataset make``, ``dataset kinds``. Each returns an exit status; configuration
+``dataset make``, ``dataset kinds``, ``train``, ``eval``, ``hmi``, ``vision``, ``record``, ``bench vision``.
+Each returns an exit status; configuration
 problems are printed all at once with their key paths. Only this module wires ``cell.sim`` in.
 """
 
@@ -85,6 +86,22 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps({"torch_ms": vm["torch_ms"], "onnx_ms": vm["onnx_ms"]}))
         return 0
+    if args.name == "vision":
+        from cell.vision_run import bench_vision
+
+        bv = bench_vision(cfg, devices=args.devices, seed=args.seed)
+        print(f"vision worker on the twin's lines ({bv['devices']} devices, {bv['lines']} lines, "
+              f"{bv['backend']} on {bv['threads']} threads)\n")
+        print(f"real-time factor       {bv['realtime_factor']:6.2f}x   (target >= 2, aim 4: "
+              f"{'met' if bv['realtime_factor'] >= 2 else 'NOT MET'})")
+        print(f"models per window      {bv['models_ms_per_window']:6.1f} ms")
+        print(f"latency last line->job p50 {bv['latency_p50_ms']:7.1f} ms   p99 {bv['latency_p99_ms']:7.1f} ms   "
+              f"max {bv['latency_max_ms']:7.1f} ms")
+        print(f"battery devices found  {bv['found']}/{bv['battery_devices']}, false picks {bv['false_picks']}, "
+              f"centre error RMS {bv['centre_rms_mm']:.2f} mm")
+        if args.json:
+            print(json.dumps(bv))
+        return 0
     if args.name == "xray":
         from cell.datasets import measure_acquisition
         from cell.sim.xray.stream import measure_lines_per_s
@@ -134,7 +151,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from cell.vision_worker.evaluate import evaluate_models, write_json
-    from cell.vision_worker.models.shipped import shipped_path
+    from cell.vision_worker.models.shipped import device_score_threshold, shipped_path
     from cell.vision_worker.models.train import load_detector, load_segmenter
 
     cfg = load_config(args.config)
@@ -151,10 +168,46 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
             data = str(Path(tmp) / "heldout")
             make_dataset(cfg, args.devices, args.seed, data, progress=None)
-        result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=args.png)
+        result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=args.png,
+                                 device_threshold=device_score_threshold(det_path))
     print(result.table())
     if args.json:
         write_json(result, args.json)
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from cell.vision_run import record_twin
+
+    cfg = load_config(args.config)
+    r = record_twin(cfg, args.out, args.devices, args.seed, args.battery_share)
+    print(f"{r['lines']} lines of {r['devices']} devices -> {r['out']} (calibration {r['calibration']})")
+    return 0
+
+
+def _cmd_vision(args: argparse.Namespace) -> int:
+    import logging
+
+    from cell.vision_run import worker_main
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load_config(args.config)
+    try:
+        out = worker_main(cfg, lines=args.lines, jobs=args.jobs, calibration=args.calibration,
+                          jobs_out=args.jobs_out, link=args.link, backend=args.backend,
+                          until_end=True if args.until_end else None, stats=args.stats, devices=args.devices,
+                          seed=args.seed, create_jobs=args.create_jobs)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"cell vision: {exc}", file=sys.stderr)
+        return 2
+    w = out["worker"]
+    print(f"{w['lines']} lines, {out['pipeline']['windows']} windows, {w['jobs_sent']} jobs sent, "
+          f"{w['overflows']} overflows, {w['lost_jobs']} lost")
+    if "score" in out:
+        sc = out["score"]
+        print(f"against the truth: {sc['found']}/{sc['battery_devices']} battery devices with a job, "
+              f"{sc['doubled']} doubled, {sc['false_picks']} battery-free picked, centre RMS "
+              f"{sc['centre_rms_mm']:.2f} mm")
     return 0
 
 
@@ -267,11 +320,35 @@ def build_parser() -> argparse.ArgumentParser:
     p_check.set_defaults(func=_cmd_config_check)
 
     p_bench = sub.add_parser("bench", help="run a benchmark and print its table")
-    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "xray", "vision-models"])
+    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "xray", "vision-models", "vision"])
     p_bench.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p_bench.add_argument("--points", type=int, default=1_000_000, help="motion: points for the kinematics")
     p_bench.add_argument("--seconds", type=float, default=60.0, help="bus, cycle: how long to run in real time")
+    p_bench.add_argument("--devices", type=int, default=30, help="vision: devices on the twin's belt")
+    p_bench.add_argument("--seed", type=int, default=77, help="vision: the belt's seed")
     p_bench.set_defaults(func=_cmd_bench)
+
+    p_vis = sub.add_parser("vision", help="the vision worker: lines in, pick jobs out")
+    p_vis.add_argument("--lines", required=True,
+                       help="shm:NAME (a line ring), twin (the X-ray twin in real time) or a file from `cell record`")
+    p_vis.add_argument("--jobs", help="shared-memory job ring to write (attach; --create-jobs makes it)")
+    p_vis.add_argument("--create-jobs", action="store_true", help="make the job ring (and remove it at the end)")
+    p_vis.add_argument("--jobs-out", metavar="FILE", help="also append every job as a JSON line to FILE")
+    p_vis.add_argument("--link", action="store_true", help="serve jobs over the WebSocket link ([vision] link_*)")
+    p_vis.add_argument("--calibration", help="detector calibration (.npz; a recorded file names its own)")
+    p_vis.add_argument("--backend", choices=["onnx", "torch"], help="inference backend (default: configuration)")
+    p_vis.add_argument("--until-end", action="store_true", help="stop when the source has no more lines")
+    p_vis.add_argument("--stats", metavar="FILE", help="write the worker's figures to FILE every second")
+    p_vis.add_argument("--devices", type=int, default=30, help="twin: devices on the belt")
+    p_vis.add_argument("--seed", type=int, default=1, help="twin: the belt's seed")
+    p_vis.set_defaults(func=_cmd_vision)
+
+    p_rec = sub.add_parser("record", help="record the X-ray twin's lines of a random belt to a file")
+    p_rec.add_argument("--out", required=True)
+    p_rec.add_argument("--devices", type=int, default=30)
+    p_rec.add_argument("--seed", type=int, default=1)
+    p_rec.add_argument("--battery-share", type=float, default=0.7)
+    p_rec.set_defaults(func=_cmd_record)
 
     p_train = sub.add_parser("train", help="train the battery detector or the device segmenter on a dataset")
     p_train.add_argument("model", choices=["detector", "segmenter"])

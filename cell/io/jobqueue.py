@@ -31,14 +31,14 @@ unlink a segment when any attaching process exits; attaching unregisters it from
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import struct
 import zlib
-from multiprocessing import resource_tracker, shared_memory
+from multiprocessing import shared_memory
 from typing import ClassVar, Self
 
+from cell.io import shm as segments
 from cell.io.jobs import BATTERY_CLASSES, Battery, Job
 
 MAGIC = b"CELLJOBQ"
@@ -120,22 +120,20 @@ class JobRing:
 
     # --- making and finding the segment --------------------------------------------------------------
     @classmethod
-    def create(cls, name: str | None = None, capacity: int = 256) -> JobRing:
+    def create(cls, name: str | None = None, capacity: int = 256) -> Self:
         """A new, empty ring (the caller owns it and unlinks it on :meth:`close`)."""
         if capacity < 1:
             raise ValueError("a ring needs at least one slot")
-        shm = shared_memory.SharedMemory(name=name, create=True, size=HEADER_BYTES + capacity * SLOT_BYTES)
+        shm = segments.create(name, HEADER_BYTES + capacity * SLOT_BYTES)
         assert shm.buf is not None
         shm.buf[:HEADER_BYTES + capacity * SLOT_BYTES] = bytes(HEADER_BYTES + capacity * SLOT_BYTES)
         _HEADER.pack_into(shm.buf, 0, MAGIC, VERSION, SLOT_BYTES, capacity, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return cls(shm, owner=True)
 
     @classmethod
-    def attach(cls, name: str) -> JobRing:
+    def attach(cls, name: str) -> Self:
         """The existing ring ``name`` (FileNotFoundError when there is none); closing it leaves it in place."""
-        shm = shared_memory.SharedMemory(name=name, create=False)
-        with contextlib.suppress(Exception):  # the tracker may not know it; then there is nothing to undo
-            resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+        shm = segments.attach(name)
         try:
             return cls(shm, owner=False)
         except QueueError:
@@ -148,10 +146,10 @@ class JobRing:
             return
         self._closed = True
         del self._buf
-        self._shm.close()
         if self._owner:
-            with contextlib.suppress(FileNotFoundError):
-                self._shm.unlink()
+            segments.remove(self._shm)
+        else:
+            self._shm.close()
 
     def __enter__(self) -> Self:
         return self
@@ -232,12 +230,14 @@ class JobProducer(JobRing):
         self._set(_H_PID, os.getpid())
         self._set(_H_ATTACHES, self._get(_H_ATTACHES) + 1)
 
-    def put(self, job: Job) -> int:
+    def put(self, job: Job, *, count_overflow: bool = True) -> int:
         """Commit ``job``; its seq (≥ 1), or 0 when the ring is full — then it is counted in
-        :attr:`overflows` and the caller must report it (the job is not kept)."""
+        :attr:`overflows` (unless ``count_overflow`` is False: a job offered again) and the ring does not keep
+        it: the caller holds it and offers it again."""
         head = self._get(_H_HEAD)
         if head - self._get(_H_TAIL) >= self.capacity:
-            self._set(_H_OVERFLOWS, self._get(_H_OVERFLOWS) + 1)
+            if count_overflow:
+                self._set(_H_OVERFLOWS, self._get(_H_OVERFLOWS) + 1)
             return 0
         if len(job.batteries) > MAX_BATTERIES:
             self.truncated_batteries += 1
@@ -249,6 +249,10 @@ class JobProducer(JobRing):
         _SLOT_HEAD.pack_into(self._buf, off, seq, _crc(payload))
         self._set(_H_HEAD, seq)
         return seq
+
+    def note_overflows(self, n: int) -> None:
+        """Count ``n`` more jobs that could not be enqueued (the producer holds them and offers them again)."""
+        self._set(_H_OVERFLOWS, self._get(_H_OVERFLOWS) + n)
 
     def write_uncommitted(self, job: Job) -> None:
         """Write ``job``'s payload into the next slot and stop before committing it: what a producer that dies

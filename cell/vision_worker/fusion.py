@@ -78,6 +78,7 @@ class FusionStats:
     jobs: int = 0
     merged: int = 0  # jobs not sent again: the same device as a recent job
     orphan_batteries: int = 0  # batteries on no device mask, sent as jobs of their own
+    late_batteries: int = 0  # batteries on a device already sent (not sent again)
     forced_closed: int = 0  # blobs closed because they were longer than max_device_length_mm
     cut_at_start: int = 0  # blobs that began before the strip did (at a start or restart)
     low_score: int = 0  # detections under the threshold
@@ -110,6 +111,7 @@ class Fusion:
         self._began = 0  # global row where this strip began (rows before it were never seen)
         self._pending: list[_Pending] = []
         self._recent: deque[tuple[float, float]] = deque(maxlen=s.remember_jobs)
+        self._footprints: deque[tuple[float, float, float, float, float]] = deque(maxlen=s.remember_jobs)
         self._min_area_px = s.min_device_area_mm2 / (s.pitch_mm ** 2)
         self._tol_px = s.battery_tolerance_mm / s.pitch_mm
         self._max_rows = math.ceil(s.max_device_length_mm / s.pitch_mm)
@@ -143,7 +145,8 @@ class Fusion:
         self._write_rows(first_row, own0, own1, mask, encoder_counts, t_ns)
         self._take_detections(first_row, detections, lo=first_row if own0 == first_row else first_row + h // 8,
                               hi=first_row + h - h // 8)
-        return self._close(window_id, final=False)
+        # rows before the next window's inner three quarters will get no more detections
+        return self._close(window_id, final=False, settled_row=first_row + stride + h // 8)
 
     def flush(self, window_id: int, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
               encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64]) -> list[Job]:
@@ -153,7 +156,7 @@ class Fusion:
         own0 = max(self._end, first_row)
         self._write_rows(first_row, own0, first_row + h, mask, encoder_counts, t_ns)
         self._take_detections(first_row, detections, lo=first_row, hi=first_row + h)
-        return jobs + self._close(window_id, final=True)
+        return jobs + self._close(window_id, final=True, settled_row=self._end)
 
     def _take_detections(self, first_row: int, detections: list[BatteryBox], lo: float, hi: float) -> None:
         """Detections whose centre lies in [lo, hi) (global rows); one that overlaps a detection already taken
@@ -205,7 +208,7 @@ class Fusion:
         self._start += k
         self._pending = [p for p in self._pending if p.row >= self._start]
 
-    def _close(self, window_id: int, *, final: bool) -> list[Job]:
+    def _close(self, window_id: int, *, final: bool, settled_row: int) -> list[Job]:
         assert self._start is not None
         n = self._end - self._start
         jobs: list[Job] = []
@@ -220,7 +223,7 @@ class Fusion:
             if area < self._min_area_px:
                 strip[labels == lab] = 0
                 continue
-            reaches_end = y + h >= n
+            reaches_end = y + h >= min(n, settled_row - self._start)
             too_long = h >= self._max_rows
             if reaches_end and not final and not too_long:
                 open_top = min(open_top, y)
@@ -239,12 +242,15 @@ class Fusion:
             if job is not None:
                 jobs.append(job)
         # batteries nobody claimed whose rows are settled: a device the segmenter missed
-        settled = self._start + (n if final else open_top)
+        settled = min(self._start + (n if final else open_top), settled_row)
         keep: list[_Pending] = []
         for i, p in enumerate(self._pending):
             if i in used:
                 continue
             if p.row < settled - (0 if final else self._tol_px + 1):
+                if self._on_sent_device(p):
+                    self.stats.late_batteries += 1
+                    continue
                 self.stats.orphan_batteries += 1
                 job = self._orphan_job(p, window_id)
                 if job is not None:
@@ -320,9 +326,27 @@ class Fusion:
             self.stats.merged += 1
             return None
         self._recent.append(key)
+        self._footprints.append((key[0], key[1], size[0], size[1], angle))
         self.next_job_id += 1
         self.stats.jobs += 1
         return job
+
+    def _on_sent_device(self, p: _Pending) -> bool:
+        """True if battery ``p`` lies on the footprint of a device already sent (belt positions, mm)."""
+        assert self._start is not None
+        k = min(max(math.floor(p.row), self._start), self._end - 1)
+        pitch = self.settings.pitch_mm
+        s_b = self._counts[k - self._start] / self.settings.counts_per_mm - (k + 1 - p.row) * pitch
+        y_b = p.col * pitch
+        tol = self.settings.battery_tolerance_mm
+        for s, y, length, width, angle in self._footprints:
+            # belt x grows opposite to s: a footprint's axis at angle a has direction (−cos a, sin a) in (s, y)
+            ds, dy = s_b - s, y_b - y
+            u = -ds * math.cos(angle) + dy * math.sin(angle)
+            v = ds * math.sin(angle) + dy * math.cos(angle)
+            if abs(u) <= length / 2 + tol and abs(v) <= width / 2 + tol:
+                return True
+        return False
 
     def _belt_position(self, job: Job) -> tuple[float, float]:
         return job.encoder_count / self.settings.counts_per_mm - job.centre_mm[0], job.centre_mm[1]

@@ -36,7 +36,8 @@ class Belt:
     def battery(self, row: float, col: float, size: float = 30.0, score: float = 0.8, cls: int = 1) -> None:
         self.batteries.append(BatteryBox(cls, score, col - size / 2, row - size / 2, col + size / 2, row + size / 2))
 
-    def run(self, fusion: Fusion, start: int = 0, jitter_px: float = 0.0) -> list[Job]:
+    def run(self, fusion: Fusion, start: int = 0, jitter_px: float = 0.0,
+            only_in: dict[int, set[int]] | None = None) -> list[Job]:
         jobs: list[Job] = []
         rows = len(self.mask)
         first = start
@@ -45,7 +46,8 @@ class Belt:
         while first + H <= rows:
             dets = [BatteryBox(b.cls, b.score, b.x0, b.y0 - first + (jitter_px if k % 2 else -jitter_px), b.x1,
                                b.y1 - first + (jitter_px if k % 2 else -jitter_px))
-                    for b in self.batteries if b.y1 > first and b.y0 < first + H]
+                    for i, b in enumerate(self.batteries) if b.y1 > first and b.y0 < first + H
+                    and (only_in is None or i not in only_in or k in only_in[i])]
             win = (first, self.mask[first:first + H].astype(bool), dets, self.counts[first:first + H],
                    np.zeros(H, dtype=np.int64))
             jobs += fusion.add_window(win[0], win[1], win[2], win[3], win[4], k)
@@ -98,6 +100,19 @@ def test_a_battery_on_a_window_boundary_seen_by_both_windows_counts_once() -> No
     fusion = Fusion(_settings(), W)
     jobs = belt.run(fusion, jitter_px=1.0)  # the two windows place it a pixel apart, on either side
     assert len(jobs) == 1 and len(jobs[0].batteries) == 1
+
+
+def test_a_battery_that_only_the_later_window_sees_still_joins_its_device() -> None:
+    belt = Belt(4000)
+    # a device whose rows are final after window 1 (they end before row 438 + 657); its second battery
+    # lies where window 1 and window 2 overlap, and only window 2 detects it
+    belt.rect(900.0, 250.0, 300.0, 200.0)
+    belt.battery(850.0, 250.0)
+    belt.battery(1030.0, 250.0)
+    fusion = Fusion(_settings(), W)
+    jobs = belt.run(fusion, only_in={1: {2}})
+    assert len(jobs) == 1 and len(jobs[0].batteries) == 2
+    assert fusion.stats.orphan_batteries == 0
 
 
 def test_devices_without_batteries_give_no_job_and_a_battery_on_no_device_still_does() -> None:

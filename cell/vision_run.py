@@ -1,0 +1,331 @@
+"""Wiring of the vision worker, the CLI layer's part (it may import ``cell.sim``; DESIGN.md §2).
+
+- :func:`record_twin` — `cell record`: the twin's lines of a random belt to a line file, with the
+  detector's calibration beside it and the belt's truth in the file's metadata (for regression runs).
+- :func:`score_jobs` — jobs against the truth: which battery devices got exactly one job, which
+  battery-free devices got one, how far the job centres are from the devices' centres.
+- :func:`open_source`, :func:`worker_main` — `cell vision`: the worker process on a line ring, a
+  recorded file or the twin paced in real time, writing to the job ring, the WebSocket link and/or a
+  JSON-lines file.
+- :func:`bench_vision` — `cell bench vision`: real-time factor and device-to-job latency.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cell.config import CellConfig
+from cell.io.jobs import Job
+from cell.io.lines import Line, LineSource
+
+log = logging.getLogger("cell.vision")
+
+
+# --- the twin's lines ------------------------------------------------------------------------------------
+def twin_scene(devices: int, seed: int, battery_share: float = 0.7, pitch_mm: tuple[float, float] = (150.0, 450.0)
+               ) -> Any:
+    """A random belt of ``devices`` devices (the X-ray twin's scene)."""
+    from cell.sim.xray.scene import Layout, random_scene
+
+    return random_scene(seed, devices, Layout(pitch_mm=pitch_mm), battery_fraction=battery_share)
+
+
+def truth_records(scene: Any) -> list[dict[str, Any]]:
+    """The scene's devices as JSON-able records (scene frame s, y in mm)."""
+    return [{"device_id": d.device_id, "kind": d.kind, "contains_battery": d.contains_battery,
+             "centre_mm": list(d.centre_mm), "box_mm": list(d.box_mm), "angle_rad": d.angle_rad}
+            for d in scene.truth()]
+
+
+def scene_lines(scene: Any, cfg: CellConfig, seed: int, lead_out_mm: float = 200.0, block: int = 512) -> Any:
+    """Every binned line of the scene, in order, as :class:`Line` (rendered in blocks)."""
+    from cell.sim.xray.stream import make_stream
+
+    stream = make_stream(scene, cfg, seed)
+    n = math.ceil((scene.end_mm + lead_out_mm) / stream.pitch_mm)
+    period_ns = round(1e9 * stream.pitch_mm / cfg.belt.speed_mm_s)
+    for first in range(0, n, block):
+        te, he = stream.render(first, min(block, n - first))
+        for k in range(len(te)):
+            i = first + k
+            yield Line(he=he[k], te=te[k], line_index=i, encoder_count=stream.encoder_count_of(i),
+                       t_ns=(i + 1) * period_ns)
+
+
+def twin_calibration(cfg: CellConfig, seed: int) -> Any:
+    """The calibration of the twin detector drawn from ``seed`` (dark: source off; flat: empty belt)."""
+    from cell.datasets import calibrate_twin
+
+    return calibrate_twin(cfg, seed)
+
+
+def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
+                battery_share: float = 0.7) -> dict[str, Any]:
+    """Write the lines of a random belt to ``out`` and its calibration to ``out`` + ``.calibration.npz``."""
+    from cell.io.linefile import LineFileWriter
+
+    out = Path(out)
+    scene = twin_scene(devices, seed, battery_share)
+    cal_path = out.with_name(out.name + ".calibration.npz")
+    twin_calibration(cfg, seed).save(cal_path)
+    meta = {"source": "twin", "seed": seed, "devices": devices, "battery_share": battery_share,
+            "calibration": cal_path.name, "truth": truth_records(scene),
+            "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
+    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    with LineFileWriter(out, pixels, meta) as w:
+        for line in scene_lines(scene, cfg, seed):
+            w.write(line)
+        lines = w.lines
+    return {"out": str(out), "lines": lines, "devices": devices, "calibration": str(cal_path)}
+
+
+# --- scoring ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JobScore:
+    """Jobs against the truth."""
+
+    battery_devices: int
+    battery_free_devices: int
+    found: int  # battery devices with at least one job
+    doubled: int  # battery or battery-free devices with more than one job
+    false_picks: int  # battery-free devices with a job
+    unmatched_jobs: int  # jobs on no device
+    centre_rms_mm: float
+    missed_ids: tuple[int, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-able figures."""
+        return {**self.__dict__, "missed_ids": list(self.missed_ids)}
+
+
+def score_jobs(jobs: Sequence[Job], truth: Sequence[dict[str, Any]], counts_per_mm: float) -> JobScore:
+    """Match each job to the device whose box holds its belt position (the nearest centre if several)."""
+    from cell.vision_worker.fusion import belt_position_mm
+
+    hits: dict[int, int] = {}
+    errors: list[float] = []
+    unmatched = 0
+    for job in jobs:
+        s, y = belt_position_mm(job, counts_per_mm)
+        best: tuple[float, dict[str, Any]] | None = None
+        for d in truth:
+            b = d["box_mm"]
+            if b[0] <= s <= b[2] and b[1] <= y <= b[3]:
+                dist = math.hypot(s - d["centre_mm"][0], y - d["centre_mm"][1])
+                if best is None or dist < best[0]:
+                    best = (dist, d)
+        if best is None:
+            unmatched += 1
+            continue
+        hits[best[1]["device_id"]] = hits.get(best[1]["device_id"], 0) + 1
+        errors.append(best[0])
+    bat = [d for d in truth if d["contains_battery"]]
+    free = [d for d in truth if not d["contains_battery"]]
+    return JobScore(len(bat), len(free), sum(1 for d in bat if d["device_id"] in hits),
+                    sum(1 for n in hits.values() if n > 1), sum(1 for d in free if d["device_id"] in hits),
+                    unmatched, float(np.sqrt(np.mean(np.square(errors)))) if errors else 0.0,
+                    tuple(d["device_id"] for d in bat if d["device_id"] not in hits))
+
+
+# --- the worker process ----------------------------------------------------------------------------------
+class PacedTwinSource:
+    """The twin's lines at the line rate of the belt, on the wall clock (for `cell vision --lines twin`)."""
+
+    def __init__(self, lines: Any, line_period_ns: int, clock: Any = time.monotonic_ns) -> None:
+        self._lines = iter(lines)
+        self._period = line_period_ns
+        self._clock = clock
+        self._t0: int | None = None
+        self._n = 0
+        self.ended = False
+
+    def read(self) -> Line | None:
+        """The next line once the belt has reached it (None before, and at the end)."""
+        now = self._clock()
+        if self._t0 is None:
+            self._t0 = now
+        if self.ended or now < self._t0 + self._n * self._period:
+            return None
+        line = next(self._lines, None)
+        if line is None:
+            self.ended = True
+            return None
+        self._n += 1
+        return Line(line.he, line.te, line.line_index, line.encoder_count, self._t0 + self._n * self._period)
+
+
+def open_source(spec: str, cfg: CellConfig, *, devices: int = 30, seed: int = 1, paced: bool = True
+                ) -> tuple[LineSource, Any, dict[str, Any], Any]:
+    """The line source ``spec`` names — ``shm:NAME`` (a line ring), ``twin`` or a recorded file — with its
+    calibration (or None when it must come from elsewhere), its metadata and the ring reader (or None)."""
+    from cell.vision_worker.acquisition import Calibration
+
+    if spec.startswith("shm:"):
+        from cell.io.linering import LineRingReader
+
+        reader = LineRingReader.attach(spec[4:])
+        return reader, None, {}, reader
+    if spec == "twin":
+        scene = twin_scene(devices, seed)
+        period = round(1e9 * cfg.detector.binned_pixel_mm / cfg.belt.speed_mm_s)
+        lines = scene_lines(scene, cfg, seed)
+        src: LineSource = PacedTwinSource(lines, period) if paced else _IterSource(lines)
+        return src, twin_calibration(cfg, seed), {"truth": truth_records(scene), "seed": seed}, None
+    from cell.io.linefile import LineFileReader
+
+    f = LineFileReader(spec)
+    cal = None
+    if "calibration" in f.metadata:
+        cal = Calibration.load(Path(spec).with_name(f.metadata["calibration"]))
+    return f, cal, f.metadata, None
+
+
+class _IterSource:
+    def __init__(self, lines: Any) -> None:
+        self._it = iter(lines)
+
+    def read(self) -> Line | None:
+        return next(self._it, None)
+
+
+def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: str | None = None,
+                jobs_out: str | None = None, link: bool = False, link_token: str | None = None,
+                backend: str | None = None, until_end: bool | None = None, stats: str | None = None,
+                devices: int = 30, seed: int = 1, create_jobs: bool = False,
+                stop: threading.Event | None = None) -> dict[str, Any]:
+    """`cell vision`: run the worker (see the module docstring); returns its final figures."""
+    from cell.io.jobqueue import JobProducer
+    from cell.vision_worker.acquisition import Calibration
+    from cell.vision_worker.inference import device_threshold, load_models
+    from cell.vision_worker.pipeline import VisionPipeline
+    from cell.vision_worker.worker import JobSink, JsonLinesSink, run_worker
+
+    source, cal, meta, ring_reader = open_source(lines, cfg, devices=devices, seed=seed)
+    if calibration:
+        cal = Calibration.load(calibration)
+    if cal is None:
+        raise ValueError(f"no calibration for {lines}: give --calibration FILE")
+    ring = None
+    if jobs:
+        ring = JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs else JobProducer.attach(jobs)
+    history = [j for _, j in ring.history()] if ring is not None else []
+    v = cfg.vision
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
+    threshold = v.score_threshold or device_threshold()
+    pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history)
+    checkpoint = None
+    if ring_reader is not None:
+        cp = ring_reader.stored_checkpoint()
+        if cp is not None and history:
+            first = ring_reader.seek(cp)
+            log.warning("vision worker resumes at line %d (checkpoint %d), %d jobs already sent", first, cp,
+                        len(history))
+        else:
+            ring_reader.seek(0)
+        checkpoint = ring_reader.checkpoint
+    sinks: list[JobSink] = []
+    server = None
+    if jobs_out:
+        sinks.append(JsonLinesSink(jobs_out))
+    if link:
+        from cell.io.joblink import JobLinkServer
+
+        token = link_token or os.environ.get(v.link_token_env)
+        if not token:
+            raise ValueError(f"the job link needs a token: set {v.link_token_env}")
+        server = JobLinkServer(token, v.link_host, v.link_port)
+        for seq, job in (ring.history() if ring is not None else []):
+            server.publish(seq, job)
+        server.start()
+        log.info("job link on %s", server.url)
+        sinks.append(server)
+    if until_end is None:
+        until_end = not lines.startswith("shm:")
+    try:
+        result = run_worker(cfg, source, pipeline, ring, sinks, until_end=until_end, checkpoint=checkpoint,
+                            stats_path=stats, stop=stop)
+    finally:
+        for s in sinks:
+            close = getattr(s, "close", None) or getattr(s, "stop", None)
+            if close is not None:
+                close()
+        if ring is not None:
+            ring.close()
+        if ring_reader is not None:
+            ring_reader.close()
+    out = {"worker": result.as_dict(), "pipeline": pipeline.stats.as_dict(), "fusion": pipeline.fusion.stats.__dict__,
+           "acquisition": pipeline.acquisition.stats.__dict__}
+    if "truth" in meta and jobs_out:
+        from cell.io.joblink import job_from_dict
+
+        sent = [job_from_dict(json.loads(row)["job"]) for row in Path(jobs_out).read_text().splitlines()]
+        out["score"] = score_jobs(sent, meta["truth"], cfg.belt.encoder_counts_per_mm).as_dict()
+    return out
+
+
+# --- benchmark -------------------------------------------------------------------------------------------
+def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: str | None = None) -> dict[str, Any]:
+    """The whole worker path (acquisition → models → fusion → jobs) on the twin's lines, rendered first so
+    the twin's own cost is not counted: (1) as fast as it goes, the real-time factor = lines per second over
+    the binned line rate; (2) paced at the line rate, the latency from each battery device's last line to
+    its job (wall clock)."""
+    from cell.vision_worker.fusion import belt_position_mm
+    from cell.vision_worker.inference import device_threshold, load_models
+    from cell.vision_worker.pipeline import VisionPipeline
+
+    scene = twin_scene(devices, seed)
+    lines = list(scene_lines(scene, cfg, seed))
+    cal = twin_calibration(cfg, seed)
+    v = cfg.vision
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
+    thr = v.score_threshold or device_threshold()
+    models.run(np.zeros((876, 2000, 3), dtype=np.uint8))  # warm up
+    pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
+    t0 = time.perf_counter()
+    jobs: list[Job] = []
+    for line in lines:
+        jobs += pipe.push(line)
+    jobs += pipe.finish()
+    dt = time.perf_counter() - t0
+    pitch = cfg.detector.binned_pixel_mm
+    line_rate = cfg.belt.speed_mm_s / pitch
+    rtf = len(lines) / dt / line_rate
+    truth = truth_records(scene)
+    score = score_jobs(jobs, truth, cfg.belt.encoder_counts_per_mm)
+    # paced: lines at the line rate on the wall clock, each job's latency after its device's last line
+    pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
+    period = 1.0 / line_rate
+    pushed_at = np.zeros(len(lines))
+    latencies: list[float] = []
+    start = time.perf_counter()
+    for i, line in enumerate(lines):
+        delay = start + i * period - time.perf_counter()
+        if delay > 0:
+            time.sleep(delay)
+        pushed_at[i] = time.perf_counter()
+        for job in pipe.push(line):
+            s, y = belt_position_mm(job, cfg.belt.encoder_counts_per_mm)
+            dev = next((d for d in truth if d["box_mm"][0] <= s <= d["box_mm"][2]
+                        and d["box_mm"][1] <= y <= d["box_mm"][3]), None)
+            if dev is None:
+                continue
+            last = min(math.ceil(dev["box_mm"][2] / pitch), i)
+            latencies.append(1e3 * (time.perf_counter() - pushed_at[last]))
+    lat = np.asarray(latencies) if latencies else np.asarray([math.nan])
+    return {"realtime_factor": rtf, "lines": len(lines), "seconds": dt, "lines_per_s": len(lines) / dt,
+            "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
+            "latency_max_ms": float(np.max(lat)), "jobs": len(jobs), "battery_devices": score.battery_devices,
+            "found": score.found, "false_picks": score.false_picks, "centre_rms_mm": score.centre_rms_mm,
+            "models_ms_per_window": 1e3 * pipe.stats.models_s / max(pipe.stats.windows, 1),
+            "backend": backend or v.backend, "threads": v.threads, "devices": devices}

@@ -1,0 +1,196 @@
+"""The vision worker end to end on the X-ray twin's lines: one job per battery device, positions, restarts."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cell.config import CellConfig
+from cell.io.jobqueue import JobConsumer
+from cell.io.jobs import Job
+from cell.io.linering import LineRingWriter
+from cell.vision_run import record_twin, scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
+from cell.vision_worker.inference import device_threshold, load_models
+from cell.vision_worker.pipeline import VisionPipeline
+from cell.vision_worker.worker import VisionWorker
+
+CFG = CellConfig()
+CPM = CFG.belt.encoder_counts_per_mm
+
+
+@pytest.fixture(scope="module")
+def onnx_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Exported graphs shared by the tests of this module and the worker processes they start."""
+    path = tmp_path_factory.mktemp("onnx-cache")
+    os.environ["CELL_CACHE"] = str(path)
+    return path
+
+
+def _run_offline(devices: int, seed: int) -> tuple[list[Job], list[dict[str, object]], VisionPipeline]:
+    scene = twin_scene(devices, seed)
+    models = load_models("onnx", 2)
+    pipe = VisionPipeline(CFG, twin_calibration(CFG, seed), models, score_threshold=device_threshold())
+    jobs: list[Job] = []
+    for line in scene_lines(scene, CFG, seed):
+        jobs += pipe.push(line)
+    jobs += pipe.finish()
+    return jobs, truth_records(scene), pipe
+
+
+def test_every_battery_device_on_twin_lines_gets_exactly_one_job_with_its_centre(onnx_cache: Path) -> None:
+    jobs, truth, pipe = _run_offline(40, 5151)  # a belt seed used by no training set
+    score = score_jobs(jobs, truth, CPM)
+    assert score.battery_devices >= 20
+    assert score.found == score.battery_devices, f"battery devices without a job: {score.missed_ids}"
+    assert score.doubled == 0
+    assert score.unmatched_jobs == 0
+    assert score.false_picks <= 0.05 * score.battery_free_devices + 1e-9, score
+    tp = [j for j in jobs if _device_of(j, truth) is not None and _device_of(j, truth)["contains_battery"]]
+    assert score_jobs(tp, truth, CPM).centre_rms_mm < 2.0
+    assert all(j.batteries for j in jobs)
+    assert len({j.job_id for j in jobs}) == len(jobs)
+    assert pipe.acquisition.stats.flagged == {}
+
+
+def _device_of(job: Job, truth: list[dict[str, object]]) -> dict[str, object] | None:
+    s = job.encoder_count / CPM - job.centre_mm[0]
+    y = job.centre_mm[1]
+    for d in truth:
+        b = d["box_mm"]
+        assert isinstance(b, list)
+        if b[0] <= s <= b[2] and b[1] <= y <= b[3]:
+            return d
+    return None
+
+
+def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost(onnx_cache: Path) -> None:
+    scene = twin_scene(12, 777)
+    lines = list(scene_lines(scene, CFG, 777))
+    name = f"cell-jobs-{uuid.uuid4().hex[:8]}"
+    models = load_models("onnx", 2)
+    pipe = VisionPipeline(CFG, twin_calibration(CFG, 777), models, score_threshold=device_threshold())
+    with JobConsumer.create(name, capacity=4) as cons:
+        from cell.io.jobqueue import JobProducer
+
+        prod = JobProducer.attach(name)
+
+        class Lines:
+            i = 0
+
+            def read(self) -> object:
+                if self.i >= len(lines):
+                    return None
+                self.i += 1
+                return lines[self.i - 1]
+
+        worker = VisionWorker(pipe, Lines(), prod)  # type: ignore[arg-type]
+        t = 0
+        while worker.step(t) > 0:
+            t += 10**6
+        worker.finish(t)
+        made = worker.stats.jobs_sent + worker.pending
+        assert made > 4
+        assert worker.stats.jobs_sent == 4 and worker.pending == made - 4
+        assert cons.overflows == made - 4 == worker.stats.overflows  # each waiting job counted once
+        got = []
+        while len(got) < made:
+            job = cons.pop()
+            if job is None:
+                worker.step(t)
+                continue
+            got.append(job)
+        assert [j.job_id for j in got] == sorted(j.job_id for j in got)
+        assert worker.stats.lost_jobs == 0 and cons.overflows == made - 4
+        prod.close()
+
+
+def _start_worker(lines: str, jobs: str, calibration: Path, stats: Path) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "cell.cli", "vision", "--lines", lines, "--jobs", jobs,
+                             "--calibration", str(calibration), "--stats", str(stats)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=os.environ.copy())
+
+
+@pytest.mark.timeout(420)
+def test_killing_the_worker_mid_stream_and_restarting_it_loses_and_doubles_no_job(onnx_cache: Path,
+                                                                                   tmp_path: Path) -> None:
+    seed = 31337
+    scene = twin_scene(14, seed)
+    truth = truth_records(scene)
+    cal = tmp_path / "cal.npz"
+    twin_calibration(CFG, seed).save(cal)
+    lines = list(scene_lines(scene, CFG, seed, lead_out_mm=400.0))
+    uid = uuid.uuid4().hex[:8]
+    line_name, job_name = f"cell-l-{uid}", f"cell-j-{uid}"
+    stats = tmp_path / "stats.json"
+    got: list[Job] = []
+    with LineRingWriter.create(line_name, 2000, len(lines) + 16) as ring, \
+            JobConsumer.create(job_name, capacity=64) as jobs:
+        period = 1.0 / (2 * CFG.belt.speed_mm_s / CFG.detector.binned_pixel_mm)  # twice the line rate
+
+        def feed() -> None:
+            t0 = time.monotonic()
+            for i, line in enumerate(lines):
+                delay = t0 + i * period - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                ring.write(line)
+
+        worker = _start_worker(f"shm:{line_name}", job_name, cal, stats)
+        feeder = threading.Thread(target=feed, daemon=True)
+        deadline = time.monotonic() + 120
+        while not stats.exists() and time.monotonic() < deadline:  # the worker is up (models loaded)
+            time.sleep(0.05)
+        feeder.start()
+        while not got and time.monotonic() < deadline:
+            job = jobs.pop()
+            if job is not None:
+                got.append(job)
+            time.sleep(0.005)
+        assert got, "no job before the kill"
+        time.sleep(0.3)
+        worker.send_signal(signal.SIGKILL)
+        worker.wait(10)
+        killed_at = ring.head
+        worker = _start_worker(f"shm:{line_name}", job_name, cal, stats)
+        feeder.join(120)
+        idle_since = time.monotonic()
+        deadline = time.monotonic() + 180
+        while time.monotonic() - idle_since < 4.0 and time.monotonic() < deadline:
+            job = jobs.pop()
+            if job is not None:
+                got.append(job)
+                idle_since = time.monotonic()
+            time.sleep(0.005)
+        worker.send_signal(signal.SIGTERM)
+        _, err = worker.communicate(timeout=30)
+        assert worker.returncode == 0, err.decode()[-2000:]
+        assert b"resumes at line" in err
+        assert jobs.producer_attaches == 2
+    assert 0 < killed_at < len(lines), "the kill did not happen mid-stream"
+    score = score_jobs(got, truth, CPM)
+    assert score.doubled == 0, score
+    assert score.found == score.battery_devices, score
+    assert len({j.job_id for j in got}) == len(got)
+    assert np.all(np.diff([j.job_id for j in got]) > 0)
+
+
+def test_a_recorded_file_replays_to_the_same_jobs(onnx_cache: Path, tmp_path: Path) -> None:
+    rec = tmp_path / "belt.lines"
+    record_twin(CFG, rec, 8, 2468)
+    out1, out2 = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    for out in (out1, out2):
+        r = subprocess.run([sys.executable, "-m", "cell.cli", "vision", "--lines", str(rec), "--jobs-out", str(out)],
+                           capture_output=True, timeout=300, env=os.environ.copy())
+        assert r.returncode == 0, r.stderr.decode()[-2000:]
+        assert b"against the truth" in r.stdout
+    assert out1.read_text() == out2.read_text()
+    assert out1.read_text().count("\n") >= 1
