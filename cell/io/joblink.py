@@ -68,12 +68,10 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import ServerConnection, serve
 
 from cell.io.endpoint import VERSION, ProtocolError
-from cell.io.jobs import Battery, Job
+from cell.io.jobs import BATTERY_CLASSES, Battery, Job
 
 log = logging.getLogger("cell.io.joblink")
 
-# The paper's classes; the same names as cell/vision_worker/classes.py, which cell/io may not import.
-BATTERY_CLASSES = ("cylindrical", "pouch", "button", "other")
 MAX_BATTERIES = 64
 MAX_ABS_MM = 1e6
 MAX_ANGLE_RAD = 2 * math.pi
