@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from cell.config import CellConfig
+from cell.io.joblink import JobLinkClient, JobLinkServer
 from cell.io.jobqueue import JobConsumer
 from cell.io.jobs import Job
 from cell.io.linering import LineRingWriter
@@ -72,7 +73,7 @@ def _device_of(job: Job, truth: list[dict[str, object]]) -> dict[str, object] | 
     return None
 
 
-def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost(onnx_cache: Path) -> None:
+def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost_on_ring_or_link(onnx_cache: Path) -> None:
     scene = twin_scene(12, 777)
     lines = list(scene_lines(scene, CFG, 777))
     name = f"cell-jobs-{uuid.uuid4().hex[:8]}"
@@ -92,7 +93,11 @@ def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost(onnx_cache
                 self.i += 1
                 return lines[self.i - 1]
 
-        worker = VisionWorker(pipe, Lines(), prod)  # type: ignore[arg-type]
+        server = JobLinkServer("s3cret")
+        server.start()
+        client = JobLinkClient(server.url, "s3cret")
+        client.start()
+        worker = VisionWorker(pipe, Lines(), prod, [server])  # type: ignore[arg-type]
         t = 0
         while worker.step(t) > 0:
             t += 10**6
@@ -111,6 +116,19 @@ def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost(onnx_cache
         assert [j.job_id for j in got] == sorted(j.job_id for j in got)
         assert worker.stats.lost_jobs == 0 and cons.overflows == made - 4
         prod.close()
+        # the link carried the same jobs under the same numbers, and told its client of the overflows
+        linked: list[Job] = []
+        deadline = time.monotonic() + 20
+        while (len(linked) < made or client.overflows < made - 4) and time.monotonic() < deadline:
+            job = client.pop()
+            if job is not None:
+                linked.append(job)
+            else:
+                time.sleep(0.01)
+        client.stop()
+        server.stop()
+        assert linked == got
+        assert client.last_seq == made and client.overflows == made - 4
 
 
 def _start_worker(lines: str, jobs: str, calibration: Path, stats: Path) -> subprocess.Popen[bytes]:
