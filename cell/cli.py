@@ -16,8 +16,12 @@ import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cell.config import ConfigError, check_file, load_config, to_toml
+
+if TYPE_CHECKING:
+    from cell.sim_run import SimOptions
 
 
 def _cmd_config_show(args: argparse.Namespace) -> int:
@@ -101,6 +105,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
               f"centre error RMS {bv['centre_rms_mm']:.2f} mm")
         if args.json:
             print(json.dumps(bv))
+        return 0
+    if args.name == "e2e":
+        from cell.sim_run import bench_e2e
+
+        e2e = bench_e2e(cfg, devices=args.devices if args.devices != 30 else 20)
+        print("\nend to end, lockstep (removal must stay at 100 %)")
+        for row in e2e["runs"]:
+            print(f"  belt {row['belt_speed_m_s']:.2f} m/s  spacing {row['spacing_mm']:5.0f} mm  removed "
+                  f"{row['removed']}/{row['battery_devices']}  false picks {row['false_picks']}")
+        print(f"largest belt speed at 100 %: {e2e['max_belt_speed_m_s']} m/s; smallest spacing at 0.35 m/s: "
+              f"{e2e['min_spacing_mm']} mm ({e2e['devices']} devices per run)")
+        if args.json:
+            print(json.dumps(e2e))
         return 0
     if args.name == "xray":
         from cell.datasets import measure_acquisition
@@ -196,7 +213,7 @@ def _cmd_vision(args: argparse.Namespace) -> int:
         out = worker_main(cfg, lines=args.lines, jobs=args.jobs, calibration=args.calibration,
                           jobs_out=args.jobs_out, link=args.link, backend=args.backend,
                           until_end=True if args.until_end else None, stats=args.stats, devices=args.devices,
-                          seed=args.seed, create_jobs=args.create_jobs)
+                          seed=args.seed, create_jobs=args.create_jobs, samples=args.samples)
     except (ValueError, FileNotFoundError) as exc:
         print(f"cell vision: {exc}", file=sys.stderr)
         return 2
@@ -209,6 +226,46 @@ def _cmd_vision(args: argparse.Namespace) -> int:
               f"{sc['doubled']} doubled, {sc['false_picks']} battery-free picked, centre RMS "
               f"{sc['centre_rms_mm']:.2f} mm")
     return 0
+
+
+def _sim_options(args: argparse.Namespace) -> SimOptions:
+    from cell.sim_run import SimOptions
+
+    return SimOptions(devices=args.devices, battery_share=args.battery_share, belt_speed_m_s=args.belt_speed,
+                      spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
+                      out=getattr(args, "out", "runs/sim"), backend=getattr(args, "backend", None),
+                      max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False))
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    if not args.sim:
+        print("cell run: only the simulated cell exists so far: `cell run --sim`", file=sys.stderr)
+        return 2
+    from cell.sim_report import format_report
+    from cell.sim_run import run_sim
+
+    cfg = load_config(args.config)
+    opts = _sim_options(args)
+    report = run_sim(cfg, opts)
+    print(format_report(report))
+    print(f"report: {Path(args.out) / 'report.json'}; plots: {', '.join(report.get('plots', {}).values())}")
+    return 0
+
+
+def _cmd_plant_sim(args: argparse.Namespace) -> int:
+    from cell.sim_run import plant_main
+
+    cfg = load_config(args.config)
+    return plant_main(cfg, args.iface, args.control, args.lines, _sim_options(args), args.cpu)
+
+
+def _add_scene_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--devices", type=int, default=120, help="devices on the belt (the paper: 120)")
+    p.add_argument("--battery-share", type=float, default=0.7, help="share of devices with batteries (0.7)")
+    p.add_argument("--belt-speed", type=float, default=0.35, help="belt speed, m/s (0.35)")
+    p.add_argument("--spacing", type=float, default=300.0,
+                   help="mean pitch between devices, mm (drawn from 0.5 to 1.5 times this)")
+    p.add_argument("--seed", type=int, default=1, help="the belt's seed")
 
 
 def _cmd_hmi(args: argparse.Namespace) -> int:
@@ -320,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_check.set_defaults(func=_cmd_config_check)
 
     p_bench = sub.add_parser("bench", help="run a benchmark and print its table")
-    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "xray", "vision-models", "vision"])
+    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "xray", "vision-models", "vision", "e2e"])
     p_bench.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p_bench.add_argument("--points", type=int, default=1_000_000, help="motion: points for the kinematics")
     p_bench.add_argument("--seconds", type=float, default=60.0, help="bus, cycle: how long to run in real time")
@@ -339,9 +396,21 @@ def build_parser() -> argparse.ArgumentParser:
     p_vis.add_argument("--backend", choices=["onnx", "torch"], help="inference backend (default: configuration)")
     p_vis.add_argument("--until-end", action="store_true", help="stop when the source has no more lines")
     p_vis.add_argument("--stats", metavar="FILE", help="write the worker's figures to FILE every second")
+    p_vis.add_argument("--samples", metavar="DIR", help="write the first windows that made jobs as PNGs here")
     p_vis.add_argument("--devices", type=int, default=30, help="twin: devices on the belt")
     p_vis.add_argument("--seed", type=int, default=1, help="twin: the belt's seed")
     p_vis.set_defaults(func=_cmd_vision)
+
+    p_run = sub.add_parser("run", help="run the cell: `cell run --sim` runs it against the digital twin")
+    p_run.add_argument("--sim", action="store_true", help="the simulated cell: plant twin, vision, controller")
+    _add_scene_args(p_run)
+    p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time")
+    p_run.add_argument("--out", default="runs/sim", help="where the report and plots go")
+    p_run.add_argument("--backend", choices=["onnx", "torch"], help="vision inference backend")
+    p_run.add_argument("--max-belt-s", type=float, help="stop after this much belt time")
+    p_run.add_argument("--fake-bus", action="store_true",
+                       help="the in-process fake bus instead of SOEM over the emulated cable")
+    p_run.set_defaults(func=_cmd_run)
 
     p_rec = sub.add_parser("record", help="record the X-ray twin's lines of a random belt to a file")
     p_rec.add_argument("--out", required=True)
@@ -418,6 +487,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_ecat.add_argument("--cpu", type=int, help="pin the emulator to this CPU")
     p_ecat.add_argument("--belt-moving", action="store_true", help="start with the belt at its nominal speed")
     p_ecat.set_defaults(func=_cmd_plant_ethercat)
+    p_psim = plant_sub.add_parser("sim", help="the whole plant twin behind the emulator (used by `cell run --sim`)")
+    p_psim.add_argument("--iface", required=True)
+    p_psim.add_argument("--control", required=True, help="Unix socket path for plant commands")
+    p_psim.add_argument("--lines", required=True, help="the shared-memory line ring to write")
+    p_psim.add_argument("--cpu", type=int)
+    _add_scene_args(p_psim)
+    p_psim.set_defaults(func=_cmd_plant_sim)
     return parser
 
 

@@ -203,7 +203,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                 jobs_out: str | None = None, link: bool = False, link_token: str | None = None,
                 backend: str | None = None, until_end: bool | None = None, stats: str | None = None,
                 devices: int = 30, seed: int = 1, create_jobs: bool = False,
-                stop: threading.Event | None = None) -> dict[str, Any]:
+                stop: threading.Event | None = None, samples: str | None = None) -> dict[str, Any]:
     """`cell vision`: run the worker (see the module docstring); returns its final figures."""
     from cell.io.jobqueue import JobProducer
     from cell.vision_worker.acquisition import Calibration
@@ -223,7 +223,8 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     v = cfg.vision
     models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
     threshold = v.score_threshold or device_threshold()
-    pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history)
+    pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history,
+                              on_window=SampleWriter(samples, cfg) if samples else None)
     checkpoint = None
     if ring_reader is not None:
         cp = ring_reader.stored_checkpoint()
@@ -272,6 +273,47 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
         sent = [job_from_dict(json.loads(row)["job"]) for row in Path(jobs_out).read_text().splitlines()]
         out["score"] = score_jobs(sent, meta["truth"], cfg.belt.encoder_counts_per_mm).as_dict()
     return out
+
+
+class SampleWriter:
+    """Writes the first ``limit`` windows that made jobs as PNGs (the paper's Fig. 3): HE channel, device mask
+    outline, battery boxes with class and score, job centres."""
+
+    def __init__(self, out: str | Path, cfg: CellConfig, limit: int = 6) -> None:
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.cfg = cfg
+        self.limit = limit
+        self.written = 0
+
+    def __call__(self, window: Any, boxes: Any, mask: Any, jobs: list[Job]) -> None:
+        """Draw one window if it made jobs and the limit is not reached."""
+        import cv2
+
+        if not jobs or self.written >= self.limit:
+            return
+        from cell.vision_worker.classes import CLASSES
+
+        img = cv2.cvtColor(np.ascontiguousarray(window.image[..., 0]), cv2.COLOR_GRAY2BGR)
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        cv2.drawContours(img, contours, -1, (255, 160, 0), 2)
+        for b in boxes:
+            p0, p1 = (round(b.x0), round(b.y0)), (round(b.x1), round(b.y1))
+            cv2.rectangle(img, p0, p1, (0, 0, 255), 2)
+            cv2.putText(img, f"{CLASSES[b.cls] if 0 <= b.cls < len(CLASSES) else b.cls} {b.score:.2f}",
+                        (p0[0], max(p0[1] - 4, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 255), 2)
+        pitch = self.cfg.detector.binned_pixel_mm
+        counts = window.encoder_counts
+        for job in jobs:
+            # the row whose encoder count the job carries, and the centre's offset from it
+            rows = np.flatnonzero(counts == job.encoder_count)
+            if not len(rows):
+                continue
+            r = rows[0] + 1 - job.centre_mm[0] / pitch
+            c = job.centre_mm[1] / pitch
+            cv2.drawMarker(img, (round(c), round(r)), (0, 255, 0), cv2.MARKER_CROSS, 40, 3)
+        cv2.imwrite(str(self.out / f"window-{window.index:04d}.png"), img)
+        self.written += 1
 
 
 # --- benchmark -------------------------------------------------------------------------------------------

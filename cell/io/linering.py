@@ -9,7 +9,8 @@ header, :meth:`LineRingReader.checkpoint`).
 
 Header (little-endian, 128 bytes): magic "CELLLINE", version u32, pixels u32, capacity u32, pad, then
 ``head`` u64 (lines written), ``checkpoint`` u64 (line index + 1 a restarted reader should begin at; 0 =
-none), writer pid, reader pid. Slot: ``seq`` u64 (the line's number, 1, 2, …; 0 while being written),
+none), writer pid, reader pid, ``read`` u64 (the number of the last line the reader took). Slot: ``seq``
+u64 (the line's number, 1, 2, …; 0 while being written),
 line index i64, encoder count i64, t_ns i64, HE uint16[pixels], TE uint16[pixels]. A reader copies a slot
 and takes it only if its seq was the expected one before and after the copy (a seqlock without a lock).
 """
@@ -30,7 +31,7 @@ MAGIC = b"CELLLINE"
 VERSION = 1
 HEADER_BYTES = 128
 _HEADER = struct.Struct("<8sIIII")
-_H_HEAD, _H_CHECKPOINT, _H_WRITER, _H_READER = 32, 40, 48, 56
+_H_HEAD, _H_CHECKPOINT, _H_WRITER, _H_READER, _H_READ = 32, 40, 48, 56, 64
 _META = struct.Struct("<Qqqq")
 _U64 = struct.Struct("<Q")
 
@@ -108,6 +109,11 @@ class _LineRing:
         """Lines written so far."""
         return self._get(_H_HEAD)
 
+    @property
+    def read_count(self) -> int:
+        """The number of the last line the reader took (how far behind the writer it is: head − this)."""
+        return self._get(_H_READ)
+
     def _slot(self, seq: int) -> int:
         return HEADER_BYTES + ((seq - 1) % self.capacity) * self.slot_bytes
 
@@ -174,6 +180,7 @@ class LineRingReader(_LineRing):
             self._next += 1
             return None
         self._next += 1
+        self._set(_H_READ, seq)
         return Line(he=he, te=te, line_index=int(index), encoder_count=int(count), t_ns=int(t_ns))
 
     def seek(self, line_index: int) -> int:

@@ -8,15 +8,18 @@ the WebSocket link; tests and benchmarks feed it the twin's lines directly.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from cell.config import CellConfig
 from cell.io.jobs import Job
 from cell.io.lines import Line
 from cell.vision_worker.acquisition import Acquisition, Calibration, Window
-from cell.vision_worker.fusion import Fusion, FusionSettings
+from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels
 
 
@@ -51,7 +54,9 @@ class VisionPipeline:
     """
 
     def __init__(self, cfg: CellConfig, calibration: Calibration, models: WindowModels, *, score_threshold: float,
-                 history: Sequence[Job] = ()) -> None:
+                 history: Sequence[Job] = (),
+                 on_window: Callable[[Window, list[BatteryBox], NDArray[np.bool_], list[Job]], None] | None = None
+                 ) -> None:
         det = cfg.detector
         binned_pixels = round(det.active_width_mm / det.binned_pixel_mm)
         if calibration.pixels % binned_pixels:
@@ -68,6 +73,7 @@ class VisionPipeline:
         for job in history:
             self.fusion.remember(job)
         self.models = models
+        self.on_window = on_window
         self.binning = binning
         self.stats = PipelineStats()
         self._line0: int | None = None
@@ -117,4 +123,6 @@ class VisionPipeline:
         self.stats.window_ms.append(1e3 * (t2 - t0))
         del self.stats.window_ms[:-1000]
         self.stats.jobs += len(jobs)
+        if self.on_window is not None:
+            self.on_window(w, boxes, mask, jobs)
         return jobs

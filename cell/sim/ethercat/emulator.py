@@ -17,7 +17,7 @@ import select
 import signal
 import socket
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -128,9 +128,81 @@ def _realtime(priority: int, log: Any) -> None:
             log.write(f"emulator: no real-time priority ({exc}); replies may be late on a loaded host\n")
 
 
+class Ticker:
+    """Runs the chain's slave applications (and a plant after them) in wall-clock or lockstep time.
+
+    Wall clock: every SYNC0 period that has passed. Lockstep (the ``lockstep`` command): only when told
+    (``tick`` with a number of periods), on a simulated clock that continues from the wall clock at the switch,
+    so frames, DC times and watchdogs all see the simulated time and a paused master trips nothing.
+    """
+
+    def __init__(self, chain: EscChain, on_tick: Callable[[float, int], None] | None = None,
+                 commands: Callable[[dict[str, Any]], dict[str, Any] | None] | None = None) -> None:
+        self.chain = chain
+        self.on_tick = on_tick
+        self.commands = commands
+        self.lockstep = False
+        self.sim_ns = 0
+        self.next_tick = time.monotonic_ns()
+
+    def cycle_ns(self) -> int:
+        """The SYNC0 period the master set (1 ms until it has)."""
+        return next((s.sync0_cycle_ns for s in self.chain.present if s.sync0_cycle_ns), 0) or _DEFAULT_TICK_NS
+
+    def now_ns(self) -> int:
+        """The time frames are answered at."""
+        return self.sim_ns if self.lockstep else time.monotonic_ns()
+
+    def _one(self, cycle: int, t_ns: int) -> None:
+        self.chain.tick(cycle * 1e-9, t_ns)
+        if self.on_tick is not None:
+            self.on_tick(cycle * 1e-9, t_ns)
+
+    def run_due(self) -> float:
+        """Wall clock: run every period that is due; the seconds until the next one (lockstep: a poll)."""
+        if self.lockstep:
+            return 0.05
+        now = time.monotonic_ns()
+        cycle = self.cycle_ns()
+        if now >= self.next_tick:
+            behind = (now - self.next_tick) // cycle
+            if behind > _MAX_CATCH_UP_TICKS:
+                self.next_tick = now - _MAX_CATCH_UP_TICKS * cycle
+            while self.next_tick <= now:
+                self._one(cycle, self.next_tick)
+                self.next_tick += cycle
+        return max(0.0, (self.next_tick - time.monotonic_ns()) * 1e-9)
+
+    def command(self, msg: dict[str, Any]) -> dict[str, Any]:
+        """``lockstep`` {on}, ``tick`` {n}, the plant's commands, then the chain's (:func:`handle_command`)."""
+        cmd = msg.get("cmd")
+        if cmd == "lockstep":
+            on = bool(msg["on"])
+            if on and not self.lockstep:
+                self.sim_ns = time.monotonic_ns()
+            elif not on and self.lockstep:
+                self.next_tick = time.monotonic_ns()
+            self.lockstep = on
+            return {"ok": True, "t_ns": self.sim_ns}
+        if cmd == "tick":
+            if not self.lockstep:
+                return {"ok": False, "error": "tick needs lockstep on"}
+            cycle = self.cycle_ns()
+            for _ in range(int(msg.get("n", 1))):
+                self.sim_ns += cycle
+                self._one(cycle, self.sim_ns)
+            return {"ok": True, "t_ns": self.sim_ns}
+        if self.commands is not None:
+            reply = self.commands(msg)
+            if reply is not None:
+                return reply
+        return handle_command(self.chain, msg)
+
+
 def serve(chain: EscChain, interface: str, control_path: str | None = None, *, cpu: int | None = None,
-          log: Any = None, rt_priority: int | None = 40) -> None:
-    """Answer frames on ``interface`` until SIGTERM/SIGINT or a ``quit`` command."""
+          log: Any = None, rt_priority: int | None = 40, ticker: Ticker | None = None) -> None:
+    """Answer frames on ``interface`` until SIGTERM/SIGINT or a ``quit`` command; ``ticker`` (default: the
+    chain alone on the wall clock) runs the slaves and the plant."""
     if cpu is not None:
         os.sched_setaffinity(0, {cpu})
     if rt_priority:
@@ -154,27 +226,18 @@ def serve(chain: EscChain, interface: str, control_path: str | None = None, *, c
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    next_tick = time.monotonic_ns()
+    ticker = ticker or Ticker(chain)
     if log is not None:
         log.write(f"emulator on {interface}: {len(chain.slaves)} slaves\n")
         log.flush()
     try:
         while running[0]:
-            now = time.monotonic_ns()
-            cycle = next((s.sync0_cycle_ns for s in chain.present if s.sync0_cycle_ns), 0) or _DEFAULT_TICK_NS
-            if now >= next_tick:
-                behind = (now - next_tick) // cycle
-                if behind > _MAX_CATCH_UP_TICKS:
-                    next_tick = now - _MAX_CATCH_UP_TICKS * cycle
-                while next_tick <= now:
-                    chain.tick(cycle * 1e-9, next_tick)
-                    next_tick += cycle
-            timeout = max(0.0, (next_tick - time.monotonic_ns()) * 1e-9)
+            timeout = ticker.run_due()
             ready, _, _ = select.select(sockets, [], [], timeout)
             for sock in ready:
                 if sock is raw:
-                    _answer_frames(chain, raw)
-                elif ctrl is not None and sock is ctrl and not _answer_control(chain, ctrl):
+                    _answer_frames(chain, raw, ticker.now_ns())
+                elif ctrl is not None and sock is ctrl and not _answer_control(ticker, ctrl):
                     running[0] = False
     finally:
         raw.close()
@@ -183,7 +246,7 @@ def serve(chain: EscChain, interface: str, control_path: str | None = None, *, c
             Path(control_path or "").unlink(missing_ok=True)
 
 
-def _answer_frames(chain: EscChain, raw: socket.socket) -> None:
+def _answer_frames(chain: EscChain, raw: socket.socket, now_ns: int) -> None:
     while True:
         try:
             packet = raw.recv(2048)
@@ -191,7 +254,7 @@ def _answer_frames(chain: EscChain, raw: socket.socket) -> None:
             return
         if len(packet) < 16 or packet[12:14] != b"\x88\xa4":
             continue
-        reply = chain.process(packet[14:], time.monotonic_ns())
+        reply = chain.process(packet[14:], now_ns)
         if reply is None:
             continue
         eth = bytearray(packet[:14])
@@ -199,7 +262,7 @@ def _answer_frames(chain: EscChain, raw: socket.socket) -> None:
         raw.send(bytes(eth) + reply)
 
 
-def _answer_control(chain: EscChain, ctrl: socket.socket) -> bool:
+def _answer_control(ticker: Ticker, ctrl: socket.socket) -> bool:
     """Serve pending commands; False when told to quit."""
     while True:
         try:
@@ -210,7 +273,7 @@ def _answer_control(chain: EscChain, ctrl: socket.socket) -> bool:
             msg = json.loads(data)
             if not isinstance(msg, dict):
                 raise ValueError("a command is a JSON object")
-            reply = handle_command(chain, msg)
+            reply = ticker.command(msg)
         except (ValueError, KeyError, TypeError) as exc:
             reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
         if addr:

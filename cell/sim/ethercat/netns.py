@@ -116,6 +116,7 @@ class EmulatedNetwork:
     config_path: str | None = None
     extra_args: tuple[str, ...] = ()
     cpu: int | None = None
+    plant_command: tuple[str, ...] = ("plant", "ethercat")  # `cell plant sim` serves the whole twin
     ready_timeout_s: float = 15.0
 
     def __post_init__(self) -> None:
@@ -131,7 +132,7 @@ class EmulatedNetwork:
             cmd = ["ip", "netns", "exec", self.namespace, sys.executable, "-m", "cell.cli"]
             if self.config_path:
                 cmd += ["--config", self.config_path]
-            cmd += ["plant", "ethercat", "--iface", self.slave_if, "--control", self.control_path,
+            cmd += [*self.plant_command, "--iface", self.slave_if, "--control", self.control_path,
                     *self.extra_args]
             if self.cpu is not None:
                 cmd += ["--cpu", str(self.cpu)]

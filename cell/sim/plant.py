@@ -1,0 +1,285 @@
+"""The plant twin of `cell run --sim`: belt, devices, X-ray line scanner, robot and suction, one step per cycle.
+
+:class:`SimPlant` stands behind the slave models (the same objects the EtherCAT emulator serves and the fake
+bus maps), and after every cycle of the slaves it
+
+- moves the belt by its speed (the encoder interface counts the same travel),
+- lets the X-ray twin complete the lines that travel triggers and hands them to ``line_sink`` (the line
+  ring the vision worker reads),
+- takes the drives' actual positions as the robot twin's joint targets and steps the robot,
+- opens or closes the suction as the valve output says and reports on the vacuum switch whether the cup
+  holds an item,
+- keeps the truth: where every device is, which were gripped and where, the robot's tracking against the
+  controller's setpoints (the drives' target positions).
+
+The robot is a :class:`RobotModel` — the MuJoCo twin (:mod:`cell.sim.robot`). The plant never reads the
+clock: ``now_ns`` is passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cell.config import CellConfig
+from cell.io.lines import Line
+from cell.io.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.motion.kinematics import DeltaGeometry, PointKinematics
+
+
+class RobotModel(Protocol):
+    """What the plant needs of the robot twin (belt frame, mm)."""
+
+    def step(self, dt_s: float, joint_targets_rad: NDArray[np.float64], belt_speed_mm_s: float) -> None:
+        """Advance ``dt_s`` with the arm following the joint targets and the belt at its speed."""
+        ...
+
+    @property
+    def joint_angles_rad(self) -> NDArray[np.float64]:
+        """The arm joints now."""
+        ...
+
+    def cup_position_belt_mm(self) -> tuple[float, float, float]:
+        """The suction point now."""
+        ...
+
+    def set_valve(self, on: bool) -> None:
+        """Open (grip whatever the cup touches) or close (release) the suction."""
+        ...
+
+    @property
+    def held_device(self) -> int | None:
+        """The device the cup holds, if any."""
+        ...
+
+    @property
+    def vacuum_ok(self) -> bool:
+        """What the vacuum switch reads: an item is held."""
+        ...
+
+    def device_pose_belt(self, device_id: int) -> tuple[float, float, float, float]:
+        """x, y, z (mm) and yaw (rad) of a device."""
+        ...
+
+    def in_bin(self, device_id: int) -> bool:
+        """Whether a device lies in the bin."""
+        ...
+
+
+@dataclass
+class DeviceTruth:
+    """A device on the twin's belt and what happened to it."""
+
+    device_id: int
+    kind: str
+    has_battery: bool
+    length_mm: float
+    width_mm: float
+    height_mm: float
+    mass_kg: float
+    start_x_mm: float  # belt-frame x at belt travel 0 (upstream: negative)
+    y_mm: float
+    angle_rad: float  # belt frame
+    scene_s_mm: float = 0.0  # the X-ray scene's coordinate of its centre
+    scanned: bool = False
+    gripped_at_s: float | None = None
+    grip_error_mm: float | None = None
+    outcome: str = "upstream"  # upstream, on belt, held, in bin, dropped, passed
+
+
+@dataclass
+class TrackingLog:
+    """The robot against the controller's setpoints, decimated for plots."""
+
+    every: int = 5
+    t_s: list[float] = field(default_factory=list)
+    reference_mm: list[tuple[float, float, float]] = field(default_factory=list)
+    actual_mm: list[tuple[float, float, float]] = field(default_factory=list)
+    error_sq_sum: float = 0.0
+    error_n: int = 0
+    error_max_mm: float = 0.0
+
+
+class SimPlant:
+    """The plant of the module docstring."""
+
+    def __init__(self, cfg: CellConfig, models: Sequence[Any], devices: Sequence[DeviceTruth], robot: RobotModel,
+                 *, lines: Any = None, line_sink: Callable[[Line], None] | None = None,
+                 belt_speed_mm_s: float | None = None) -> None:
+        self.cfg = cfg
+        self.drives = [m for m in models if isinstance(m, DriveSlave)]
+        self.dio = next(m for m in models if isinstance(m, DioSlave))
+        self.encoder = next(m for m in models if isinstance(m, EncoderSlave))
+        d = cfg.robot.drive
+        self.counts_per_rad = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
+        self.offsets = np.asarray(d.zero_offset_counts, dtype=np.float64)
+        self.kin = PointKinematics(DeltaGeometry.from_config(cfg.robot.geometry))
+        self.robot = robot
+        self.devices = {dev.device_id: dev for dev in devices}
+        self.stream = lines
+        self.line_sink = line_sink
+        self.belt_speed_mm_s = cfg.belt.speed_mm_s if belt_speed_mm_s is None else belt_speed_mm_s
+        self.encoder.speed_mm_s = self.belt_speed_mm_s
+        self.time_s = 0.0
+        self.travel_mm = 0.0
+        self.lines_made = 0
+        self.steps = 0
+        self.tracking = TrackingLog()
+        self._targets = np.zeros(3)
+        self._held: int | None = None
+        lay = cfg.layout
+        self._robot_origin = np.array([lay.robot_x_mm, lay.robot_y_mm, -lay.belt_z_robot_mm])
+
+    def set_belt_speed(self, speed_mm_s: float) -> None:
+        """Run the belt at ``speed_mm_s`` from now on (the encoder follows)."""
+        self.belt_speed_mm_s = float(speed_mm_s)
+        self.encoder.speed_mm_s = self.belt_speed_mm_s
+
+    def joint_targets_rad(self) -> NDArray[np.float64]:
+        """Where the drives' motors are now (the arm's joint targets)."""
+        return np.array([(dr.drive.position_actual - self.offsets[k]) / self.counts_per_rad
+                         for k, dr in enumerate(self.drives)])
+
+    def setpoints_rad(self) -> NDArray[np.float64]:
+        """What the controller commands now (the drives' target positions)."""
+        return np.array([(dr.drive.target - self.offsets[k]) / self.counts_per_rad
+                         for k, dr in enumerate(self.drives)])
+
+    def step(self, dt_s: float, now_ns: int) -> None:
+        """One cycle of the plant, after the slaves ran."""
+        self.steps += 1
+        self.time_s += dt_s
+        travel = self.belt_speed_mm_s * dt_s
+        self.travel_mm += travel
+        if self.stream is not None:
+            self.stream.advance(travel, now_ns)
+            while (line := self.stream.read()) is not None:
+                self.lines_made += 1
+                if self.line_sink is not None:
+                    self.line_sink(line)
+        self._targets[:] = self.joint_targets_rad()
+        self.robot.step(dt_s, self._targets, self.belt_speed_mm_s)
+        valve = bool(self.dio.outputs & (1 << self.dio.wiring.valve_bit))
+        self.robot.set_valve(valve)
+        held = self.robot.held_device
+        self.dio.wiring.item_sealed = self.robot.vacuum_ok
+        if held is not None and held != self._held:
+            self._on_grip(held)
+        self._held = held
+        if self.steps % self.tracking.every == 0:
+            self._track()
+        if self.steps % 50 == 0:
+            self._update_outcomes()
+
+    def _on_grip(self, device_id: int) -> None:
+        dev = self.devices.get(device_id)
+        if dev is None:
+            return
+        cup = self.robot.cup_position_belt_mm()
+        x, y, _z, _yaw = self.robot.device_pose_belt(device_id)
+        dev.gripped_at_s = self.time_s
+        dev.grip_error_mm = float(math.hypot(cup[0] - x, cup[1] - y))
+
+    def _track(self) -> None:
+        ref = self.kin.forward(*self.setpoints_rad())
+        act = self.kin.forward(*self.robot.joint_angles_rad)
+        if ref is None or act is None:
+            return
+        t = self.tracking
+        err = float(np.linalg.norm(np.asarray(ref) - np.asarray(act)))
+        t.error_sq_sum += err * err
+        t.error_n += 1
+        t.error_max_mm = max(t.error_max_mm, err)
+        t.t_s.append(self.time_s)
+        t.reference_mm.append((float(ref[0]), float(ref[1]), float(ref[2])))
+        t.actual_mm.append((float(act[0]), float(act[1]), float(act[2])))
+
+    def _update_outcomes(self) -> None:
+        end = self.cfg.belt.length_mm
+        held = self.robot.held_device
+        for dev in self.devices.values():
+            if dev.outcome in ("in bin", "passed"):
+                continue
+            x, _y, z, _ = self.robot.device_pose_belt(dev.device_id)
+            if not dev.scanned and x + dev.length_mm / 2 >= 0.0:
+                dev.scanned = True
+            if dev.device_id == held:
+                dev.outcome = "held"
+            elif self.robot.in_bin(dev.device_id):
+                dev.outcome = "in bin"
+            elif x - dev.length_mm / 2 > end:
+                dev.outcome = "passed"
+            elif z < -50.0 or (dev.gripped_at_s is not None and abs(z) > dev.height_mm + 20.0):
+                dev.outcome = "dropped"
+            elif x + dev.length_mm / 2 >= 0.0:
+                dev.outcome = "on belt"
+
+    def finish(self) -> None:
+        """Bring the outcomes up to date (call at the end of a run)."""
+        self._update_outcomes()
+
+    def tracking_rms_mm(self) -> float:
+        """RMS distance between the robot's FK and the controller's setpoint FK over the run."""
+        t = self.tracking
+        return math.sqrt(t.error_sq_sum / t.error_n) if t.error_n else 0.0
+
+    def summary(self) -> dict[str, Any]:
+        """The truth for the run report."""
+        self.finish()
+        devs = list(self.devices.values())
+        seen = [d for d in devs if d.scanned]
+        bat = [d for d in seen if d.has_battery]
+        grips = [d.grip_error_mm for d in devs if d.grip_error_mm is not None]
+        return {
+            "devices": len(seen),
+            "battery_devices": len(bat),
+            "removed": sum(1 for d in bat if d.outcome == "in bin"),
+            "false_picks": sum(1 for d in seen if not d.has_battery and d.gripped_at_s is not None),
+            "battery_free_in_bin": sum(1 for d in seen if not d.has_battery and d.outcome == "in bin"),
+            "outcomes": {o: sum(1 for d in seen if d.outcome == o) for o in sorted({d.outcome for d in seen})},
+            "not_removed": [d.device_id for d in bat if d.outcome != "in bin"],
+            "grip_error_rms_mm": math.sqrt(float(np.mean(np.square(grips)))) if grips else None,
+            "grip_error_max_mm": max(grips) if grips else None,
+            "tracking_error_rms_mm": self.tracking_rms_mm(),
+            "tracking_error_max_mm": self.tracking.error_max_mm,
+            "belt_travel_mm": self.travel_mm,
+            "lines": self.lines_made,
+            "time_s": self.time_s,
+        }
+
+
+def devices_from_scene(scene: Any, device_height: Callable[[Any], float] | None = None) -> list[DeviceTruth]:
+    """The X-ray scene's devices as plant devices: footprint (the device frame's box), height and mass from
+    its parts, placed where the scene puts them (belt x = travel − s; yaw mirrored, as x runs against s)."""
+    out = []
+    for placed in scene.devices:
+        dev = placed.device
+        pts = dev.boundary_mm()
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        length, width = float(hi[0] - lo[0]), float(hi[1] - lo[1])
+        height = float(max(p.thickness_mm for p in dev.parts))
+        mass = device_mass_kg(dev, lo, hi)
+        s, y = placed.centre_mm
+        out.append(DeviceTruth(placed.device_id, dev.kind, dev.contains_battery, length, width,
+                               max(height, 2.0), mass, -float(s), float(y), -float(placed.angle_rad),
+                               scene_s_mm=float(s)))
+    return out
+
+
+def device_mass_kg(device: Any, lo: NDArray[np.float64], hi: NDArray[np.float64], grid_mm: float = 1.0) -> float:
+    """Mass of a generated device from its parts' path lengths and densities on a ``grid_mm`` grid."""
+    from cell.sim.xray.materials import LIBRARY
+
+    xs = np.arange(lo[0] + grid_mm / 2, hi[0], grid_mm)
+    ys = np.arange(lo[1] + grid_mm / 2, hi[1], grid_mm)
+    gx, gy = np.meshgrid(xs, ys)
+    total = 0.0
+    for material, path in device.path_mm(gx, gy).items():
+        rho = LIBRARY[material].density_g_cm3 if material in LIBRARY else 1.0
+        total += float(path.sum()) * grid_mm * grid_mm * 1e-3 * rho  # mm³ → cm³ → g
+    return max(total * 1e-3, 0.005)

@@ -1,0 +1,188 @@
+"""The report of `cell run --sim`: what the plant's truth, the controller's ledger and the vision worker say.
+
+:func:`build_report` joins them: every device that entered the scanner is counted once — battery devices
+removed (in the bin) or missed with a reason (the controller's reason for the job that named the device,
+"not detected" when no job did, "dropped" when it was gripped but did not reach the bin), battery-free
+devices wrongly picked. :func:`write_plots` draws the paper's Fig. 8 (the executed trajectory against the
+controller's reference and a linear interpolation; end-effector position and speed) and Fig. 3 (X-ray
+windows with detections and device centres).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cell.config import CellConfig
+
+
+def _job_position(job: Any, counts_per_mm: float) -> tuple[float, float]:
+    return job.encoder_count / counts_per_mm - job.centre_mm[0], job.centre_mm[1]
+
+
+def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:
+    """The run report (the keys issue #8 names, and more)."""
+    plant = result["plant"]
+    devices = [d for d in plant["device_list"] if d["scanned"]]
+    cpm = cfg.belt.encoder_counts_per_mm
+    jobs = result["jobs"]
+    ledger = {row[0]: row for row in result["ledger"]}
+    job_of_device: dict[int, Any] = {}
+    for job in jobs:
+        s, y = _job_position(job, cpm)
+        for d in devices:
+            half = 0.5 * max(d["length_mm"], d["width_mm"])
+            if abs(s - d["scene_s_mm"]) <= half and abs(y - d["y_mm"]) <= half:
+                job_of_device.setdefault(d["device_id"], job)
+                break
+    missed: dict[str, int] = {}
+    missed_devices = []
+    for d in devices:
+        if not d["has_battery"] or d["outcome"] == "in bin":
+            continue
+        job = job_of_device.get(d["device_id"])
+        if job is None:
+            reason = "not detected"
+        else:
+            row = ledger.get(job.job_id)
+            if row is None:
+                reason = "still queued" if d["outcome"] != "passed" else "never taken"
+            elif row[2] == "missed":
+                reason = str(row[3])
+            else:
+                reason = "dropped"
+        missed[reason] = missed.get(reason, 0) + 1
+        missed_devices.append({"device_id": d["device_id"], "kind": d["kind"], "reason": reason,
+                               "outcome": d["outcome"]})
+    picked_t = sorted(row[4] for row in result["ledger"] if row[2] == "picked")
+    ppm = None
+    if len(picked_t) >= 2 and picked_t[-1] > picked_t[0]:
+        ppm = (len(picked_t) - 1) / ((picked_t[-1] - picked_t[0]) * 1e-9) * 60.0
+    battery = [d for d in devices if d["has_battery"]]
+    removed = sum(1 for d in battery if d["outcome"] == "in bin")
+    vision: dict[str, Any] = {}
+    vpath = out / "vision.json"
+    if vpath.exists():
+        vision = json.loads(vpath.read_text())
+    return {
+        "devices": len(devices),
+        "battery_devices": len(battery),
+        "removed": removed,
+        "removed_share": removed / len(battery) if battery else None,
+        "missed": missed,
+        "false_picks": sum(1 for d in devices if not d["has_battery"] and d["gripped_at_s"] is not None),
+        "picks_per_minute": ppm,
+        "grip_error_rms_mm": plant["grip_error_rms_mm"],
+        "grip_error_max_mm": plant["grip_error_max_mm"],
+        "tracking_error_rms_mm": plant["tracking_error_rms_mm"],
+        "tracking_error_max_mm": plant["tracking_error_max_mm"],
+        "cycle": result["cycle"],
+        "outcomes": plant["outcomes"],
+        "missed_devices": missed_devices,
+        "jobs": len(jobs),
+        "job_overflows": result["overflows"],
+        "controller": {"counters": result["counters"], "final_state": result["final_state"],
+                       "fault": result["fault"]},
+        "vision": {k: vision.get(k) for k in ("worker", "fusion", "acquisition")},
+        "run": {"transport": result.get("transport"), "lockstep": opts.lockstep, "devices_asked": opts.devices,
+                "battery_share": opts.battery_share, "belt_speed_m_s": opts.belt_speed_m_s,
+                "spacing_mm": opts.spacing_mm, "seed": opts.seed, "belt_time_s": plant["time_s"],
+                "wall_s": result["wall_s"], "interrupted": result["interrupted"],
+                "vision_waits": result["vision_waits"]},
+    }
+
+
+def write_plots(cfg: CellConfig, result: dict[str, Any], out: Path) -> dict[str, str]:
+    """trajectory.png, eef.png and xray_windows.png in ``out``; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths: dict[str, str] = {}
+    npz = out / "plant.npz"
+    if npz.exists():
+        with np.load(npz) as z:
+            t, ref, act = z["t_s"], z["reference_mm"], z["actual_mm"]
+        if len(t) > 10:
+            # one pick: from 1.2 s before the first grip to 1.5 s after it (or the first 3 s); plant time
+            grip = [d["gripped_at_s"] for d in result["plant"]["device_list"] if d["gripped_at_s"]]
+            t_grip = min(grip) if grip else float(t[0]) + 1.5
+            sel = (t >= t_grip - 1.2) & (t <= t_grip + 1.5)
+            if sel.sum() < 10:
+                sel = t <= t[0] + 3.0
+            ts, rs, acs = t[sel], ref[sel], act[sel]
+            knots = np.linspace(ts[0], ts[-1], 12)
+            lin = np.stack([np.interp(ts, knots, np.interp(knots, ts, rs[:, k])) for k in range(3)], axis=1)
+            fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+            for k, name in enumerate("xyz"):
+                axes[k].plot(ts, rs[:, k], label="reference (controller setpoints, FK)")
+                axes[k].plot(ts, acs[:, k], "--", label="executed (MuJoCo joints, FK)")
+                axes[k].plot(ts, lin[:, k], ":", label="linear interpolation (12 knots of the reference)")
+                axes[k].set_ylabel(f"{name} (mm, robot frame)")
+            axes[0].legend(fontsize=7)
+            axes[-1].set_xlabel("time (s)")
+            fig.suptitle("one pick: executed trajectory against the reference (cf. the paper's Fig. 8)")
+            fig.tight_layout()
+            p = out / "trajectory.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths["trajectory"] = str(p)
+            dt = np.gradient(ts)
+            vel = np.gradient(acs, axis=0) / dt[:, None]
+            fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+            for k, name in enumerate("xyz"):
+                axes[0].plot(ts, acs[:, k], label=name)
+                axes[1].plot(ts, vel[:, k] / 1000.0, label=f"v{name}")
+            axes[1].plot(ts, np.linalg.norm(vel, axis=1) / 1000.0, "k", label="|v|")
+            axes[0].set_ylabel("EEF position (mm)")
+            axes[1].set_ylabel("EEF velocity (m/s)")
+            axes[1].set_xlabel("time (s)")
+            axes[0].legend(fontsize=7)
+            axes[1].legend(fontsize=7)
+            fig.tight_layout()
+            p = out / "eef.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths["eef"] = str(p)
+    windows = sorted((out / "windows").glob("*.png")) if (out / "windows").exists() else []
+    if windows:
+        import cv2
+
+        images = [cv2.imread(str(w)) for w in windows[:3]]
+        tiles = [cv2.resize(im, (1000, 438)) for im in images if im is not None]
+        p = out / "xray_windows.png"
+        cv2.imwrite(str(p), np.concatenate(tiles, axis=0))
+        paths["xray_windows"] = str(p)
+    return paths
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as a short table for the terminal."""
+    def f(v: Any, fmt: str = ".2f") -> str:
+        return "—" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+    c = report["cycle"]
+    r = report["run"]
+    lines = [
+        f"simulated cell: {r['transport']}, {'lockstep' if r['lockstep'] else 'real time'}, belt "
+        f"{r['belt_speed_m_s']} m/s, {r['belt_time_s']:.0f} s of belt in {r['wall_s']:.0f} s",
+        f"devices seen                 {report['devices']}",
+        f"battery devices              {report['battery_devices']}",
+        f"removed                      {report['removed']} ({f(100 * (report['removed_share'] or 0), '.1f')} %)",
+        f"missed                       {sum(report['missed'].values())} {report['missed'] or ''}",
+        f"battery-free wrongly picked  {report['false_picks']}",
+        f"picks per minute             {f(report['picks_per_minute'], '.1f')}",
+        f"grip position error RMS      {f(report['grip_error_rms_mm'])} mm (max {f(report['grip_error_max_mm'])})",
+        f"tracking error RMS           {f(report['tracking_error_rms_mm'])} mm (max "
+        f"{f(report['tracking_error_max_mm'])})",
+        f"cycle lateness p50 / p99     {f(c['late_p50_us'], '.1f')} / {f(c['late_p99_us'], '.1f')} µs "
+        f"({c['clock']} clock), {c['overruns']} overruns in {c['cycles']} cycles",
+    ]
+    if r["interrupted"]:
+        lines.append("interrupted by Ctrl-C: the report covers the run so far")
+    return "\n".join(lines)

@@ -1,0 +1,483 @@
+"""`cell run --sim` and `cell plant sim`: the whole cell against the digital twin (CLI layer; DESIGN.md §2).
+
+Processes (README, "Processes"):
+
+- **plant** (`cell plant sim`, inside the network namespace): the EtherCAT slave emulator whose drive models
+  move the MuJoCo robot, the belt and its encoder, the X-ray twin writing lines into the shared-memory
+  line ring, the suction (:class:`cell.sim.plant.SimPlant`);
+- **vision worker** (`cell vision --lines shm:… --jobs …`): lines → jobs into the shared-memory job ring;
+- **controller** (this process): the SOEM master over the veth cable, the pick-cycle state machine, the
+  status endpoint for `cell hmi`.
+
+Without the rights to make a network namespace the same drive models run behind the in-process fake bus and
+the plant runs in this process (said in one line). ``--lockstep`` runs one simulated clock: every cycle the
+controller tells the plant to advance one period (a control-socket round trip, or a direct call), and it
+waits while the vision worker is more than :data:`VISION_LAG_LINES` lines behind the scanner, so a slow
+machine makes the run slower, never different. In real time the plant keeps the wall clock and a slow
+machine shows up in the cycle statistics of the report (DESIGN.md §4).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cell.config import CellConfig
+from cell.io.jobs import Job
+
+VISION_LAG_LINES = 600  # lockstep: the controller waits while the worker is further behind than this
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """What `cell run --sim` runs (the paper's experiment by default)."""
+
+    devices: int = 120
+    battery_share: float = 0.7
+    belt_speed_m_s: float = 0.35
+    spacing_mm: float = 300.0  # mean pitch between device starts; drawn from 0.5–1.5 × this
+    seed: int = 1
+    lockstep: bool = False
+    out: str = "runs/sim"
+    backend: str | None = None
+    max_belt_s: float | None = None
+    progress: bool = True
+    hmi: bool = True
+    network: bool = True  # False: the fake bus even where a network namespace could be made
+
+
+# --- the twin's scene and plant ---------------------------------------------------------------------------
+def make_scene(opts: SimOptions) -> Any:
+    """The belt of devices the run uses (the plant and the report build the same one from the options)."""
+    from cell.sim.xray.scene import Layout, random_scene
+
+    lo, hi = 0.5 * opts.spacing_mm, 1.5 * opts.spacing_mm
+    return random_scene(opts.seed, opts.devices, Layout(pitch_mm=(lo, hi)), battery_fraction=opts.battery_share)
+
+
+def home_counts(cfg: CellConfig) -> list[int]:
+    """Drive positions (counts) with the platform 10 mm above home: where the robot starts."""
+    from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
+
+    geom = DeltaGeometry.from_config(cfg.robot.geometry)
+    theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, 10.0]))
+    d = cfg.robot.drive
+    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
+    return [round(t * cpr) + int(d.zero_offset_counts[k]) for k, t in enumerate(theta)]
+
+
+def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
+    """The plant twin behind ``models`` (the slave models), with the MuJoCo robot and the X-ray line stream."""
+    from cell.sim.plant import SimPlant, devices_from_scene
+    from cell.sim.robot.mjcf import DeviceBody
+    from cell.sim.robot.twin import RobotTwin
+    from cell.sim.xray.stream import make_stream
+
+    scene = make_scene(opts)
+    devices = devices_from_scene(scene)
+    bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
+                         d.angle_rad) for d in devices]
+    robot = RobotTwin(cfg, bodies)
+    stream = make_stream(scene, cfg, opts.seed)
+    plant = SimPlant(cfg, models, devices, robot, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
+    return plant
+
+
+def plant_commands(plant: Any, msg: dict[str, Any]) -> dict[str, Any] | None:
+    """The plant's control commands (None: not one of them)."""
+    cmd = msg.get("cmd")
+    if cmd == "belt_speed":
+        plant.set_belt_speed(float(msg["speed_mm_s"]))
+        return {"ok": True}
+    if cmd == "progress":
+        return {"ok": True, **progress_of(plant)}
+    if cmd == "report":
+        write_plant_report(plant, msg["path"])
+        return {"ok": True}
+    return None
+
+
+def progress_of(plant: Any) -> dict[str, Any]:
+    """Belt travel, lines and device outcomes so far."""
+    plant.finish()
+    counts: dict[str, int] = {}
+    for d in plant.devices.values():
+        counts[d.outcome] = counts.get(d.outcome, 0) + 1
+    return {"time_s": plant.time_s, "travel_mm": plant.travel_mm, "lines": plant.lines_made, "outcomes": counts}
+
+
+def write_plant_report(plant: Any, path: str | Path) -> None:
+    """The plant's truth (JSON) and its tracking log (``.npz`` beside it)."""
+    path = Path(path)
+    summary = plant.summary()
+    summary["device_list"] = [asdict(d) for d in plant.devices.values()]
+    path.write_text(json.dumps(summary, default=float))
+    t = plant.tracking
+    np.savez_compressed(path.with_suffix(".npz"), t_s=np.asarray(t.t_s), reference_mm=np.asarray(t.reference_mm),
+                        actual_mm=np.asarray(t.actual_mm))
+
+
+def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimOptions, cpu: int | None) -> int:
+    """`cell plant sim`: serve the twin on ``iface`` (see the module docstring)."""
+    from cell.io.linering import LineRingWriter
+    from cell.sim.ethercat.emulator import Ticker, build_chain, serve
+
+    chain = build_chain(cfg, home_counts(cfg), 0.0)
+    ring = LineRingWriter.attach(lines)
+    plant = build_plant(cfg, [s.model for s in chain.slaves], opts, ring.write)
+    ticker = Ticker(chain, on_tick=plant.step, commands=lambda msg: plant_commands(plant, msg))
+    print(f"plant: {len(chain.slaves)} slaves on {iface}, {len(plant.devices)} devices, lines to {lines}",
+          flush=True)
+    try:
+        serve(chain, iface, control, cpu=cpu, log=sys.stdout, ticker=ticker, rt_priority=None)
+    finally:
+        ring.close()
+    return 0
+
+
+# --- the run ----------------------------------------------------------------------------------------------
+class RecordingJobs:
+    """The job ring as the controller sees it, remembering each job it handed out (for the report)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.jobs: list[Job] = []
+
+    def pop(self) -> Job | None:
+        """The ring's next job (and keep it)."""
+        job: Job | None = self.inner.pop()
+        if job is not None:
+            self.jobs.append(job)
+        return job
+
+    @property
+    def overflows(self) -> int:
+        """The ring's overflow count."""
+        return int(self.inner.overflows)
+
+
+@dataclass
+class RunState:
+    """What the monitor knows during a run."""
+
+    stop: bool = False
+    interrupted: bool = False
+    started_wall: float = field(default_factory=time.monotonic)
+    last_print: float = 0.0
+    progress: dict[str, Any] = field(default_factory=dict)
+
+
+def end_travel_mm(cfg: CellConfig, scene: Any) -> float:
+    """Belt travel after which the last device has passed the robot's reach (and the run can end)."""
+    last = max(d.box_mm[2] for d in scene.devices) if scene.devices else 0.0
+    return float(last + cfg.layout.robot_x_mm + 900.0)
+
+
+def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict[str, Any]:
+    """Run the simulated cell end to end and write the report (see the module docstring); returns it."""
+    from cell.io.jobqueue import JobConsumer
+    from cell.io.linering import LineRingWriter
+    from cell.sim.ethercat.netns import can_make_networks
+    from cell.vision_run import twin_calibration
+
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    uid = uuid.uuid4().hex[:8]
+    line_name, job_name = f"cell-lines-{uid}", f"cell-jobs-{uid}"
+    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    scene = make_scene(opts)
+    state = RunState()
+    cal_path = out / "calibration.npz"
+    twin_calibration(cfg, opts.seed).save(cal_path)
+    ok_net, why = can_make_networks() if opts.network else (False, "asked for the fake bus")
+    with LineRingWriter.create(line_name, pixels, cfg.vision.line_slots) as ring, \
+            JobConsumer.create(job_name, cfg.vision.job_slots) as job_ring:
+        vision = _start_vision(line_name, job_name, cal_path, out, opts)
+        try:
+            _wait_vision(vision, out / "vision.json", log)
+            if ok_net:
+                result = _run_network(cfg, opts, scene, ring, line_name, job_ring, state, log)
+            else:
+                print(f"cell run --sim: no network namespace ({why}): the drive models run behind the "
+                      "in-process fake bus", file=log)
+                result = _run_fake_bus(cfg, opts, scene, ring, job_ring, state, log)
+        finally:
+            vision.send_signal(signal.SIGTERM)
+            try:
+                vision.wait(20)
+            except subprocess.TimeoutExpired:
+                vision.kill()
+    result["transport"] = "soem+emulator" if ok_net else "fake bus"
+    report = _report(cfg, opts, scene, result, out)
+    return report
+
+
+def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: SimOptions) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "cell.cli", "vision", "--lines", f"shm:{line_name}", "--jobs", job_name,
+           "--calibration", str(cal), "--stats", str(out / "vision.json"), "--samples", str(out / "windows")]
+    if opts.backend:
+        cmd += ["--backend", opts.backend]
+    logf = (out / "vision.log").open("wb")
+    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+
+
+def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s: float = 180.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not stats.exists():
+        if proc.poll() is not None:
+            raise RuntimeError(f"the vision worker exited with {proc.returncode}; see {stats.parent / 'vision.log'}")
+        if time.monotonic() > deadline:
+            raise RuntimeError("the vision worker did not start")
+        time.sleep(0.1)
+
+
+def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions, belt_speed: Any) -> Any:
+    from cell.cyclic.cyclelog import CycleLog, recent_stats
+    from cell.io.endpoint import StatusEndpoint
+    from cell.io.network import attach_cell_io
+    from cell.states.controller import Controller
+    from cell.states.machine import PickCycle
+    from cell.states.planner import InlinePlanner, ProcessPlanner
+    from cell.states.tracking import BeltTracker
+
+    io = attach_cell_io(cfg, bus)
+    tracker = BeltTracker(cfg.belt.encoder_counts_per_mm,
+                          max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s)))
+    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
+    machine = PickCycle(cfg, jobs, tracker, planner)
+    cycle_log = CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns)
+    endpoint = None
+    if opts.hmi:
+        token = os.environ.get(cfg.endpoint.token_env) or secrets.token_urlsafe(12)
+        endpoint = StatusEndpoint(token, cfg.endpoint.host, cfg.endpoint.port)
+        try:
+            endpoint.start()
+            print(f"status endpoint {endpoint.url}: `cell hmi --token {token}`", file=sys.stderr)
+        except OSError as exc:
+            print(f"status endpoint not started ({exc})", file=sys.stderr)
+            endpoint = None
+    controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(cycle_log),
+                            belt_speed=belt_speed)
+    return controller, machine, planner, cycle_log, endpoint
+
+
+def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_name: str, job_ring: Any,
+                 state: RunState, log: Any) -> dict[str, Any]:
+    from cell.io.soem import soem_bus_for
+    from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
+
+    extra = ("--lines", line_name, "--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
+             str(opts.battery_share), "--spacing", str(opts.spacing_mm))
+    ncpu = os.cpu_count() or 1
+    with EmulatedNetwork(plant_command=("plant", "sim"), extra_args=extra, ready_timeout_s=120.0,
+                         cpu=0 if ncpu > 1 else None) as net:
+        bus = soem_bus_for(cfg, MASTER_IF)
+        bus.configure()
+        bus.activate()
+        speed = opts.belt_speed_m_s * 1000.0
+
+        def set_speed(v: float) -> None:
+            net.send(cmd="belt_speed", speed_mm_s=v)
+
+        jobs = RecordingJobs(job_ring)
+        controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed)
+        try:
+            if opts.lockstep:
+                net.send(cmd="lockstep", on=True)
+            set_speed(speed)
+
+            def advance() -> dict[str, Any]:
+                return net.send(cmd="tick", n=1)
+
+            def progress() -> dict[str, Any]:
+                return net.send(cmd="progress")
+
+            stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state, advance, progress, log)
+            report_path = Path(opts.out) / "plant.json"
+            net.send(cmd="report", path=str(report_path.resolve()))
+            plant = json.loads(report_path.read_text())
+        finally:
+            planner.close()
+            if endpoint is not None:
+                endpoint.stop()
+            bus.close()
+    return {**stats, "plant": plant, "jobs": jobs.jobs, "overflows": jobs.overflows}
+
+
+def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_ring: Any, state: RunState,
+                  log: Any) -> dict[str, Any]:
+    from cell.io.network import build_fake_bus
+
+    bus = build_fake_bus(cfg, home_counts(cfg))
+    bus.configure()
+    bus.activate()
+    plant = build_plant(cfg, bus.models, opts, ring.write)
+    bus.after_step.append(lambda dt: plant.step(dt, round(plant.time_s * 1e9 + dt * 1e9)))
+    jobs = RecordingJobs(job_ring)
+    controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, plant.set_belt_speed)
+    try:
+        plant.set_belt_speed(opts.belt_speed_m_s * 1000.0)
+        stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state, None,
+                       lambda: progress_of(plant), log)
+        report_path = Path(opts.out) / "plant.json"
+        write_plant_report(plant, report_path)
+    finally:
+        planner.close()
+        if endpoint is not None:
+            endpoint.stop()
+        bus.close()
+    return {**stats, "plant": json.loads(report_path.read_text()), "jobs": jobs.jobs, "overflows": jobs.overflows}
+
+
+def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machine: Any, cycle_log: Any, ring: Any,
+           state: RunState, advance: Any, progress: Any, log: Any) -> dict[str, Any]:
+    """Run the executive until the belt has carried the last device past the robot (or Ctrl-C)."""
+    from cell.cyclic.clock import RealClock, SimClock
+    from cell.cyclic.executive import Executive, ExecutiveSettings
+
+    end = end_travel_mm(cfg, scene)
+    speed = opts.belt_speed_m_s * 1000.0
+    max_belt_s = opts.max_belt_s or (end / speed + 30.0)
+    clock = SimClock(0) if opts.lockstep else RealClock()
+    settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
+    executive = Executive(controller, clock, settings, cycle_log=cycle_log)
+    inner_read = controller.read
+    tick = {"n": 0, "travel": 0.0, "waits": 0}
+    check_every = 1000
+
+    def on_sigint(*_: object) -> None:
+        state.stop = True
+        state.interrupted = True
+        executive.stop()
+
+    old = signal.signal(signal.SIGINT, on_sigint)
+
+    def check() -> None:
+        p = progress()
+        state.progress = p
+        tick["travel"] = float(p["travel_mm"])
+        if tick["travel"] >= end or p["time_s"] >= max_belt_s:
+            state.stop = True
+            executive.stop()
+        tty = bool(getattr(log, "isatty", lambda: False)())
+        if opts.progress and time.monotonic() - state.last_print >= (1.0 if tty else 10.0):
+            state.last_print = time.monotonic()
+            o = p["outcomes"]
+            c = machine.counters
+            print(f"{chr(13) if tty else ''}belt {p['time_s']:6.1f} s  {tick['travel'] / 1000.0:6.2f} m  seen "
+                  f"{o.get('on belt', 0) + o.get('in bin', 0) + o.get('passed', 0) + o.get('held', 0):3d}  jobs "
+                  f"{c.jobs_seen:3d}  picked {c.picked:3d}  missed {sum(c.missed.values()):2d}  "
+                  f"state {machine.state:<8s}", end="" if tty else "\n", file=log, flush=True)
+
+    def read(now_ns: int) -> None:
+        if advance is not None:
+            if opts.lockstep:
+                while ring.head - ring.read_count > VISION_LAG_LINES:
+                    tick["waits"] += 1
+                    time.sleep(0.0005)
+                advance()
+        elif opts.lockstep:
+            while ring.head - ring.read_count > VISION_LAG_LINES:
+                tick["waits"] += 1
+                time.sleep(0.0005)
+        inner_read(now_ns)
+        tick["n"] += 1
+        if opts.lockstep and tick["n"] % check_every == 0:
+            check()
+
+    controller.read = read
+    monitor = None
+    if not opts.lockstep:
+        def watch() -> None:
+            while not state.stop:
+                time.sleep(0.25)
+                try:
+                    check()
+                except Exception as exc:
+                    print(f"\nprogress query failed: {exc}", file=log)
+        monitor = threading.Thread(target=watch, name="run-monitor", daemon=True)
+        monitor.start()
+    t0 = time.monotonic()
+    try:
+        stats = executive.run(None, freeze_gc=not opts.lockstep)
+    finally:
+        state.stop = True
+        signal.signal(signal.SIGINT, old)
+        if monitor is not None:
+            monitor.join(2.0)
+    if opts.progress:
+        print(file=log)
+    wall = time.monotonic() - t0
+    s = cycle_log.summary() if cycle_log.count else None
+    return {"cycles": tick["n"], "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
+            "ledger": [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None,
+                        e.t_ns, e.grip_error_mm) for e in machine.ledger],
+            "counters": {"jobs_seen": machine.counters.jobs_seen, "picked": machine.counters.picked,
+                         "missed": dict(machine.counters.missed)},
+            "final_state": machine.state, "fault": machine.fault_reason,
+            "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
+                      "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
+                      "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),
+                      "cycles": tick["n"], "clock": "simulated (lockstep)" if opts.lockstep else "wall"}}
+
+
+def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:
+    from cell.sim_report import build_report, write_plots
+
+    report = build_report(cfg, opts, result, out)
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    try:
+        report["plots"] = write_plots(cfg, result, out)
+        (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    except Exception as exc:
+        report["plots_error"] = f"{type(exc).__name__}: {exc}"
+        (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    return report
+
+
+# --- benchmark --------------------------------------------------------------------------------------------
+def bench_e2e(cfg: CellConfig, *, devices: int = 20, seed: int = 5, speeds_m_s: tuple[float, ...] = (0.35, 0.5, 0.7,
+              0.9), spacings_mm: tuple[float, ...] = (300.0, 240.0, 180.0), out: str = "runs/bench-e2e",
+              log: Any = sys.stderr) -> dict[str, Any]:
+    """`cell bench e2e`: lockstep runs of ``devices`` devices; the largest belt speed (at the default spacing)
+    and the smallest spacing (at the paper's 0.35 m/s) at which every battery device is still removed."""
+    rows = []
+
+    def one(speed: float, spacing: float) -> dict[str, Any]:
+        opts = SimOptions(devices=devices, seed=seed, belt_speed_m_s=speed, spacing_mm=spacing, lockstep=True,
+                          out=f"{out}/v{speed:.2f}-s{spacing:.0f}", progress=False, hmi=False)
+        r = run_sim(cfg, opts, log=log)
+        row = {"belt_speed_m_s": speed, "spacing_mm": spacing, "battery_devices": r["battery_devices"],
+               "removed": r["removed"], "false_picks": r["false_picks"], "picks_per_minute": r["picks_per_minute"]}
+        print(f"belt {speed:.2f} m/s, spacing {spacing:.0f} mm: removed {r['removed']}/{r['battery_devices']}, "
+              f"false picks {r['false_picks']}", file=log)
+        rows.append(row)
+        return row
+
+    best_speed = None
+    for v in speeds_m_s:
+        row = one(v, spacings_mm[0])
+        if row["removed"] < row["battery_devices"]:
+            break
+        best_speed = v
+    best_spacing = None
+    for s in spacings_mm:
+        done = [r for r in rows if r["belt_speed_m_s"] == speeds_m_s[0] and r["spacing_mm"] == s]
+        row = done[0] if done else one(speeds_m_s[0], s)
+        if row["removed"] < row["battery_devices"]:
+            break
+        best_spacing = s
+    return {"max_belt_speed_m_s": best_speed, "min_spacing_mm": best_spacing, "devices": devices, "runs": rows}

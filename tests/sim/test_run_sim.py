@@ -1,0 +1,43 @@
+"""`cell run --sim --lockstep` end to end: SOEM over the emulated cable, the plant twin with MuJoCo, the X-ray
+twin, the vision worker process and the controller — every battery device removed, no battery-free one."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from cell.config import CellConfig
+from cell.sim.ethercat.netns import can_make_networks
+from cell.sim_run import SimOptions, run_sim
+
+_CAN, _WHY = can_make_networks()
+
+
+@pytest.fixture
+def onnx_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    os.environ.setdefault("CELL_CACHE", str(tmp_path_factory.mktemp("onnx-cache")))
+
+
+@pytest.mark.skipif(not _CAN, reason=f"needs a network namespace: {_WHY}")
+@pytest.mark.timeout(900)
+def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_battery_device(
+        tmp_path: Path, onnx_cache: None) -> None:
+    opts = SimOptions(devices=12, seed=3, lockstep=True, out=str(tmp_path / "run"), progress=False, hmi=False)
+    report = run_sim(CellConfig(), opts)
+    assert report["run"]["transport"] == "soem+emulator"
+    assert report["devices"] == 12
+    assert report["battery_devices"] >= 6
+    assert report["removed"] == report["battery_devices"], report["missed_devices"]
+    assert report["false_picks"] == 0
+    assert report["grip_error_rms_mm"] is not None and report["grip_error_rms_mm"] < 10.0
+    assert report["tracking_error_rms_mm"] < 5.0
+    on_disk = json.loads((tmp_path / "run" / "report.json").read_text())
+    for key in ("devices", "battery_devices", "removed", "missed", "false_picks", "picks_per_minute",
+                "grip_error_rms_mm", "tracking_error_rms_mm", "cycle"):
+        assert key in on_disk
+    assert {"late_p50_us", "late_p99_us", "overruns"} <= set(on_disk["cycle"])
+    for plot in ("trajectory", "eef", "xray_windows"):
+        assert Path(report["plots"][plot]).stat().st_size > 10_000
