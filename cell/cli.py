@@ -1,7 +1,7 @@
 """The ``cell`` command: one entry point that wires the parts together.
 
 Subcommands so far: ``config show``, ``config check FILE``, ``bench motion``, ``bench bus``,
-``bench cycle``, ``bench xray``, ``bus scan``, ``sim net up|down``, ``plant ethercat``, ``cycles show``,
+``bench cycle``, ``bench xray``, ``bus scan``, ``sim net up|down``, ``sim mjcf``, ``plant ethercat``, ``cycles show``,
 ``dataset make``, ``dataset kinds``, ``train``, ``eval``, ``hmi``, ``vision``, ``record``, ``bench vision``.
 Each returns an exit status; configuration
 problems are printed all at once with their key paths. Only this module wires ``cell.sim`` in.
@@ -350,6 +350,16 @@ def _cmd_sim_net(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sim_mjcf(args: argparse.Namespace) -> int:
+    from cell.sim.robot.mjcf import build_mjcf, random_devices
+
+    cfg = load_config(args.config)
+    devices = random_devices(cfg, args.devices, seed=args.seed) if args.devices > 0 else []
+    Path(args.out).write_text(build_mjcf(cfg, devices))
+    print(f"wrote {args.out}: the cell's MuJoCo twin with {len(devices)} device(s), world = belt frame in metres")
+    return 0
+
+
 def _cmd_plant_ethercat(args: argparse.Namespace) -> int:
     from cell.sim.ethercat.emulator import build_chain, serve
 
@@ -478,6 +488,11 @@ def build_parser() -> argparse.ArgumentParser:
     p_net = sim_sub.add_parser("net", help="create or remove the emulated EtherCAT cable (needs root)")
     p_net.add_argument("action", choices=["up", "down"])
     p_net.set_defaults(func=_cmd_sim_net)
+    p_mjcf = sim_sub.add_parser("mjcf", help="write the MJCF of the robot, belt, devices and bin (MuJoCo twin)")
+    p_mjcf.add_argument("--out", required=True, help="file to write")
+    p_mjcf.add_argument("--devices", type=int, default=0, help="add this many random flat boxes on the belt")
+    p_mjcf.add_argument("--seed", type=int, default=0, help="seed of the random boxes")
+    p_mjcf.set_defaults(func=_cmd_sim_mjcf)
 
     p_plant = sub.add_parser("plant", help="run a part of the plant twin")
     plant_sub = p_plant.add_subparsers(dest="plant_command", required=True)
