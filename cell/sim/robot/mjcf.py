@@ -86,6 +86,7 @@ class DeviceBody:
     """A flat device as a box in the belt frame: footprint length (along its own x) × width × height, mm.
 
     ``x_mm``/``y_mm`` place its centre, ``angle_rad`` turns it about z; it rests on the belt surface.
+    ``sealable`` False: a top face the cup cannot seal on (vents, a textured back).
     """
 
     device_id: int
@@ -96,6 +97,7 @@ class DeviceBody:
     x_mm: float
     y_mm: float
     angle_rad: float = 0.0
+    sealable: bool = True
 
 
 @dataclass(frozen=True)

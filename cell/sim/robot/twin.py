@@ -108,6 +108,11 @@ class RobotTwin:
         self._dev_eq = {k: int(m.equality(grip_weld(k)).id) for k in self.devices}
         self._dev_vadr = {k: int(m.body_dofadr[b]) for k, b in self._dev_body.items()}
         self._bin = bin_box(cfg, self.params)
+        self._ids = np.array(list(self.devices), dtype=np.int64)
+        self._bodies = np.array([self._dev_body[k] for k in self.devices], dtype=np.int64)
+        self._sealable = np.array([d.sealable for d in devices], dtype=np.bool_)
+        self._half = np.array([[0.5 * d.length_mm, 0.5 * d.width_mm, 0.5 * d.height_mm] for d in devices],
+                              dtype=np.float64).reshape(-1, 3)
         self._target = np.zeros(3)
         self._belt_speed_m_s = 0.0
         self._valve = False
@@ -227,6 +232,8 @@ class RobotTwin:
         if rot[2, 2] < math.cos(s.max_tilt_rad):
             return False
         dev = self.devices[k]
+        if not dev.sealable:
+            return False
         local = rot.T @ (d.site_xpos[self._cup] - d.xpos[b]) / MM
         gap = local[2] - 0.5 * dev.height_mm
         return bool(-s.cup_compliance_mm <= gap <= s.seal_distance_mm
@@ -242,15 +249,22 @@ class RobotTwin:
 
     def _try_grip(self) -> None:
         """With the valve on and nothing held: seal on the first device whose top face the cup is on."""
-        if not self._valve or self._held is not None:
+        if not self._valve or self._held is not None or not self._ids.size:
             return
-        for k in self._dev_body:
-            if self._seals(k):
-                self._held = k
-                self._welded = False
-                self._min_gap_mm = self._gap_mm(k)
-                self.counters.grips += 1
-                return
+        d, s = self.data, self.suction
+        rot = d.xmat[self._bodies].reshape(-1, 3, 3)
+        local = np.einsum("nji,nj->ni", rot, d.site_xpos[self._cup] - d.xpos[self._bodies]) / MM
+        gap = local[:, 2] - self._half[:, 2]
+        ok = (self._sealable & (rot[:, 2, 2] >= math.cos(s.max_tilt_rad)) & (gap >= -s.cup_compliance_mm)
+              & (gap <= s.seal_distance_mm) & (np.abs(local[:, 0]) <= self._half[:, 0] - s.seal_margin_mm)
+              & (np.abs(local[:, 1]) <= self._half[:, 1] - s.seal_margin_mm))
+        hits = np.flatnonzero(ok)
+        if hits.size:
+            k = int(self._ids[hits[0]])
+            self._held = k
+            self._welded = False
+            self._min_gap_mm = self._gap_mm(k)
+            self.counters.grips += 1
 
     def _follow_press(self) -> None:
         """While sealed but not yet welded: the bellows gives as the arm presses; weld once it pulls.

@@ -259,6 +259,13 @@ def test_valve_on_away_from_every_device_holds_nothing(cfg: CellConfig, geometry
     assert not tw.vacuum_ok and tw.held_device is None
 
 
+def test_a_device_the_cup_cannot_seal_on_is_not_held(cfg: CellConfig, geometry: DeltaGeometry) -> None:
+    dev = DeviceBody(7, 140.0, 70.0, 8.0, 0.3, cfg.layout.robot_x_mm, cfg.layout.robot_y_mm, sealable=False)
+    tw = RobotTwin(cfg, [dev])
+    _grip(tw, geometry, dev)
+    assert not tw.vacuum_ok and tw.held_device is None
+
+
 def test_step_with_nan_or_odd_input_does_not_raise_holds_the_last_target_and_counts_it(
         cfg: CellConfig) -> None:
     tw = RobotTwin(cfg, [DeviceBody(1, 100.0, 50.0, 8.0, 0.2, 500.0, 400.0)])
@@ -319,10 +326,11 @@ def test_twin_speed_with_20_devices_is_measured_against_real_time(cfg: CellConfi
     t = np.arange(round(sim_s / DT)) * DT
     path = home + np.stack([100.0 * np.sin(2 * np.pi * t), 0.0 * t, -50.0 * (1 - np.cos(2 * np.pi * t))], axis=-1)
     targets = inverse_kinematics(geometry, path).theta_rad  # planned ahead, as the controller does
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for th in targets:
         tw.step(DT, th, 350.0)
-    wall = time.perf_counter() - t0
-    print(f"twin with 20 devices: {sim_s:.1f} s simulated in {wall:.2f} s wall = {sim_s / wall:.1f}× real time")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"twin with 20 devices: {sim_s:.1f} s simulated in {wall:.2f} s wall = {sim_s / wall:.1f}× real time "
+          f"({cpu:.2f} s of CPU = {sim_s / cpu:.1f}×; the wall figure drops when the cores are shared)")
     assert tw.time_s == pytest.approx(sim_s)
     assert tw.counters.instabilities == 0
