@@ -259,6 +259,13 @@ def _cmd_plant_sim(args: argparse.Namespace) -> int:
     return plant_main(cfg, args.iface, args.control, args.lines, _sim_options(args), args.cpu)
 
 
+def _cmd_plant_twin(args: argparse.Namespace) -> int:
+    from cell.sim_run import twin_main
+
+    cfg = load_config(args.config)
+    return twin_main(cfg, args.link, args.lines, args.control, _sim_options(args))
+
+
 def _add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", type=int, default=120, help="devices on the belt (the paper: 120)")
     p.add_argument("--battery-share", type=float, default=0.7, help="share of devices with batteries (0.7)")
@@ -364,10 +371,20 @@ def _cmd_plant_ethercat(args: argparse.Namespace) -> int:
     from cell.sim.ethercat.emulator import build_chain, serve
 
     cfg = load_config(args.config)
-    chain = build_chain(cfg, belt_speed_mm_s=cfg.belt.speed_mm_s if args.belt_moving else 0.0)
+    ticker = None
+    if args.link:
+        from cell.sim.ethercat.emulator import Ticker
+        from cell.sim.plantlink import PlantLink
+        from cell.sim_run import home_counts, link_slaves
+
+        chain = build_chain(cfg, home_counts(cfg), 0.0)
+        link = PlantLink.attach(args.link)
+        ticker = Ticker(chain, on_tick=link_slaves(cfg, [s.model for s in chain.slaves], link))
+    else:
+        chain = build_chain(cfg, belt_speed_mm_s=cfg.belt.speed_mm_s if args.belt_moving else 0.0)
     print(f"emulating {len(chain.slaves)} slaves on {args.iface}: "
           + ", ".join(s.spec.name for s in chain.slaves), flush=True)
-    serve(chain, args.iface, args.control, cpu=args.cpu, log=sys.stdout)
+    serve(chain, args.iface, args.control, cpu=args.cpu, log=sys.stdout, ticker=ticker)
     return 0
 
 
@@ -501,12 +518,20 @@ def build_parser() -> argparse.ArgumentParser:
     p_ecat.add_argument("--control", help="Unix socket path for fault injection and plant commands")
     p_ecat.add_argument("--cpu", type=int, help="pin the emulator to this CPU")
     p_ecat.add_argument("--belt-moving", action="store_true", help="start with the belt at its nominal speed")
+    p_ecat.add_argument("--link", help="a plant link (shared memory) to the plant twin in another process")
     p_ecat.set_defaults(func=_cmd_plant_ethercat)
+    p_twin = plant_sub.add_parser("twin", help="the plant twin at the far end of a plant link (`cell run --sim`)")
+    p_twin.add_argument("--link", required=True)
+    p_twin.add_argument("--lines", required=True, help="the shared-memory line ring to write")
+    p_twin.add_argument("--control", required=True, help="Unix socket path for plant commands")
+    _add_scene_args(p_twin)
+    p_twin.set_defaults(func=_cmd_plant_twin)
     p_psim = plant_sub.add_parser("sim", help="the whole plant twin behind the emulator (used by `cell run --sim`)")
     p_psim.add_argument("--iface", required=True)
     p_psim.add_argument("--control", required=True, help="Unix socket path for plant commands")
     p_psim.add_argument("--lines", required=True, help="the shared-memory line ring to write")
     p_psim.add_argument("--cpu", type=int)
+    p_psim.add_argument("--lockstep", action="store_true", help="the controller will tick the plant")
     _add_scene_args(p_psim)
     p_psim.set_defaults(func=_cmd_plant_sim)
     return parser

@@ -80,7 +80,8 @@ def home_counts(cfg: CellConfig) -> list[int]:
 
 
 def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
-    """The plant twin behind ``models`` (the slave models), with the MuJoCo robot and the X-ray line stream."""
+    """The plant twin behind ``models`` (the slave models, or (drives, dio, encoder) at the far end of a plant
+    link), with the MuJoCo robot and the X-ray line stream."""
     from cell.sim.plant import SimPlant, devices_from_scene
     from cell.sim.robot.mjcf import DeviceBody
     from cell.sim.robot.twin import RobotTwin
@@ -139,13 +140,104 @@ def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimO
     ring = LineRingWriter.attach(lines)
     plant = build_plant(cfg, [s.model for s in chain.slaves], opts, ring.write)
     ticker = Ticker(chain, on_tick=plant.step, commands=lambda msg: plant_commands(plant, msg))
+    if not opts.lockstep:
+        sys.setswitchinterval(0.0002)  # the frame loop gets the interpreter back quickly from the scanner
+        plant.start_scanner_thread()
     print(f"plant: {len(chain.slaves)} slaves on {iface}, {len(plant.devices)} devices, lines to {lines}",
           flush=True)
     try:
-        serve(chain, iface, control, cpu=cpu, log=sys.stdout, ticker=ticker, rt_priority=None)
+        serve(chain, iface, control, cpu=cpu, log=sys.stdout, ticker=ticker, rt_priority=None if opts.lockstep else 40)
     finally:
+        plant.stop_scanner_thread()
         ring.close()
     return 0
+
+
+def link_slaves(cfg: CellConfig, models: Any, link: Any) -> Any:
+    """The emulator's side of a plant link: a per-period hook that puts the slaves' wires on the link and
+    takes the plant's answers (vacuum switch, belt speed) back."""
+    from cell.io.slave_models import DioSlave, DriveSlave, EncoderSlave
+
+    drives = [m for m in models if isinstance(m, DriveSlave)]
+    dio = next(m for m in models if isinstance(m, DioSlave))
+    enc = next(m for m in models if isinstance(m, EncoderSlave))
+    bit = 1 << dio.wiring.valve_bit
+
+    def on_tick(_dt_s: float, t_ns: int) -> None:
+        link.publish(t_ns, (drives[0].drive.position_actual, drives[1].drive.position_actual,
+                            drives[2].drive.position_actual),
+                     (drives[0].drive.target, drives[1].drive.target, drives[2].drive.target),
+                     bool(dio.outputs & bit), enc.position_counts)
+        sealed, speed, _ = link.plant_inputs()
+        dio.wiring.item_sealed = sealed
+        enc.speed_mm_s = speed
+
+    return on_tick
+
+
+def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: SimOptions) -> int:
+    """`cell plant twin`: the plant (robot, belt, X-ray) at the far end of a plant link, following the
+    emulator's clock; commands on ``control`` (see :func:`plant_commands`)."""
+    import select
+    import socket
+
+    from cell.io.linering import LineRingWriter
+    from cell.sim.plantlink import LinkedSlaves, PlantLink
+
+    link = PlantLink.attach(link_name)
+    slaves = LinkedSlaves(link, cfg.ethercat.valve_output_bit)
+    ring = LineRingWriter.attach(lines)
+    plant = build_plant(cfg, (slaves.drives, slaves.dio, slaves.encoder), opts, ring.write)
+    Path(control).unlink(missing_ok=True)
+    ctrl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ctrl.bind(control)
+    ctrl.setblocking(False)
+    running = [True]
+    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
+    signal.signal(signal.SIGINT, lambda *_: running.__setitem__(0, False))
+    sys.setswitchinterval(0.0002)
+    plant.start_scanner_thread()
+    print(f"plant twin: {len(plant.devices)} devices, link {link_name}, lines to {lines}", flush=True)
+    last_t: int | None = None
+    try:
+        while running[0]:
+            seq, t_ns = slaves.refresh()
+            if seq and last_t is None:
+                last_t = t_ns
+            elif seq and last_t is not None and t_ns > last_t:
+                dt = min((t_ns - last_t) * 1e-9, 0.02)
+                plant.step(dt, t_ns)
+                slaves.push()
+                last_t = t_ns
+            ready, _, _ = select.select([ctrl], [], [], 0.0005)
+            if ready:
+                _serve_plant_commands(plant, ctrl, running)
+    finally:
+        plant.stop_scanner_thread()
+        ctrl.close()
+        Path(control).unlink(missing_ok=True)
+        ring.close()
+        link.close()
+    return 0
+
+
+def _serve_plant_commands(plant: Any, ctrl: Any, running: list[bool]) -> None:
+    while True:
+        try:
+            data, addr = ctrl.recvfrom(65536)
+        except BlockingIOError:
+            return
+        try:
+            msg = json.loads(data)
+            if msg.get("cmd") == "quit":
+                running[0] = False
+                reply: dict[str, Any] | None = {"ok": True}
+            else:
+                reply = plant_commands(plant, msg) or {"ok": False, "error": f"unknown command {msg.get('cmd')!r}"}
+        except (ValueError, KeyError, TypeError) as exc:
+            reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+        if addr:
+            ctrl.sendto(json.dumps(reply).encode(), addr)
 
 
 # --- the run ----------------------------------------------------------------------------------------------
@@ -276,45 +368,110 @@ def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions
 
 def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_name: str, job_ring: Any,
                  state: RunState, log: Any) -> dict[str, Any]:
+    """SOEM over the emulated cable. Lockstep: the plant inside the emulator, ticked by the controller. Real
+    time: the emulator alone on one core answering frames, the plant twin in a process of its own behind a
+    plant link (:mod:`cell.sim.plantlink`)."""
+    from contextlib import ExitStack
+
     from cell.io.soem import soem_bus_for
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
+    from cell.sim.plantlink import PlantLink
 
-    extra = ("--lines", line_name, "--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
-             str(opts.battery_share), "--spacing", str(opts.spacing_mm))
+    scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
+                  str(opts.battery_share), "--spacing", str(opts.spacing_mm))
     ncpu = os.cpu_count() or 1
-    with EmulatedNetwork(plant_command=("plant", "sim"), extra_args=extra, ready_timeout_s=120.0,
-                         cpu=0 if ncpu > 1 else None) as net:
+    out = Path(opts.out)
+    with ExitStack() as stack:
+        twin = None
+        if opts.lockstep:
+            net = stack.enter_context(EmulatedNetwork(
+                plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
+                ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None))
+            plant_ctl: Any = net
+        else:
+            link = PlantLink.create(f"cell-plnk-{uuid.uuid4().hex[:8]}")
+            stack.callback(link.close)
+            sock = str(out.resolve() / "plant.sock")
+            twin = subprocess.Popen([sys.executable, "-m", "cell.cli", "plant", "twin", "--link", link.name,
+                                     "--lines", line_name, "--control", sock, *scene_args],
+                                    stdout=(out / "plant.log").open("wb"), stderr=subprocess.STDOUT)
+            stack.callback(_stop_process, twin)
+            ctl = _wait_control(sock, twin, out / "plant.log")
+            stack.callback(ctl.close)
+            plant_ctl = _Commands(ctl)
+            net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link.name), ready_timeout_s=60.0,
+                                                      cpu=0 if ncpu > 1 else None))
         bus = soem_bus_for(cfg, MASTER_IF)
         bus.configure()
         bus.activate()
+        stack.callback(bus.close)
         speed = opts.belt_speed_m_s * 1000.0
 
         def set_speed(v: float) -> None:
-            net.send(cmd="belt_speed", speed_mm_s=v)
+            plant_ctl.send(cmd="belt_speed", speed_mm_s=v)
 
         jobs = RecordingJobs(job_ring)
         controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed)
-        try:
-            if opts.lockstep:
-                net.send(cmd="lockstep", on=True)
-            set_speed(speed)
+        stack.callback(planner.close)
+        if endpoint is not None:
+            stack.callback(endpoint.stop)
+        if opts.lockstep:
+            net.send(cmd="lockstep", on=True)
+        set_speed(speed)
 
-            def advance() -> dict[str, Any]:
-                return net.send(cmd="tick", n=1)
+        def advance() -> dict[str, Any]:
+            return net.send(cmd="tick", n=1)
 
-            def progress() -> dict[str, Any]:
-                return net.send(cmd="progress")
+        def progress() -> dict[str, Any]:
+            reply: dict[str, Any] = plant_ctl.send(cmd="progress")
+            return reply
 
-            stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state, advance, progress, log)
-            report_path = Path(opts.out) / "plant.json"
-            net.send(cmd="report", path=str(report_path.resolve()))
-            plant = json.loads(report_path.read_text())
-        finally:
-            planner.close()
-            if endpoint is not None:
-                endpoint.stop()
-            bus.close()
+        stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state,
+                       advance if opts.lockstep else None, progress, log)
+        report_path = out / "plant.json"
+        plant_ctl.send(cmd="report", path=str(report_path.resolve()))
+        plant = json.loads(report_path.read_text())
     return {**stats, "plant": plant, "jobs": jobs.jobs, "overflows": jobs.overflows}
+
+
+class _Commands:
+    """A control-socket client with one lock (the run monitor and the cycle's callbacks share it)."""
+
+    def __init__(self, ctl: Any) -> None:
+        self._ctl = ctl
+        self._lock = threading.Lock()
+
+    def send(self, **msg: Any) -> dict[str, Any]:
+        with self._lock:
+            reply: dict[str, Any] = self._ctl.send(**msg)
+            return reply
+
+
+def _wait_control(path: str, proc: subprocess.Popen[bytes], logfile: Path, timeout_s: float = 120.0) -> Any:
+    from cell.sim.ethercat.netns import EmulatorControl
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the plant twin exited with {proc.returncode}: {logfile.read_text()[-2000:]}")
+        if os.path.exists(path):
+            ctl = EmulatorControl(path, timeout_s=10.0)
+            try:
+                ctl.send(cmd="progress")
+                return ctl
+            except (OSError, RuntimeError):
+                ctl.close()
+        time.sleep(0.1)
+    raise RuntimeError("the plant twin did not come up")
+
+
+def _stop_process(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
 
 
 def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_ring: Any, state: RunState,
@@ -352,18 +509,24 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
     speed = opts.belt_speed_m_s * 1000.0
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
     clock = SimClock(0) if opts.lockstep else RealClock()
-    settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
+    ncpu = os.cpu_count() or 1
+    rt = {} if opts.lockstep else {"realtime_priority": 50, "cpus": frozenset({ncpu - 1}), "lock_memory": True}
+    settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]
     executive = Executive(controller, clock, settings, cycle_log=cycle_log)
     inner_read = controller.read
     tick = {"n": 0, "travel": 0.0, "waits": 0}
     check_every = 1000
 
     def on_sigint(*_: object) -> None:
+        if state.interrupted:
+            print("\nstill finishing the report…", file=log, flush=True)
+            return
         state.stop = True
         state.interrupted = True
         executive.stop()
 
     old = signal.signal(signal.SIGINT, on_sigint)
+    old_term = signal.signal(signal.SIGTERM, on_sigint)
 
     def check() -> None:
         p = progress()
@@ -380,7 +543,8 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
             print(f"{chr(13) if tty else ''}belt {p['time_s']:6.1f} s  {tick['travel'] / 1000.0:6.2f} m  seen "
                   f"{o.get('on belt', 0) + o.get('in bin', 0) + o.get('passed', 0) + o.get('held', 0):3d}  jobs "
                   f"{c.jobs_seen:3d}  picked {c.picked:3d}  missed {sum(c.missed.values()):2d}  "
-                  f"state {machine.state:<8s}", end="" if tty else "\n", file=log, flush=True)
+                  f"state {machine.state:<8s}{' ' + str(machine.fault_reason) if machine.fault_reason else ''}",
+                  end="" if tty else "\n", file=log, flush=True)
 
     def read(now_ns: int) -> None:
         if advance is not None:
@@ -415,13 +579,20 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
         stats = executive.run(None, freeze_gc=not opts.lockstep)
     finally:
         state.stop = True
-        signal.signal(signal.SIGINT, old)
+        if not opts.lockstep:
+            from cell.cyclic.realtime import reset_realtime
+
+            reset_realtime()
         if monitor is not None:
             monitor.join(2.0)
     if opts.progress:
         print(file=log)
+    if machine.fault_reason:
+        print(f"the controller ended in {machine.state}: {machine.fault_reason}", file=log)
     wall = time.monotonic() - t0
     s = cycle_log.summary() if cycle_log.count else None
+    signal.signal(signal.SIGINT, old)
+    signal.signal(signal.SIGTERM, old_term)
     return {"cycles": tick["n"], "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
             "ledger": [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None,
                         e.t_ns, e.grip_error_mm) for e in machine.ledger],

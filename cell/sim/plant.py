@@ -108,13 +108,20 @@ class TrackingLog:
 class SimPlant:
     """The plant of the module docstring."""
 
-    def __init__(self, cfg: CellConfig, models: Sequence[Any], devices: Sequence[DeviceTruth], robot: RobotModel,
-                 *, lines: Any = None, line_sink: Callable[[Line], None] | None = None,
-                 belt_speed_mm_s: float | None = None) -> None:
+    def __init__(self, cfg: CellConfig, slaves: Sequence[Any] | tuple[Sequence[Any], Any, Any],
+                 devices: Sequence[DeviceTruth], robot: RobotModel, *, lines: Any = None,
+                 line_sink: Callable[[Line], None] | None = None, belt_speed_mm_s: float | None = None) -> None:
+        """``slaves``: the slave models (the emulator's or the fake bus's), or (drives, dio, encoder) objects
+        with the same attributes (:class:`cell.sim.plantlink.LinkedSlaves`)."""
         self.cfg = cfg
-        self.drives = [m for m in models if isinstance(m, DriveSlave)]
-        self.dio = next(m for m in models if isinstance(m, DioSlave))
-        self.encoder = next(m for m in models if isinstance(m, EncoderSlave))
+        if isinstance(slaves, tuple) and len(slaves) == 3 and not isinstance(slaves[1], DriveSlave):
+            drives, self.dio, self.encoder = slaves
+            self.drives = list(drives)
+        else:
+            models = list(slaves)
+            self.drives = [m for m in models if isinstance(m, DriveSlave)]
+            self.dio = next(m for m in models if isinstance(m, DioSlave))
+            self.encoder = next(m for m in models if isinstance(m, EncoderSlave))
         d = cfg.robot.drive
         self.counts_per_rad = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
         self.offsets = np.asarray(d.zero_offset_counts, dtype=np.float64)
@@ -130,6 +137,9 @@ class SimPlant:
         self.lines_made = 0
         self.steps = 0
         self.tracking = TrackingLog()
+        self._now_ns = 0
+        self._scanner: Any = None
+        self._scanning = False
         self._targets = np.zeros(3)
         self._held: int | None = None
         lay = cfg.layout
@@ -154,14 +164,13 @@ class SimPlant:
         """One cycle of the plant, after the slaves ran."""
         self.steps += 1
         self.time_s += dt_s
-        travel = self.belt_speed_mm_s * dt_s
-        self.travel_mm += travel
-        if self.stream is not None:
+        travel_now = float(self.encoder.position_counts) / self.cfg.belt.encoder_counts_per_mm
+        travel = travel_now - self.travel_mm  # the belt's travel is the encoder's (one integrator)
+        self.travel_mm = travel_now
+        self._now_ns = now_ns
+        if self.stream is not None and self._scanner is None:
             self.stream.advance(travel, now_ns)
-            while (line := self.stream.read()) is not None:
-                self.lines_made += 1
-                if self.line_sink is not None:
-                    self.line_sink(line)
+            self._emit_lines()
         self._targets[:] = self.joint_targets_rad()
         self.robot.step(dt_s, self._targets, self.belt_speed_mm_s)
         valve = bool(self.dio.outputs & (1 << self.dio.wiring.valve_bit))
@@ -175,6 +184,42 @@ class SimPlant:
             self._track()
         if self.steps % 50 == 0:
             self._update_outcomes()
+
+    def _emit_lines(self) -> None:
+        assert self.stream is not None
+        while (line := self.stream.read()) is not None:
+            self.lines_made += 1
+            if self.line_sink is not None:
+                self.line_sink(line)
+
+    def start_scanner_thread(self, poll_s: float = 0.0005) -> None:
+        """Run the X-ray line scanner in a thread of its own (real time: a block of lines takes milliseconds
+        to render, which the slaves' replies must not wait for). It follows the belt travel the steps leave."""
+        import threading
+        import time
+
+        if self.stream is None or self._scanner is not None:
+            return
+        stream = self.stream
+
+        def scan() -> None:
+            while self._scanning:
+                travel, t_ns = self.travel_mm, self._now_ns
+                delta = travel - stream.travel_mm
+                if delta > 0.0:
+                    stream.advance(delta, t_ns)
+                    self._emit_lines()
+                time.sleep(poll_s)
+
+        self._scanning = True
+        self._scanner = threading.Thread(target=scan, name="xray-scanner", daemon=True)
+        self._scanner.start()
+
+    def stop_scanner_thread(self) -> None:
+        """Stop the scanner thread (if it runs)."""
+        self._scanning = False
+        if self._scanner is not None:
+            self._scanner.join(2.0)
 
     def _on_grip(self, device_id: int) -> None:
         dev = self.devices.get(device_id)

@@ -128,6 +128,7 @@ class _Active:
     place_start: tuple[float, float, float] | None = None
     place_correction: tuple[float, float, float] = (0.0, 0.0, 0.0)
     grip_error_mm: float | None = None
+    grip_z_mm: float | None = None  # where the vacuum switch closed
 
 
 @dataclass
@@ -191,7 +192,10 @@ class PickCycle:
         self.drop = np.asarray(cfg.layout.bin_robot_mm, dtype=np.float64)
         self.window = cfg.layout.pick_window_x_mm
         mid = np.array([0.0, 0.0, self.grip_z])
-        self.descend_z = vertical_profile(self.settings, mid + np.array([0.0, 0.0, p.hover_mm]), -p.hover_mm)
+        self.search_mm = min(p.search_mm, p.hover_mm - 1.0)
+        self.search_step_mm = p.search_speed_mm_s * self.period_s
+        self.descend_z = vertical_profile(self.settings, mid + np.array([0.0, 0.0, p.hover_mm]),
+                                          -(p.hover_mm - self.search_mm))
         self.lift_z = vertical_profile(self.settings, mid, cfg.trajectory.lift_mm)
         self.vacuum_cycles = max(1, round(p.vacuum_timeout_ms * 1e-3 / self.period_s))
         self.release_cycles = max(1, round(p.release_timeout_ms * 1e-3 / self.period_s))
@@ -522,13 +526,19 @@ class PickCycle:
         a = self.active
         assert a is not None
         self.out.valve = True
-        z = self.grip_z - a.attempts * self.cfg.pick.retry_depth_mm
+        bottom = self.grip_z - a.attempts * self.cfg.pick.retry_depth_mm
+        # feel down from the search top at the search speed (a taller device seals on the way), then wait
+        z = max(bottom, self.grip_z + self.search_mm - a.k * self.search_step_mm) if a.attempts == 0 else bottom
         self._set((self._track_x(), self.device_y(a.job), z))
         if self.inputs.vacuum:
             px, py, _ = self.inputs.position_mm
             a.grip_error_mm = math.hypot(px - self._track_x(), py - self.device_y(a.job))
+            a.grip_z_mm = z
             a.k = 0
             self.gripped()
+            return
+        if z > bottom:
+            a.k += 1
             return
         a.wait += 1
         if a.wait >= self.vacuum_cycles:
@@ -545,7 +555,7 @@ class PickCycle:
         a = self.active
         assert a is not None
         self.out.valve = not a.empty
-        base = self.grip_z - a.attempts * self.cfg.pick.retry_depth_mm
+        base = a.grip_z_mm if a.grip_z_mm is not None else self.grip_z - a.attempts * self.cfg.pick.retry_depth_mm
         n = len(self.lift_z)
         if a.k == 0 and not a.empty:
             # Ask for the place move now, from where the lift will end.

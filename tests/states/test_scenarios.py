@@ -58,7 +58,8 @@ def test_a_burst_of_close_devices_records_the_ones_it_cannot_pick() -> None:
     devices = [Device(i + 1, x_mm=-200.0 - 160.0 * i, y_mm=400.0 + (-1) ** i * 120.0) for i in range(6)]
     rig = Rig(devices)
     assert rig.run_until(lambda: all(d.where is not Where.UPSTREAM for d in devices) and
-                         all(d.where is not Where.ON_BELT or d.x_mm > 2600.0 for d in devices), 30.0, step_s=0.05)
+                         all(d.where is not Where.ON_BELT or d.x_mm > 2600.0 for d in devices)
+                         and rig.machine.active is None, 30.0, step_s=0.05)
     picked, missed = rig.picked(), rig.missed()
     assert picked and missed
     assert set(missed.values()) <= {MissReason.TOO_CLOSE.value, MissReason.ALREADY_PAST.value}
@@ -88,7 +89,9 @@ def test_a_vacuum_that_never_seals_is_retried_once_then_abandoned_with_reason() 
     t_grip = next(t for t, s in events if s == "grip")
     t_lift = next(t for t, s in events if s == "lift")
     timeout_ns = rig.cfg.pick.vacuum_timeout_ms * 1e6
-    assert t_lift - t_grip == pytest.approx(2 * timeout_ns, abs=2e6)  # the first try and one retry
+    search_ns = rig.cfg.pick.search_mm / rig.cfg.pick.search_speed_mm_s * 1e9
+    # the search down to the grip height, the first wait there and one deeper retry
+    assert t_lift - t_grip == pytest.approx(search_ns + 2 * timeout_ns, abs=2e6)
     assert rig.run_until(lambda: rig.state == "idle", 2.0)
     assert rig.plant.devices[0].where in (Where.ON_BELT, Where.PASSED)
 

@@ -1,0 +1,179 @@
+"""The wire between the EtherCAT slave emulator and the plant twin when they run as two processes.
+
+In real time the emulator must answer every frame within microseconds, as a slave's ESC does in hardware,
+while the plant's physics and X-ray rendering take milliseconds now and then; so they run apart and meet in
+a small shared-memory block. Each slave period the emulator writes what its hardware would put on the
+plant's wires — the drives' actual and commanded positions, the valve output, the belt encoder's unwrapped
+count — and reads what the plant puts back: whether the cup holds an item (the vacuum switch) and the belt
+speed (the conveyor's drive). The belt's travel is the encoder's: one integrator, so the X-ray lines, the
+robot's belt and the controller's tracking agree.
+
+Layout (little-endian, 128 bytes): magic "CELLPLNK" | seq u64 | t_ns i64 | actual i64×3 | target i64×3 |
+valve u8, pad×7 | encoder counts f64 || sealed u8, pad×7 | belt speed f64 | plant seq u64.
+A reader copies the emulator's half and takes it if ``seq`` was the same before and after the copy.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any, Self
+
+from cell.io import shm as segments
+
+MAGIC = b"CELLPLNK"
+SIZE = 128
+_EMU = struct.Struct("<QqqqqqqqB7xd")  # seq, t, actual×3, target×3, valve, counts
+_EMU_AT = 8
+_PLANT = struct.Struct("<B7xdQ")  # sealed, belt speed, plant seq
+_PLANT_AT = _EMU_AT + _EMU.size
+_U64 = struct.Struct("<Q")
+
+
+class PlantLink:
+    """One side's handle (the orchestrator :meth:`create`s it; the emulator and the plant :meth:`attach`)."""
+
+    def __init__(self, shm: Any, *, owner: bool) -> None:
+        self._shm = shm
+        self._owner = owner
+        buf = shm.buf
+        if bytes(buf[:8]) != MAGIC:
+            raise ValueError(f"shared memory {shm.name!r} is not a plant link")
+        self._buf = buf
+        self.name = shm.name
+        self._seq = 0
+        self._last: tuple[Any, ...] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0.0)
+
+    @classmethod
+    def create(cls, name: str | None = None) -> Self:
+        """A new link (unlinked again on :meth:`close`)."""
+        shm = segments.create(name, SIZE)
+        assert shm.buf is not None
+        shm.buf[:SIZE] = bytes(SIZE)
+        shm.buf[:8] = MAGIC
+        return cls(shm, owner=True)
+
+    @classmethod
+    def attach(cls, name: str) -> Self:
+        """The existing link ``name``."""
+        return cls(segments.attach(name), owner=False)
+
+    def close(self) -> None:
+        """Let go (the owner also removes the segment)."""
+        del self._buf
+        if self._owner:
+            segments.remove(self._shm)
+        else:
+            self._shm.close()
+
+    # --- the emulator's side --------------------------------------------------------------------------
+    def publish(self, t_ns: int, actual: tuple[int, int, int], target: tuple[int, int, int], valve: bool,
+                encoder_counts: float) -> None:
+        """One period's wires, as the emulator's slaves drive them."""
+        self._seq += 1
+        _U64.pack_into(self._buf, _EMU_AT, 0)
+        _EMU.pack_into(self._buf, _EMU_AT, 0, t_ns, *actual, *target, int(valve), encoder_counts)
+        _U64.pack_into(self._buf, _EMU_AT, self._seq)
+
+    def plant_inputs(self) -> tuple[bool, float, int]:
+        """(item held, belt speed mm/s, plant seq) as the plant last wrote them."""
+        sealed, speed, seq = _PLANT.unpack_from(self._buf, _PLANT_AT)
+        return bool(sealed), float(speed), int(seq)
+
+    # --- the plant's side -----------------------------------------------------------------------------
+    def wires(self) -> tuple[Any, ...]:
+        """(seq, t_ns, actual×3, target×3, valve, encoder counts): the emulator's latest whole write."""
+        for _ in range(8):
+            a = _U64.unpack_from(self._buf, _EMU_AT)[0]
+            vals = _EMU.unpack_from(self._buf, _EMU_AT)
+            b = _U64.unpack_from(self._buf, _EMU_AT)[0]
+            if a == b and a != 0:
+                self._last = vals
+                return vals
+        return self._last
+
+    def set_plant(self, sealed: bool, belt_speed_mm_s: float, seq: int) -> None:
+        """What the plant puts on the wires: the vacuum switch and the belt speed."""
+        _PLANT.pack_into(self._buf, _PLANT_AT, int(sealed), belt_speed_mm_s, seq)
+
+
+class _Drive:
+    """A drive as the plant sees it through the link (``.drive.position_actual``, ``.drive.target``)."""
+
+    def __init__(self, link: LinkedSlaves, k: int) -> None:
+        self.drive = self
+        self._link, self._k = link, k
+
+    @property
+    def position_actual(self) -> int:
+        return int(self._link.wires[2 + self._k])
+
+    @property
+    def target(self) -> int:
+        return int(self._link.wires[5 + self._k])
+
+
+class _Wiring:
+    def __init__(self, link: LinkedSlaves, valve_bit: int) -> None:
+        self._link = link
+        self.valve_bit = valve_bit
+
+    @property
+    def item_sealed(self) -> bool:
+        return self._link.sealed
+
+    @item_sealed.setter
+    def item_sealed(self, on: bool) -> None:
+        self._link.sealed = bool(on)
+
+
+class _Dio:
+    def __init__(self, link: LinkedSlaves, valve_bit: int) -> None:
+        self._link = link
+        self.wiring = _Wiring(link, valve_bit)
+
+    @property
+    def outputs(self) -> int:
+        return (1 << self.wiring.valve_bit) if self._link.wires[8] else 0
+
+
+class _Encoder:
+    def __init__(self, link: LinkedSlaves) -> None:
+        self._link = link
+
+    @property
+    def position_counts(self) -> float:
+        return float(self._link.wires[9])
+
+    @property
+    def speed_mm_s(self) -> float:
+        return self._link.belt_speed
+
+    @speed_mm_s.setter
+    def speed_mm_s(self, v: float) -> None:
+        self._link.belt_speed = float(v)
+
+
+class LinkedSlaves:
+    """The plant's view of the slaves at the other end of a :class:`PlantLink`: objects with the attributes
+    :class:`cell.sim.plant.SimPlant` uses of the real slave models. :meth:`refresh` takes the latest wires;
+    :meth:`push` writes the plant's answers back."""
+
+    def __init__(self, link: PlantLink, valve_bit: int) -> None:
+        self.link = link
+        self.wires: tuple[Any, ...] = link.wires()
+        self.sealed = False
+        self.belt_speed = 0.0
+        self.drives = [_Drive(self, k) for k in range(3)]
+        self.dio = _Dio(self, valve_bit)
+        self.encoder = _Encoder(self)
+        self._seq = 0
+
+    def refresh(self) -> tuple[int, int]:
+        """Take the emulator's latest period; returns (its seq, its t_ns)."""
+        self.wires = self.link.wires()
+        return int(self.wires[0]), int(self.wires[1])
+
+    def push(self) -> None:
+        """Publish the vacuum switch and the belt speed."""
+        self._seq += 1
+        self.link.set_plant(self.sealed, self.belt_speed, self._seq)
