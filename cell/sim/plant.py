@@ -146,9 +146,13 @@ class SimPlant:
         self._robot_origin = np.array([lay.robot_x_mm, lay.robot_y_mm, -lay.belt_z_robot_mm])
 
     def set_belt_speed(self, speed_mm_s: float) -> None:
-        """Run the belt at ``speed_mm_s`` from now on (the encoder follows)."""
+        """Run the belt at ``speed_mm_s`` from now on (the encoder follows). The devices on it take the new
+        speed at once: the X-ray twin renders them where the belt's travel puts them, so they must not slip."""
         self.belt_speed_mm_s = float(speed_mm_s)
         self.encoder.speed_mm_s = self.belt_speed_mm_s
+        carry = getattr(self.robot, "carry_at_belt_speed", None)
+        if carry is not None:
+            carry(self.belt_speed_mm_s)
 
     def joint_targets_rad(self) -> NDArray[np.float64]:
         """Where the drives' motors are now (the arm's joint targets)."""

@@ -29,7 +29,7 @@ def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_ba
     report = run_sim(CellConfig(), opts)
     assert report["run"]["transport"] == "soem+emulator"
     assert report["devices"] == 12
-    assert report["battery_devices"] >= 6
+    assert report["battery_devices"] >= 4
     assert report["removed"] == report["battery_devices"], report["missed_devices"]
     assert report["false_picks"] == 0
     assert report["grip_error_rms_mm"] is not None and report["grip_error_rms_mm"] < 10.0

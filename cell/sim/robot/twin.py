@@ -130,6 +130,22 @@ class RobotTwin:
                 self.data.qvel[adr] = v
         self.data.ctrl[self._act] = self._target
 
+    def carry_at_belt_speed(self, speed_mm_s: float, max_height_above_belt_mm: float = 60.0) -> int:
+        """Give every device that rests on the belt (not held, its centre at most ``max_height_above_belt_mm``
+        above the surface) the belt's velocity along x, as if it had been riding the belt all along; returns
+        how many. The X-ray twin renders devices where the belt's travel puts them, so a plant that starts or
+        changes its belt calls this to keep the two in step (no start-up slip)."""
+        v = float(speed_mm_s) * MM
+        n = 0
+        for dev_id, adr in self._dev_vadr.items():
+            if dev_id == self._held:
+                continue
+            if self.device_pose_belt(dev_id)[2] > max_height_above_belt_mm:
+                continue
+            self.data.qvel[adr] = v
+            n += 1
+        return n
+
     # -- stepping ------------------------------------------------------------------------------------------
 
     def step(self, dt_s: float, joint_targets_rad: Sequence[float] | FloatArray, belt_speed_mm_s: float) -> None:
