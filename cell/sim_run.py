@@ -92,6 +92,10 @@ def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) 
     bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
                          d.angle_rad) for d in devices]
     robot = RobotTwin(cfg, bodies)
+    d = cfg.robot.drive
+    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
+    home = np.array([(c - d.zero_offset_counts[k]) / cpr for k, c in enumerate(home_counts(cfg))])
+    robot.step(0.5, home, 0.0)  # the arm settles where the drives stand before anything else moves
     stream = make_stream(scene, cfg, opts.seed)
     plant = SimPlant(cfg, models, devices, robot, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
     return plant
@@ -139,12 +143,24 @@ def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimO
     chain = build_chain(cfg, home_counts(cfg), 0.0)
     ring = LineRingWriter.attach(lines)
     plant = build_plant(cfg, [s.model for s in chain.slaves], opts, ring.write)
-    ticker = Ticker(chain, on_tick=plant.step, commands=lambda msg: plant_commands(plant, msg))
+    ticker = Ticker(chain, commands=lambda msg: plant_commands(plant, msg))
+
+    def on_tick(dt_s: float, t_ns: int) -> None:
+        # lockstep: the plant moves only on the controller's ticks; the bring-up before them must not wait
+        # for the physics (SOEM reads the slaves' EEPROMs with short timeouts)
+        if ticker.lockstep or not opts.lockstep:
+            plant.step(dt_s, t_ns)
+
+    ticker.on_tick = on_tick
     if not opts.lockstep:
         sys.setswitchinterval(0.0002)  # the frame loop gets the interpreter back quickly from the scanner
         plant.start_scanner_thread()
     print(f"plant: {len(chain.slaves)} slaves on {iface}, {len(plant.devices)} devices, lines to {lines}",
           flush=True)
+    import gc
+
+    gc.collect()
+    gc.freeze()  # the scene and the model are long-lived: keep the collector's pauses short
     try:
         serve(chain, iface, control, cpu=cpu, log=sys.stdout, ticker=ticker, rt_priority=None if opts.lockstep else 40)
     finally:
@@ -323,7 +339,7 @@ def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: Sim
     if opts.backend:
         cmd += ["--backend", opts.backend]
     logf = (out / "vision.log").open("wb")
-    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT)
+    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s: float = 180.0) -> None:
@@ -394,7 +410,8 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
             sock = str(out.resolve() / "plant.sock")
             twin = subprocess.Popen([sys.executable, "-m", "cell.cli", "plant", "twin", "--link", link.name,
                                      "--lines", line_name, "--control", sock, *scene_args],
-                                    stdout=(out / "plant.log").open("wb"), stderr=subprocess.STDOUT)
+                                    stdout=(out / "plant.log").open("wb"), stderr=subprocess.STDOUT,
+                                    start_new_session=True)
             stack.callback(_stop_process, twin)
             ctl = _wait_control(sock, twin, out / "plant.log")
             stack.callback(ctl.close)
@@ -405,6 +422,8 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
         bus.configure()
         bus.activate()
         stack.callback(bus.close)
+        if opts.lockstep:
+            bus.receive_timeout_us = 500_000  # the simulated clock stands still while the plant computes
         speed = opts.belt_speed_m_s * 1000.0
 
         def set_speed(v: float) -> None:
@@ -560,7 +579,12 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
         inner_read(now_ns)
         tick["n"] += 1
         if opts.lockstep and tick["n"] % check_every == 0:
-            check()
+            try:
+                check()
+            except (OSError, RuntimeError) as exc:  # the plant is gone: end the run, keep what is known
+                print(f"\nthe plant does not answer ({exc}); ending the run", file=log)
+                state.stop = True
+                executive.stop()
 
     controller.read = read
     monitor = None

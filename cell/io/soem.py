@@ -75,6 +75,8 @@ class SoemBus:
                  following_error_window_counts: int = 30000, priming_cycles: int = 10,
                  state_timeout_s: float = 3.0, watchdog_ms: float | None = None) -> None:
         self.interface = interface
+        # how long one exchange waits for its frame (a simulated plant in lockstep may take longer than a wire)
+        self.receive_timeout_us = _RECEIVE_TIMEOUT_US
         self._chain = list(chain)
         self.period_ns = period_ns
         self.following_error_window_counts = following_error_window_counts
@@ -233,7 +235,7 @@ class SoemBus:
         for sd, slave in zip(self._slaves, m.slaves, strict=True):
             slave.output = bytes(sd.out_buffer)
         m.send_processdata()
-        wkc = int(m.receive_processdata(_RECEIVE_TIMEOUT_US))
+        wkc = int(m.receive_processdata(self.receive_timeout_us))
         # In SAFE-OP the slaves take no outputs, so a good cycle counts only the reads of the inputs.
         good = self._expected if self._state is not BusState.INACTIVE else self._expected_inputs
         if wkc == good:

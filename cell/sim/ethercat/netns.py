@@ -137,7 +137,8 @@ class EmulatedNetwork:
             if self.cpu is not None:
                 cmd += ["--cpu", str(self.cpu)]
             with open(self.log_path, "wb") as log:
-                self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+                # a session of its own: a Ctrl-C at the terminal stops the caller, which stops the emulator
+                self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
             self._wait_ready()
         except BaseException:
             self.__exit__(None, None, None)
