@@ -158,7 +158,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
 
     cfg = TrainConfig(epochs=args.epochs, batch=args.batch, patience=args.patience, seed=args.seed,
-                      max_images=args.max_images, threads=args.threads, lr=args.lr)
+                      max_images=args.max_images, threads=args.threads, lr=args.lr,
+                      repeat_threshold=args.repeat_threshold, init=args.init)
     fn = train_detector if args.model == "detector" else train_segmenter
     result = fn(args.data, args.out, cfg)
     print(f"{args.model}: {result.epochs_run} epochs in {result.seconds:.0f} s, best val loss "
@@ -457,6 +458,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_train.add_argument("--seed", type=int, default=0)
     p_train.add_argument("--max-images", type=int, default=None, help="shrink the recipe: at most this many windows")
     p_train.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p_train.add_argument("--repeat-threshold", type=float, default=None,
+                         help="sample windows with rare kinds of battery more often (LVIS repeat factors; off)")
+    p_train.add_argument("--init", help="start from this checkpoint's weights (a fine-tune)")
     p_train.set_defaults(func=_cmd_train)
 
     p_eval = sub.add_parser("eval", help="the models on a held-out set from the twin (Table I and device level)")

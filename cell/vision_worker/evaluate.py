@@ -3,9 +3,14 @@
 The CLI writes a fresh dataset from the twin (``--devices N --seed S``: a seed not used for training gives
 devices never seen in training) unless given one; every window goes through the detector and the
 segmenter, and :func:`cell.vision_worker.metrics.evaluate` gives the figures. The device-level decision "contains a
-battery" is taken per ground-truth device: yes when a detection above the score threshold has its centre
-on the device's *predicted* mask, inside the device's ground-truth footprint — the segmenter finds the
-device, the detector the battery, as the fusion will (issue #7 joins them into jobs).
+battery" is taken per ground-truth device: yes when a detection at or above the *device* score threshold
+(the one the detector's manifest holds, chosen on its val split: :mod:`cell.vision_worker.models.threshold`)
+has its centre on the device's *predicted* mask, inside the device's ground-truth footprint — the segmenter
+finds the device, the detector the battery, as the fusion will (issue #7 joins them into jobs).
+
+The detector is decoded down to :data:`DECODE_THRESHOLD`, so that COCO's AP sees the low-score end of the
+precision-recall curve (as Ultralytics' ``val`` decodes at 0.001); precision, recall and Modified Recall
+count only detections at or above ``score_threshold``.
 """
 
 from __future__ import annotations
@@ -22,11 +27,16 @@ from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detector, detect
 from cell.vision_worker.models.unet import UNet, segment
 
+DECODE_THRESHOLD = 0.05
+"""Lowest detection score ``cell eval`` decodes (for mAP); below every operating threshold."""
+
 
 def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
-                    score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+                    score_threshold: float = DEFAULT_SCORE_THRESHOLD, device_threshold: float | None = None,
                     sample_png: str | Path | None = None) -> VisionMetrics:
-    """Figures of the models on the dataset directory ``data`` (written by ``cell dataset make``)."""
+    """Figures of the models on the dataset directory ``data`` (written by ``cell dataset make``); the
+    device decision at ``device_threshold`` (None: ``score_threshold``)."""
+    dev_threshold = score_threshold if device_threshold is None else device_threshold
     root = Path(data)
     names = sorted(p.stem for p in (root / "images").glob("*.png"))
     holds = {int(d["mask_value"]): bool(d["contains_battery"])
@@ -37,7 +47,7 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
     for name in names:
         image, boxes, mask = read_window(root, name)
         gts.append(Boxes(boxes[:, 1:5], boxes[:, 0].astype(np.int64)))
-        dets = detect(detector, image)
+        dets = detect(detector, image, threshold=min(DECODE_THRESHOLD, score_threshold, dev_threshold))
         preds.append(Boxes([[d.x0, d.y0, d.x1, d.y1] for d in dets], [d.cls for d in dets],
                            [d.score for d in dets]) if dets else Boxes.empty(prediction=True))
         pm = segment(segmenter, image)
@@ -49,7 +59,7 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
             inside = mask == dev_id
             hit = False
             for d in dets:
-                if d.score < score_threshold:
+                if d.score < dev_threshold:
                     continue
                 r, c = int((d.y0 + d.y1) / 2), int((d.x0 + d.x1) / 2)
                 if 0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and inside[r, c] and pm[r, c]:

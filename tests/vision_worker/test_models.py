@@ -13,7 +13,16 @@ import torch
 
 from cell.vision_worker.models.data import heat_targets, load_windows
 from cell.vision_worker.models.detector import Detector, DetectorConfig, box_iou, decode, nms
-from cell.vision_worker.models.train import TrainConfig, load_detector, load_segmenter, train_detector, train_segmenter
+from cell.vision_worker.models.shipped import device_holds_battery, device_score_threshold
+from cell.vision_worker.models.threshold import SCORE_CEIL, SCORE_FLOOR, choose_device_threshold, holds_battery
+from cell.vision_worker.models.train import (
+    TrainConfig,
+    load_detector,
+    load_segmenter,
+    repeat_factors,
+    train_detector,
+    train_segmenter,
+)
 from cell.vision_worker.models.unet import UNet, UNetConfig, segment
 
 
@@ -99,6 +108,8 @@ def _tiny_dataset(root: Path, n: int = 4, rows: int = 192, cols: int = 384) -> P
         names.append(name)
     (root / "split.json").write_text(json.dumps({"train": names[:-1], "val": names[-1:], "val_devices": [n - 1]}))
     (root / "manifest.json").write_text(json.dumps({"seed": 3, "devices": n}))
+    (root / "devices.json").write_text(json.dumps([{"device_id": k, "mask_value": k + 1, "kind": "phone",
+                                                    "contains_battery": True} for k in range(n)]))
     return root
 
 
@@ -127,6 +138,12 @@ def test_a_short_training_is_deterministic_lowers_the_loss_and_writes_checkpoint
     assert set(manifest["code_version"]) == {"commit", "dirty"}
     assert manifest["metrics"]["best_val_loss"] == pytest.approx(min(h["val_loss"] for h in a.history))
     assert (tmp_path / "a" / "best.pt").exists()
+    if kind == "detector":  # the device threshold, chosen on the val split with the best checkpoint
+        entry = manifest["device_threshold"]
+        assert entry["split"] == "val" and entry["windows"] == 1 and entry["battery_devices"] == 1
+        assert SCORE_FLOOR <= entry["threshold"] <= SCORE_CEIL
+        assert device_score_threshold(tmp_path / "a" / "best.pt") == entry["threshold"]
+        assert json.loads((tmp_path / "b" / "manifest.json").read_text())["device_threshold"] == entry
 
 
 def test_reduced_windows_keep_boxes_and_masks_in_register(tmp_path: Path) -> None:
@@ -170,3 +187,59 @@ def test_onnx_export_gives_the_torch_outputs() -> None:
             assert len(got) == len(want_list)
             for g, w in zip(got, want_list, strict=True):
                 np.testing.assert_allclose(g, w.numpy(), rtol=1e-3, atol=1e-4)
+
+
+def test_the_device_threshold_separates_the_scores_in_the_middle_of_the_widest_gap() -> None:
+    # Battery devices 0.9, 0.8, 0.6; battery-free 0.1, 0.3: every threshold in (0.3, 0.6] is right.
+    t = choose_device_threshold([0.9, 0.1, 0.8, 0.3, 0.6], [True, False, True, False, True])
+    assert t.threshold == pytest.approx(0.45) and t.gap == pytest.approx((0.3, 0.6))
+    assert (t.missed, t.flagged_free, t.battery_devices, t.battery_free_devices) == (0, 0, 3, 2)
+
+
+def test_the_device_threshold_would_rather_pull_a_battery_free_device_than_let_a_battery_pass() -> None:
+    # A battery device at 0.2 below a battery-free one at 0.5: a miss costs 10 false alarms, so the threshold
+    # goes below 0.2 (into the gap from the floor 0.05) and the battery-free device is pulled.
+    t = choose_device_threshold([0.2, 0.9, 0.5], [True, True, False])
+    assert (t.missed, t.flagged_free) == (0, 1)
+    assert t.threshold == pytest.approx((0.05 + 0.2) / 2)
+    # When a miss costs less than a false alarm, the other way round.
+    t = choose_device_threshold([0.2, 0.9, 0.5], [True, True, False], miss_cost=0.5)
+    assert (t.missed, t.flagged_free) == (1, 0) and t.threshold == pytest.approx(0.7)
+    with pytest.raises(ValueError):
+        choose_device_threshold([0.5], [True, False])
+
+
+def test_a_device_holds_a_battery_from_a_detection_at_or_above_the_threshold() -> None:
+    assert holds_battery([0.2, 0.5], 0.5) and not holds_battery([0.2, 0.49], 0.5) and not holds_battery([], 0.1)
+    t = device_score_threshold()
+    assert SCORE_FLOOR <= t <= SCORE_CEIL
+    assert device_holds_battery([t]) and not device_holds_battery([t - 1e-3])
+    assert device_holds_battery([0.3], threshold=0.3)
+
+
+def test_repeat_factors_bring_rare_kinds_of_battery_more_often() -> None:
+    # Ten windows, reduced px at scale 4: nine with a large cylinder, one with a small (< 32 px) button too.
+    big = np.array([[0, 0.0, 0.0, 20.0, 20.0]], np.float32)
+    small = np.array([[2, 30.0, 30.0, 34.0, 34.0]], np.float32)
+    boxes = [big] * 9 + [np.vstack([big, small])] + [np.zeros((0, 5), np.float32)]
+    rf = repeat_factors(boxes, 4, threshold=0.5)
+    # The small button is in 1 of 11 windows: r = √(0.5 / (1/11)); cylinders in 10 of 11: r = 1.
+    assert rf[9] == pytest.approx(math.sqrt(0.5 * 11)) and np.all(rf[:9] == 1.0) and rf[10] == 1.0
+    assert np.all(repeat_factors(boxes, 4, threshold=0.05) == 1.0)
+
+
+def test_a_fine_tune_starts_from_the_checkpoint_and_repeat_sampling_is_deterministic(tmp_path: Path) -> None:
+    data = _tiny_dataset(tmp_path / "ds")
+    cfg = TrainConfig(epochs=2, batch=3, patience=5, lr=5e-3, seed=7, crop=(160, 320), width=8, threads=1)
+    train_detector(data, tmp_path / "a", cfg, None)
+    tune = TrainConfig(**{**cfg.__dict__, "init": str(tmp_path / "a" / "last.pt"), "repeat_threshold": 2.0,
+                          "epochs": 1, "lr": 1e-9})
+    b = train_detector(data, tmp_path / "b", tune, None)
+    c = train_detector(data, tmp_path / "c", tune, None)
+    assert [h["train_loss"] for h in b.history] == [h["train_loss"] for h in c.history]
+    # At a vanishing learning rate the fine-tuned weights are the checkpoint's (batch-norm statistics aside).
+    wa = load_detector(tmp_path / "a" / "last.pt").state_dict()
+    wb = load_detector(tmp_path / "b" / "last.pt").state_dict()
+    assert all(torch.allclose(wa[k], wb[k], atol=1e-6) for k in wa if "running" not in k and "num_batches" not in k)
+    m = json.loads((tmp_path / "b" / "manifest.json").read_text())
+    assert m["config"]["init"].endswith("last.pt") and m["data"]["repeat_factors"]["windows_per_epoch"] >= 3

@@ -10,8 +10,10 @@ stop early after ``patience`` epochs without a better val loss, and write to ``o
   (``git rev-parse HEAD``, with ``dirty``), torch's version, the per-epoch history and the best val loss.
 
 The paper's recipe is the default (150 epochs, batch 10, patience 20); ``epochs``, ``crop``, ``scale`` and
-``max_images`` shrink it. Given a seed the run is deterministic (torch and numpy seeded, torch's deterministic
-algorithms, one fixed thread count).
+``max_images`` shrink it. Two options beyond it, off by default: ``repeat_threshold`` samples windows by
+LVIS's repeat-factor rule (:func:`repeat_factors`: windows holding rare kinds of battery — a class, or its
+small boxes — come more often), and ``init`` starts from a checkpoint's weights (a fine-tune). Given a seed
+the run is deterministic (torch and numpy seeded, torch's deterministic algorithms, one fixed thread count).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import math
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -55,6 +58,27 @@ class TrainConfig:
     gain: float = 0.03
     width: int | None = None  # model width; None: the model's default
     threads: int | None = None  # torch threads; None: leave torch's setting
+    repeat_threshold: float | None = None  # repeat-factor sampling (see repeat_factors); None: each window once
+    init: str | None = None  # start from this checkpoint's weights (its model config wins); None: from scratch
+
+
+SMALL_BOX_PX = 32.0
+"""Boxes whose shorter side is below this (window pixels) are their own kind for :func:`repeat_factors`."""
+
+
+def repeat_factors(boxes: list[np.ndarray[Any, Any]], scale: int, threshold: float,
+                   small_px: float = SMALL_BOX_PX) -> np.ndarray[Any, Any]:
+    """LVIS's repeat factors (Gupta et al. 2019) over kinds = (class, shorter side < ``small_px``): a kind in a
+    fraction f of the windows gets r = max(1, √(threshold / f)); a window the largest r of its kinds (1 without
+    boxes). ``boxes`` per window as :class:`~.data.Windows` holds them (class, x0, y0, x1, y1 in reduced px)."""
+    kinds = []
+    for b in boxes:
+        side = np.minimum(b[:, 3] - b[:, 1], b[:, 4] - b[:, 2]) * scale
+        kinds.append({(int(c), bool(v < small_px)) for c, v in zip(b[:, 0], side, strict=True)})
+    n = max(1, len(boxes))
+    freq = Counter(k for ks in kinds for k in ks)
+    r = {k: max(1.0, math.sqrt(threshold / (f / n))) for k, f in freq.items()}
+    return np.array([max((r[k] for k in ks), default=1.0) for ks in kinds], dtype=np.float64)
 
 
 @dataclass
@@ -67,6 +91,7 @@ class TrainResult:
     best_val_loss: float
     seconds: float
     history: list[dict[str, float]] = field(default_factory=list)
+    val_names: list[str] = field(default_factory=list)  # the windows validated on
 
 
 Progress = Callable[[int, int, str], None]
@@ -159,18 +184,26 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
     crop = None if cfg.crop is None else (cfg.crop[0] // cfg.scale, cfg.crop[1] // cfg.scale)
     aug = Augment(crop=crop, noise=cfg.noise, gain=cfg.gain)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps_per_epoch = math.ceil(len(tr) / cfg.batch)
+    rf = None if cfg.repeat_threshold is None else repeat_factors(tr.boxes, cfg.scale, cfg.repeat_threshold)
+    per_epoch = len(tr) if rf is None else round(float(rf.sum()))
+    steps_per_epoch = math.ceil(per_epoch / cfg.batch)
     total = cfg.epochs * steps_per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / max(1, steps_per_epoch)) * 0.5 * (1 + math.cos(math.pi * s / max(1, total))))
     model_cfg = asdict(model.config)  # type: ignore[call-overload]
     best, best_epoch, history = math.inf, 0, []
     data_info, version = _dataset_info(dataset, tr, va), code_version()
+    if rf is not None:
+        data_info["repeat_factors"] = {"windows_repeated": int(np.count_nonzero(rf > 1.0)),
+                                       "max": float(rf.max()), "windows_per_epoch": per_epoch}
     result = TrainResult(str(out), 0, 0, best, 0.0)
     for epoch in range(1, cfg.epochs + 1):
         t0 = time.perf_counter()
         model.train()
-        order = rng.permutation(len(tr)).tolist()
+        if rf is None:
+            order = rng.permutation(len(tr)).tolist()
+        else:  # windows drawn with replacement in proportion to their repeat factor
+            order = rng.choice(len(tr), size=per_epoch, replace=True, p=rf / rf.sum()).tolist()
         losses = []
         for s in range(steps_per_epoch):
             idx = order[s * cfg.batch:(s + 1) * cfg.batch]
@@ -197,7 +230,8 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
         if progress:
             sys.stderr.write(f"{kind} epoch {epoch}: train {history[-1]['train_loss']:.4f} val {val_loss:.4f} "
                              f"({seconds:.1f} s)\n")
-        result = TrainResult(str(out), len(history), best_epoch, best, time.perf_counter() - t_start, history)
+        result = TrainResult(str(out), len(history), best_epoch, best, time.perf_counter() - t_start, history,
+                             list(va.names if len(va) else tr.names))
         manifest = {"kind": kind, "config": asdict(cfg), "model_config": model_cfg, "data": data_info,
                     "code_version": version, "torch": torch.__version__, "epochs_run": result.epochs_run,
                     "best_epoch": best_epoch,
@@ -232,19 +266,54 @@ def _seg_step(model: nn.Module, imgs: Tensor, _boxes: list[Any], masks: Tensor) 
 
 def train_detector(dataset: str | Path, out: str | Path, cfg: TrainConfig = TrainConfig(),
                    progress: Progress | None = stderr_progress) -> TrainResult:
-    """Train a :class:`Detector` on ``dataset``; checkpoints and manifest into ``out``."""
+    """Train a :class:`Detector` on ``dataset``; checkpoints and manifest into ``out``; then choose the device
+    score threshold on the val split with the best checkpoint (:func:`write_device_threshold`)."""
     with _deterministic(cfg.seed, cfg.threads):
-        kw = {} if cfg.width is None else {"width": cfg.width}
-        model = Detector(DetectorConfig(scale=cfg.scale, **kw))
-        return _fit("detector", model, _det_step, dataset, out, cfg, progress)
+        if cfg.init is not None:
+            model = load_detector(cfg.init).train()
+            if model.config.scale != cfg.scale:
+                raise ValueError(f"{cfg.init}: scale {model.config.scale}, not the configured {cfg.scale}")
+        else:
+            kw = {} if cfg.width is None else {"width": cfg.width}
+            model = Detector(DetectorConfig(scale=cfg.scale, **kw))
+        result = _fit("detector", model, _det_step, dataset, out, cfg, progress)
+        write_device_threshold(Path(out), dataset, result.val_names)
+        return result
+
+
+def write_device_threshold(run: str | Path, dataset: str | Path, names: list[str] | None = None,
+                           ) -> dict[str, Any] | None:
+    """Choose the device score threshold of the run's ``best.pt`` on the windows ``names`` of ``dataset``
+    (None: its val split) with :func:`~.threshold.calibrate_device_threshold`, and store it in the run's
+    ``manifest.json`` as ``device_threshold`` (the threshold, the rule's miss cost, the counts it gives there,
+    and the windows it was chosen on). Returns that entry; None (and nothing written) for a dataset without
+    ``devices.json`` (the per-device truth)."""
+    from cell.vision_worker.models.threshold import calibrate_device_threshold
+
+    run = Path(run)
+    if not (Path(dataset) / "devices.json").exists():
+        return None
+    if names is None:
+        names = read_split(dataset)[1]
+    chosen = calibrate_device_threshold(load_detector(run / "best.pt"), dataset, names)
+    entry = {**chosen.to_json(), "split": "val", "windows": len(names), "checkpoint": "best.pt"}
+    manifest = json.loads((run / "manifest.json").read_text())
+    manifest["device_threshold"] = entry
+    (run / "manifest.json").write_text(json.dumps(manifest, indent=1))
+    return entry
 
 
 def train_segmenter(dataset: str | Path, out: str | Path, cfg: TrainConfig = TrainConfig(),
                     progress: Progress | None = stderr_progress) -> TrainResult:
     """Train a :class:`UNet` on ``dataset``; checkpoints and manifest into ``out``."""
     with _deterministic(cfg.seed, cfg.threads):
-        kw = {} if cfg.width is None else {"width": cfg.width}
-        model = UNet(UNetConfig(scale=cfg.scale, **kw))
+        if cfg.init is not None:
+            model = load_segmenter(cfg.init).train()
+            if model.config.scale != cfg.scale:
+                raise ValueError(f"{cfg.init}: scale {model.config.scale}, not the configured {cfg.scale}")
+        else:
+            kw = {} if cfg.width is None else {"width": cfg.width}
+            model = UNet(UNetConfig(scale=cfg.scale, **kw))
         return _fit("segmenter", model, _seg_step, dataset, out, cfg, progress)
 
 
