@@ -41,3 +41,19 @@ def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_ba
     assert {"late_p50_us", "late_p99_us", "overruns"} <= set(on_disk["cycle"])
     for plot in ("trajectory", "eef", "xray_windows"):
         assert Path(report["plots"][plot]).stat().st_size > 10_000
+
+
+@pytest.mark.timeout(600)
+def test_without_a_network_the_same_cell_runs_behind_the_fake_bus_and_says_so(tmp_path: Path, onnx_cache: None
+                                                                                ) -> None:
+    import io
+
+    log = io.StringIO()
+    opts = SimOptions(devices=4, seed=3, lockstep=True, out=str(tmp_path / "run"), progress=False, hmi=False,
+                      network=False)
+    report = run_sim(CellConfig(), opts, log=log)
+    assert report["run"]["transport"] == "fake bus"
+    assert "in-process fake bus" in log.getvalue()
+    assert report["devices"] == 4
+    assert report["removed"] == report["battery_devices"] > 0
+    assert report["false_picks"] == 0
