@@ -90,7 +90,14 @@ def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_
             speed_mm_s: float, *, approach: bool, min_match_s: float) -> MovingProfile:
     """The approach (end moves with the belt) or place (start moves with it) as checked samples."""
     dx = np.array([1.0, 0.0, 0.0])
+    # A first duration from a static move; for an approach, to where the device will be after a typical
+    # move (where it is now may still be upstream of the robot's reach on a fast belt).
     move = plan_pi_move(settings, start, end_now)
+    if approach:
+        for t_guess in (0.3, 0.45, 0.6, 0.8):
+            if move.ok and move.profile is not None:
+                break
+            move = plan_pi_move(settings, start, end_now + speed_mm_s * t_guess * dx)
     if not move.ok or move.profile is None:
         return MovingProfile(move.status, np.zeros((0, 3)), settings.period_s, move.detail)
     duration = max(move.duration_s, min_match_s)
