@@ -194,3 +194,11 @@ def test_after_an_e_stop_while_holding_a_device_the_reset_takes_it_to_the_bin() 
     assert rig.run_until(lambda: rig.state == "idle", 5.0), (rig.states_seen, rig.machine.fault_reason)
     assert rig.plant.devices[0].where is Where.IN_BIN
     assert rig.missed() == {1: MissReason.ESTOP.value}
+
+
+def test_devices_on_a_belt_at_twice_the_papers_speed_are_picked() -> None:
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-900.0, y_mm=300.0)]
+    rig = Rig(devices, belt_speed_mm_s=700.0)
+    assert rig.run_until(lambda: len(rig.machine.ledger) == 2, 10.0)
+    assert rig.picked() == [1, 2], rig.missed()
+    assert all(d.where is Where.IN_BIN for d in devices)
