@@ -283,6 +283,9 @@ class RunState:
 
     stop: bool = False
     interrupted: bool = False
+    vision: Any = None  # the worker's process; restarted by the monitor if it dies
+    restart_vision: Any = None
+    vision_restarts: int = 0
     started_wall: float = field(default_factory=time.monotonic)
     last_print: float = 0.0
     progress: dict[str, Any] = field(default_factory=dict)
@@ -313,9 +316,10 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     ok_net, why = can_make_networks() if opts.network else (False, "asked for the fake bus")
     with LineRingWriter.create(line_name, pixels, cfg.vision.line_slots) as ring, \
             JobConsumer.create(job_name, cfg.vision.job_slots) as job_ring:
-        vision = _start_vision(line_name, job_name, cal_path, out, opts)
+        state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
+        state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
         try:
-            _wait_vision(vision, out / "vision.json", log)
+            _wait_vision(state.vision, out / "vision.json", log)
             if ok_net:
                 result = _run_network(cfg, opts, scene, ring, line_name, job_ring, state, log)
             else:
@@ -323,6 +327,7 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
                       "in-process fake bus", file=log)
                 result = _run_fake_bus(cfg, opts, scene, ring, job_ring, state, log)
         finally:
+            vision = state.vision
             vision.send_signal(signal.SIGTERM)
             try:
                 vision.wait(20)
@@ -547,7 +552,25 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
     old = signal.signal(signal.SIGINT, on_sigint)
     old_term = signal.signal(signal.SIGTERM, on_sigint)
 
+    def vision_alive() -> None:
+        if state.vision is not None and state.vision.poll() is not None and not state.stop:
+            # the worker died: start another; it resumes where the dead one stopped (decision 0010)
+            state.vision_restarts += 1
+            print(f"\nthe vision worker exited with {state.vision.returncode}; restarting it "
+                  f"(restart {state.vision_restarts})", file=log, flush=True)
+            state.vision = state.restart_vision()
+
+    def wait_for_vision() -> None:
+        n = 0
+        while ring.head - ring.read_count > VISION_LAG_LINES and not state.stop:
+            tick["waits"] += 1
+            n += 1
+            if n % 2000 == 0:
+                vision_alive()
+            time.sleep(0.0005)
+
     def check() -> None:
+        vision_alive()
         p = progress()
         state.progress = p
         tick["travel"] = float(p["travel_mm"])
@@ -566,16 +589,10 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
                   end="" if tty else "\n", file=log, flush=True)
 
     def read(now_ns: int) -> None:
+        if opts.lockstep:
+            wait_for_vision()
         if advance is not None:
-            if opts.lockstep:
-                while ring.head - ring.read_count > VISION_LAG_LINES:
-                    tick["waits"] += 1
-                    time.sleep(0.0005)
-                advance()
-        elif opts.lockstep:
-            while ring.head - ring.read_count > VISION_LAG_LINES:
-                tick["waits"] += 1
-                time.sleep(0.0005)
+            advance()
         inner_read(now_ns)
         tick["n"] += 1
         if opts.lockstep and tick["n"] % check_every == 0:
@@ -618,6 +635,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
     signal.signal(signal.SIGINT, old)
     signal.signal(signal.SIGTERM, old_term)
     return {"cycles": tick["n"], "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
+            "vision_restarts": state.vision_restarts,
             "ledger": [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None,
                         e.t_ns, e.grip_error_mm) for e in machine.ledger],
             "counters": {"jobs_seen": machine.counters.jobs_seen, "picked": machine.counters.picked,
