@@ -246,6 +246,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from cell.sim_run import run_sim
 
     cfg = load_config(args.config)
+    if not args.lockstep and not args.realtime and (os.cpu_count() or 1) < 4:
+        print(f"cell run --sim: {os.cpu_count()} CPUs cannot hold the controller's 1 ms cycle beside the emulator, "
+              "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",
+              file=sys.stderr)
+        args.lockstep = True
     opts = _sim_options(args)
     report = run_sim(cfg, opts)
     print(format_report(report))
@@ -432,7 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_run = sub.add_parser("run", help="run the cell: `cell run --sim` runs it against the digital twin")
     p_run.add_argument("--sim", action="store_true", help="the simulated cell: plant twin, vision, controller")
     _add_scene_args(p_run)
-    p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time")
+    p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time "
+                       "(the default on fewer than 4 CPUs)")
+    p_run.add_argument("--realtime", action="store_true", help="real time even on fewer than 4 CPUs")
     p_run.add_argument("--out", default="runs/sim", help="where the report and plots go")
     p_run.add_argument("--backend", choices=["onnx", "torch"], help="vision inference backend")
     p_run.add_argument("--max-belt-s", type=float, help="stop after this much belt time")

@@ -80,7 +80,8 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path) 
         "grip_error_max_mm": plant["grip_error_max_mm"],
         "tracking_error_rms_mm": plant["tracking_error_rms_mm"],
         "tracking_error_max_mm": plant["tracking_error_max_mm"],
-        "cycle": result["cycle"],
+        "cycle": {**result["cycle"], "watchdog_trips": result.get("watchdog_trips", 0),
+                  "operator_resets": result.get("resets", [])},
         "outcomes": plant["outcomes"],
         "missed_devices": missed_devices,
         "jobs": len(jobs),
@@ -183,6 +184,9 @@ def format_report(report: dict[str, Any]) -> str:
         f"cycle lateness p50 / p99     {f(c['late_p50_us'], '.1f')} / {f(c['late_p99_us'], '.1f')} µs "
         f"({c['clock']} clock), {c['overruns']} overruns in {c['cycles']} cycles",
     ]
+    if c.get("operator_resets"):
+        lines.append(f"faults reset by the simulated operator: {len(c['operator_resets'])} "
+                     f"({'; '.join(sorted(set(c['operator_resets'])))})")
     if r["interrupted"]:
         lines.append("interrupted by Ctrl-C: the report covers the run so far")
     return "\n".join(lines)

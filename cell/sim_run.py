@@ -57,6 +57,7 @@ class SimOptions:
     progress: bool = True
     hmi: bool = True
     network: bool = True  # False: the fake bus even where a network namespace could be made
+    auto_reset: bool = True  # real time: a simulated operator resets a fault after 1 s (counted in the report)
 
 
 # --- the twin's scene and plant ---------------------------------------------------------------------------
@@ -286,6 +287,9 @@ class RunState:
     vision: Any = None  # the worker's process; restarted by the monitor if it dies
     restart_vision: Any = None
     vision_restarts: int = 0
+    reset_due: bool = False
+    fault_since: float | None = None
+    resets: list[str] = field(default_factory=list)
     started_wall: float = field(default_factory=time.monotonic)
     last_print: float = 0.0
     progress: dict[str, Any] = field(default_factory=dict)
@@ -571,6 +575,14 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
 
     def check() -> None:
         vision_alive()
+        if not opts.lockstep and opts.auto_reset:
+            # real time on a shared machine: a stall can trip the watchdog; a simulated operator resets it
+            if machine.state == "fault":
+                state.fault_since = state.fault_since or time.monotonic()
+                if time.monotonic() - state.fault_since > 1.0 and not state.reset_due:
+                    state.reset_due = True
+            else:
+                state.fault_since = None
         p = progress()
         state.progress = p
         tick["travel"] = float(p["travel_mm"])
@@ -589,6 +601,12 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
                   end="" if tty else "\n", file=log, flush=True)
 
     def read(now_ns: int) -> None:
+        if state.reset_due:
+            state.reset_due = False
+            state.resets.append(str(machine.fault_reason))
+            print(f"\nsimulated operator: reset after '{machine.fault_reason}'", file=log, flush=True)
+            machine.operator("reset")
+            executive.rearm()
         if opts.lockstep:
             wait_for_vision()
         if advance is not None:
@@ -635,7 +653,8 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
     signal.signal(signal.SIGINT, old)
     signal.signal(signal.SIGTERM, old_term)
     return {"cycles": tick["n"], "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
-            "vision_restarts": state.vision_restarts,
+            "vision_restarts": state.vision_restarts, "resets": list(state.resets),
+            "watchdog_trips": int(stats.watchdog_trips),
             "ledger": [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None,
                         e.t_ns, e.grip_error_mm) for e in machine.ledger],
             "counters": {"jobs_seen": machine.counters.jobs_seen, "picked": machine.counters.picked,
