@@ -378,11 +378,13 @@ def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions
     cycle_log = CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns)
     endpoint = None
     if opts.hmi:
-        token = os.environ.get(cfg.endpoint.token_env) or secrets.token_urlsafe(12)
+        given = os.environ.get(cfg.endpoint.token_env)
+        token = given or secrets.token_urlsafe(12)
         endpoint = StatusEndpoint(token, cfg.endpoint.host, cfg.endpoint.port)
         try:
             endpoint.start()
-            print(f"status endpoint {endpoint.url}: `cell hmi --token {token}`", file=sys.stderr)
+            hint = f"token from ${cfg.endpoint.token_env}" if given else f"`cell hmi --token {token}`"
+            print(f"status endpoint {endpoint.url}: {hint}", file=sys.stderr)
         except OSError as exc:
             print(f"status endpoint not started ({exc})", file=sys.stderr)
             endpoint = None
