@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -126,12 +126,13 @@ def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None
 
 
 def device_threshold() -> float:
-    """The score from which a detection makes its device a battery device: the shipped detector's manifest
-    (``device_score_threshold``) or 0.3, the detector's decoding threshold that ``cell eval`` uses."""
-    from cell.vision_worker.models.shipped import shipped_manifest
+    """The score from which a detection makes its device a battery device: the shipped detector's, chosen on
+    its validation split by ``cell train`` (:func:`cell.vision_worker.models.shipped.device_score_threshold`)."""
+    from cell.vision_worker.models.shipped import device_score_threshold
 
     try:
-        manifest: dict[str, Any] = shipped_manifest("detector")
+        return device_score_threshold()
     except FileNotFoundError:
-        return 0.3
-    return float(manifest.get("device_score_threshold", 0.3))
+        from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD
+
+        return DEFAULT_SCORE_THRESHOLD
