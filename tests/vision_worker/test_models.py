@@ -189,22 +189,26 @@ def test_onnx_export_gives_the_torch_outputs() -> None:
                 np.testing.assert_allclose(g, w.numpy(), rtol=1e-3, atol=1e-4)
 
 
-def test_the_device_threshold_separates_the_scores_in_the_middle_of_the_widest_gap() -> None:
-    # Battery devices 0.9, 0.8, 0.6; battery-free 0.1, 0.3: every threshold in (0.3, 0.6] is right.
+def test_the_device_threshold_leans_to_the_battery_free_side_by_the_cost_of_a_miss() -> None:
+    # Battery devices 0.9, 0.8, 0.6; battery-free 0.1, 0.3: a threshold in (0.3, 0.6] is right on these five;
+    # with a miss costing 10 false alarms the smoothed cost puts it below the gap's middle, 0.45.
     t = choose_device_threshold([0.9, 0.1, 0.8, 0.3, 0.6], [True, False, True, False, True])
-    assert t.threshold == pytest.approx(0.45) and t.gap == pytest.approx((0.3, 0.6))
-    assert (t.missed, t.flagged_free, t.battery_devices, t.battery_free_devices) == (0, 0, 3, 2)
+    assert t.battery_devices == 3 and t.battery_free_devices == 2 and t.missed == 0
+    assert 0.2 < t.threshold < 0.45
+    even = choose_device_threshold([0.9, 0.1, 0.8, 0.3, 0.6], [True, False, True, False, True], miss_cost=1.0)
+    assert t.threshold < even.threshold and (even.missed, even.flagged_free) == (0, 0)
 
 
 def test_the_device_threshold_would_rather_pull_a_battery_free_device_than_let_a_battery_pass() -> None:
     # A battery device at 0.2 below a battery-free one at 0.5: a miss costs 10 false alarms, so the threshold
-    # goes below 0.2 (into the gap from the floor 0.05) and the battery-free device is pulled.
+    # goes below 0.2 and the battery-free device is pulled.
     t = choose_device_threshold([0.2, 0.9, 0.5], [True, True, False])
-    assert (t.missed, t.flagged_free) == (0, 1)
-    assert t.threshold == pytest.approx((0.05 + 0.2) / 2)
+    assert (t.missed, t.flagged_free) == (0, 1) and t.threshold < 0.2
     # When a miss costs less than a false alarm, the other way round.
     t = choose_device_threshold([0.2, 0.9, 0.5], [True, True, False], miss_cost=0.5)
-    assert (t.missed, t.flagged_free) == (1, 0) and t.threshold == pytest.approx(0.7)
+    assert (t.missed, t.flagged_free) == (1, 0) and 0.5 < t.threshold < 0.9
+    assert choose_device_threshold([0.2, 0.9, 0.5], [True, True, False]) == choose_device_threshold(
+        [0.2, 0.9, 0.5], [True, True, False])  # deterministic
     with pytest.raises(ValueError):
         choose_device_threshold([0.5], [True, False])
 

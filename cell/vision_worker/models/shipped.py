@@ -60,8 +60,11 @@ def device_score_threshold(checkpoint: str | Path | None = None) -> float:
     manifest = _manifest_of(shipped_path("detector") if checkpoint is None else checkpoint)
     if manifest is None:
         return DEFAULT_SCORE_THRESHOLD
-    entry = json.loads(manifest.read_text()).get("device_threshold")
-    return float(entry["threshold"]) if isinstance(entry, dict) and "threshold" in entry else DEFAULT_SCORE_THRESHOLD
+    m = json.loads(manifest.read_text())
+    entry = m.get("device_threshold")
+    if isinstance(entry, dict) and "threshold" in entry:
+        return float(entry["threshold"])
+    return float(m.get("device_score_threshold", DEFAULT_SCORE_THRESHOLD))
 
 
 def device_holds_battery(detections: Iterable[Detection | float], threshold: float | None = None) -> bool:

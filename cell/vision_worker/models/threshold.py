@@ -2,19 +2,18 @@
 
 A device holds a battery when one of its detections (centre on the device) scores at least the *device score
 threshold*. :func:`choose_device_threshold` picks that threshold from per-device scores of a validation split
-(the highest detection score on each device, 0 where there is none): the threshold that minimises
-``miss_cost`` × missed battery devices + flagged battery-free devices, placed in the middle of the widest
-score gap among the equally good ones, so that it sits as far as the data allow from the devices on either
-side. :func:`device_scores` computes those scores on windows of a dataset from the twin (footprints from the
-dataset's device masks). ``cell train detector`` runs both on its val split with the best checkpoint and
-writes the result into its manifest (``device_threshold``); :func:`cell.vision_worker.models.shipped.
-device_score_threshold` reads it back.
+(the highest detection score on each device, 0 where there is none): the threshold that minimises the
+expected ``miss_cost`` × missed battery devices + flagged battery-free devices, both counted on
+kernel-smoothed score distributions. :func:`device_scores` computes those scores on windows of a dataset from
+the twin (footprints from the dataset's device masks). ``cell train detector`` runs both on its val split
+with the best checkpoint and writes the result into its manifest (``device_threshold``);
+:func:`cell.vision_worker.models.shipped.device_score_threshold` reads it back.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -51,50 +50,73 @@ class DeviceThreshold:
     battery_free_devices: int
     missed: int  # battery devices below the threshold
     flagged_free: int  # battery-free devices at or above it
-    gap: tuple[float, float]  # the scores on either side of the threshold
+    expected_missed: float  # the same two counts from the smoothed score distributions
+    expected_flagged_free: float
 
     def to_json(self) -> dict[str, Any]:
         """The fields as JSON values."""
         return asdict(self)
 
 
+def _logit(p: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    q = np.clip(p, 1e-3, 1 - 1e-3)
+    out: np.ndarray[Any, Any] = np.log(q / (1 - q))
+    return out
+
+
+def _smoothed_below(z: np.ndarray[Any, Any], grid: np.ndarray[Any, Any], min_bandwidth: float,
+                    ) -> np.ndarray[Any, Any]:
+    """How many of the logit scores ``z`` lie below each of ``grid``: a Gaussian kernel estimate (Silverman's
+    bandwidth, at least ``min_bandwidth``); zeros when ``z`` is empty."""
+    if z.size == 0:
+        return np.zeros_like(grid)
+    h = max(min_bandwidth, 1.06 * float(np.std(z)) * z.size ** -0.2)
+    erf = np.frompyfunc(math.erf, 1, 1)
+    u = (grid[:, None] - z[None, :]) / (h * math.sqrt(2.0))
+    below: np.ndarray[Any, Any] = (0.5 * (1.0 + erf(u).astype(np.float64))).sum(axis=1)
+    return below
+
+
 def choose_device_threshold(scores: Sequence[float], contains_battery: Sequence[bool], *,
                             miss_cost: float = DEFAULT_MISS_COST, floor: float = SCORE_FLOOR,
-                            ceil: float = SCORE_CEIL) -> DeviceThreshold:
-    """The threshold in [``floor``, ``ceil``] with the least ``miss_cost`` × misses + false alarms on
-    ``scores`` (one per device, with its truth); among equally good ones the middle of the widest gap
-    between neighbouring scores. Deterministic; raises ValueError on mismatched or empty input."""
+                            ceil: float = SCORE_CEIL, min_bandwidth: float = 0.2) -> DeviceThreshold:
+    """The threshold in [``floor``, ``ceil``] (steps of 0.001) with the least expected cost ``miss_cost`` ×
+    missed battery devices + flagged battery-free devices, the two counted on kernel-smoothed score
+    distributions (logit scores, Gaussian kernel): a validation split of a hundred devices often separates
+    its two kinds with a wide gap, and the smoothing puts the threshold where the cost says — nearer the
+    battery-free side the more a miss costs — rather than anywhere in the gap. The lowest of equal minima;
+    deterministic; raises ValueError on mismatched or empty input."""
     s = np.asarray(scores, dtype=np.float64).reshape(-1)
     y = np.asarray(contains_battery, dtype=bool).reshape(-1)
     if s.shape != y.shape or s.size == 0:
         raise ValueError(f"{s.size} scores for {y.size} devices")
-    edges = np.unique(np.concatenate([[floor, ceil], s.clip(floor, ceil)]))
-    best: tuple[float, float, float, float, float] | None = None  # (cost, -gap, t, lo, hi)
-    for lo, hi in itertools.pairwise(edges.tolist()):
-        t = (lo + hi) / 2.0
-        missed = int(np.count_nonzero(y & (s < t)))
-        flagged = int(np.count_nonzero(~y & (s >= t)))
-        key = (miss_cost * missed + flagged, -(hi - lo), t, float(lo), float(hi))
-        if best is None or key < best:
-            best = key
-    assert best is not None
-    t, lo, hi = best[2], best[3], best[4]
-    return DeviceThreshold(threshold=round(float(t), 4), miss_cost=miss_cost, battery_devices=int(y.sum()),
+    grid = np.round(np.arange(floor, ceil + 5e-4, 1e-3), 3)
+    zg, z = _logit(grid), _logit(s)
+    missed = _smoothed_below(z[y], zg, min_bandwidth)
+    flagged = float((~y).sum()) - _smoothed_below(z[~y], zg, min_bandwidth)
+    i = int(np.argmin(miss_cost * missed + flagged))
+    t = float(grid[i])
+    return DeviceThreshold(threshold=t, miss_cost=miss_cost, battery_devices=int(y.sum()),
                            battery_free_devices=int((~y).sum()), missed=int(np.count_nonzero(y & (s < t))),
-                           flagged_free=int(np.count_nonzero(~y & (s >= t))), gap=(lo, hi))
+                           flagged_free=int(np.count_nonzero(~y & (s >= t))),
+                           expected_missed=round(float(missed[i]), 4),
+                           expected_flagged_free=round(float(flagged[i]), 4))
 
 
 @torch.no_grad()
 def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | None = None,
-                  ) -> tuple[list[float], list[bool]]:
-    """Per device seen in the windows ``names`` of the dataset ``data`` (all windows when None): the highest
-    score of a detection whose centre lies on the device's footprint (its ground-truth mask), 0 without
-    one, and whether it holds a battery (``devices.json``). Devices in order of their mask value."""
+                  devices: Iterable[int] | None = None) -> tuple[list[float], list[bool]]:
+    """Per device seen in the windows ``names`` of the dataset ``data`` (all windows when None), or only the
+    ``devices`` among them (device ids): the highest score of a detection whose centre lies on the device's
+    footprint (its ground-truth mask), 0 without one, and whether it holds a battery (``devices.json``).
+    Devices in order of their mask value. Give ``devices`` when ``names`` is a split: a window of the val
+    split may show the edge of a training device, whose battery lies in a window left out."""
     root = Path(data)
     if names is None:
         names = sorted(p.stem for p in (root / "images").glob("*.png"))
     holds = {int(d["mask_value"]): bool(d["contains_battery"])
              for d in json.loads((root / "devices.json").read_text())}
+    keep = None if devices is None else {int(d) + 1 for d in devices}  # mask value = device id + 1
     best: dict[int, float] = {}
     for name in names:
         image, _boxes, mask = read_window(root, name)
@@ -106,12 +128,14 @@ def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | N
             if 0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]:
                 key = int(mask[r, c])
                 best[key] = max(best[key], d.score)
-    keys = sorted(best)
+    keys = [k for k in sorted(best) if keep is None or k in keep]
     return [best[k] for k in keys], [holds[k] for k in keys]
 
 
-def calibrate_device_threshold(detector: Detector, data: str | Path, names: Sequence[str], *,
-                               miss_cost: float = DEFAULT_MISS_COST) -> DeviceThreshold:
-    """:func:`choose_device_threshold` on :func:`device_scores` of ``names`` (a validation split)."""
-    scores, truth = device_scores(detector, data, names)
-    return choose_device_threshold(scores, truth, miss_cost=miss_cost)
+def calibrate_device_threshold(detector: Detector, data: str | Path, names: Sequence[str],
+                               devices: Iterable[int] | None = None, *,
+                               miss_cost: float = DEFAULT_MISS_COST) -> DeviceThreshold | None:
+    """:func:`choose_device_threshold` on :func:`device_scores` of ``names`` and ``devices`` (a val split);
+    None when those windows show none of the devices (a shrunk run's few val windows may not)."""
+    scores, truth = device_scores(detector, data, names, devices)
+    return choose_device_threshold(scores, truth, miss_cost=miss_cost) if scores else None

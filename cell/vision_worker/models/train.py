@@ -286,8 +286,9 @@ def write_device_threshold(run: str | Path, dataset: str | Path, names: list[str
     """Choose the device score threshold of the run's ``best.pt`` on the windows ``names`` of ``dataset``
     (None: its val split) with :func:`~.threshold.calibrate_device_threshold`, and store it in the run's
     ``manifest.json`` as ``device_threshold`` (the threshold, the rule's miss cost, the counts it gives there,
-    and the windows it was chosen on). Returns that entry; None (and nothing written) for a dataset without
-    ``devices.json`` (the per-device truth)."""
+    and the windows it was chosen on) and as the bare ``device_score_threshold``. Returns that entry; None
+    (and nothing written) for a dataset without ``devices.json`` (the per-device truth) or windows that show
+    none of the devices."""
     from cell.vision_worker.models.threshold import calibrate_device_threshold
 
     run = Path(run)
@@ -295,10 +296,16 @@ def write_device_threshold(run: str | Path, dataset: str | Path, names: list[str
         return None
     if names is None:
         names = read_split(dataset)[1]
-    chosen = calibrate_device_threshold(load_detector(run / "best.pt"), dataset, names)
-    entry = {**chosen.to_json(), "split": "val", "windows": len(names), "checkpoint": "best.pt"}
+    split = json.loads((Path(dataset) / "split.json").read_text())
+    devices = split.get("val_devices")  # only the val devices: every window of theirs is a val window
+    chosen = calibrate_device_threshold(load_detector(run / "best.pt"), dataset, names, devices)
+    if chosen is None:
+        return None
+    entry = {**chosen.to_json(), "split": "val", "windows": len(names), "checkpoint": "best.pt",
+             "devices": "val_devices" if devices is not None else "all in the windows"}
     manifest = json.loads((run / "manifest.json").read_text())
     manifest["device_threshold"] = entry
+    manifest["device_score_threshold"] = entry["threshold"]  # the bare figure, for readers of the manifest
     (run / "manifest.json").write_text(json.dumps(manifest, indent=1))
     return entry
 

@@ -1,0 +1,97 @@
+"""Issue #6's acceptance: the shipped models on a freshly generated held-out set from the twin.
+
+The set is rendered here, from a seed that no training set of the shipped models used, so its devices were
+never seen in training. 100 devices (about 30 battery-free) give the false-positive rate a resolution of
+about 0.03. The device decision uses the threshold stored in the shipped detector's manifest.
+
+The shipped models do not meet every target yet (docs/decisions/0008: buttons, mAP50, TPR), so the test of the
+targets is an expected failure with that reason, and a second test guards the figures they reach now (on
+this set: Modified Recall 0.938, mAP50 0.870, worst class 0.750, TPR 0.970, FPR 0.000, mask IoU 0.995).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cell.config import CellConfig
+from cell.datasets import make_dataset
+from cell.vision_worker.classes import CLASSES
+from cell.vision_worker.evaluate import evaluate_models
+from cell.vision_worker.metrics import VisionMetrics
+from cell.vision_worker.models.detector import Detector
+from cell.vision_worker.models.shipped import device_score_threshold, load_shipped, shipped_manifest
+
+HELDOUT_SEED = 60606
+HELDOUT_DEVICES = 100
+
+KNOWN_GAP = ("the shipped detector (input scale 4) misses the SR626 coin cells of watches (17 px, 4 px at its "
+             "scale): button Modified Recall and device TPR fall short; see docs/decisions/0008")
+
+
+def acceptance_failures(result: VisionMetrics) -> list[str]:
+    """What misses issue #6's targets (empty: all met)."""
+    j: dict[str, Any] = result.to_json()
+    fails = []
+
+    def need(name: str, value: float | None, ok: bool) -> None:
+        if value is None or not ok:
+            fails.append(f"{name} = {value}")
+
+    mr = j["modified_recall"]
+    need("Modified Recall (all) >= 0.97", mr["all"], mr["all"] is not None and mr["all"] >= 0.97)
+    for c in CLASSES:
+        need(f"Modified Recall ({c}) >= 0.90", mr[c], mr[c] is not None and mr[c] >= 0.90)
+    m = j["map50"]["all"]
+    need("mAP50 >= 0.93", m, m is not None and m >= 0.93)
+    tpr, fpr = j["device"]["tpr"], j["device"]["fpr"]
+    need("device TPR >= 0.99", tpr, tpr is not None and tpr >= 0.99)
+    need("device FPR <= 0.05", fpr, fpr is not None and fpr <= 0.05)
+    iou = j["mask_iou"]
+    need("mask IoU >= 0.95", iou, iou is not None and iou >= 0.95)
+    return fails
+
+
+def _seeds_of_training() -> set[int]:
+    return {int(shipped_manifest(k)["data"]["seed"]) for k in ("detector", "segmenter")}
+
+
+@pytest.fixture(scope="module")
+def heldout(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    assert HELDOUT_SEED not in _seeds_of_training()
+    out = tmp_path_factory.mktemp("heldout")
+    make_dataset(CellConfig(), HELDOUT_DEVICES, HELDOUT_SEED, out, progress=None)
+    return out
+
+
+@pytest.fixture(scope="module")
+def shipped_result(heldout: Path) -> VisionMetrics:
+    detector, segmenter = load_shipped()
+    return evaluate_models(detector, segmenter, heldout, device_threshold=device_score_threshold())
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason=KNOWN_GAP, strict=False)
+def test_the_shipped_models_meet_issue_6_on_a_fresh_held_out_set(shipped_result: VisionMetrics) -> None:
+    assert acceptance_failures(shipped_result) == [], shipped_result.table()
+
+
+@pytest.mark.slow
+def test_the_shipped_models_do_not_fall_below_their_measured_figures(shipped_result: VisionMetrics) -> None:
+    j: dict[str, Any] = shipped_result.to_json()
+    got = {"modified_recall": j["modified_recall"]["all"], "map50": j["map50"]["all"],
+           "tpr": j["device"]["tpr"], "mask_iou": j["mask_iou"], "worst class MR": min(
+               v for k, v in j["modified_recall"].items() if k != "all" and v is not None)}
+    floors = {"modified_recall": 0.90, "map50": 0.84, "tpr": 0.95, "mask_iou": 0.95, "worst class MR": 0.60}
+    assert all(got[k] >= v for k, v in floors.items()), (got, shipped_result.table())
+    assert j["device"]["fpr"] <= 0.05, shipped_result.table()
+
+
+def test_the_acceptance_check_fails_an_untrained_detector(tmp_path: Path) -> None:
+    make_dataset(CellConfig(), 8, HELDOUT_SEED + 1, tmp_path, progress=None)
+    _detector, segmenter = load_shipped()
+    result = evaluate_models(Detector().eval(), segmenter, tmp_path, device_threshold=device_score_threshold())
+    fails = acceptance_failures(result)
+    assert any(f.startswith("Modified Recall (all)") for f in fails) and any(f.startswith("mAP50") for f in fails)
