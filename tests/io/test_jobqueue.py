@@ -166,13 +166,16 @@ def test_jobs_cross_processes_in_order_through_a_small_ring() -> None:
         p.start()
         got: list[int] = []
         deadline = time.monotonic() + 30.0
+        while cons.overflows == 0 and time.monotonic() < deadline:
+            time.sleep(0.001)  # let the producer fill the ring and be refused
+        assert cons.head == 16  # full, nothing taken yet
         while len(got) < 2000 and time.monotonic() < deadline:
             job = cons.pop()
             if job is not None:
                 got.append(job.job_id)
         p.join(10)
         assert got == list(range(1, 2001))
-        assert cons.overflows > 0  # the producer outran the consumer: every time counted
+        assert cons.overflows > 0  # every refused put was counted
 
 
 def test_a_producer_killed_at_random_moments_never_shows_a_torn_job() -> None:
