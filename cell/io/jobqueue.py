@@ -94,18 +94,14 @@ def _crc(payload: bytes | memoryview) -> int:
     return zlib.crc32(payload) & 0xFFFFFFFF
 
 
-class JobRing:
+class JobRing(segments.Segment):
     """One side's handle on the ring (see the module docstring). Use :meth:`create` or :meth:`attach`."""
 
     BYTES_PER_SLOT: ClassVar[int] = SLOT_BYTES
 
     def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
-        self._shm = shm
-        self._owner = owner
-        self.name = shm.name
-        buf = shm.buf
-        assert buf is not None
-        self._buf = buf
+        super().__init__(shm, owner=owner)
+        buf = self._buf
         magic, version, slot, capacity, _pad, *_ = _HEADER.unpack_from(buf, 0)
         if magic != MAGIC:
             raise QueueError(f"shared memory {shm.name!r} is not a job ring (magic {magic!r})")
@@ -116,7 +112,6 @@ class JobRing:
             raise QueueError(f"job ring {shm.name!r} is shorter than its {capacity} slots")
         self.capacity = int(capacity)
         self.truncated_batteries = 0
-        self._closed = False
 
     # --- making and finding the segment --------------------------------------------------------------
     @classmethod
@@ -133,37 +128,9 @@ class JobRing:
     @classmethod
     def attach(cls, name: str) -> Self:
         """The existing ring ``name`` (FileNotFoundError when there is none); closing it leaves it in place."""
-        shm = segments.attach(name)
-        try:
-            return cls(shm, owner=False)
-        except QueueError:
-            shm.close()
-            raise
-
-    def close(self) -> None:
-        """Let go of the segment; the owner also removes it. Safe to call twice."""
-        if self._closed:
-            return
-        self._closed = True
-        del self._buf
-        if self._owner:
-            segments.remove(self._shm)
-        else:
-            self._shm.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+        return cls._attached(name)
 
     # --- header fields -------------------------------------------------------------------------------
-    def _get(self, off: int) -> int:
-        return int(_U64.unpack_from(self._buf, off)[0])
-
-    def _set(self, off: int, value: int) -> None:
-        _U64.pack_into(self._buf, off, value)
-
     @property
     def head(self) -> int:
         """Jobs committed so far (the last job's seq)."""

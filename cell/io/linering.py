@@ -40,14 +40,10 @@ class LineRingError(RuntimeError):
     """A segment that is not a line ring of this version and size."""
 
 
-class _LineRing:
+class _LineRing(segments.Segment):
     def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
-        self._shm = shm
-        self._owner = owner
-        self.name = shm.name
-        buf = shm.buf
-        assert buf is not None
-        self._buf = buf
+        super().__init__(shm, owner=owner)
+        buf = self._buf
         magic, version, pixels, capacity, _ = _HEADER.unpack_from(buf, 0)
         if magic != MAGIC or version != VERSION:
             raise LineRingError(f"shared memory {shm.name!r} is not a version-{VERSION} line ring")
@@ -56,7 +52,6 @@ class _LineRing:
         self.slot_bytes = _META.size + 4 * self.pixels
         if shm.size < HEADER_BYTES + self.capacity * self.slot_bytes:
             raise LineRingError(f"line ring {shm.name!r} is shorter than its {capacity} slots")
-        self._closed = False
 
     @classmethod
     def create(cls, name: str | None, pixels: int, capacity: int) -> Self:
@@ -74,35 +69,7 @@ class _LineRing:
     @classmethod
     def attach(cls, name: str) -> Self:
         """The existing ring ``name``; closing leaves it in place."""
-        shm = segments.attach(name)
-        try:
-            return cls(shm, owner=False)
-        except LineRingError:
-            shm.close()
-            raise
-
-    def close(self) -> None:
-        """Let go of the segment; the owner also removes it. Safe to call twice."""
-        if self._closed:
-            return
-        self._closed = True
-        del self._buf
-        if self._owner:
-            segments.remove(self._shm)
-        else:
-            self._shm.close()
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _get(self, off: int) -> int:
-        return int(_U64.unpack_from(self._buf, off)[0])
-
-    def _set(self, off: int, value: int) -> None:
-        _U64.pack_into(self._buf, off, value)
+        return cls._attached(name)
 
     @property
     def head(self) -> int:

@@ -9,7 +9,9 @@ made (the tracker holds one entry per name: undoing it would make the owner's ow
 from __future__ import annotations
 
 import contextlib
+import struct
 from multiprocessing import resource_tracker, shared_memory
+from typing import Self
 
 _MADE_HERE: set[str] = set()
 
@@ -36,3 +38,53 @@ def remove(shm: shared_memory.SharedMemory) -> None:
     with contextlib.suppress(FileNotFoundError):
         shm.unlink()
     _MADE_HERE.discard(shm._name)  # type: ignore[attr-defined]
+
+
+class Segment:
+    """One side's handle on a segment: :meth:`close` lets go, and the owner also removes it; 64-bit header
+    fields by byte offset. Subclasses check the layout in ``__init__`` and make segments in ``create``."""
+
+    _U64 = struct.Struct("<Q")
+
+    def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
+        self._shm = shm
+        self._owner = owner
+        self.name = shm.name
+        buf = shm.buf
+        assert buf is not None
+        self._buf = buf
+        self._closed = False
+
+    @classmethod
+    def _attached(cls, name: str) -> Self:
+        """The existing segment ``name`` as this kind (FileNotFoundError when there is none; the subclass's
+        error when its layout does not match, the segment then let go)."""
+        shm = attach(name)
+        try:
+            return cls(shm, owner=False)
+        except Exception:
+            shm.close()
+            raise
+
+    def close(self) -> None:
+        """Let go of the segment; the owner also removes it. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        del self._buf
+        if self._owner:
+            remove(self._shm)
+        else:
+            self._shm.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _get(self, off: int) -> int:
+        return int(self._U64.unpack_from(self._buf, off)[0])
+
+    def _set(self, off: int, value: int) -> None:
+        self._U64.pack_into(self._buf, off, value)

@@ -29,17 +29,13 @@ _PLANT_AT = _EMU_AT + _EMU.size
 _U64 = struct.Struct("<Q")
 
 
-class PlantLink:
+class PlantLink(segments.Segment):
     """One side's handle (the orchestrator :meth:`create`s it; the emulator and the plant :meth:`attach`)."""
 
     def __init__(self, shm: Any, *, owner: bool) -> None:
-        self._shm = shm
-        self._owner = owner
-        buf = shm.buf
-        if bytes(buf[:8]) != MAGIC:
+        super().__init__(shm, owner=owner)
+        if bytes(self._buf[:8]) != MAGIC:
             raise ValueError(f"shared memory {shm.name!r} is not a plant link")
-        self._buf = buf
-        self.name = shm.name
         self._seq = 0
         self._last: tuple[Any, ...] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0.0)
 
@@ -55,15 +51,7 @@ class PlantLink:
     @classmethod
     def attach(cls, name: str) -> Self:
         """The existing link ``name``."""
-        return cls(segments.attach(name), owner=False)
-
-    def close(self) -> None:
-        """Let go (the owner also removes the segment)."""
-        del self._buf
-        if self._owner:
-            segments.remove(self._shm)
-        else:
-            self._shm.close()
+        return cls._attached(name)
 
     # --- the emulator's side --------------------------------------------------------------------------
     def publish(self, t_ns: int, actual: tuple[int, int, int], target: tuple[int, int, int], valve: bool,
