@@ -125,10 +125,6 @@ class JobRing(segments.Segment):
         _HEADER.pack_into(shm.buf, 0, MAGIC, VERSION, SLOT_BYTES, capacity, 0, 0, 0, 0, 0, 0, 0, 0, 0)
         return cls(shm, owner=True)
 
-    @classmethod
-    def attach(cls, name: str) -> Self:
-        """The existing ring ``name`` (FileNotFoundError when there is none); closing it leaves it in place."""
-        return cls._attached(name)
 
     # --- header fields -------------------------------------------------------------------------------
     @property

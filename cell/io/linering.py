@@ -66,10 +66,6 @@ class _LineRing(segments.Segment):
         _HEADER.pack_into(shm.buf, 0, MAGIC, VERSION, pixels, capacity, 0)
         return cls(shm, owner=True)
 
-    @classmethod
-    def attach(cls, name: str) -> Self:
-        """The existing ring ``name``; closing leaves it in place."""
-        return cls._attached(name)
 
     @property
     def head(self) -> int:

@@ -56,9 +56,9 @@ class Segment:
         self._closed = False
 
     @classmethod
-    def _attached(cls, name: str) -> Self:
-        """The existing segment ``name`` as this kind (FileNotFoundError when there is none; the subclass's
-        error when its layout does not match, the segment then let go)."""
+    def attach(cls, name: str) -> Self:
+        """The existing segment ``name`` as this kind; closing it leaves it in place (FileNotFoundError when
+        there is none; the subclass's error when its layout does not match, the segment then let go)."""
         shm = attach(name)
         try:
             return cls(shm, owner=False)

@@ -48,10 +48,6 @@ class PlantLink(segments.Segment):
         shm.buf[:8] = MAGIC
         return cls(shm, owner=True)
 
-    @classmethod
-    def attach(cls, name: str) -> Self:
-        """The existing link ``name``."""
-        return cls._attached(name)
 
     # --- the emulator's side --------------------------------------------------------------------------
     def publish(self, t_ns: int, actual: tuple[int, int, int], target: tuple[int, int, int], valve: bool,
