@@ -68,6 +68,10 @@ def _identity(position: int, slave: Any) -> SlaveIdentity:
     return SlaveIdentity(position, name, int(slave.man), int(slave.id), int(slave.rev), state_name(slave.state))
 
 
+class _SizeMismatchError(LayoutError):
+    """A process-data size differs from the chain's: final only if it stays so on a fresh bring-up."""
+
+
 class SoemBus:
     """The :class:`cell.io.bus.Bus` protocol over a real EtherCAT network (or the emulator)."""
 
@@ -109,17 +113,24 @@ class SoemBus:
         """What SOEM computed from the mapping (outputs × 2 + inputs)."""
         return self._expected
 
-    def configure(self, attempts: int = 2) -> list[SlaveIdentity]:
+    def configure(self, attempts: int = 3) -> list[SlaveIdentity]:
         """Find, check, set up, map and synchronise the network; SAFE-OP.
 
         A mailbox exchange that fails on the wire (a lost or late frame during the PRE-OP set-up) makes
-        the whole bring-up start again, up to ``attempts`` times; a layout mismatch does not.
+        the whole bring-up start again, up to ``attempts`` times. So does a process-data size that differs
+        from the chain's: SOEM reads the PDO assignment back over the mailbox and a late reply there
+        silently shortens the mapping. Any other layout mismatch (identity, count) is final at once.
         """
         if self._state is not BusState.UNCONFIGURED:
             raise BusError(f"configure() needs an unconfigured bus, this one is {self._state.value}")
         for attempt in range(1, attempts + 1):
             try:
                 return self._configure_once()
+            except _SizeMismatchError as exc:
+                if attempt == attempts:
+                    raise LayoutError(exc.mismatches) from None
+                log.warning("bring-up attempt %d read a process-data size that differs from the chain "
+                            "(%s); starting again", attempt, "; ".join(str(m) for m in exc.mismatches))
             except LayoutError:
                 raise
             except (BusError, pysoem.WkcError, pysoem.PacketError, pysoem.MailboxError) as exc:
@@ -170,7 +181,7 @@ class SoemBus:
                                                   f"{spec.output_bytes} out / {spec.input_bytes} in bytes",
                                                   f"{o} out / {i} in bytes"))
         if size_errors:
-            raise LayoutError(size_errors)
+            raise _SizeMismatchError(size_errors)
         if self.watchdog_ms is not None:
             for slave in master.slaves:
                 with warnings.catch_warnings():

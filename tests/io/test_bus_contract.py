@@ -251,3 +251,23 @@ def test_inputs_are_readable_while_inactive(harness: Harness) -> None:
     assert isinstance(inputs, El7Inputs)
     assert decode_statusword(inputs.statusword) is DriveState.SWITCH_ON_DISABLED
     assert harness.bus.state is BusState.INACTIVE
+
+
+@pytest.mark.skipif(not _CAN, reason=_WHY)
+def test_a_pdo_read_back_cut_short_on_the_wire_makes_the_bring_up_start_again() -> None:
+    # SOEM reads each slave's PDO mapping back over the mailbox; a reply that is lost there shortens the
+    # mapping without an error. The bring-up must notice the size and start again, not refuse the network.
+    with make_harness("emulated") as h:
+        h._send(cmd="fail_mapping_reads", position=1, reads=1)
+        io = h.bring_up()
+        master = h.bus._master  # type: ignore[attr-defined]
+        assert [len(s.input) for s in master.slaves] == [spec.input_bytes for spec in chain_specs(h.cfg)]
+        assert h.cycle(io)[0][0] is ExchangeResult.OK
+
+
+@pytest.mark.skipif(not _CAN, reason=_WHY)
+def test_a_pdo_read_back_that_stays_short_is_refused_naming_the_slave() -> None:
+    with make_harness("emulated") as h:
+        h._send(cmd="fail_mapping_reads", position=1, reads=3)  # one per bring-up attempt
+        with pytest.raises(LayoutError, match="slave 1: process data size"):
+            h.bus.configure()

@@ -50,10 +50,14 @@ def build_chain(cfg: CellConfig, drive_positions_counts: Sequence[int] = (), bel
     return EscChain(slaves)
 
 
-def _model(chain: EscChain, position: int) -> Any:
+def _slave(chain: EscChain, position: int) -> Any:
     if not 1 <= position <= len(chain.slaves):
         raise ValueError(f"no slave at position {position}")
-    return chain.slaves[position - 1].model
+    return chain.slaves[position - 1]
+
+
+def _model(chain: EscChain, position: int) -> Any:
+    return _slave(chain, position).model
 
 
 def status(chain: EscChain) -> dict[str, Any]:
@@ -99,6 +103,8 @@ def handle_command(chain: EscChain, msg: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(m, DriveSlave):
             raise ValueError(f"slave {msg['position']} is not a drive")
         m.drive.freeze(bool(msg.get("on", True)))
+    elif cmd == "fail_mapping_reads":
+        _slave(chain, int(msg["position"])).fail_mapping_reads = int(msg["reads"])
     elif cmd == "remove":
         chain.remove_from(int(msg["position"]))
     elif cmd == "reconnect":

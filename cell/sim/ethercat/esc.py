@@ -102,6 +102,7 @@ class EscSlave:
         self.mbx_counter = 0
         self.mbx_queue: deque[bytes] = deque()
         self.segmented: _Segmented | None = None
+        self.fail_mapping_reads = 0  # fault switch: leave this many reads of a TxPDO's first entry unanswered
         self._last_mailbox: bytes | None = None
         self.last_output_ns = 0
         self.watchdog_fired = False
@@ -443,6 +444,9 @@ class EscSlave:
             self._abort(index, subindex, 0x05040001)  # command specifier not valid
 
     def _upload(self, index: int, subindex: int) -> None:
+        if self.fail_mapping_reads and 0x1A00 <= index <= 0x1BFF and subindex == 1:
+            self.fail_mapping_reads -= 1  # a reply lost on the wire: SOEM times out and maps the entry as 0 bits
+            return
         try:
             value = self.model.sdo_read(index, subindex)
         except SdoAbortError as exc:
