@@ -192,11 +192,13 @@ class PickCycle:
         self.drop = np.asarray(cfg.layout.bin_robot_mm, dtype=np.float64)
         self.window = cfg.layout.pick_window_x_mm
         mid = np.array([0.0, 0.0, self.grip_z])
-        self.search_mm = min(p.search_mm, p.hover_mm - 1.0)
+        self.search_mm = min(p.search_mm, p.hover_mm)
         self.search_step_mm = p.search_speed_mm_s * self.period_s
-        self.descend_z = vertical_profile(self.settings, mid + np.array([0.0, 0.0, p.hover_mm]),
-                                          -(p.hover_mm - self.search_mm))
-        self.lift_z = vertical_profile(self.settings, mid, cfg.trajectory.lift_mm)
+        # hover at the search's top (the default): the approach's own descent ends there, nothing to add
+        self.descend_z = (vertical_profile(self.settings, mid + np.array([0.0, 0.0, p.hover_mm]),
+                                           -(p.hover_mm - self.search_mm))
+                          if p.hover_mm > self.search_mm else np.zeros(1))
+        self.lift_z = vertical_profile(self.settings, mid, p.lift_mm)
         self.vacuum_cycles = max(1, round(p.vacuum_timeout_ms * 1e-3 / self.period_s))
         self.release_cycles = max(1, round(p.release_timeout_ms * 1e-3 / self.period_s))
         self.enable_cycles = max(1, round(p.enable_timeout_ms * 1e-3 / self.period_s))

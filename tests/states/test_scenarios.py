@@ -55,7 +55,7 @@ def test_a_steady_stream_at_0_35_m_s_picks_every_battery_device_within_2_mm() ->
 
 
 def test_a_burst_of_close_devices_records_the_ones_it_cannot_pick() -> None:
-    devices = [Device(i + 1, x_mm=-200.0 - 160.0 * i, y_mm=400.0 + (-1) ** i * 120.0) for i in range(6)]
+    devices = [Device(i + 1, x_mm=-200.0 - 120.0 * i, y_mm=400.0 + (-1) ** i * 120.0) for i in range(10)]
     rig = Rig(devices)
     assert rig.run_until(lambda: all(d.where is not Where.UPSTREAM for d in devices) and
                          all(d.where is not Where.ON_BELT or d.x_mm > 2600.0 for d in devices)
@@ -67,9 +67,9 @@ def test_a_burst_of_close_devices_records_the_ones_it_cannot_pick() -> None:
     assert all(d.where is Where.IN_BIN for d in devices if d.device_id in picked)
 
 
-def test_the_belt_stops_during_track_and_restarts() -> None:
+def test_the_belt_stops_while_the_grip_tracks_it_and_restarts() -> None:
     rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
-    assert rig.run_until(lambda: rig.state == "track", 12.0)
+    assert rig.run_until(lambda: rig.state == "grip", 12.0)
     rig.plant.set_belt_speed(0.0)
     rig.run(1.0)
     dev = rig.plant.devices[0]
