@@ -91,7 +91,7 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path) 
         "vision": {k: vision.get(k) for k in ("worker", "fusion", "acquisition")},
         "run": {"transport": result.get("transport"), "lockstep": opts.lockstep, "devices_asked": opts.devices,
                 "battery_share": opts.battery_share, "belt_speed_m_s": opts.belt_speed_m_s,
-                "spacing_mm": opts.spacing_mm, "seed": opts.seed, "belt_time_s": plant["time_s"],
+                "spacing_mm": opts.pitch_mm, "seed": opts.seed, "belt_time_s": plant["time_s"],
                 "wall_s": result["wall_s"], "interrupted": result["interrupted"],
                 "vision_waits": result["vision_waits"], "vision_restarts": result.get("vision_restarts", 0)},
     }

@@ -38,6 +38,8 @@ import numpy as np
 from cell.config import CellConfig
 from cell.io.jobs import Job
 
+FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
+FEED_BELT_SPEED_M_S = 0.35
 VISION_LAG_LINES = 600  # lockstep: the controller waits while the worker is further behind than this
 
 
@@ -48,7 +50,8 @@ class SimOptions:
     devices: int = 120
     battery_share: float = 0.7
     belt_speed_m_s: float = 0.35
-    spacing_mm: float = 300.0  # mean pitch between device starts; drawn from 0.5–1.5 × this
+    spacing_mm: float | None = None  # mean pitch between device starts (mm); drawn from 0.5–1.5 × this
+    # None: the paper's feed, FEED_PITCH_MM at FEED_BELT_SPEED_M_S, at any belt speed (decision 0012)
     seed: int = 1
     lockstep: bool = False
     out: str = "runs/sim"
@@ -59,13 +62,20 @@ class SimOptions:
     network: bool = True  # False: the fake bus even where a network namespace could be made
     auto_reset: bool = True  # real time: a simulated operator resets a fault after 1 s (counted in the report)
 
+    @property
+    def pitch_mm(self) -> float:
+        """The mean pitch between device starts: ``spacing_mm``, or the feed's pitch at this belt speed."""
+        if self.spacing_mm is not None:
+            return self.spacing_mm
+        return FEED_PITCH_MM * self.belt_speed_m_s / FEED_BELT_SPEED_M_S
+
 
 # --- the twin's scene and plant ---------------------------------------------------------------------------
 def make_scene(opts: SimOptions) -> Any:
     """The belt of devices the run uses (the plant and the report build the same one from the options)."""
     from cell.sim.xray.scene import Layout, random_scene
 
-    lo, hi = 0.5 * opts.spacing_mm, 1.5 * opts.spacing_mm
+    lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
     return random_scene(opts.seed, opts.devices, Layout(pitch_mm=(lo, hi)), battery_fraction=opts.battery_share)
 
 
@@ -405,7 +415,7 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
     from cell.sim.plantlink import PlantLink
 
     scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
-                  str(opts.battery_share), "--spacing", str(opts.spacing_mm))
+                  str(opts.battery_share), "--spacing", str(opts.pitch_mm))
     ncpu = os.cpu_count() or 1
     out = Path(opts.out)
     with ExitStack() as stack:
@@ -687,8 +697,9 @@ def bench_e2e(cfg: CellConfig, *, devices: int = 20, seed: int = 5,
               speeds_m_s: tuple[float, ...] = (0.35, 0.42, 0.5, 0.6, 0.7),
               spacings_mm: tuple[float, ...] = (300.0, 270.0, 240.0, 210.0, 180.0), out: str = "runs/bench-e2e",
               log: Any = sys.stderr) -> dict[str, Any]:
-    """`cell bench e2e`: lockstep runs of ``devices`` devices; the largest belt speed (at the default spacing)
-    and the smallest spacing (at the paper's 0.35 m/s) at which every battery device is still removed."""
+    """`cell bench e2e`: lockstep runs of ``devices`` devices; the largest belt speed (at a fixed 300 mm pitch,
+    so the feed grows with the speed) and the smallest spacing (at the paper's 0.35 m/s) at which every
+    battery device is still removed."""
     rows = []
 
     def one(speed: float, spacing: float) -> dict[str, Any]:

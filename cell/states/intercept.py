@@ -86,6 +86,9 @@ def _check(settings: MotionSettings, full: JointLimits, p: FloatArray, *, approa
     return (PlanStatus.JOINT_LIMIT if position else PlanStatus.LIMITS), "; ".join(str(v) for v in report.violations)
 
 
+_REACH = (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT, PlanStatus.NEAR_SINGULARITY)
+
+
 def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_now: FloatArray,
             speed_mm_s: float, *, approach: bool, min_match_s: float) -> MovingProfile:
     """The approach (end moves with the belt) or place (start moves with it) as checked samples."""
@@ -101,15 +104,18 @@ def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_
     if not move.ok or move.profile is None:
         return MovingProfile(move.status, np.zeros((0, 3)), settings.period_s, move.detail)
     duration = max(move.duration_s, min_match_s)
+    last: tuple[PlanStatus, str] = (PlanStatus.LIMITS, "")
     for _ in range(_MAX_ROUNDS):
         shift = 0.5 * speed_mm_s * duration * dx
         # approach: the static Pi ends where the device will be, minus the offset's displacement (and
         # the device moves on by v·T meanwhile); place: the Pi starts at the moving start point.
         target = end_now + shift if approach else end_now - shift
         move = plan_pi_move(settings, start, target, duration_s=duration)
-        if move.profile is None or move.status in (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT,
-                                                   PlanStatus.NEAR_SINGULARITY):
-            if move.status is PlanStatus.LIMITS:
+        if move.profile is None or move.status in _REACH:
+            # A longer move also ends further downstream: on a fast belt the device may still be upstream
+            # of the reach when the approach is asked for, and a slower approach meets it inside.
+            if move.status is PlanStatus.LIMITS or (approach and speed_mm_s > 0.0 and move.status in _REACH):
+                last = (move.status, move.detail)
                 duration *= _STRETCH
                 continue
             return MovingProfile(move.status, np.zeros((0, 3)), settings.period_s, move.detail)
@@ -118,9 +124,12 @@ def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_
         status, detail = _check(settings, full, p, approach=approach)
         if status is PlanStatus.OK:
             return MovingProfile(PlanStatus.OK, p, settings.period_s)
-        if status is not PlanStatus.LIMITS:
+        if status is not PlanStatus.LIMITS and not (approach and speed_mm_s > 0.0 and status in _REACH):
             return MovingProfile(status, p, settings.period_s, detail)
+        last = (status, detail)
         duration *= _STRETCH
+    if last[0] is not PlanStatus.LIMITS:
+        return MovingProfile(last[0], np.zeros((0, 3)), settings.period_s, f"{last[1]} (up to {duration:.2f} s)")
     return MovingProfile(PlanStatus.LIMITS, np.zeros((0, 3)), settings.period_s,
                          f"no duration up to {duration:.2f} s meets the limits with the belt's speed")
 
