@@ -276,8 +276,9 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", type=int, default=120, help="devices on the belt (the paper: 120)")
     p.add_argument("--battery-share", type=float, default=0.7, help="share of devices with batteries (0.7)")
     p.add_argument("--belt-speed", type=float, default=0.35, help="belt speed, m/s (0.35)")
-    p.add_argument("--spacing", type=float, default=300.0,
-                   help="mean pitch between devices, mm (drawn from 0.5 to 1.5 times this)")
+    p.add_argument("--spacing", type=float, default=None,
+                   help="mean pitch between devices, mm (drawn from 0.5 to 1.5 times this); default: the feed of "
+                        "70 devices a minute, 300 mm at 0.35 m/s and in proportion at other belt speeds")
     p.add_argument("--seed", type=int, default=1, help="the belt's seed")
 
 
