@@ -79,6 +79,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(cycle_figures))
         return 0
+    if args.name == "pick":
+        from cell.pick_bench import bench_pick, format_pick_table
+
+        pick = bench_pick(cfg)
+        print(format_pick_table(pick))
+        if args.json:
+            print(json.dumps(pick))
+        return 0
     if args.name == "vision-models":
         from cell.vision_worker.models.export import bench_models
 
@@ -411,7 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_check.set_defaults(func=_cmd_config_check)
 
     p_bench = sub.add_parser("bench", help="run a benchmark and print its table")
-    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "xray", "vision-models", "vision", "e2e"])
+    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "pick", "xray", "vision-models", "vision",
+                                                   "e2e"])
     p_bench.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p_bench.add_argument("--points", type=int, default=1_000_000, help="motion: points for the kinematics")
     p_bench.add_argument("--seconds", type=float, default=60.0, help="bus, cycle: how long to run in real time")
