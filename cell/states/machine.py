@@ -465,8 +465,11 @@ class PickCycle:
             return
         self.planning = None
         if not plan.ok:
+            # Its lane is reachable (checked before planning): a device already in the window that no
+            # approach can meet inside the reach was left too late, by the previous pick.
             unreachable = (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT, PlanStatus.NEAR_SINGULARITY)
-            reason = MissReason.OUT_OF_REACH if plan.status in unreachable else MissReason.TOO_CLOSE
+            upstream = pl.x0_mm < self.window[0]
+            reason = MissReason.OUT_OF_REACH if plan.status in unreachable and upstream else MissReason.TOO_CLOSE
             self._record(pl.job, Outcome.MISSED, reason)
             return
         lag = round((self.inputs.now_ns - pl.requested_ns) * 1e-9 / self.period_s)

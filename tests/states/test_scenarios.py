@@ -67,6 +67,15 @@ def test_a_burst_of_close_devices_records_the_ones_it_cannot_pick() -> None:
     assert all(d.where is Where.IN_BIN for d in devices if d.device_id in picked)
 
 
+def test_on_a_fast_belt_devices_left_too_late_are_recorded_so_not_as_out_of_reach() -> None:
+    devices = [Device(i + 1, x_mm=-200.0 - 150.0 * i, y_mm=400.0 + (-1) ** i * 280.0) for i in range(10)]
+    rig = Rig(devices, belt_speed_mm_s=700.0)
+    assert rig.run_until(lambda: len(rig.machine.ledger) == len(devices), 20.0, step_s=0.05)
+    picked, missed = rig.picked(), rig.missed()
+    assert picked and missed
+    assert set(missed.values()) <= {MissReason.TOO_CLOSE.value, MissReason.ALREADY_PAST.value}, missed
+
+
 def test_the_belt_stops_while_the_grip_tracks_it_and_restarts() -> None:
     rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
     assert rig.run_until(lambda: rig.state == "grip", 12.0)
