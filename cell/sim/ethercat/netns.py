@@ -8,6 +8,7 @@ does. :class:`EmulatedNetwork` does the same for a test and starts the emulator,
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -78,6 +79,35 @@ def net_down(namespace: str = NAMESPACE, master_if: str = MASTER_IF) -> None:
         _ip("netns", "del", namespace)
 
 
+class NetworkInUse(NetError):
+    """Another process holds the emulated network of that name."""
+
+
+def _claim(namespace: str, wait_s: float) -> int:
+    """An exclusive claim on the network ``namespace`` for this process (a lock file's descriptor).
+
+    Waits up to ``wait_s`` for another holder; then raises :class:`NetworkInUse` naming it. A holder that
+    died leaves no claim (the kernel drops the lock), so its leftovers are then safe to remove.
+    """
+    path = Path(tempfile.gettempdir()) / f"cell-net-{namespace}.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            break
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise NetworkInUse(f"the emulated network {namespace!r} is in use by another run (pid {holder}); "
+                                   "wait for it to end or stop it") from None
+            time.sleep(0.1)
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    return fd
+
+
 class EmulatorControl:
     """Client of an emulator's control socket."""
 
@@ -118,8 +148,10 @@ class EmulatedNetwork:
     cpu: int | None = None
     plant_command: tuple[str, ...] = ("plant", "ethercat")  # `cell plant sim` serves the whole twin
     ready_timeout_s: float = 15.0
+    claim_wait_s: float = 0.0  # how long to wait for another run that holds the network of this name
 
     def __post_init__(self) -> None:
+        self._claim: int | None = None
         self.process: subprocess.Popen[bytes] | None = None
         self.control: EmulatorControl | None = None
         self._tmp = tempfile.mkdtemp(prefix="cell-emu-")
@@ -127,6 +159,7 @@ class EmulatedNetwork:
         self.log_path = os.path.join(self._tmp, "emulator.log")
 
     def __enter__(self) -> EmulatedNetwork:
+        self._claim = _claim(self.namespace, self.claim_wait_s)  # never take down another run's network
         try:
             net_up(self.namespace, self.master_if, self.slave_if)
             cmd = ["ip", "netns", "exec", self.namespace, sys.executable, "-m", "cell.cli"]
@@ -189,3 +222,6 @@ class EmulatedNetwork:
                 self.process.wait(timeout=5)
         net_down(self.namespace, self.master_if)
         shutil.rmtree(self._tmp, ignore_errors=True)
+        if self._claim is not None:
+            os.close(self._claim)  # releases the lock
+            self._claim = None
