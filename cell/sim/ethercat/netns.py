@@ -79,14 +79,14 @@ def net_down(namespace: str = NAMESPACE, master_if: str = MASTER_IF) -> None:
         _ip("netns", "del", namespace)
 
 
-class NetworkInUse(NetError):
+class NetworkInUseError(NetError):
     """Another process holds the emulated network of that name."""
 
 
 def _claim(namespace: str, wait_s: float) -> int:
     """An exclusive claim on the network ``namespace`` for this process (a lock file's descriptor).
 
-    Waits up to ``wait_s`` for another holder; then raises :class:`NetworkInUse` naming it. A holder that
+    Waits up to ``wait_s`` for another holder; then raises :class:`NetworkInUseError` naming it. A holder that
     died leaves no claim (the kernel drops the lock), so its leftovers are then safe to remove.
     """
     path = Path(tempfile.gettempdir()) / f"cell-net-{namespace}.lock"
@@ -100,7 +100,7 @@ def _claim(namespace: str, wait_s: float) -> int:
             if time.monotonic() >= deadline:
                 holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
                 os.close(fd)
-                raise NetworkInUse(f"the emulated network {namespace!r} is in use by another run (pid {holder}); "
+                raise NetworkInUseError(f"the emulated network {namespace!r} is in use by another run (pid {holder}); "
                                    "wait for it to end or stop it") from None
             time.sleep(0.1)
     os.ftruncate(fd, 0)

@@ -7,14 +7,14 @@ import uuid
 
 import pytest
 
-from cell.sim.ethercat.netns import EmulatedNetwork, NetworkInUse, _claim, can_make_networks
+from cell.sim.ethercat.netns import EmulatedNetwork, NetworkInUseError, _claim, can_make_networks
 
 
 def test_a_claimed_network_is_refused_to_a_second_claimant_naming_the_holder() -> None:
     name = f"cell-test-{uuid.uuid4().hex[:8]}"
     fd = _claim(name, 0.0)
     try:
-        with pytest.raises(NetworkInUse, match=f"pid {os.getpid()}"):
+        with pytest.raises(NetworkInUseError, match=f"pid {os.getpid()}"):
             _claim(name, 0.2)
     finally:
         os.close(fd)
@@ -27,7 +27,6 @@ _CAN, _WHY = can_make_networks()
 @pytest.mark.skipif(not _CAN, reason=_WHY)
 def test_a_second_emulated_network_of_the_same_name_leaves_the_first_running() -> None:
     with EmulatedNetwork() as first:
-        with pytest.raises(NetworkInUse):
-            with EmulatedNetwork():
-                pass
+        with pytest.raises(NetworkInUseError), EmulatedNetwork():
+            pass
         assert first.send(cmd="status")["ok"]
