@@ -260,7 +260,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         args.lockstep = True
     opts = _sim_options(args)
-    report = run_sim(cfg, opts)
+    from cell.sim.ethercat.netns import NetworkInUseError
+
+    try:
+        report = run_sim(cfg, opts)
+    except NetworkInUseError as exc:
+        print(f"cell run --sim: {exc}", file=sys.stderr)
+        return 2
     print(format_report(report))
     print(f"report: {Path(args.out) / 'report.json'}; plots: {', '.join(report.get('plots', {}).values())}")
     return 0
