@@ -695,7 +695,8 @@ def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any
 # --- benchmark --------------------------------------------------------------------------------------------
 def bench_e2e(cfg: CellConfig, *, devices: int = 20, seed: int = 5,
               speeds_m_s: tuple[float, ...] = (0.35, 0.42, 0.5, 0.6, 0.7),
-              spacings_mm: tuple[float, ...] = (300.0, 270.0, 240.0, 210.0, 180.0, 150.0, 120.0), out: str = "runs/bench-e2e",
+              spacings_mm: tuple[float, ...] = (300.0, 270.0, 240.0, 210.0, 180.0, 150.0, 120.0),
+              out: str = "runs/bench-e2e",
               log: Any = sys.stderr) -> dict[str, Any]:
     """`cell bench e2e`: lockstep runs of ``devices`` devices; the largest belt speed (at a fixed 300 mm pitch,
     so the feed grows with the speed) and the smallest spacing (at the paper's 0.35 m/s) at which every
