@@ -26,6 +26,8 @@ from cell.vision_worker.models.shipped import device_score_threshold, load_shipp
 
 HELDOUT_SEED = 60606
 HELDOUT_DEVICES = 100
+# Rendering and evaluating 100 devices takes about 2 minutes on 2 free cores; a loaded machine takes longer.
+pytestmark = pytest.mark.timeout(900)
 
 KNOWN_GAP = ("the shipped detector (input scale 4) misses the SR626 coin cells of watches (17 px, 4 px at its "
              "scale): button Modified Recall and device TPR fall short; see docs/decisions/0008")
