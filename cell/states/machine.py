@@ -198,7 +198,7 @@ class PickCycle:
         self.descend_z = (vertical_profile(self.settings, mid + np.array([0.0, 0.0, p.hover_mm]),
                                            -(p.hover_mm - self.search_mm))
                           if p.hover_mm > self.search_mm else np.zeros(1))
-        self.lift_z = vertical_profile(self.settings, mid, p.lift_mm)
+        self.lift_z = vertical_profile(self.settings, mid, p.lift_mm) if p.lift_mm > 0 else np.zeros(1)
         self.vacuum_cycles = max(1, round(p.vacuum_timeout_ms * 1e-3 / self.period_s))
         self.release_cycles = max(1, round(p.release_timeout_ms * 1e-3 / self.period_s))
         self.enable_cycles = max(1, round(p.enable_timeout_ms * 1e-3 / self.period_s))

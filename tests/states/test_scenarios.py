@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from cell.config.schema import CellConfig
 from cell.io.drive_model import ERR_OVERCURRENT
 from cell.io.jobs import Job
 from cell.sim.lockstep import Device, Where
@@ -36,6 +39,15 @@ def test_one_device_is_picked_and_dropped_in_the_bin() -> None:
     assert rig.picked() == [1]
     for state in ("approach", "track", "grip", "lift", "place", "release"):
         assert state in rig.states_seen
+
+
+@pytest.mark.parametrize(("hover_mm", "lift_mm"), [(30.0, 60.0), (20.0, 0.0)])
+def test_a_pick_works_with_a_separate_descent_or_without_a_straight_lift(hover_mm: float, lift_mm: float) -> None:
+    base = CellConfig()
+    cfg = dataclasses.replace(base, pick=dataclasses.replace(base.pick, hover_mm=hover_mm, lift_mm=lift_mm))
+    rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)], cfg)
+    assert rig.run_until(lambda: rig.plant.devices[0].where is Where.IN_BIN, 12.0), rig.states_seen
+    assert rig.picked() == [1]
 
 
 def test_a_steady_stream_at_0_35_m_s_picks_every_battery_device_within_2_mm() -> None:
