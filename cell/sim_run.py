@@ -371,7 +371,25 @@ def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s
         time.sleep(0.1)
 
 
-def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions, belt_speed: Any) -> Any:
+def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Any = lambda: 0) -> Any:
+    """A function saying whether the vision worker beat on ``job_ring`` within ``vision.silence_alarm_ms``.
+
+    It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first) and ``restarts``
+    (of the worker, by this run); the worker beats on the host's monotonic clock, read here.
+    """
+    timeout_ns = round(cfg.vision.silence_alarm_ms * 1e6)
+
+    def status() -> dict[str, Any]:
+        now = time.monotonic_ns()
+        beat = int(job_ring.producer_heartbeat_ns)
+        return {"alive": bool(job_ring.producer_alive(now, timeout_ns)),
+                "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts())}
+
+    return status
+
+
+def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions, belt_speed: Any,
+                vision: Any = None) -> Any:
     from cell.cyclic.cyclelog import CycleLog, recent_stats
     from cell.io.endpoint import StatusEndpoint
     from cell.io.network import attach_cell_io
@@ -399,7 +417,7 @@ def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions
             print(f"status endpoint not started ({exc})", file=sys.stderr)
             endpoint = None
     controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(cycle_log),
-                            belt_speed=belt_speed)
+                            belt_speed=belt_speed, vision=vision)
     return controller, machine, planner, cycle_log, endpoint
 
 
@@ -451,7 +469,8 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
             plant_ctl.send(cmd="belt_speed", speed_mm_s=v)
 
         jobs = RecordingJobs(job_ring)
-        controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed)
+        alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
+        controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed, alive)
         stack.callback(planner.close)
         if endpoint is not None:
             stack.callback(endpoint.stop)
@@ -524,7 +543,8 @@ def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_
     plant = build_plant(cfg, bus.models, opts, ring.write)
     bus.after_step.append(lambda dt: plant.step(dt, round(plant.time_s * 1e9 + dt * 1e9)))
     jobs = RecordingJobs(job_ring)
-    controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, plant.set_belt_speed)
+    alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
+    controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, plant.set_belt_speed, alive)
     try:
         plant.set_belt_speed(opts.belt_speed_m_s * 1000.0)
         stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state, None,

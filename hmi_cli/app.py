@@ -3,7 +3,7 @@
 The app reads status snapshots (:class:`cell.io.endpoint.StatusClient`, the only part of ``cell`` it uses,
 DESIGN.md §2) and sends operator commands as messages. It fits 80×24 and grows with the terminal:
 
-* a state bar (cell state, fault reason, bus, belt speed, valve, vacuum);
+* a state bar (cell state, fault reason, bus, belt speed, valve, vacuum, whether the vision worker is alive);
 * the current job and the queue with each job's time to the pick window (negative: it has reached it);
   the counters;
 * the drive table, cycle timing, recent events;
@@ -78,6 +78,16 @@ def render_state(s: dict[str, Any]) -> Text:
     t.append(f" {state_label(state)} ", style=style)
     t.append(f"  bus {s.get('bus', '?')}  belt {_num(s.get('belt_speed_mm_s'), '.0f')} mm/s")
     t.append(f"  valve {'on' if s.get('valve') else 'off'}  vacuum {'on' if s.get('vacuum') else 'off'}")
+    vision = s.get("vision")
+    if isinstance(vision, dict):
+        if vision.get("alive"):
+            t.append("  vision ok")
+        else:
+            silent = vision.get("silent_s")
+            t.append("  vision LOST", style="bold red")
+            t.append("\nvision: ", style="bold red")
+            t.append("no heartbeat " + (f"for {silent:.1f} s" if isinstance(silent, (int, float)) else "yet")
+                     + ": devices scanned now get no decision", style="red")
     if s.get("fault"):
         t.append("\nfault: ", style="bold red")
         t.append(str(s["fault"]), style="red")

@@ -261,6 +261,8 @@ class VisionConfig:
     line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
                               "(8192 = 9.4 s at 875 lines/s)")
     heartbeat_ms: float = setting(100.0, 1.0, 10000.0, "how often the worker says it is alive")
+    silence_alarm_ms: float = setting(2000.0, 10.0, 600000.0, "the controller calls the worker lost after this "
+                                      "long without a heartbeat (devices scanned meanwhile get no decision)")
     link_host: str = setting("127.0.0.1", doc="address the WebSocket job link binds to")
     link_port: int = setting(8766, 1, 65535, "TCP port of the WebSocket job link")
     link_token_env: str = setting("CELL_LINK_TOKEN", doc="environment variable that holds the link's token")

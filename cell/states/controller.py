@@ -26,8 +26,10 @@ class Controller:
 
     def __init__(self, cfg: CellConfig, io: CellIo, machine: PickCycle, tracker: BeltTracker,
                  endpoint: StatusEndpoint | None = None, cycle_stats: Callable[[], dict[str, Any]] | None = None,
-                 belt_speed: Callable[[float], None] | None = None, snapshot_every_cycles: int = 100) -> None:
+                 belt_speed: Callable[[float], None] | None = None, snapshot_every_cycles: int = 100,
+                 vision: Callable[[], dict[str, Any]] | None = None) -> None:
         self.cfg = cfg
+        self.vision = vision  # the vision worker's liveness (``alive``, ``silent_s``, ...), for the snapshot
         self.endpoint = endpoint
         self.cycle_stats = cycle_stats  # the executive's recent timing, for the snapshot
         self.belt_speed = belt_speed
@@ -128,7 +130,7 @@ class Controller:
         return self.machine.operator(command)
 
     def snapshot(self) -> dict[str, Any]:
-        """What the HMI shows: state, job, queue, counters, drives, cycle timing, recent events."""
+        """What the HMI shows: state, job, queue, counters, drives, cycle timing, recent events, vision."""
         m = self.machine
         speed = self.tracker.velocity_mm_s
         x_window = self.cfg.layout.pick_window_x_mm[0]
@@ -153,6 +155,7 @@ class Controller:
                          "queue_overflows": int(m.jobs.overflows)},
             "drives": drives, "cycle": cycle,
             "events": [{"t_s": round(t * 1e-9, 3), "state": s} for t, s in m.events[-8:]],
+            "vision": self.vision() if self.vision is not None else None,
         }
 
     def safe_state(self, reason: str) -> None:
