@@ -152,7 +152,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     if args.dataset_command == "make":
         from cell.datasets import make_dataset
 
-        s = make_dataset(cfg, args.devices, args.seed, args.out)
+        s = make_dataset(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
         print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
               f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
         return 0
@@ -162,14 +162,26 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _device_kinds(text: str) -> list[str]:
+    """``--kinds``: a comma-separated list of device kinds of the twin (argparse type)."""
+    from cell.sim.xray.devices import KINDS
+
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    unknown = [k for k in kinds if k not in KINDS]
+    if not kinds or unknown:
+        raise argparse.ArgumentTypeError(f"unknown device kind(s) {', '.join(unknown) or '(none given)'}; "
+                                         f"kinds: {', '.join(KINDS)}")
+    return kinds
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
 
     cfg = TrainConfig(epochs=args.epochs, batch=args.batch, patience=args.patience, seed=args.seed,
                       max_images=args.max_images, threads=args.threads, lr=args.lr,
-                      repeat_threshold=args.repeat_threshold, init=args.init)
+                      repeat_threshold=args.repeat_threshold, init=args.init, stem=args.stem)
     fn = train_detector if args.model == "detector" else train_segmenter
-    result = fn(args.data, args.out, cfg)
+    result = fn(args.data[0] if len(args.data) == 1 else args.data, args.out, cfg)
     print(f"{args.model}: {result.epochs_run} epochs in {result.seconds:.0f} s, best val loss "
           f"{result.best_val_loss:.4f} at epoch {result.best_epoch} -> {result.out}")
     return 0
@@ -472,7 +484,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_train = sub.add_parser("train", help="train the battery detector or the device segmenter on a dataset")
     p_train.add_argument("model", choices=["detector", "segmenter"])
-    p_train.add_argument("--data", required=True, help="a directory written by `cell dataset make`")
+    p_train.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                         help="a directory written by `cell dataset make`, or several to train on together "
+                              "(the union of their device-disjoint train and val splits)")
     p_train.add_argument("--out", required=True, help="where checkpoints and the manifest go")
     p_train.add_argument("--epochs", type=int, default=150)
     p_train.add_argument("--batch", type=int, default=10)
@@ -484,6 +498,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_train.add_argument("--repeat-threshold", type=float, default=None,
                          help="sample windows with rare kinds of battery more often (LVIS repeat factors; off)")
     p_train.add_argument("--init", help="start from this checkpoint's weights (a fine-tune)")
+    p_train.add_argument("--stem", choices=["area", "patch"], default=None,
+                         help="detector input: the window area-reduced (area), or a learned patchify stem on "
+                              "the full-resolution window (patch; from an area --init it starts as the init); "
+                              "default: the init's, else area")
     p_train.set_defaults(func=_cmd_train)
 
     p_eval = sub.add_parser("eval", help="the models on a held-out set from the twin (Table I and device level)")
@@ -507,6 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_make.add_argument("--devices", type=int, default=50)
     p_make.add_argument("--seed", type=int, default=1)
     p_make.add_argument("--out", required=True)
+    p_make.add_argument("--kinds", type=_device_kinds, default=None, metavar="KIND,KIND,...",
+                        help="draw only these device kinds (still ~70%% battery devices when the list holds both "
+                             "sorts; default: all kinds, as before)")
     p_make.set_defaults(func=_cmd_dataset)
     p_kinds = ds_sub.add_parser("kinds", help="a PNG of one device of every kind, HE and TE")
     p_kinds.add_argument("--seed", type=int, default=7)

@@ -23,7 +23,7 @@ acquisition, and writes for every window:
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -82,15 +82,18 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 
 
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
+                 kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress) -> DatasetSummary:
-    """Render, acquire and write a dataset (see the module docstring)."""
+    """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
+    drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
+    both sorts); None draws from all kinds, as before, and the manifest then has no ``kinds`` entry."""
     from cell.sim.xray.scene import random_scene
     from cell.sim.xray.stream import make_stream
 
     out = Path(out)
     for sub in ("raw", "images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    scene = random_scene(seed, n_devices)
+    scene = random_scene(seed, n_devices, kinds=kinds)
     stream = make_stream(scene, cfg, seed, binned=True)
     pitch = stream.pitch_mm
     n_lines = int(np.ceil((scene.end_mm + 200.0) / pitch))
@@ -156,7 +159,8 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     (out / "split.json").write_text(json.dumps({**split, "val_devices": sorted(val_devices)}))
     summary = DatasetSummary(len(windows), len(truth), sum(d.contains_battery for d in truth), labelled,
                              len(split["train"]), len(split["val"]), str(out))
-    (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **summary.__dict__,
+    extra: dict[str, Any] = {} if kinds is None else {"kinds": list(kinds)}
+    (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **extra, **summary.__dict__,
                                                    "acquisition": acq.stats.__dict__}))
     contact_sheet(out, windows[:12], truth, pitch, width)
     return summary

@@ -80,3 +80,17 @@ def test_cell_eval_runs_models_on_a_held_out_set_and_reports_the_table_and_json(
     d = result.device
     assert d.tp + d.fn == battery and d.fp + d.tn == len(devices) - battery
     assert "Modified Recall" in result.table() and (tmp_path / "samples.png").exists()
+
+
+def test_dataset_make_kinds_restricts_the_devices_drawn_and_the_default_is_unchanged(tmp_path: Path) -> None:
+    from cell.sim.xray.devices import KINDS
+    from cell.sim.xray.scene import random_scene
+
+    kinds = ["watch", "cable"]
+    make_dataset(CellConfig(), 4, 12, tmp_path / "k", kinds=kinds, progress=None)
+    devices = json.loads((tmp_path / "k" / "devices.json").read_text())
+    assert {d["kind"] for d in devices} <= set(kinds) and len(devices) == 4
+    assert json.loads((tmp_path / "k" / "manifest.json").read_text())["kinds"] == kinds
+    # All kinds named draw the very belt of the default (no kinds), which is as before the option.
+    assert [p.device.kind for p in random_scene(12, 8, kinds=list(KINDS)).devices] == \
+        [p.device.kind for p in random_scene(12, 8).devices]

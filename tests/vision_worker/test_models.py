@@ -247,3 +247,53 @@ def test_a_fine_tune_starts_from_the_checkpoint_and_repeat_sampling_is_determini
     assert all(torch.allclose(wa[k], wb[k], atol=1e-6) for k in wa if "running" not in k and "num_batches" not in k)
     m = json.loads((tmp_path / "b" / "manifest.json").read_text())
     assert m["config"]["init"].endswith("last.pt") and m["data"]["repeat_factors"]["windows_per_epoch"] >= 3
+
+
+def test_two_dataset_directories_train_together_on_the_union_of_their_splits(tmp_path: Path) -> None:
+    a, b = _tiny_dataset(tmp_path / "a"), _tiny_dataset(tmp_path / "b", n=3)
+    (b / "manifest.json").write_text(json.dumps({"seed": 5, "devices": 3, "kinds": ["watch", "cable"]}))
+    cfg = TrainConfig(epochs=1, batch=3, patience=5, lr=5e-3, seed=7, crop=(160, 320), width=8, threads=1)
+    r = train_detector([a, b], tmp_path / "run", cfg, None)
+    assert r.val_names == ["0:00003", "1:00002"] and r.val_by_dataset == [["00003"], ["00002"]]
+    m = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert m["data"]["dir"] == [str(a), str(b)] and m["data"]["seeds"] == [3, 5] and m["data"]["seed"] == 3
+    assert (m["data"]["train_windows"], m["data"]["val_windows"], m["data"]["devices"]) == (5, 2, 7)
+    assert m["data"]["datasets"][1] == {"dir": str(b), "train_windows": 2, "val_windows": 1, "seed": 5,
+                                        "devices": 3, "kinds": ["watch", "cable"]}
+    entry = m["device_threshold"]  # chosen on both val splits: one val device in each
+    assert entry["windows"] == 2 and entry["battery_devices"] == 2 and entry["datasets"] == [str(a), str(b)]
+    # One directory given as a one-element list trains as the directory itself does.
+    one = train_detector([a], tmp_path / "one", cfg, None)
+    same = train_detector(a, tmp_path / "same", cfg, None)
+    assert one.history[0]["train_loss"] == same.history[0]["train_loss"]
+    assert json.loads((tmp_path / "same" / "manifest.json").read_text())["data"]["dir"] == str(a)
+
+
+def test_the_patch_stem_starts_as_the_area_model_and_its_windows_flip_with_their_patches(tmp_path: Path) -> None:
+    from cell.vision_worker.models.data import Augment, batch, to_patches
+    from cell.vision_worker.models.detector import patch_from_area, patches
+
+    area = Detector(DetectorConfig(width=8)).eval()
+    patch = patch_from_area(area).eval()
+    x = torch.rand(1, 3, 96, 200)
+    (ha, ra), (hp, rp) = area.forward_window(x), patch.forward_window(x)
+    assert torch.allclose(ha, hp, atol=1e-5) and torch.allclose(ra, rp, atol=1e-5)
+    image = np.random.default_rng(1).integers(0, 256, (10, 14, 3), dtype=np.uint8)
+    assert np.array_equal(to_patches(image, 4),
+                          patches(torch.from_numpy(image).permute(2, 0, 1)[None].float(), 4)[0].numpy())
+    # The training windows of a patch model: full-resolution patches; a flip of the window flips them too.
+    data = _tiny_dataset(tmp_path / "ds", n=1)
+    w = load_windows(data, ["00000"], 4, patch=True)
+    assert w.patch and w.images[0].dtype == np.uint8 and w.images[0].shape == (48, 48, 96)
+    flipped = [batch(w, [0], Augment(noise=0.0, gain=0.0), np.random.default_rng(k))[0][0] for k in range(8)]
+    full = w.images[0].reshape(3, 4, 4, 48, 96).transpose(0, 3, 1, 4, 2).reshape(3, 192, 384) / 255.0
+    want = [full, full[:, :, ::-1], full[:, ::-1, :], full[:, ::-1, ::-1]]
+    for f in flipped:
+        img = f.reshape(3, 4, 4, 48, 96).transpose(0, 3, 1, 4, 2).reshape(3, 192, 384)
+        assert any(np.allclose(img, v, atol=1e-6) for v in want)
+    cfg = TrainConfig(epochs=1, batch=2, patience=5, lr=5e-3, seed=7, crop=(160, 320), width=8, threads=1)
+    train_detector(_tiny_dataset(tmp_path / "ds2"), tmp_path / "area", cfg, None)
+    tuned = train_detector(tmp_path / "ds2", tmp_path / "patch",
+                           TrainConfig(**{**cfg.__dict__, "init": str(tmp_path / "area" / "best.pt"),
+                                          "stem": "patch"}), None)
+    assert tuned.epochs_run == 1 and load_detector(tmp_path / "patch" / "best.pt").config.stem == "patch"

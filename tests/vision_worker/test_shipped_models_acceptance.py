@@ -57,7 +57,12 @@ def acceptance_failures(result: VisionMetrics) -> list[str]:
 
 
 def _seeds_of_training() -> set[int]:
-    return {int(shipped_manifest(k)["data"]["seed"]) for k in ("detector", "segmenter")}
+    """Every dataset seed the shipped models trained on (``seeds``: a run on several directories)."""
+    seeds = set()
+    for k in ("detector", "segmenter"):
+        data = shipped_manifest(k)["data"]
+        seeds |= {int(s) for s in data.get("seeds", [data["seed"]])}
+    return seeds
 
 
 @pytest.fixture(scope="module")

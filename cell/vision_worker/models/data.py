@@ -2,8 +2,10 @@
 
 A :class:`Windows` holds the windows of one split of a dataset directory (``split.json``: device-disjoint
 train / val lists), area-reduced by ``scale`` once at load time (float16, 0..1; boxes in reduced pixels,
-soft device masks as the fraction of each reduced pixel on a device). :func:`batch` draws random crops with
-flips and noise; :func:`heat_targets` builds the detector's targets on its output grid.
+soft device masks as the fraction of each reduced pixel on a device) — or, for a detector with the patch stem
+(``patch=True``), as its ``scale`` × ``scale`` patches at full resolution (uint8, C · scale² channels at the
+reduced size). :func:`batch` draws random crops with flips and noise; :func:`heat_targets` builds the
+detector's targets on its output grid.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -21,13 +24,16 @@ F32 = NDArray[np.float32]
 
 @dataclass
 class Windows:
-    """Reduced windows: images (C, h, w) float16, boxes (n, 5) = class, x0, y0, x1, y1 (reduced px), masks."""
+    """Reduced windows: images (C, h, w) float16 (patch: (C · scale², h, w) uint8, channel c · s² + dy · s + dx
+    the full-resolution pixel (s · y + dy, s · x + dx) of channel c), boxes (n, 5) = class, x0, y0, x1, y1
+    (reduced px), masks."""
 
     names: list[str]
-    images: list[NDArray[np.float16]]
+    images: list[NDArray[Any]]
     boxes: list[F32]
     masks: list[NDArray[np.float16]]
     scale: int
+    patch: bool = False
 
     def __len__(self) -> int:
         return len(self.names)
@@ -57,24 +63,61 @@ def read_window(root: str | Path, name: str) -> tuple[NDArray[np.uint8], F32, ND
     return image, np.asarray(boxes, np.float32).reshape(-1, 5), np.asarray(mask, np.uint16)
 
 
-def load_windows(root: str | Path, names: list[str], scale: int, channels: int = 3) -> Windows:
-    """Read and reduce ``names`` (area average by ``scale``)."""
-    out = Windows([], [], [], [], scale)
+def to_patches(image: NDArray[Any], scale: int) -> NDArray[Any]:
+    """An image (H, W, C) as its ``scale`` × ``scale`` patches (C · scale², ⌈H/s⌉, ⌈W/s⌉), ordered as
+    ``torch.nn.functional.pixel_unshuffle`` orders them (edge pixels repeated to a multiple of ``scale``)."""
+    rows, cols, ch = image.shape
+    ph, pw = (-rows) % scale, (-cols) % scale
+    if ph or pw:
+        image = np.pad(image, ((0, ph), (0, pw), (0, 0)), mode="edge")
+    h, w = image.shape[0] // scale, image.shape[1] // scale
+    return np.ascontiguousarray(image.reshape(h, scale, w, scale, ch).transpose(4, 1, 3, 0, 2)
+                                .reshape(ch * scale * scale, h, w))
+
+
+def load_windows(root: str | Path, names: list[str], scale: int, channels: int = 3, *, patch: bool = False,
+                 ) -> Windows:
+    """Read and reduce ``names`` (area average by ``scale``; ``patch``: the full-resolution patches)."""
+    out = Windows([], [], [], [], scale, patch)
     for name in names:
         image, boxes, mask = read_window(root, name)
         rows, cols = image.shape[:2]
         size = (-(-cols // scale), -(-rows // scale))
-        img = image[..., :channels].astype(np.float32) / 255.0
-        red = cv2.resize(img, size, interpolation=cv2.INTER_AREA) if scale > 1 else img
         m = (mask > 0).astype(np.float32)
         red_m = cv2.resize(m, size, interpolation=cv2.INTER_AREA) if scale > 1 else m
         out.names.append(name)
-        out.images.append(np.ascontiguousarray(red.reshape(size[1], size[0], channels).transpose(2, 0, 1))
-                          .astype(np.float16))
+        if patch:
+            out.images.append(to_patches(image[..., :channels], scale))
+        else:
+            img = image[..., :channels].astype(np.float32) / 255.0
+            red = cv2.resize(img, size, interpolation=cv2.INTER_AREA) if scale > 1 else img
+            out.images.append(np.ascontiguousarray(red.reshape(size[1], size[0], channels).transpose(2, 0, 1))
+                              .astype(np.float16))
         b = boxes.copy()
         b[:, 1:] /= scale
         out.boxes.append(b)
         out.masks.append(red_m.astype(np.float16))
+    return out
+
+
+def concat_windows(parts: list[Windows], prefixes: list[str] | None = None) -> Windows:
+    """The windows of ``parts`` (one scale) in order, as one :class:`Windows`; each part's names behind its
+    prefix (names of two dataset directories collide: both count from 00000)."""
+    scales = {p.scale for p in parts}
+    if len(scales) != 1:
+        raise ValueError(f"windows of scales {sorted(scales)} do not join")
+    pre = prefixes if prefixes is not None else [""] * len(parts)
+    if len(pre) != len(parts):
+        raise ValueError(f"{len(pre)} prefixes for {len(parts)} parts")
+    kinds = {p.patch for p in parts}
+    if len(kinds) != 1:
+        raise ValueError("patch and reduced windows do not join")
+    out = Windows([], [], [], [], scales.pop(), kinds.pop())
+    for p, x in zip(parts, pre, strict=True):
+        out.names += [x + n for n in p.names]
+        out.images += p.images
+        out.boxes += p.boxes
+        out.masks += p.masks
     return out
 
 
@@ -108,8 +151,11 @@ def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Gen
           ) -> tuple[F32, list[F32], F32]:
     """Images (B, C, h, w), boxes per image (reduced pixels of the crop), soft masks (B, 1, h, w)."""
     imgs, boxes, masks = [], [], []
+    group = data.scale * data.scale if data.patch else 1  # channels per image channel
     for i in idx:
         img = data.images[i].astype(np.float32)
+        if data.images[i].dtype == np.uint8:
+            img /= 255.0
         b = data.boxes[i]
         m = data.masks[i].astype(np.float32)
         _, H, W = img.shape
@@ -121,21 +167,24 @@ def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Gen
         b = b.copy()
         if aug is not None:
             _, h, w = img.shape
+            s = data.scale if data.patch else 1
             if aug.flips and rng.random() < 0.5:
-                img, m = img[:, :, ::-1], m[:, ::-1]
+                img = img.reshape(-1, s, s, h, w)[:, :, ::-1, :, ::-1].reshape(-1, h, w)  # patches flip too
+                m = m[:, ::-1]
                 b[:, [1, 3]] = w - b[:, [3, 1]]
             if aug.flips and rng.random() < 0.5:
-                img, m = img[:, ::-1, :], m[::-1, :]
+                img = img.reshape(-1, s, s, h, w)[:, ::-1, :, ::-1, :].reshape(-1, h, w)
+                m = m[::-1, :]
                 b[:, [2, 4]] = h - b[:, [4, 2]]
             img = img.copy()
-            n_e = min(2, img.shape[0])  # HE and TE
+            n_e = min(2, img.shape[0] // group) * group  # HE and TE
             # 8-bit channels are log-transmission: a gain is a scale of (1 − v), noise is additive.
             g = float(np.exp(rng.normal(0.0, aug.gain)))
             img[:n_e] = 1.0 - (1.0 - img[:n_e]) * g
             sigma = float(rng.uniform(0.0, aug.noise))
             img[:n_e] += rng.normal(0.0, sigma, img[:n_e].shape).astype(np.float32)
-            if img.shape[0] > 2:
-                img[2:] += rng.normal(0.0, sigma / 2, img[2:].shape).astype(np.float32)
+            if img.shape[0] > n_e:
+                img[n_e:] += rng.normal(0.0, sigma / 2, img[n_e:].shape).astype(np.float32)
             img = img.clip(0.0, 1.0)
         imgs.append(np.ascontiguousarray(img))
         boxes.append(b)

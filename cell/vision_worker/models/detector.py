@@ -1,6 +1,9 @@
 """A single-stage, anchor-free battery detector with a heatmap head (CenterNet-like).
 
-The window (3 × 876 × 2000, HE, TE, ratio in 0..1) is area-reduced by ``scale`` (4: 1.6 mm pixels), run
+The window (3 × 876 × 2000, HE, TE, ratio in 0..1) is area-reduced by ``scale`` (4: 1.6 mm pixels) — or,
+with ``stem="patch"``, cut into ``scale`` × ``scale`` patches that a learned 1 × 1 convolution maps to
+:data:`PATCH_CHANNELS` channels at the same reduced size (initialised so that its first three are the area
+average: :func:`patch_from_area` turns an area model into a patch model with the same output) —, run
 through a small strided encoder to 1/16 of the reduced input and a feature-pyramid decoder back to 1/4 of it:
 the output cells are ``stride = 4 * scale`` window pixels (16 px, 6.4 mm). Each cell predicts
 
@@ -24,6 +27,9 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 N_CLASSES = 4
+
+PATCH_CHANNELS = 8
+"""Channels of the learned patch stem's output (``stem="patch"``): the area average's and five more."""
 
 
 def conv_bn(c_in: int, c_out: int, stride: int = 1, dilation: int = 1) -> nn.Sequential:
@@ -49,6 +55,11 @@ class DetectorConfig:
     n_classes: int = N_CLASSES
     scale: int = 4
     width: int = 16
+    stem: str = "area"  # "area": the window area-reduced by ``scale``; "patch": a learned patchify stem
+
+    def __post_init__(self) -> None:
+        if self.stem not in ("area", "patch"):
+            raise ValueError(f"unknown detector stem {self.stem!r} (area, patch)")
 
     @property
     def stride(self) -> int:
@@ -64,7 +75,20 @@ class Detector(nn.Module):
         self.config = config
         w = config.width
         c0, c1, c2, c3 = w, 2 * w, 4 * w, 6 * w
-        self.stem = nn.Sequential(conv_bn(config.in_channels, c0, 2), conv_bn(c0, c0))  # 1/2
+        c_in = config.in_channels
+        self.patch: nn.Conv2d | None = None
+        if config.stem == "patch":  # (C · s², h, w) patches → PATCH_CHANNELS, the first C the area average
+            s2 = config.scale * config.scale
+            self.patch = nn.Conv2d(c_in * s2, PATCH_CHANNELS, 1)
+            with torch.no_grad():
+                nn.init.normal_(self.patch.weight, 0.0, 0.02)
+                self.patch.weight[:c_in] = 0.0
+                for c in range(c_in):  # pixel_unshuffle orders channels c · s² + dy · s + dx
+                    self.patch.weight[c, c * s2:(c + 1) * s2] = 1.0 / s2
+                assert self.patch.bias is not None
+                nn.init.zeros_(self.patch.bias)
+            c_in = PATCH_CHANNELS
+        self.stem = nn.Sequential(conv_bn(c_in, c0, 2), conv_bn(c0, c0))  # 1/2
         self.d1 = nn.Sequential(conv_bn(c0, c1, 2), conv_bn(c1, c1))  # 1/4
         self.d2 = nn.Sequential(conv_bn(c1, c2, 2), conv_bn(c2, c2))  # 1/8
         self.d3 = nn.Sequential(conv_bn(c2, c3, 2), conv_bn(c3, c3), conv_bn(c3, c3, dilation=2))  # 1/16
@@ -81,7 +105,10 @@ class Detector(nn.Module):
         nn.init.constant_(self.reg.bias, 0.5)
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """Reduced input (B, C, h, w) → (heat logits (B, K, ⌈h/4⌉', w'), reg (B, 4, …)) on the padded grid."""
+        """Reduced input (B, C, h, w) — for the patch stem the window's patches (B, C · scale², h, w),
+        :func:`patches` — → (heat logits (B, K, ⌈h/4⌉', w'), reg (B, 4, …)) on the padded grid."""
+        if self.patch is not None:
+            x = self.patch(x)
         x = pad_to(x, 16)
         f1 = self.d1(self.stem(x))
         f2 = self.d2(f1)
@@ -94,7 +121,31 @@ class Detector(nn.Module):
     def forward_window(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """A full-resolution window (B, C, H, W) in 0..1: reduce by ``scale``, then :meth:`forward`."""
         s = self.config.scale
+        if self.patch is not None:
+            return self.forward(patches(x, s))
         return self.forward(F.avg_pool2d(x, s, s, ceil_mode=True) if s > 1 else x)
+
+
+def patches(x: Tensor, scale: int) -> Tensor:
+    """A full-resolution window (B, C, H, W) as its ``scale`` × ``scale`` patches (B, C · scale², ⌈H/s⌉, ⌈W/s⌉)
+    (edge pixels repeated to a multiple of ``scale``)."""
+    return F.pixel_unshuffle(pad_to(x, scale), scale)
+
+
+def patch_from_area(area: Detector) -> Detector:
+    """A patch-stem detector that computes what the area-stem ``area`` does (its weights; the extra stem
+    inputs' weights zero), to fine-tune from: the learned stem starts as the area average."""
+    if area.config.stem != "area":
+        raise ValueError(f"not an area-stem detector: {area.config.stem}")
+    model = Detector(DetectorConfig(**{**asdict(area.config), "stem": "patch"}))
+    state = area.state_dict()
+    first = "stem.0.0.weight"
+    w = model.state_dict()[first].clone()
+    w.zero_()
+    w[:, :area.config.in_channels] = state[first]
+    model.load_state_dict({**state, first: w, **{f"patch.{k}": v for k, v in model.patch.state_dict().items()}}
+                          if model.patch is not None else state)
+    return model.train(area.training)
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,14 @@ stop early after ``patience`` epochs without a better val loss, and write to ``o
 The paper's recipe is the default (150 epochs, batch 10, patience 20); ``epochs``, ``crop``, ``scale`` and
 ``max_images`` shrink it. Two options beyond it, off by default: ``repeat_threshold`` samples windows by
 LVIS's repeat-factor rule (:func:`repeat_factors`: windows holding rare kinds of battery — a class, or its
-small boxes — come more often), and ``init`` starts from a checkpoint's weights (a fine-tune). Given a seed
+small boxes — come more often), ``init`` starts from a checkpoint's weights (a fine-tune), and ``stem="patch"``
+gives the detector a learned patchify stem on the full-resolution window (:mod:`.detector`). Given a seed
 the run is deterministic (torch and numpy seeded, torch's deterministic algorithms, one fixed thread count).
+
+Several dataset directories train together (``dataset`` a list): the union of their train splits trains, the
+union of their val splits validates and chooses the device threshold. Each directory's split is
+device-disjoint and two directories made with different seeds hold different devices, so the union's is too
+(window names are then ``<index>:<name>``, the index of the directory in the list).
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,8 +41,16 @@ import torch
 import torch.nn.functional as F  # noqa: N812 (torch's convention)
 from torch import Tensor, nn
 
-from cell.vision_worker.models.data import Augment, Windows, batch, heat_targets, load_windows, read_split
-from cell.vision_worker.models.detector import Detector, DetectorConfig
+from cell.vision_worker.models.data import (
+    Augment,
+    Windows,
+    batch,
+    concat_windows,
+    heat_targets,
+    load_windows,
+    read_split,
+)
+from cell.vision_worker.models.detector import Detector, DetectorConfig, patch_from_area
 from cell.vision_worker.models.unet import UNet, UNetConfig
 from cell.vision_worker.progress import stderr_progress
 
@@ -60,6 +74,8 @@ class TrainConfig:
     threads: int | None = None  # torch threads; None: leave torch's setting
     repeat_threshold: float | None = None  # repeat-factor sampling (see repeat_factors); None: each window once
     init: str | None = None  # start from this checkpoint's weights (its model config wins); None: from scratch
+    stem: str | None = None  # detector stem ("area", "patch"); None: the init's, or "area" (an area init with
+    # "patch" becomes a patch-stem model that starts computing what the init does: detector.patch_from_area)
 
 
 SMALL_BOX_PX = 32.0
@@ -92,9 +108,20 @@ class TrainResult:
     seconds: float
     history: list[dict[str, float]] = field(default_factory=list)
     val_names: list[str] = field(default_factory=list)  # the windows validated on
+    val_by_dataset: list[list[str]] = field(default_factory=list)  # the same, per dataset directory (bare names)
 
 
 Progress = Callable[[int, int, str], None]
+Datasets = str | Path | Sequence[str | Path]
+"""One dataset directory, or several that train together."""
+
+
+def dataset_dirs(dataset: Datasets) -> list[Path]:
+    """The dataset directories of ``dataset`` (one path or a sequence of them), at least one."""
+    dirs = [Path(dataset)] if isinstance(dataset, str | Path) else [Path(d) for d in dataset]
+    if not dirs:
+        raise ValueError("no dataset directory given")
+    return dirs
 
 
 def code_version() -> dict[str, Any]:
@@ -154,33 +181,61 @@ def dice_bce(logits: Tensor, target: Tensor) -> Tensor:
     return bce + dice
 
 
-def _load(dataset: Path, cfg: TrainConfig, rng: np.random.Generator) -> tuple[Windows, Windows]:
+def _load(dataset: Path, cfg: TrainConfig, rng: np.random.Generator, patch: bool = False,
+          ) -> tuple[Windows, Windows]:
     train, val = read_split(dataset)
     if cfg.max_images is not None:
         train = sorted(rng.permutation(train)[: cfg.max_images].tolist())
         val = sorted(rng.permutation(val)[: cfg.max_images].tolist()) if val else []
     if not train:
         raise ValueError(f"{dataset}: no training windows")
-    return load_windows(dataset, train, cfg.scale), load_windows(dataset, val, cfg.scale)
+    return (load_windows(dataset, train, cfg.scale, patch=patch),
+            load_windows(dataset, val, cfg.scale, patch=patch))
 
 
-def _dataset_info(dataset: Path, tr: Windows, va: Windows) -> dict[str, Any]:
+def _load_all(datasets: list[Path], cfg: TrainConfig, rng: np.random.Generator, patch: bool = False,
+              ) -> tuple[Windows, Windows, list[tuple[Windows, Windows]]]:
+    """Train and val windows of one directory, or the unions of several (``max_images`` per directory);
+    with the per-directory parts. ``patch``: the windows as a patch-stem detector takes them."""
+    parts = [_load(d, cfg, rng, patch) for d in datasets]
+    if len(parts) == 1:
+        return parts[0][0], parts[0][1], parts
+    return (concat_windows([p[0] for p in parts], prefixes=[f"{k}:" for k in range(len(parts))]),
+            concat_windows([p[1] for p in parts], prefixes=[f"{k}:" for k in range(len(parts))]), parts)
+
+
+def _one_dataset_info(dataset: Path, tr: Windows, va: Windows) -> dict[str, Any]:
     info: dict[str, Any] = {"dir": str(dataset), "train_windows": len(tr), "val_windows": len(va)}
     try:
         m = json.loads((dataset / "manifest.json").read_text())
         info.update({"seed": m.get("seed"), "devices": m.get("devices")})
+        if m.get("kinds") is not None:
+            info["kinds"] = m["kinds"]
     except (OSError, ValueError):
         info.update({"seed": None, "devices": None})
     return info
 
 
+def _dataset_info(datasets: list[Path], tr: Windows, va: Windows, parts: list[tuple[Windows, Windows]],
+                  ) -> dict[str, Any]:
+    """The manifest's ``data``: one directory's figures; for several, the union's window counts, the first
+    directory's ``seed`` (the main set), every directory's in ``seeds``, and each one's in ``datasets``."""
+    if len(datasets) == 1:
+        return _one_dataset_info(datasets[0], tr, va)
+    each = [_one_dataset_info(d, t, v) for d, (t, v) in zip(datasets, parts, strict=True)]
+    devices = [e["devices"] for e in each]
+    return {"dir": [str(d) for d in datasets], "train_windows": len(tr), "val_windows": len(va),
+            "seed": each[0]["seed"], "seeds": [e["seed"] for e in each],
+            "devices": sum(devices) if all(isinstance(n, int) for n in devices) else None, "datasets": each}
+
+
 def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, list[Any], Tensor], Tensor],
-         dataset: str | Path, out: str | Path, cfg: TrainConfig, progress: Progress | None) -> TrainResult:
-    dataset, out = Path(dataset), Path(out)
+         dataset: Datasets, out: str | Path, cfg: TrainConfig, progress: Progress | None) -> TrainResult:
+    datasets, out = dataset_dirs(dataset), Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
-    tr, va = _load(dataset, cfg, rng)
+    tr, va, parts = _load_all(datasets, cfg, rng, getattr(model.config, "stem", "area") == "patch")
     crop = None if cfg.crop is None else (cfg.crop[0] // cfg.scale, cfg.crop[1] // cfg.scale)
     aug = Augment(crop=crop, noise=cfg.noise, gain=cfg.gain)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -192,7 +247,7 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
         opt, lambda s: min(1.0, (s + 1) / max(1, steps_per_epoch)) * 0.5 * (1 + math.cos(math.pi * s / max(1, total))))
     model_cfg = asdict(model.config)  # type: ignore[call-overload]
     best, best_epoch, history = math.inf, 0, []
-    data_info, version = _dataset_info(dataset, tr, va), code_version()
+    data_info, version = _dataset_info(datasets, tr, va, parts), code_version()
     if rf is not None:
         data_info["repeat_factors"] = {"windows_repeated": int(np.count_nonzero(rf > 1.0)),
                                        "max": float(rf.max()), "windows_per_epoch": per_epoch}
@@ -230,8 +285,9 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
         if progress:
             sys.stderr.write(f"{kind} epoch {epoch}: train {history[-1]['train_loss']:.4f} val {val_loss:.4f} "
                              f"({seconds:.1f} s)\n")
+        val_parts = [list(v.names if len(va) else t.names) for t, v in parts]
         result = TrainResult(str(out), len(history), best_epoch, best, time.perf_counter() - t_start, history,
-                             list(va.names if len(va) else tr.names))
+                             list(va.names if len(va) else tr.names), val_parts)
         manifest = {"kind": kind, "config": asdict(cfg), "model_config": model_cfg, "data": data_info,
                     "code_version": version, "torch": torch.__version__, "epochs_run": result.epochs_run,
                     "best_epoch": best_epoch,
@@ -264,45 +320,77 @@ def _seg_step(model: nn.Module, imgs: Tensor, _boxes: list[Any], masks: Tensor) 
     return dice_bce(model(imgs), masks)
 
 
-def train_detector(dataset: str | Path, out: str | Path, cfg: TrainConfig = TrainConfig(),
+def train_detector(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainConfig(),
                    progress: Progress | None = stderr_progress) -> TrainResult:
-    """Train a :class:`Detector` on ``dataset``; checkpoints and manifest into ``out``; then choose the device
-    score threshold on the val split with the best checkpoint (:func:`write_device_threshold`)."""
+    """Train a :class:`Detector` on ``dataset`` (one directory or several); checkpoints and manifest into
+    ``out``; then choose the device score threshold on the val split with the best checkpoint
+    (:func:`write_device_threshold`)."""
     with _deterministic(cfg.seed, cfg.threads):
         if cfg.init is not None:
             model = load_detector(cfg.init).train()
             if model.config.scale != cfg.scale:
                 raise ValueError(f"{cfg.init}: scale {model.config.scale}, not the configured {cfg.scale}")
+            if cfg.stem is not None and cfg.stem != model.config.stem:
+                if (model.config.stem, cfg.stem) != ("area", "patch"):
+                    raise ValueError(f"{cfg.init}: a {model.config.stem} stem does not become {cfg.stem}")
+                model = patch_from_area(model)
         else:
-            kw = {} if cfg.width is None else {"width": cfg.width}
+            kw: dict[str, Any] = {} if cfg.width is None else {"width": cfg.width}
+            if cfg.stem is not None:
+                kw["stem"] = cfg.stem
             model = Detector(DetectorConfig(scale=cfg.scale, **kw))
         result = _fit("detector", model, _det_step, dataset, out, cfg, progress)
-        write_device_threshold(Path(out), dataset, result.val_names)
+        dirs = dataset_dirs(dataset)
+        write_device_threshold(Path(out), dirs if len(dirs) > 1 else dirs[0],
+                               result.val_by_dataset if len(dirs) > 1 else result.val_names)
         return result
 
 
-def write_device_threshold(run: str | Path, dataset: str | Path, names: list[str] | None = None,
+def write_device_threshold(run: str | Path, dataset: Datasets,
+                           names: Sequence[str] | Sequence[Sequence[str] | None] | None = None,
                            ) -> dict[str, Any] | None:
     """Choose the device score threshold of the run's ``best.pt`` on the windows ``names`` of ``dataset``
-    (None: its val split) with :func:`~.threshold.calibrate_device_threshold`, and store it in the run's
-    ``manifest.json`` as ``device_threshold`` (the threshold, the rule's miss cost, the counts it gives there,
-    and the windows it was chosen on) and as the bare ``device_score_threshold``. Returns that entry; None
-    (and nothing written) for a dataset without ``devices.json`` (the per-device truth) or windows that show
-    none of the devices."""
-    from cell.vision_worker.models.threshold import calibrate_device_threshold
+    (None: its val split) with :func:`~.threshold.choose_device_threshold` on
+    :func:`~.threshold.device_scores`, and store it in the run's ``manifest.json`` as ``device_threshold``
+    (the threshold, the rule's miss cost, the counts it gives there, and the windows it was chosen on) and as
+    the bare ``device_score_threshold``. Several directories (``dataset`` a list, ``names`` then one list or
+    None per directory): the scores of all their val devices together. Returns that entry; None (and nothing
+    written) when a directory lacks ``devices.json`` (the per-device truth) or the windows show none of the
+    devices."""
+    from cell.vision_worker.models.threshold import choose_device_threshold, device_scores
 
     run = Path(run)
-    if not (Path(dataset) / "devices.json").exists():
-        return None
+    dirs = dataset_dirs(dataset)
+    per_dir: list[list[str] | None]
     if names is None:
-        names = read_split(dataset)[1]
-    split = json.loads((Path(dataset) / "split.json").read_text())
-    devices = split.get("val_devices")  # only the val devices: every window of theirs is a val window
-    chosen = calibrate_device_threshold(load_detector(run / "best.pt"), dataset, names, devices)
-    if chosen is None:
+        per_dir = [None] * len(dirs)
+    elif isinstance(dataset, str | Path):  # one directory: ``names`` are its window names
+        per_dir = [[str(n) for n in names]]
+    else:  # several: one list of names (or None) per directory
+        per_dir = [None if n is None else [str(v) for v in n] for n in names]
+    if len(per_dir) != len(dirs):
+        raise ValueError(f"{len(per_dir)} name lists for {len(dirs)} dataset directories")
+    if not all((d / "devices.json").exists() for d in dirs):
         return None
-    entry = {**chosen.to_json(), "split": "val", "windows": len(names), "checkpoint": "best.pt",
-             "devices": "val_devices" if devices is not None else "all in the windows"}
+    detector = load_detector(run / "best.pt")
+    scores: list[float] = []
+    truth: list[bool] = []
+    n_windows, all_val_devices = 0, True
+    for d, chosen_names in zip(dirs, per_dir, strict=True):
+        these = read_split(d)[1] if chosen_names is None else chosen_names
+        devices = json.loads((d / "split.json").read_text()).get("val_devices")  # every window of a val
+        all_val_devices &= devices is not None  # device is a val window: only those count
+        s, t = device_scores(detector, d, these, devices)
+        scores += s
+        truth += t
+        n_windows += len(these)
+    if not scores:
+        return None
+    chosen = choose_device_threshold(scores, truth)
+    entry = {**chosen.to_json(), "split": "val", "windows": n_windows, "checkpoint": "best.pt",
+             "devices": "val_devices" if all_val_devices else "all in the windows"}
+    if len(dirs) > 1:
+        entry["datasets"] = [str(d) for d in dirs]
     manifest = json.loads((run / "manifest.json").read_text())
     manifest["device_threshold"] = entry
     manifest["device_score_threshold"] = entry["threshold"]  # the bare figure, for readers of the manifest
@@ -310,7 +398,7 @@ def write_device_threshold(run: str | Path, dataset: str | Path, names: list[str
     return entry
 
 
-def train_segmenter(dataset: str | Path, out: str | Path, cfg: TrainConfig = TrainConfig(),
+def train_segmenter(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainConfig(),
                     progress: Progress | None = stderr_progress) -> TrainResult:
     """Train a :class:`UNet` on ``dataset``; checkpoints and manifest into ``out``."""
     with _deterministic(cfg.seed, cfg.threads):
