@@ -80,7 +80,7 @@ def shipped_result(heldout: Path) -> VisionMetrics:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason=KNOWN_GAP, strict=False)
+@pytest.mark.xfail(reason=KNOWN_GAP, raises=AssertionError, strict=True)
 def test_the_shipped_models_meet_issue_6_on_a_fresh_held_out_set(shipped_result: VisionMetrics) -> None:
     assert acceptance_failures(shipped_result) == [], shipped_result.table()
 
