@@ -206,11 +206,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
             data = str(Path(tmp) / "heldout")
             make_dataset(cfg, args.devices, args.seed, data, progress=None)
+        rows: list[dict[str, object]] = []
         result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=args.png,
-                                 device_threshold=device_score_threshold(det_path))
+                                 device_threshold=device_score_threshold(det_path), device_rows=rows)
     print(result.table())
     if args.json:
         write_json(result, args.json)
+    if args.device_scores:
+        Path(args.device_scores).write_text("".join(json.dumps(r) + "\n" for r in rows))
     return 0
 
 
@@ -511,6 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--detector", help="detector checkpoint (default: the shipped one)")
     p_eval.add_argument("--segmenter", help="segmenter checkpoint (default: the shipped one)")
     p_eval.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    p_eval.add_argument("--device-scores", metavar="FILE",
+                        help="write one JSON line per device: kind, battery or not, top detection score and "
+                             "class on it, flagged or not (which devices a threshold separates)")
     p_eval.add_argument("--png", default="eval_samples.png", help="sample windows with boxes and masks")
     p_eval.set_defaults(func=_cmd_eval)
 

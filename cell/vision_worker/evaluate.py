@@ -22,6 +22,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from cell.vision_worker.classes import CLASSES
 from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMetrics, evaluate
 from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detector, detect
@@ -33,14 +34,20 @@ DECODE_THRESHOLD = 0.05
 
 def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
                     score_threshold: float = DEFAULT_SCORE_THRESHOLD, device_threshold: float | None = None,
-                    sample_png: str | Path | None = None) -> VisionMetrics:
+                    sample_png: str | Path | None = None, device_rows: list[dict[str, Any]] | None = None
+                    ) -> VisionMetrics:
     """Figures of the models on the dataset directory ``data`` (written by ``cell dataset make``); the
-    device decision at ``device_threshold`` (None: ``score_threshold``)."""
+    device decision at ``device_threshold`` (None: ``score_threshold``).
+
+    ``device_rows``, if given, receives one row per device: its id, kind, whether it holds a battery, the
+    top score of a detection on its footprint and that detection's class, and the decision.
+    """
     dev_threshold = score_threshold if device_threshold is None else device_threshold
     root = Path(data)
     names = sorted(p.stem for p in (root / "images").glob("*.png"))
-    holds = {int(d["mask_value"]): bool(d["contains_battery"])
-             for d in json.loads((root / "devices.json").read_text())}
+    listed = {int(d["mask_value"]): d for d in json.loads((root / "devices.json").read_text())}
+    holds = {k: bool(d["contains_battery"]) for k, d in listed.items()}
+    top: dict[int, tuple[float, int]] = {}
     gts, preds, gt_masks, pred_masks = [], [], [], []
     found: dict[int, bool] = {}
     samples: list[np.ndarray[Any, Any]] = []
@@ -59,16 +66,23 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
             inside = mask == dev_id
             hit = False
             for d in dets:
-                if d.score < dev_threshold:
-                    continue
                 r, c = int((d.y0 + d.y1) / 2), int((d.x0 + d.x1) / 2)
-                if 0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and inside[r, c] and pm[r, c]:
-                    hit = True
-                    break
+                if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and inside[r, c] and pm[r, c]):
+                    continue
+                if d.score > top.get(key, (-1.0, -1))[0]:
+                    top[key] = (float(d.score), int(d.cls))
+                hit = hit or d.score >= dev_threshold
             found[key] = found.get(key, False) or hit
         if len(samples) < 6:
             samples.append(_annotate(image, dets, pm, score_threshold))
     keys = sorted(found)
+    if device_rows is not None:
+        for k in keys:
+            score, cls = top.get(k, (0.0, -1))
+            device_rows.append({"mask_value": k, "device_id": listed[k].get("device_id"),
+                                "kind": listed[k].get("kind"), "contains_battery": holds[k],
+                                "top_score": round(score, 4), "top_class": CLASSES[cls] if cls >= 0 else None,
+                                "flagged": found[k]})
     result = evaluate(gts, preds, [holds[k] for k in keys], [found[k] for k in keys], gt_masks, pred_masks,
                       score_threshold=score_threshold)
     if sample_png is not None and samples:
