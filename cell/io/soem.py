@@ -68,6 +68,10 @@ def _identity(position: int, slave: Any) -> SlaveIdentity:
     return SlaveIdentity(position, name, int(slave.man), int(slave.id), int(slave.rev), state_name(slave.state))
 
 
+class _NoSlaveError(LayoutError):
+    """No slave answered at all: final only if none answers on a fresh bring-up either."""
+
+
 class _SizeMismatchError(LayoutError):
     """A process-data size differs from the chain's: final only if it stays so on a fresh bring-up."""
 
@@ -87,6 +91,7 @@ class SoemBus:
         self.priming_cycles = priming_cycles
         self.state_timeout_s = state_timeout_s
         self.watchdog_ms = watchdog_ms
+        self.no_slave_pause_s = 0.3  # before a bring-up that found no slave starts again
         self._master: Any = None
         self._state = BusState.UNCONFIGURED
         self._slaves: list[SlaveData] = []
@@ -119,7 +124,8 @@ class SoemBus:
         A mailbox exchange that fails on the wire (a lost or late frame during the PRE-OP set-up) makes
         the whole bring-up start again, up to ``attempts`` times. So does a process-data size that differs
         from the chain's: SOEM reads the PDO assignment back over the mailbox and a late reply there
-        silently shortens the mapping. Any other layout mismatch (identity, count) is final at once.
+        silently shortens the mapping. So does a network where no slave answers at all (a link that is
+        still coming up), after a short pause. Any other layout mismatch (identity, count) is final at once.
         """
         if self._state is not BusState.UNCONFIGURED:
             raise BusError(f"configure() needs an unconfigured bus, this one is {self._state.value}")
@@ -131,6 +137,12 @@ class SoemBus:
                     raise LayoutError(exc.mismatches) from None
                 log.warning("bring-up attempt %d read a process-data size that differs from the chain "
                             "(%s); starting again", attempt, "; ".join(str(m) for m in exc.mismatches))
+            except _NoSlaveError as exc:
+                if attempt == attempts:
+                    raise LayoutError(exc.mismatches) from None
+                log.warning("bring-up attempt %d: no slave answered on %s; starting again", attempt,
+                            self.interface)
+                time.sleep(self.no_slave_pause_s)
             except LayoutError:
                 raise
             except (BusError, pysoem.WkcError, pysoem.PacketError, pysoem.MailboxError) as exc:
@@ -163,7 +175,7 @@ class SoemBus:
         found = [_identity(k + 1, s) for k, s in enumerate(master.slaves)] if n > 0 else []
         mismatches = check_layout(self._chain, found)
         if mismatches:
-            raise LayoutError(mismatches)
+            raise (_NoSlaveError if not found and self._chain else LayoutError)(mismatches)
         self._setup_errors = []
         for k, slave in enumerate(master.slaves):
             slave.config_func = self._setup_hook(k)

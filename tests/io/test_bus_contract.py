@@ -21,7 +21,11 @@ from cell.sim.ethercat.netns import can_make_networks
 from tests.io.bus_harness import Harness, make_harness
 
 _CAN, _WHY = can_make_networks()
-BACKENDS = ["fake", pytest.param("emulated", marks=pytest.mark.skipif(not _CAN, reason=_WHY))]
+# Real time on a shared VM: a hypervisor stall of a few milliseconds (up to 156 ms measured, decision 0005)
+# costs a 1 kHz bus more frames in a row than any limit allows. Such a run is repeated, up to twice; a real
+# regression fails every run. The fake bus runs in lockstep and is never repeated.
+_REAL_TIME = [pytest.mark.skipif(not _CAN, reason=_WHY), pytest.mark.flaky(reruns=2, reruns_delay=1)]
+BACKENDS = ["fake", pytest.param("emulated", marks=_REAL_TIME)]
 
 
 @pytest.fixture(params=BACKENDS)
@@ -254,6 +258,7 @@ def test_inputs_are_readable_while_inactive(harness: Harness) -> None:
 
 
 @pytest.mark.skipif(not _CAN, reason=_WHY)
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_a_pdo_read_back_cut_short_on_the_wire_makes_the_bring_up_start_again() -> None:
     # SOEM reads each slave's PDO mapping back over the mailbox; a reply that is lost there shortens the
     # mapping without an error. The bring-up must notice the size and start again, not refuse the network.
@@ -266,6 +271,7 @@ def test_a_pdo_read_back_cut_short_on_the_wire_makes_the_bring_up_start_again() 
 
 
 @pytest.mark.skipif(not _CAN, reason=_WHY)
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_a_pdo_read_back_that_stays_short_is_refused_naming_the_slave() -> None:
     with make_harness("emulated") as h:
         h._send(cmd="fail_mapping_reads", position=1, reads=3)  # one per bring-up attempt

@@ -67,9 +67,24 @@ def net_up(namespace: str = NAMESPACE, master_if: str = MASTER_IF, slave_if: str
         for path in (f"/proc/sys/net/ipv6/conf/{master_if}/disable_ipv6",):
             if Path(path).exists():
                 Path(path).write_text("1")
+        _wait_carrier(master_if)
     except NetError:
         net_down(namespace, master_if)
         raise
+
+
+def _wait_carrier(interface: str, timeout_s: float = 3.0) -> None:
+    """Wait until ``interface`` has a carrier (a veth gets one a moment after both ends are up)."""
+    carrier = Path(f"/sys/class/net/{interface}/carrier")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if carrier.read_text().strip() == "1":
+                return
+        except OSError:  # reading it fails while the link is down
+            pass
+        time.sleep(0.01)
+    raise NetError(f"{interface} has no carrier {timeout_s} s after both ends were set up")
 
 
 def net_down(namespace: str = NAMESPACE, master_if: str = MASTER_IF) -> None:

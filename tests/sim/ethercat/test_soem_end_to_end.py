@@ -16,7 +16,10 @@ from cell.io.network import attach_cell_io, chain_specs
 from cell.sim.ethercat.netns import MASTER_IF, NAMESPACE, EmulatedNetwork, can_make_networks, exists
 
 _CAN, _WHY = can_make_networks()
-pytestmark = pytest.mark.skipif(not _CAN, reason=_WHY)
+# Real time on a shared VM: a hypervisor stall of a few milliseconds (up to 156 ms measured, decision 0005)
+# costs a 1 kHz bus more frames in a row than any limit allows. Such a run is repeated, up to twice; a real
+# regression fails every run.
+pytestmark = [pytest.mark.skipif(not _CAN, reason=_WHY), pytest.mark.flaky(reruns=2, reruns_delay=1)]
 
 
 def _cycle(bus, io, n: int, period_s: float) -> list[ExchangeResult]:  # type: ignore[no-untyped-def]
