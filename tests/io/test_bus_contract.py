@@ -277,3 +277,16 @@ def test_a_pdo_read_back_that_stays_short_is_refused_naming_the_slave() -> None:
         h._send(cmd="fail_mapping_reads", position=1, reads=3)  # one per bring-up attempt
         with pytest.raises(LayoutError, match="slave 1: process data size"):
             h.bus.configure()
+
+
+@pytest.mark.skipif(not _CAN, reason=_WHY)
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
+def test_a_network_where_no_slave_answers_is_tried_again_then_refused_listing_every_slave() -> None:
+    with make_harness("emulated") as h:
+        h._send(cmd="silent", on=True)
+        with pytest.raises(LayoutError) as err:
+            h.bus.configure()
+        assert str(err.value).count("missing slave") == len(h.cfg.ethercat.chain)
+        h._send(cmd="silent", on=False)  # the link came up after all: a fresh bring-up finds every slave
+        h.bus.configure()
+        assert h.bus.state is BusState.INACTIVE
