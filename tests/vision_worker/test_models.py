@@ -53,17 +53,36 @@ def test_decode_turns_a_hand_made_heatmap_into_the_expected_boxes() -> None:
     reg = torch.zeros(1, 4, 10, 20)
     # A pouch centred at cell (3, 5) + (0.5, 0.25): 4 × 2 cells; a button at (7, 12), 1 × 1 cell.
     heat[0, 1, 3, 5] = _logit(0.9)
-    heat[0, 1, 3, 6] = _logit(0.6)  # a shoulder of the same peak: not a maximum, no box
+    heat[0, 1, 3, 6] = _logit(0.6)  # a shoulder of the same peak: it regresses to the same box
     reg[0, :, 3, 5] = torch.tensor([0.5, 0.25, math.log(4.0), math.log(2.0)])
+    reg[0, :, 3, 6] = torch.tensor([-0.5, 0.25, math.log(4.0), math.log(2.0)])
     heat[0, 2, 7, 12] = _logit(0.5)
     reg[0, :, 7, 12] = torch.tensor([0.0, 0.0, 0.0, 0.0])
     heat[0, 3, 1, 1] = _logit(0.2)  # below the threshold
-    dets = decode(heat, reg, stride=16, threshold=0.3)[0]
-    assert [(d.cls, round(d.score, 3)) for d in dets] == [(1, 0.9), (2, 0.5)]
-    assert [dets[0].x0, dets[0].y0, dets[0].x1, dets[0].y1] == pytest.approx([56.0, 36.0, 120.0, 68.0])
-    assert [dets[1].x0, dets[1].y0, dets[1].x1, dets[1].y1] == pytest.approx([184.0, 104.0, 200.0, 120.0])
+    for peak in (1, 3):  # every cell a candidate (the NMS removes the shoulder's duplicate), or 3 × 3 peaks
+        dets = decode(heat, reg, stride=16, threshold=0.3, peak=peak)[0]
+        assert [(d.cls, round(d.score, 3)) for d in dets] == [(1, 0.9), (2, 0.5)]
+        assert [dets[0].x0, dets[0].y0, dets[0].x1, dets[0].y1] == pytest.approx([56.0, 36.0, 120.0, 68.0])
+        assert [dets[1].x0, dets[1].y0, dets[1].x1, dets[1].y1] == pytest.approx([184.0, 104.0, 200.0, 120.0])
     clipped = decode(heat, reg, stride=16, threshold=0.3, size=(110, 190))[0]
     assert clipped[1].x1 == pytest.approx(190.0) and clipped[1].y1 == pytest.approx(110.0)
+    assert len(decode(heat, reg, stride=16, threshold=0.3, k=1)[0]) == 1
+    with pytest.raises(ValueError, match="odd"):
+        decode(heat, reg, stride=16, peak=2)
+
+
+def test_two_batteries_overlapping_in_the_projection_decode_to_two_boxes() -> None:
+    # Two stacked cells, 6 × 6 cells each, centres one cell apart on the diagonal (IoU 0.53 < the NMS's 0.6):
+    # a 3 × 3 peak keeps only the stronger; every cell as a candidate keeps both.
+    heat = torch.full((1, 4, 16, 16), -10.0)
+    reg = torch.zeros(1, 4, 16, 16)
+    for (y, x), p in (((6, 6), 0.9), ((7, 7), 0.8)):
+        heat[0, 3, y, x] = _logit(p)
+        reg[0, :, y, x] = torch.tensor([0.5, 0.5, math.log(6.0), math.log(6.0)])
+    both = decode(heat, reg, stride=16, threshold=0.3)[0]
+    assert [(d.cls, round(d.score, 3), round(d.x0), round(d.y0)) for d in both] == [(3, 0.9, 56, 56),
+                                                                                  (3, 0.8, 72, 72)]
+    assert len(decode(heat, reg, stride=16, threshold=0.3, peak=3)[0]) == 1
 
 
 def test_nms_keeps_the_best_of_overlapping_boxes_and_leaves_separate_ones() -> None:

@@ -460,16 +460,21 @@ _COINS = {"CR2032": (10.0, 3.2), "CR2025": (10.0, 2.5), "CR2016": (10.0, 1.6), "
 
 def _coin(b: _Build, at: tuple[float, float], cell: str) -> None:
     """A button cell (DESIGN.md §8: CR2032 Ø20 × 3.2 mm): steel can and cap (two 0.25 mm faces), the
-    upright side wall, polymer gasket, MnO2 cathode pellet and lithium anode. SR626 (silver oxide) uses the
-    MnO2 pellet as a stand-in for Ag2O (the library has no silver)."""
+    upright side wall, polymer gasket, and the cell's chemistry: a lithium cell (CR) an MnO2 cathode pellet
+    and a lithium anode, a silver-oxide cell (SR626) an Ag2O pellet and a gelled zinc anode of about equal
+    height."""
     radius, height = _COINS[cell]
     inner = height - 0.5
     b.circle("can", "steel", 0.5, at, radius)
     b.circle("can_wall", "steel", inner, at, radius, radius - 0.3)
     b.circle("gasket", "abs_pc", inner, at, radius - 0.3, max(radius - 1.0, 0.5))
     core = max(radius - 1.2, 1.0)
-    b.circle("cathode", "mno2_cathode", 0.55 * inner, at, core)
-    b.circle("anode", "lithium", 0.3 * inner, at, core)
+    if cell.startswith("SR"):
+        b.circle("cathode", "silver_oxide_cathode", 0.45 * inner, at, core)
+        b.circle("anode", "alkaline_anode", 0.45 * inner, at, core)
+    else:
+        b.circle("cathode", "mno2_cathode", 0.55 * inner, at, core)
+        b.circle("anode", "lithium", 0.3 * inner, at, core)
     b.battery(cell, Circle(radius), at)
 
 

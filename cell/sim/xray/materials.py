@@ -108,6 +108,11 @@ JELLY_ROLL_18650 = Material(
 # MnO2 is ≈ 5.0 g/cm³; a pressed pellet keeps ≈ 35 % porosity → 3.2 g/cm³ (an estimate).
 MNO2_CATHODE = Material("mno2_cathode", mixture_formula({"MnO2": 0.90, "C": 0.07, "C2F4": 0.03}), 3.20)
 
+# Silver-oxide button-cell (SR626 and the other SR types) cathode: a pressed pellet of Ag2O with ≈ 5 %
+# graphite. Crystalline Ag2O is 7.14 g/cm³; a pressed pellet keeps ≈ 20 % porosity → 5.7 g/cm³ (an
+# estimate). Its anode is gelled zinc powder in KOH, the alkaline cells' ALKALINE_ANODE.
+SILVER_OXIDE_CATHODE = Material("silver_oxide_cathode", mixture_formula({"Ag2O": 0.95, "C": 0.05}), 5.70)
+
 # Lithium metal anode of a CR2032: Li, 0.534 g/cm³.
 LITHIUM = Material("lithium", "Li", 0.534)
 
@@ -141,7 +146,7 @@ LIBRARY: Mapping[str, Material] = {
     m.name: m
     for m in (
         ABS_PC, ALUMINIUM, COVER_GLASS, FR4, COPPER, STEEL, LI_ION_POUCH, JELLY_ROLL_18650, MNO2_CATHODE,
-        LITHIUM, NDFEB, ZINC, ALKALINE_ANODE, ALKALINE_CATHODE, BELT_PVC,
+        SILVER_OXIDE_CATHODE, LITHIUM, NDFEB, ZINC, ALKALINE_ANODE, ALKALINE_CATHODE, BELT_PVC,
     )
 }
 """Every material a device may contain, by name (the sensor is not one of them)."""

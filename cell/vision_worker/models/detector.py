@@ -185,21 +185,32 @@ def nms(boxes: Tensor, scores: Tensor, iou: float) -> Tensor:
     return order[torch.tensor(keep, dtype=torch.long)]
 
 
-def decode(heat: Tensor, reg: Tensor, stride: int, *, size: tuple[int, int] | None = None, k: int = 100,
-           threshold: float = 0.3, nms_iou: float = 0.6) -> list[list[Detection]]:
-    """Heat logits (B, K, H, W) and reg (B, 4, H, W) → per image, detections in window pixels.
+PRE_NMS = 1000
+"""Candidates per window that :func:`decode` passes to the NMS when every cell is a candidate (``peak=1``)."""
 
-    Peaks are cells whose score is the maximum of their 3 × 3 neighbourhood (over the same class); the top
-    ``k`` with a score ≥ ``threshold`` become boxes (cell + offset, exp of log size, × ``stride``), clipped to
-    ``size`` (rows, cols) when given, then a class-wise NMS at ``nms_iou`` (> 1 switches it off).
+
+def decode(heat: Tensor, reg: Tensor, stride: int, *, size: tuple[int, int] | None = None, k: int = 100,
+           threshold: float = 0.3, nms_iou: float = 0.6, peak: int = 1) -> list[list[Detection]]:
+    """Heat logits (B, K, H, W) and reg (B, 4, H, W) → per image, at most ``k`` detections in window pixels,
+    highest score first.
+
+    Candidates are the cells with a score ≥ ``threshold`` — with ``peak`` > 1 (odd) only those whose score is
+    the maximum of their ``peak`` × ``peak`` neighbourhood (over the same class), at most ``k`` of them; with
+    ``peak=1`` every cell, at most :data:`PRE_NMS`. Each becomes a box (cell + offset, exp of log size,
+    × ``stride``), clipped to ``size`` (rows, cols) when given; a class-wise NMS at ``nms_iou`` (> 1
+    switches it off) removes the duplicates. Every cell (``peak=1``) keeps two batteries that overlap in
+    the projection (centres one cell apart), which a 3 × 3 peak would merge (decision 0008).
     """
+    if peak < 1 or peak % 2 == 0:
+        raise ValueError(f"peak must be an odd number of cells, not {peak}")
     score = torch.sigmoid(heat.float())
-    peak = score == F.max_pool2d(score, 3, 1, 1)
-    score = score * peak
+    if peak > 1:
+        score = score * (score == F.max_pool2d(score, peak, 1, peak // 2))
     b, n_cls, h, w = score.shape
+    pre = k if peak > 1 else max(k, PRE_NMS)
     out: list[list[Detection]] = []
     for i in range(b):
-        s, idx = torch.topk(score[i].reshape(-1), min(k, n_cls * h * w))
+        s, idx = torch.topk(score[i].reshape(-1), min(pre, n_cls * h * w))
         sel = s >= threshold
         s, idx = s[sel], idx[sel]
         cls = idx // (h * w)
@@ -217,7 +228,7 @@ def decode(heat: Tensor, reg: Tensor, stride: int, *, size: tuple[int, int] | No
             m = torch.nonzero(cls == c).flatten()
             keep_all.append(m[nms(boxes[m], s[m], nms_iou)] if nms_iou <= 1.0 else m)
         keep = torch.cat(keep_all) if keep_all else torch.zeros(0, dtype=torch.long)
-        keep = keep[torch.argsort(s[keep], descending=True, stable=True)]
+        keep = keep[torch.argsort(s[keep], descending=True, stable=True)][:k]
         out.append([Detection(int(cls[j]), float(s[j]), *(float(v) for v in boxes[j])) for j in keep])
     return out
 

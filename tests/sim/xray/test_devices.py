@@ -15,7 +15,7 @@ from cell.sim.xray import scene as sc
 CELL_MATERIAL = {"pouch": "li_ion_pouch", "18650": "jelly_roll_18650", "21700": "jelly_roll_18650",
                  "AA": "alkaline_cathode", "AAA": "alkaline_cathode", "prismatic": "jelly_roll_18650",
                  "CR2032": "mno2_cathode", "CR2025": "mno2_cathode", "CR2016": "mno2_cathode",
-                 "SR626": "mno2_cathode"}
+                 "SR626": "silver_oxide_cathode"}
 
 
 @pytest.mark.parametrize("kind", dv.KINDS)
@@ -53,7 +53,8 @@ def test_each_kind_holds_the_batteries_its_label_says(kind: str) -> None:
 
 
 def test_battery_free_kinds_have_no_battery_material() -> None:
-    cells = {"li_ion_pouch", "jelly_roll_18650", "mno2_cathode", "lithium", "alkaline_anode", "alkaline_cathode"}
+    cells = {"li_ion_pouch", "jelly_roll_18650", "mno2_cathode", "silver_oxide_cathode", "lithium", "alkaline_anode",
+             "alkaline_cathode"}
     for kind in dv.BATTERY_FREE_KINDS:
         for seed in range(5):
             assert not dv.generate_device(kind, np.random.default_rng(seed)).materials & cells
@@ -139,3 +140,23 @@ def test_touching_devices_touch_and_overlapping_devices_overlap() -> None:
     for a, b in itertools.pairwise(overlapping):
         ma, mb = _pair_masks(a, b, 500.0)
         assert np.sum(ma & mb) > 0.005 * min(ma.sum(), mb.sum())
+
+
+def _centre_attenuation(cell: str, energy_kev: float) -> float:
+    """μ·t summed over the parts on the centre ray of a lone button cell of type ``cell``."""
+    from cell.sim.xray.materials import LIBRARY
+    from cell.sim.xray.physics import attenuation_per_mm
+
+    b = dv._Build(np.random.default_rng(0))
+    dv._coin(b, (0.0, 0.0), cell)
+    path = b.device("watch").path_mm(np.array([0.0]), np.array([0.0]))
+    return sum(float(attenuation_per_mm(LIBRARY[m], energy_kev)) * float(t[0]) for m, t in path.items())
+
+
+def test_a_silver_oxide_sr626_is_more_opaque_at_its_centre_than_a_thicker_lithium_coin_cell() -> None:
+    # An SR626 (2.6 mm: Ag2O pellet, zinc gel) stops more of the beam than a CR2032 (3.2 mm: MnO2, lithium):
+    # silver (K edge 25.5 keV) and zinc against manganese and lithium. The twin once drew it as a small
+    # lithium cell, which left it barely darker than a watch's brass gears.
+    for energy in (40.0, 60.0, 80.0):
+        sr, cr = _centre_attenuation("SR626", energy), _centre_attenuation("CR2032", energy)
+        assert sr > 1.5 * cr, (energy, sr, cr)
