@@ -179,7 +179,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     cfg = TrainConfig(epochs=args.epochs, batch=args.batch, patience=args.patience, seed=args.seed,
                       max_images=args.max_images, threads=args.threads, lr=args.lr,
-                      repeat_threshold=args.repeat_threshold, init=args.init, stem=args.stem)
+                      repeat_threshold=args.repeat_threshold, init=args.init, stem=args.stem,
+                      small_box_cells=args.small_box_cells)
     fn = train_detector if args.model == "detector" else train_segmenter
     result = fn(args.data[0] if len(args.data) == 1 else args.data, args.out, cfg)
     print(f"{args.model}: {result.epochs_run} epochs in {result.seconds:.0f} s, best val loss "
@@ -501,6 +502,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_train.add_argument("--repeat-threshold", type=float, default=None,
                          help="sample windows with rare kinds of battery more often (LVIS repeat factors; off)")
     p_train.add_argument("--init", help="start from this checkpoint's weights (a fine-tune)")
+    p_train.add_argument("--small-box-cells", type=float, default=0.0,
+                         help="detector: weigh the box regression of a battery smaller than this many output "
+                              "cells (16 px) by this / its shorter side (0: every box alike)")
     p_train.add_argument("--stem", choices=["area", "patch"], default=None,
                          help="detector input: the window area-reduced (area), or a learned patchify stem on "
                               "the full-resolution window (patch; from an area --init it starts as the init); "

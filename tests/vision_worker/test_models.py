@@ -105,6 +105,19 @@ def test_targets_decode_back_to_the_boxes_they_were_made_from() -> None:
     assert got == sorted((int(b[0]), *(round(float(v), 3) for v in b[1:])) for b in boxes)
 
 
+def test_small_box_weighting_raises_only_the_regression_weight_of_boxes_below_the_size() -> None:
+    # Reduced pixels, cell = 4: a 4 × 4 px button (1 cell) and a 40 × 16 px pouch (10 × 4 cells).
+    boxes = np.array([[2, 10.0, 10.0, 14.0, 14.0], [1, 40.0, 40.0, 80.0, 56.0]], np.float32)
+    heat, reg, plain = heat_targets([boxes], (24, 32), 4, 4)
+    heat3, reg3, weighted = heat_targets([boxes], (24, 32), 4, 4, small_box_cells=3.0)
+    np.testing.assert_array_equal(heat, heat3)
+    np.testing.assert_array_equal(reg, reg3)
+    button, pouch = np.zeros((24, 32), bool), np.zeros((24, 32), bool)
+    button[:8, :8], pouch[8:, 8:] = True, True
+    assert plain[0, 0][button].sum() == pytest.approx(1.0) and weighted[0, 0][button].sum() == pytest.approx(3.0)
+    assert weighted[0, 0][pouch].sum() == pytest.approx(plain[0, 0][pouch].sum()) == pytest.approx(1.0)
+
+
 def _tiny_dataset(root: Path, n: int = 4, rows: int = 192, cols: int = 384) -> Path:
     """Windows with dark devices on a bright belt, each holding one darker battery, as the twin writes them."""
     rng = np.random.default_rng(3)

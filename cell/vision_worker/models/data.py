@@ -193,13 +193,15 @@ def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Gen
 
 
 def heat_targets(boxes: list[F32], grid: tuple[int, int], cell: int, n_classes: int, *, region: float = 0.3,
-                 ) -> tuple[F32, F32, F32]:
+                 small_box_cells: float = 0.0) -> tuple[F32, F32, F32]:
     """Detector targets on an output grid (rows, cols) of ``cell`` reduced pixels per cell.
 
     Heat (B, K, H, W): an elliptic Gaussian per box, σ = max(0.5, 0.12 × size) cells, peak 1 at the cell that
     holds the centre (max over overlapping boxes). Reg (B, 4, H, W): the centre's offset from each cell's
     corner and the log size, in cells, over the cells where the box's Gaussian ≥ ``region`` (the box with
-    the largest Gaussian owns a shared cell); weight (B, 1, H, W): that Gaussian, summing to 1 per box.
+    the largest Gaussian owns a shared cell); weight (B, 1, H, W): that Gaussian, summing to 1 per box —
+    to max(1, ``small_box_cells`` / the box's shorter side in cells) for a box smaller than that (0: to 1 for
+    every box), so that the few pixels an IoU of 0.5 allows a small cell count as much as a large one's.
     """
     gh, gw = grid
     B = len(boxes)
@@ -223,5 +225,5 @@ def heat_targets(boxes: list[F32], grid: tuple[int, int], cell: int, n_classes: 
             reg[i, 1][own] = (cy - ys.repeat(gw, 1))[own]
             reg[i, 2][own] = np.log(w)
             reg[i, 3][own] = np.log(h)
-            weight[i, 0][own] = g[own] / g[own].sum()
+            weight[i, 0][own] = g[own] / g[own].sum() * max(1.0, small_box_cells / min(w, h))
     return heat, reg, weight

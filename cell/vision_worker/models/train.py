@@ -74,6 +74,7 @@ class TrainConfig:
     threads: int | None = None  # torch threads; None: leave torch's setting
     repeat_threshold: float | None = None  # repeat-factor sampling (see repeat_factors); None: each window once
     init: str | None = None  # start from this checkpoint's weights (its model config wins); None: from scratch
+    small_box_cells: float = 0.0  # box-regression weight max(1, this / shorter side in output cells); 0: 1
     stem: str | None = None  # detector stem ("area", "patch"); None: the init's, or "area" (an area init with
     # "patch" becomes a patch-stem model that starts computing what the init does: detector.patch_from_area)
 
@@ -162,12 +163,15 @@ def focal_loss(logits: Tensor, target: Tensor, alpha: float = 2.0, beta: float =
     return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
 
 
-def detector_loss(model: Detector, images: Tensor, boxes: list[np.ndarray[Any, Any]]) -> Tensor:
-    """Focal loss on the heatmap plus L1 on offset and log size, weighted per box over its region."""
+def detector_loss(model: Detector, images: Tensor, boxes: list[np.ndarray[Any, Any]],
+                  small_box_cells: float = 0.0) -> Tensor:
+    """Focal loss on the heatmap plus L1 on offset and log size, weighted per box over its region (a box
+    smaller than ``small_box_cells`` output cells the more: :func:`~.data.heat_targets`)."""
     heat, reg = model(images)
     cell = model.config.stride // model.config.scale
     t_heat, t_reg, t_w = (torch.from_numpy(a) for a in heat_targets(boxes, (heat.shape[2], heat.shape[3]), cell,
-                                                                      model.config.n_classes))
+                                                                      model.config.n_classes,
+                                                                      small_box_cells=small_box_cells))
     n = max(1, sum(len(b) for b in boxes))
     l_reg = (F.l1_loss(reg, t_reg, reduction="none") * t_w).sum() / n
     return focal_loss(heat, t_heat) + l_reg
@@ -311,9 +315,11 @@ def _validate(model: nn.Module, step_loss: Callable[[nn.Module, Tensor, list[Any
     return float(np.mean(losses))
 
 
-def _det_step(model: nn.Module, imgs: Tensor, boxes: list[Any], _masks: Tensor) -> Tensor:
-    assert isinstance(model, Detector)
-    return detector_loss(model, imgs, boxes)
+def _det_step(small_box_cells: float) -> Callable[[nn.Module, Tensor, list[Any], Tensor], Tensor]:
+    def step(model: nn.Module, imgs: Tensor, boxes: list[Any], _masks: Tensor) -> Tensor:
+        assert isinstance(model, Detector)
+        return detector_loss(model, imgs, boxes, small_box_cells)
+    return step
 
 
 def _seg_step(model: nn.Module, imgs: Tensor, _boxes: list[Any], masks: Tensor) -> Tensor:
@@ -339,7 +345,7 @@ def train_detector(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainC
             if cfg.stem is not None:
                 kw["stem"] = cfg.stem
             model = Detector(DetectorConfig(scale=cfg.scale, **kw))
-        result = _fit("detector", model, _det_step, dataset, out, cfg, progress)
+        result = _fit("detector", model, _det_step(cfg.small_box_cells), dataset, out, cfg, progress)
         dirs = dataset_dirs(dataset)
         write_device_threshold(Path(out), dirs if len(dirs) > 1 else dirs[0],
                                result.val_by_dataset if len(dirs) > 1 else result.val_names)
