@@ -5,8 +5,10 @@ devices never seen in training) unless given one; every window goes through the 
 segmenter, and :func:`cell.vision_worker.metrics.evaluate` gives the figures. The device-level decision "contains a
 battery" is taken per ground-truth device: yes when a detection at or above the *device* score threshold
 (the one the detector's manifest holds, chosen on its val split: :mod:`cell.vision_worker.models.threshold`)
-has its centre on the device's *predicted* mask, inside the device's ground-truth footprint — the segmenter
-finds the device, the detector the battery, as the fusion will (issue #7 joins them into jobs).
+has its centre on the device's *predicted* mask, inside the device's ground-truth footprint, within the rows
+of its window the fusion takes detections from (:func:`~cell.vision_worker.fusion.detection_rows`: the inner
+three quarters; a dataset's windows are one stream) — the segmenter finds the device, the detector the
+battery, as the fusion does (issue #7 joins them into jobs).
 
 The detector is decoded down to :data:`DECODE_THRESHOLD`, so that COCO's AP sees the low-score end of the
 precision-recall curve (as Ultralytics' ``val`` decodes at 0.001); precision, recall and Modified Recall
@@ -23,6 +25,7 @@ import cv2
 import numpy as np
 
 from cell.vision_worker.classes import CLASSES
+from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMetrics, evaluate
 from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detector, detect
@@ -51,8 +54,9 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
     gts, preds, gt_masks, pred_masks = [], [], [], []
     found: dict[int, bool] = {}
     samples: list[np.ndarray[Any, Any]] = []
-    for name in names:
+    for n, name in enumerate(names):
         image, boxes, mask = read_window(root, name)
+        lo, hi = detection_rows(mask.shape[0], first=n == 0, last=n == len(names) - 1)
         gts.append(Boxes(boxes[:, 1:5], boxes[:, 0].astype(np.int64)))
         dets = detect(detector, image, threshold=min(DECODE_THRESHOLD, score_threshold, dev_threshold))
         preds.append(Boxes([[d.x0, d.y0, d.x1, d.y1] for d in dets], [d.cls for d in dets],
@@ -67,7 +71,7 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
             hit = False
             for d in dets:
                 r, c = int((d.y0 + d.y1) / 2), int((d.x0 + d.x1) / 2)
-                if not (0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and inside[r, c] and pm[r, c]):
+                if not (lo <= r < hi and 0 <= c < mask.shape[1] and inside[r, c] and pm[r, c]):
                     continue
                 if d.score > top.get(key, (-1.0, -1))[0]:
                     top[key] = (float(d.score), int(d.cls))

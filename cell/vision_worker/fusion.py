@@ -43,6 +43,14 @@ from numpy.typing import NDArray
 from cell.io.jobs import BATTERY_CLASSES, Battery, Job
 
 
+def detection_rows(rows: int, *, first: bool = False, last: bool = False) -> tuple[int, int]:
+    """The window rows [lo, hi) in which the fusion takes a battery detection's centre, for a window of
+    ``rows`` rows: its inner three quarters — from its top in the first window of a stream (``first``), to
+    its bottom in the last (``last``). A detection nearer an edge sees a battery cut by it; the neighbouring
+    window, overlapping by half, holds that battery within its inner three quarters."""
+    return (0 if first else rows // 8), (rows if last else rows - rows // 8)
+
+
 @dataclass(frozen=True)
 class FusionSettings:
     """Geometry and thresholds of the fusion (from ``CellConfig.vision`` and the detector)."""
@@ -143,8 +151,8 @@ class Fusion:
             own0 = max(self._end, first_row + q)
         own1 = first_row + q + stride
         self._write_rows(first_row, own0, own1, mask, encoder_counts, t_ns)
-        self._take_detections(first_row, detections, lo=first_row if own0 == first_row else first_row + h // 8,
-                              hi=first_row + h - h // 8)
+        lo, hi = detection_rows(h, first=own0 == first_row)
+        self._take_detections(first_row, detections, lo=first_row + lo, hi=first_row + hi)
         # rows before the next window's inner three quarters will get no more detections
         return self._close(window_id, final=False, settled_row=first_row + stride + h // 8)
 
@@ -155,7 +163,8 @@ class Fusion:
         h = mask.shape[0]
         own0 = max(self._end, first_row)
         self._write_rows(first_row, own0, first_row + h, mask, encoder_counts, t_ns)
-        self._take_detections(first_row, detections, lo=first_row, hi=first_row + h)
+        lo, hi = detection_rows(h, first=True, last=True)
+        self._take_detections(first_row, detections, lo=first_row + lo, hi=first_row + hi)
         return jobs + self._close(window_id, final=True, settled_row=self._end)
 
     def _take_detections(self, first_row: int, detections: list[BatteryBox], lo: float, hi: float) -> None:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detection, Detector, detect
 
@@ -108,12 +109,15 @@ def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | N
                   devices: Iterable[int] | None = None) -> tuple[list[float], list[bool]]:
     """Per device seen in the windows ``names`` of the dataset ``data`` (all windows when None), or only the
     ``devices`` among them (device ids): the highest score of a detection whose centre lies on the device's
-    footprint (its ground-truth mask), 0 without one, and whether it holds a battery (``devices.json``).
+    footprint (its ground-truth mask) within the rows of its window the fusion takes detections from
+    (:func:`~cell.vision_worker.fusion.detection_rows`; the dataset's windows are one stream), 0 without one,
+    and whether it holds a battery (``devices.json``).
     Devices in order of their mask value. Give ``devices`` when ``names`` is a split: a window of the val
     split may show the edge of a training device, whose battery lies in a window left out."""
     root = Path(data)
+    stream = sorted(p.stem for p in (root / "images").glob("*.png"))
     if names is None:
-        names = sorted(p.stem for p in (root / "images").glob("*.png"))
+        names = stream
     holds = {int(d["mask_value"]): bool(d["contains_battery"])
              for d in json.loads((root / "devices.json").read_text())}
     keep = None if devices is None else {int(d) + 1 for d in devices}  # mask value = device id + 1
@@ -121,11 +125,12 @@ def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | N
     for name in names:
         image, _boxes, mask = read_window(root, name)
         dets = detect(detector, image, threshold=SCORE_FLOOR)
+        lo, hi = detection_rows(mask.shape[0], first=name == stream[0], last=name == stream[-1])
         for dev in np.unique(mask[mask > 0]).tolist():
             best.setdefault(int(dev), 0.0)
         for d in dets:
             r, c = int((d.y0 + d.y1) / 2), int((d.x0 + d.x1) / 2)
-            if 0 <= r < mask.shape[0] and 0 <= c < mask.shape[1] and mask[r, c]:
+            if lo <= r < hi and 0 <= c < mask.shape[1] and mask[r, c]:
                 key = int(mask[r, c])
                 best[key] = max(best[key], d.score)
     keys = [k for k in sorted(best) if keep is None or k in keep]
