@@ -4,9 +4,8 @@ The set is rendered here, from a seed that no training set of the shipped models
 never seen in training. 100 devices (about 30 battery-free) give the false-positive rate a resolution of
 about 0.03. The device decision uses the threshold stored in the shipped detector's manifest.
 
-The shipped models do not meet every target yet (docs/decisions/0008: buttons, mAP50, TPR), so the test of the
-targets is an expected failure with that reason, and a second test guards the figures they reach now (on
-this set: Modified Recall 0.938, mAP50 0.870, worst class 0.750, TPR 0.970, FPR 0.000, mask IoU 0.995).
+Measured on this set (2026-12-12, `cell eval --data DIR` on the same render): Modified Recall 1.000 (every
+class 1.000), mAP50 0.981 (button 0.924), device TPR 1.000 (67/67) at FPR 0.000 (0/33), mask IoU 0.995.
 """
 
 from __future__ import annotations
@@ -28,10 +27,6 @@ HELDOUT_SEED = 60606
 HELDOUT_DEVICES = 100
 # Rendering and evaluating 100 devices takes about 2 minutes on 2 free cores; a loaded machine takes longer.
 pytestmark = pytest.mark.timeout(900)
-
-KNOWN_GAP = ("the shipped detector (input scale 4) misses the SR626 coin cells of watches (17 px, 4 px at its "
-             "scale): button Modified Recall and device TPR fall short; see docs/decisions/0008")
-
 
 def acceptance_failures(result: VisionMetrics) -> list[str]:
     """What misses issue #6's targets (empty: all met)."""
@@ -80,20 +75,8 @@ def shipped_result(heldout: Path) -> VisionMetrics:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason=KNOWN_GAP, raises=AssertionError, strict=True)
 def test_the_shipped_models_meet_issue_6_on_a_fresh_held_out_set(shipped_result: VisionMetrics) -> None:
     assert acceptance_failures(shipped_result) == [], shipped_result.table()
-
-
-@pytest.mark.slow
-def test_the_shipped_models_do_not_fall_below_their_measured_figures(shipped_result: VisionMetrics) -> None:
-    j: dict[str, Any] = shipped_result.to_json()
-    got = {"modified_recall": j["modified_recall"]["all"], "map50": j["map50"]["all"],
-           "tpr": j["device"]["tpr"], "mask_iou": j["mask_iou"], "worst class MR": min(
-               v for k, v in j["modified_recall"].items() if k != "all" and v is not None)}
-    floors = {"modified_recall": 0.90, "map50": 0.84, "tpr": 0.95, "mask_iou": 0.95, "worst class MR": 0.60}
-    assert all(got[k] >= v for k, v in floors.items()), (got, shipped_result.table())
-    assert j["device"]["fpr"] <= 0.05, shipped_result.table()
 
 
 def test_the_acceptance_check_fails_an_untrained_detector(tmp_path: Path) -> None:
