@@ -222,12 +222,12 @@ def test_onnx_export_gives_the_torch_outputs() -> None:
 
 
 def test_the_device_threshold_leans_to_the_battery_free_side_by_the_cost_of_a_miss() -> None:
-    # Battery devices 0.9, 0.8, 0.6; battery-free 0.1, 0.3: a threshold in (0.3, 0.6] is right on these five;
-    # with a miss costing 10 false alarms the smoothed cost puts it below the gap's middle, 0.45.
-    t = choose_device_threshold([0.9, 0.1, 0.8, 0.3, 0.6], [True, False, True, False, True])
-    assert t.battery_devices == 3 and t.battery_free_devices == 2 and t.missed == 0
-    assert 0.2 < t.threshold < 0.45
-    even = choose_device_threshold([0.9, 0.1, 0.8, 0.3, 0.6], [True, False, True, False, True], miss_cost=1.0)
+    # Battery devices 0.9, 0.8, 0.6; battery-free 0.1, 0.15: a threshold in (0.15, 0.6] is right on these
+    # five; with a miss costing 10 false alarms the smoothed cost puts it below the gap's (logit) middle, 0.34.
+    t = choose_device_threshold([0.9, 0.1, 0.8, 0.15, 0.6], [True, False, True, False, True])
+    assert t.battery_devices == 3 and t.battery_free_devices == 2 and (t.missed, t.flagged_free) == (0, 0)
+    assert 0.15 < t.threshold < 0.34
+    even = choose_device_threshold([0.9, 0.1, 0.8, 0.15, 0.6], [True, False, True, False, True], miss_cost=1.0)
     assert t.threshold < even.threshold and (even.missed, even.flagged_free) == (0, 0)
 
 
@@ -243,6 +243,16 @@ def test_the_device_threshold_would_rather_pull_a_battery_free_device_than_let_a
         [0.2, 0.9, 0.5], [True, True, False])  # deterministic
     with pytest.raises(ValueError):
         choose_device_threshold([0.5], [True, False])
+
+
+def test_the_device_threshold_flags_no_battery_free_device_that_no_battery_device_needs() -> None:
+    # Wide battery scores (0.24 … 0.95) smooth into a long low tail, and the cost rule alone goes below the
+    # battery-free device at 0.2, flagging it although every battery device scores 0.24 or more: the threshold
+    # moves into the gap between the two, and still keeps every battery device.
+    scores = [0.95, 0.9, 0.85, 0.8, 0.7, 0.24, 0.2, 0.1, 0.05]
+    truth = [True] * 6 + [False] * 3
+    t = choose_device_threshold(scores, truth)
+    assert (t.missed, t.flagged_free) == (0, 0) and 0.2 < t.threshold <= 0.24
 
 
 def test_a_device_holds_a_battery_from_a_detection_at_or_above_the_threshold() -> None:

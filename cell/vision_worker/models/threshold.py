@@ -85,8 +85,11 @@ def choose_device_threshold(scores: Sequence[float], contains_battery: Sequence[
     missed battery devices + flagged battery-free devices, the two counted on kernel-smoothed score
     distributions (logit scores, Gaussian kernel): a validation split of a hundred devices often separates
     its two kinds with a wide gap, and the smoothing puts the threshold where the cost says — nearer the
-    battery-free side the more a miss costs — rather than anywhere in the gap. The lowest of equal minima;
-    deterministic; raises ValueError on mismatched or empty input."""
+    battery-free side the more a miss costs — rather than anywhere in the gap. The lowest of equal minima. A
+    threshold so chosen that flags battery-free devices scoring below every battery device it keeps (the
+    smoothed tail of widely spread battery scores can reach that low) moves up into the gap between the
+    highest of them and the lowest kept battery device (its logit middle): it then keeps the same battery
+    devices and flags fewer. Deterministic; raises ValueError on mismatched or empty input."""
     s = np.asarray(scores, dtype=np.float64).reshape(-1)
     y = np.asarray(contains_battery, dtype=bool).reshape(-1)
     if s.shape != y.shape or s.size == 0:
@@ -97,6 +100,18 @@ def choose_device_threshold(scores: Sequence[float], contains_battery: Sequence[
     flagged = float((~y).sum()) - _smoothed_below(z[~y], zg, min_bandwidth)
     i = int(np.argmin(miss_cost * missed + flagged))
     t = float(grid[i])
+    # Battery-free devices between t and the lowest battery device it keeps are flagged for nothing: no
+    # battery device needs a threshold that low. Move into the gap above them (logit midpoint), as far as
+    # the grid allows.
+    kept, free = s[y & (s >= t)], s[~y & (s >= t)]
+    if kept.size and free.size and free.min() < kept.min():
+        top_free = float(free[free < kept.min()].max())
+        z_free, z_kept = _logit(np.array([top_free, float(kept.min())]))
+        mid = 1.0 / (1.0 + math.exp(-0.5 * float(z_free + z_kept)))
+        above = grid[(grid > top_free) & (grid <= kept.min())]
+        if above.size:
+            i = int(np.argmin(np.abs(grid - np.clip(mid, above.min(), above.max()))))
+            t = float(grid[i])
     return DeviceThreshold(threshold=t, miss_cost=miss_cost, battery_devices=int(y.sum()),
                            battery_free_devices=int((~y).sum()), missed=int(np.count_nonzero(y & (s < t))),
                            flagged_free=int(np.count_nonzero(~y & (s >= t))),
