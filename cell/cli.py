@@ -93,10 +93,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         vm = bench_models()
         print("vision models: detector + segmenter per 876 × 2000 window, 2 threads (median of 10)\n")
         print(f"torch          {vm['torch_ms']:7.1f} ms")
-        print(f"ONNX Runtime   {vm['onnx_ms']:7.1f} ms   (target <= 150 ms: "
-              f"{'met' if vm['onnx_ms'] <= 150 else 'NOT MET'})")
+        total = vm["onnx_ms"] + vm["verifier_ms"]
+        print(f"ONNX Runtime   {vm['onnx_ms']:7.1f} ms")
+        print(f"verifier       {vm['verifier_ms']:7.1f} ms   ({vm['candidates']:.0f} detections of a window, torch)")
+        print(f"ONNX + verifier{total:7.1f} ms   (target <= 150 ms: {'met' if total <= 150 else 'NOT MET'})")
         if args.json:
-            print(json.dumps({"torch_ms": vm["torch_ms"], "onnx_ms": vm["onnx_ms"]}))
+            print(json.dumps({"torch_ms": vm["torch_ms"], "onnx_ms": vm["onnx_ms"], "verifier_ms": vm["verifier_ms"],
+                              "onnx_with_verifier_ms": total}))
         return 0
     if args.name == "vision":
         from cell.vision_run import bench_vision
@@ -177,8 +180,12 @@ def _device_kinds(text: str) -> list[str]:
 def _cmd_train(args: argparse.Namespace) -> int:
     from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
 
-    cfg = TrainConfig(epochs=args.epochs, batch=args.batch, patience=args.patience, seed=args.seed,
-                      max_images=args.max_images, threads=args.threads, lr=args.lr,
+    if args.model == "verifier":
+        return _train_verifier(args)
+
+    cfg = TrainConfig(epochs=150 if args.epochs is None else args.epochs, batch=args.batch,
+                      patience=args.patience, seed=args.seed, max_images=args.max_images,
+                      threads=args.threads, lr=2e-3 if args.lr is None else args.lr,
                       repeat_threshold=args.repeat_threshold, init=args.init, stem=args.stem,
                       small_box_cells=args.small_box_cells)
     fn = train_detector if args.model == "detector" else train_segmenter
@@ -188,16 +195,42 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_verifier(args: argparse.Namespace) -> int:
+    from cell.vision_worker.models.shipped import shipped_path
+    from cell.vision_worker.models.verifier import VerifierTrainConfig, train_verifier
+
+    detector = args.detector or shipped_path("detector")
+    d = VerifierTrainConfig()
+    cfg = VerifierTrainConfig(epochs=d.epochs if args.epochs is None else args.epochs,
+                              lr=d.lr if args.lr is None else args.lr, seed=args.seed,
+                              threads=args.threads or d.threads)
+    m = train_verifier(args.data, detector, args.out, cfg)
+    t = m.get("device_threshold", {})
+    print(f"verifier: {m['data']['train_candidates']} candidates ({m['data']['train_on_batteries']} on batteries), "
+          f"{cfg.epochs} epochs in {m['seconds']:.0f} s; device threshold {t.get('threshold')} "
+          f"({t.get('missed')} of {t.get('battery_devices')} val battery devices missed, {t.get('flagged_free')} of "
+          f"{t.get('battery_free_devices')} battery-free flagged) -> {args.out}")
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from cell.vision_worker.evaluate import evaluate_models, write_json
-    from cell.vision_worker.models.shipped import device_score_threshold, shipped_path
+    from cell.vision_worker.models.shipped import (
+        device_score_threshold,
+        load_verifier_for,
+        shipped_path,
+        verifier_ships,
+    )
     from cell.vision_worker.models.train import load_detector, load_segmenter
 
     cfg = load_config(args.config)
     try:
         det_path = args.detector or shipped_path("detector")
         seg_path = args.segmenter or shipped_path("segmenter")
-    except FileNotFoundError as exc:
+        ver_path = None if args.no_verifier else args.verifier or (
+            shipped_path("verifier") if args.detector is None and verifier_ships() else None)
+        verifier = None if ver_path is None else load_verifier_for(ver_path, det_path)
+    except (FileNotFoundError, ValueError) as exc:
         print(exc, file=sys.stderr)
         return 2
     with tempfile.TemporaryDirectory() as tmp:
@@ -209,7 +242,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             make_dataset(cfg, args.devices, args.seed, data, progress=None)
         rows: list[dict[str, object]] = []
         result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=args.png,
-                                 device_threshold=device_score_threshold(det_path), device_rows=rows)
+                                 device_threshold=device_score_threshold(ver_path or det_path), device_rows=rows,
+                                 verifier=verifier)
     print(result.table())
     if args.json:
         write_json(result, args.json)
@@ -486,16 +520,20 @@ def build_parser() -> argparse.ArgumentParser:
     p_rec.add_argument("--battery-share", type=float, default=0.7)
     p_rec.set_defaults(func=_cmd_record)
 
-    p_train = sub.add_parser("train", help="train the battery detector or the device segmenter on a dataset")
-    p_train.add_argument("model", choices=["detector", "segmenter"])
+    p_train = sub.add_parser("train", help="train the battery detector, the device segmenter or the battery "
+                                           "verifier on a dataset")
+    p_train.add_argument("model", choices=["detector", "segmenter", "verifier"])
     p_train.add_argument("--data", required=True, nargs="+", metavar="DIR",
                          help="a directory written by `cell dataset make`, or several to train on together "
                               "(the union of their device-disjoint train and val splits)")
     p_train.add_argument("--out", required=True, help="where checkpoints and the manifest go")
-    p_train.add_argument("--epochs", type=int, default=150)
+    p_train.add_argument("--epochs", type=int, default=None, help="default: 150 (detector, segmenter), 15 "
+                                                                  "(verifier)")
     p_train.add_argument("--batch", type=int, default=10)
     p_train.add_argument("--patience", type=int, default=20)
-    p_train.add_argument("--lr", type=float, default=2e-3)
+    p_train.add_argument("--lr", type=float, default=None, help="learning rate (default: 2e-3)")
+    p_train.add_argument("--detector", help="verifier: the detector whose candidates it learns (default: the "
+                                            "shipped one)")
     p_train.add_argument("--seed", type=int, default=0)
     p_train.add_argument("--max-images", type=int, default=None, help="shrink the recipe: at most this many windows")
     p_train.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
@@ -517,6 +555,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--data", help="evaluate on this dataset directory instead of a fresh one")
     p_eval.add_argument("--detector", help="detector checkpoint (default: the shipped one)")
     p_eval.add_argument("--segmenter", help="segmenter checkpoint (default: the shipped one)")
+    p_eval.add_argument("--verifier", help="verifier checkpoint for the device decision (default: the shipped "
+                                           "one, with the shipped detector)")
+    p_eval.add_argument("--no-verifier", action="store_true", help="the device decision on detector scores alone")
     p_eval.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     p_eval.add_argument("--device-scores", metavar="FILE",
                         help="write one JSON line per device: kind, battery or not, top detection score and "

@@ -248,8 +248,8 @@ class VisionConfig:
 
     backend: str = setting("onnx", doc="inference backend: onnx (ONNX Runtime) or torch", choices=("onnx", "torch"))
     threads: int = setting(2, 1, 64, "intra-op threads of the models")
-    score_threshold: float = setting(0.0, 0.0, 1.0, "battery score from which a device becomes a job "
-                                     "(0: the shipped detector's own)")
+    score_threshold: float = setting(0.0, 0.0, 1.0, "battery score (verified, where a verifier ships) from which "
+                                     "a device becomes a job (0: the shipped models' own)")
     min_device_area_mm2: float = setting(300.0, 0.0, 1e6, "mask blobs smaller than this are not devices")
     battery_tolerance_mm: float = setting(2.0, 0.0, 50.0, "a battery whose centre is this close to a device's "
                                           "mask belongs to it")

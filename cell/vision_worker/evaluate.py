@@ -30,6 +30,7 @@ from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMet
 from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detector, detect
 from cell.vision_worker.models.unet import UNet, segment
+from cell.vision_worker.models.verifier import Verifier, verify
 
 DECODE_THRESHOLD = 0.05
 """Lowest detection score ``cell eval`` decodes (for mAP); below every operating threshold."""
@@ -37,15 +38,18 @@ DECODE_THRESHOLD = 0.05
 
 def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
                     score_threshold: float = DEFAULT_SCORE_THRESHOLD, device_threshold: float | None = None,
-                    sample_png: str | Path | None = None, device_rows: list[dict[str, Any]] | None = None
-                    ) -> VisionMetrics:
+                    sample_png: str | Path | None = None, device_rows: list[dict[str, Any]] | None = None,
+                    verifier: Verifier | None = None) -> VisionMetrics:
     """Figures of the models on the dataset directory ``data`` (written by ``cell dataset make``); the
-    device decision at ``device_threshold`` (None: ``score_threshold``).
+    device decision at ``device_threshold`` (None: ``score_threshold``), on the verified scores when a
+    ``verifier`` is given (the box figures stay the detector's own).
 
     ``device_rows``, if given, receives one row per device: its id, kind, whether it holds a battery, the
     top score of a detection on its footprint and that detection's class, and the decision.
     """
     dev_threshold = score_threshold if device_threshold is None else device_threshold
+    # A verified score √(s·p) reaches the device threshold t only where the detector's s ≥ t².
+    decode_at = min(DECODE_THRESHOLD, score_threshold, dev_threshold ** 2 if verifier else dev_threshold)
     root = Path(data)
     names = sorted(p.stem for p in (root / "images").glob("*.png"))
     listed = {int(d["mask_value"]): d for d in json.loads((root / "devices.json").read_text())}
@@ -58,10 +62,11 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
         image, boxes, mask = read_window(root, name)
         lo, hi = detection_rows(mask.shape[0], first=n == 0, last=n == len(names) - 1)
         gts.append(Boxes(boxes[:, 1:5], boxes[:, 0].astype(np.int64)))
-        dets = detect(detector, image, threshold=min(DECODE_THRESHOLD, score_threshold, dev_threshold))
+        dets = detect(detector, image, threshold=decode_at)
         preds.append(Boxes([[d.x0, d.y0, d.x1, d.y1] for d in dets], [d.cls for d in dets],
                            [d.score for d in dets]) if dets else Boxes.empty(prediction=True))
         pm = segment(segmenter, image)
+        on_device = verify(verifier, image, dets)
         gt_masks.append(mask > 0)
         pred_masks.append(pm)
         # Which devices the models say hold a battery (the truth is the dataset's devices.json).
@@ -69,7 +74,7 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
             key = int(dev_id)
             inside = mask == dev_id
             hit = False
-            for d in dets:
+            for d in on_device:
                 r, c = int((d.y0 + d.y1) / 2), int((d.x0 + d.x1) / 2)
                 if not (lo <= r < hi and 0 <= c < mask.shape[1] and inside[r, c] and pm[r, c]):
                     continue

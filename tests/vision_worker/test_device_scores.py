@@ -15,7 +15,7 @@ from cell.datasets import make_dataset
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.models.detector import Detector
-from cell.vision_worker.models.shipped import device_score_threshold, load_shipped
+from cell.vision_worker.models.shipped import device_score_threshold, load_shipped, load_shipped_verifier
 from cell.vision_worker.models.threshold import device_scores
 
 
@@ -24,7 +24,8 @@ def test_each_device_gets_a_row_whose_decision_matches_its_top_score_and_the_tpr
     detector, segmenter = load_shipped()
     threshold = device_score_threshold()
     rows: list[dict[str, object]] = []
-    result = evaluate_models(detector, segmenter, tmp_path, device_threshold=threshold, device_rows=rows)
+    result = evaluate_models(detector, segmenter, tmp_path, device_threshold=threshold, device_rows=rows,
+                             verifier=load_shipped_verifier())
     assert rows and len({r["mask_value"] for r in rows}) == len(rows)
     for r in rows:
         assert r["flagged"] == (float(r["top_score"]) >= threshold)  # type: ignore[arg-type]

@@ -2,7 +2,8 @@
 
 The set is rendered here, from a seed that no training set of the shipped models used, so its devices were
 never seen in training. 100 devices (about 30 battery-free) give the false-positive rate a resolution of
-about 0.03. The device decision uses the threshold stored in the shipped detector's manifest.
+about 0.03. The device decision is the worker's: the shipped detector's detections verified by the shipped
+verifier, at the threshold stored in the verifier's manifest (decision 0013).
 
 Measured on this set (2026-12-12, `cell eval --data DIR` on the same render): Modified Recall 1.000 (every
 class 1.000), mAP50 0.981 (button 0.924), device TPR 1.000 (67/67) at FPR 0.000 (0/33), mask IoU 0.995.
@@ -21,7 +22,13 @@ from cell.vision_worker.classes import CLASSES
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.metrics import VisionMetrics
 from cell.vision_worker.models.detector import Detector
-from cell.vision_worker.models.shipped import device_score_threshold, load_shipped, shipped_manifest
+from cell.vision_worker.models.shipped import (
+    device_score_threshold,
+    load_shipped,
+    load_shipped_verifier,
+    shipped_manifest,
+    verifier_ships,
+)
 
 HELDOUT_SEED = 60606
 HELDOUT_DEVICES = 100
@@ -57,6 +64,8 @@ def _seeds_of_training() -> set[int]:
     for k in ("detector", "segmenter"):
         data = shipped_manifest(k)["data"]
         seeds |= {int(s) for s in data.get("seeds", [data["seed"]])}
+    if verifier_ships():
+        seeds |= {int(d["seed"]) for d in shipped_manifest("verifier")["data"]["datasets"]}
     return seeds
 
 
@@ -71,7 +80,8 @@ def heldout(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def shipped_result(heldout: Path) -> VisionMetrics:
     detector, segmenter = load_shipped()
-    return evaluate_models(detector, segmenter, heldout, device_threshold=device_score_threshold())
+    return evaluate_models(detector, segmenter, heldout, device_threshold=device_score_threshold(),
+                           verifier=load_shipped_verifier())
 
 
 @pytest.mark.slow

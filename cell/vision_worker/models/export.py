@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from cell.vision_worker.models.detector import Detector, DetectorConfig
 from cell.vision_worker.models.unet import UNet, UNetConfig
+from cell.vision_worker.models.verifier import Verifier, VerifierConfig, battery_probabilities
 
 WINDOW_ROWS = 876
 WINDOW_COLS = 2000
@@ -67,8 +68,11 @@ def onnx_run(session: Any, window: np.ndarray[Any, Any]) -> list[np.ndarray[Any,
 
 
 def bench_models(repeats: int = 10, threads: int = 2, workdir: str | Path | None = None,
-                 detector: Detector | None = None, segmenter: UNet | None = None) -> dict[str, float]:
-    """Detector + segmenter latency per window (876 × 2000) in torch and ONNX Runtime, median of ``repeats``.
+                 detector: Detector | None = None, segmenter: UNet | None = None,
+                 candidates: int = 16) -> dict[str, float]:
+    """Detector + segmenter latency per window (876 × 2000) in torch and ONNX Runtime, and the verifier's on
+    ``candidates`` detections of a window (crops cut from the window and the network, torch), medians of
+    ``repeats``.
 
     Latency does not depend on the weights, so untrained models stand in when none are given.
     """
@@ -107,4 +111,20 @@ def bench_models(repeats: int = 10, threads: int = 2, workdir: str | Path | None
             onnx_run(s_seg, xn)
             t.append(time.perf_counter() - t0)
         onnx_ms = float(np.median(t)) * 1e3
-    return {"torch_ms": torch_ms, "onnx_ms": onnx_ms, "threads": float(threads)}
+    verifier = Verifier(VerifierConfig()).eval()
+    window = (np.random.default_rng(0).random((WINDOW_ROWS, WINDOW_COLS, 3)) * 255).astype(np.uint8)
+    side = np.linspace(20.0, 200.0, candidates)
+    boxes = [(100.0 + 110 * i, 300.0, 100.0 + 110 * i + s_px, 300.0 + 0.6 * s_px) for i, s_px in enumerate(side)]
+    torch.set_num_threads(threads)
+    try:
+        battery_probabilities(verifier, window, boxes)
+        t = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            battery_probabilities(verifier, window, boxes)
+            t.append(time.perf_counter() - t0)
+        verifier_ms = float(np.median(t)) * 1e3
+    finally:
+        torch.set_num_threads(before)
+    return {"torch_ms": torch_ms, "onnx_ms": onnx_ms, "verifier_ms": verifier_ms,
+            "candidates": float(candidates), "threads": float(threads)}

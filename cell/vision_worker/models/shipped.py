@@ -1,12 +1,16 @@
 """The models that ship with the cell: checkpoints of `cell train`, with the manifests of their runs.
 
 ``shipped/detector.pt`` and ``shipped/segmenter.pt`` (with ``*.manifest.json`` beside them) are what the vision
-worker and ``cell eval`` load when given nothing else. The manifests say how each was made (the training
-config, the dataset's seed and size, the code version) and what it achieved; the detector's also holds the
-device score threshold chosen on its validation split (:mod:`.threshold`).
+worker and ``cell eval`` load when given nothing else; ``shipped/verifier.pt``, where it ships, gives the
+device decision a second look at full resolution (:mod:`.verifier`). The manifests say how each was made (the
+training config, the dataset's seed and size, the code version) and what it achieved; the detector's holds
+the device score threshold chosen on its validation split (:mod:`.threshold`), and the verifier's the
+threshold of the detector–verifier pair on *verified* scores, with the SHA-256 of the detector it was
+trained with.
 
 The vision worker decides "this device holds a battery" with :func:`device_holds_battery` (detections whose
-centre lies on the device, and the shipped threshold of :func:`device_score_threshold`).
+centre lies on the device, verified when a verifier ships, and the shipped threshold of
+:func:`device_score_threshold`).
 """
 
 from __future__ import annotations
@@ -21,12 +25,14 @@ from cell.vision_worker.models.detector import Detection, Detector
 from cell.vision_worker.models.threshold import holds_battery
 from cell.vision_worker.models.train import load_detector, load_segmenter
 from cell.vision_worker.models.unet import UNet
+from cell.vision_worker.models.verifier import Verifier, file_sha256, load_verifier
 
 SHIPPED = Path(__file__).with_name("shipped")
 
 
 def shipped_path(kind: str) -> Path:
-    """The checkpoint of ``kind`` ("detector" or "segmenter"); FileNotFoundError says what is missing."""
+    """The checkpoint of ``kind`` ("detector", "segmenter" or "verifier"); FileNotFoundError says what is
+    missing."""
     path = SHIPPED / f"{kind}.pt"
     if not path.exists():
         raise FileNotFoundError(f"no shipped {kind} at {path}: train one with `cell train {kind}`")
@@ -44,6 +50,30 @@ def load_shipped() -> tuple[Detector, UNet]:
     return load_detector(shipped_path("detector")), load_segmenter(shipped_path("segmenter"))
 
 
+def verifier_ships() -> bool:
+    """Whether a verifier ships beside the detector."""
+    return (SHIPPED / "verifier.pt").exists()
+
+
+def load_verifier_for(verifier: str | Path, detector: str | Path) -> Verifier:
+    """The verifier checkpoint ``verifier``, after checking that its manifest names ``detector`` (by
+    SHA-256): a verifier learnt one detector's candidates, and its threshold is that pair's. ValueError
+    when the manifest names another detector or none."""
+    manifest = _manifest_of(verifier)
+    named = None if manifest is None else json.loads(manifest.read_text()).get("detector", {}).get("sha256")
+    if named != file_sha256(detector):
+        raise ValueError(f"the verifier {verifier} was not trained with the detector {detector} "
+                         f"(its manifest names {named}): train one with `cell train verifier --detector`")
+    return load_verifier(verifier)
+
+
+def load_shipped_verifier() -> Verifier | None:
+    """The shipped verifier in eval mode (checked against the shipped detector); None where none ships."""
+    if not verifier_ships():
+        return None
+    return load_verifier_for(shipped_path("verifier"), shipped_path("detector"))
+
+
 def _manifest_of(checkpoint: str | Path) -> Path | None:
     """The manifest beside a checkpoint: ``<stem>.manifest.json`` (shipped) or the run's ``manifest.json``."""
     path = Path(checkpoint)
@@ -55,9 +85,13 @@ def _manifest_of(checkpoint: str | Path) -> Path | None:
 
 def device_score_threshold(checkpoint: str | Path | None = None) -> float:
     """The detection score from which a device counts as holding a battery: ``device_threshold.threshold``
-    in the manifest of ``checkpoint`` (None: the shipped detector), chosen on the val split by ``cell train
-    detector``; :data:`~cell.vision_worker.metrics.DEFAULT_SCORE_THRESHOLD` when the manifest has none."""
-    manifest = _manifest_of(shipped_path("detector") if checkpoint is None else checkpoint)
+    in the manifest of ``checkpoint`` — a detector's, chosen on its val split by ``cell train detector``, or
+    a verifier's (the pair's, on verified scores, by ``cell train verifier``); None: the shipped verifier's
+    where one ships, else the shipped detector's.
+    :data:`~cell.vision_worker.metrics.DEFAULT_SCORE_THRESHOLD` when the manifest has none."""
+    if checkpoint is None:
+        checkpoint = shipped_path("verifier") if verifier_ships() else shipped_path("detector")
+    manifest = _manifest_of(checkpoint)
     if manifest is None:
         return DEFAULT_SCORE_THRESHOLD
     m = json.loads(manifest.read_text())
@@ -69,6 +103,7 @@ def device_score_threshold(checkpoint: str | Path | None = None) -> float:
 
 def device_holds_battery(detections: Iterable[Detection | float], threshold: float | None = None) -> bool:
     """Whether a device holds a battery, from the detections whose centre lies on it (or their scores):
-    any at or above ``threshold`` (None: :func:`device_score_threshold` of the shipped detector). Decode the
-    detector at a threshold no higher than this one (``detect(..., threshold=...)``)."""
+    any at or above ``threshold`` (None: :func:`device_score_threshold` of the shipped models). Decode the
+    detector at a threshold no higher than this one (``detect(..., threshold=...)``; its square where the
+    scores are verified)."""
     return holds_battery(detections, device_score_threshold() if threshold is None else threshold)

@@ -25,6 +25,7 @@ import torch
 from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detection, Detector, detect
+from cell.vision_worker.models.verifier import Verifier, verify
 
 SCORE_FLOOR = 0.05
 """Lowest score the detector is decoded at for the device decision (and the lowest threshold chosen)."""
@@ -121,14 +122,16 @@ def choose_device_threshold(scores: Sequence[float], contains_battery: Sequence[
 
 @torch.no_grad()
 def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | None = None,
-                  devices: Iterable[int] | None = None) -> tuple[list[float], list[bool]]:
+                  devices: Iterable[int] | None = None, verifier: Verifier | None = None,
+                  ) -> tuple[list[float], list[bool]]:
     """Per device seen in the windows ``names`` of the dataset ``data`` (all windows when None), or only the
     ``devices`` among them (device ids): the highest score of a detection whose centre lies on the device's
     footprint (its ground-truth mask) within the rows of its window the fusion takes detections from
     (:func:`~cell.vision_worker.fusion.detection_rows`; the dataset's windows are one stream), 0 without one,
     and whether it holds a battery (``devices.json``).
     Devices in order of their mask value. Give ``devices`` when ``names`` is a split: a window of the val
-    split may show the edge of a training device, whose battery lies in a window left out."""
+    split may show the edge of a training device, whose battery lies in a window left out. With a
+    ``verifier``, the scores are the verified scores (:func:`~cell.vision_worker.models.verifier.verify`)."""
     root = Path(data)
     stream = sorted(p.stem for p in (root / "images").glob("*.png"))
     if names is None:
@@ -139,7 +142,7 @@ def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | N
     best: dict[int, float] = {}
     for name in names:
         image, _boxes, mask = read_window(root, name)
-        dets = detect(detector, image, threshold=SCORE_FLOOR)
+        dets = verify(verifier, image, detect(detector, image, threshold=SCORE_FLOOR))
         lo, hi = detection_rows(mask.shape[0], first=name == stream[0], last=name == stream[-1])
         for dev in np.unique(mask[mask > 0]).tolist():
             best.setdefault(int(dev), 0.0)
@@ -154,8 +157,9 @@ def device_scores(detector: Detector, data: str | Path, names: Sequence[str] | N
 
 def calibrate_device_threshold(detector: Detector, data: str | Path, names: Sequence[str],
                                devices: Iterable[int] | None = None, *,
-                               miss_cost: float = DEFAULT_MISS_COST) -> DeviceThreshold | None:
+                               miss_cost: float = DEFAULT_MISS_COST, verifier: Verifier | None = None,
+                               ) -> DeviceThreshold | None:
     """:func:`choose_device_threshold` on :func:`device_scores` of ``names`` and ``devices`` (a val split);
     None when those windows show none of the devices (a shrunk run's few val windows may not)."""
-    scores, truth = device_scores(detector, data, names, devices)
+    scores, truth = device_scores(detector, data, names, devices, verifier)
     return choose_device_threshold(scores, truth, miss_cost=miss_cost) if scores else None
