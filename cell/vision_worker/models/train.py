@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -53,6 +53,8 @@ from cell.vision_worker.models.data import (
 from cell.vision_worker.models.detector import Detector, DetectorConfig, patch_from_area
 from cell.vision_worker.models.unet import UNet, UNetConfig
 from cell.vision_worker.progress import stderr_progress
+
+M = TypeVar("M", bound=nn.Module)
 
 
 @dataclass(frozen=True)
@@ -418,17 +420,20 @@ def train_segmenter(dataset: Datasets, out: str | Path, cfg: TrainConfig = Train
         return _fit("segmenter", model, _seg_step, dataset, out, cfg, progress)
 
 
-def load_detector(path: str | Path) -> Detector:
-    """A :class:`Detector` from a checkpoint, in eval mode."""
+def load_checkpoint(path: str | Path, build: Callable[[dict[str, Any]], M]) -> M:
+    """The model ``build`` makes from a checkpoint's ``config`` (``{"config": ..., "model": state}``), with the
+    checkpoint's weights, in eval mode."""
     ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-    model = Detector(DetectorConfig(**ckpt["config"]))
+    model = build(ckpt["config"])
     model.load_state_dict(ckpt["model"])
     return model.eval()
+
+
+def load_detector(path: str | Path) -> Detector:
+    """A :class:`Detector` from a checkpoint, in eval mode."""
+    return load_checkpoint(path, lambda c: Detector(DetectorConfig(**c)))
 
 
 def load_segmenter(path: str | Path) -> UNet:
     """A :class:`UNet` from a checkpoint, in eval mode."""
-    ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-    model = UNet(UNetConfig(**ckpt["config"]))
-    model.load_state_dict(ckpt["model"])
-    return model.eval()
+    return load_checkpoint(path, lambda c: UNet(UNetConfig(**c)))

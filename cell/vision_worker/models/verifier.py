@@ -312,10 +312,9 @@ def save_verifier(model: Verifier, path: str | Path) -> Path:
 
 def load_verifier(path: str | Path) -> Verifier:
     """A :class:`Verifier` from a checkpoint, in eval mode."""
-    ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-    model = Verifier(VerifierConfig(**ckpt["config"]))
-    model.load_state_dict(ckpt["model"])
-    return model.eval()
+    from cell.vision_worker.models.train import load_checkpoint
+
+    return load_checkpoint(path, lambda c: Verifier(VerifierConfig(**c)))
 
 
 def file_sha256(path: str | Path) -> str:
