@@ -40,6 +40,7 @@ from cell.io.jobs import Job
 
 FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
 FEED_BELT_SPEED_M_S = 0.35
+PRERENDER_LIMIT_BYTES = 3 << 30  # X-ray lines of a belt up to this size are rendered before it starts
 VISION_LAG_LINES = 600  # lockstep: the controller waits while the worker is further behind than this
 
 
@@ -90,6 +91,14 @@ def home_counts(cfg: CellConfig) -> list[int]:
     return [round(t * cpr) + int(d.zero_offset_counts[k]) for k, t in enumerate(theta)]
 
 
+def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: float = 300.0) -> tuple[float, float]:
+    """Belt-frame x range in which the plant's devices are MuJoCo bodies: the pick window with margins (the
+    cup touches nothing outside the window; a device rides the belt exactly elsewhere)."""
+    lo, hi = cfg.layout.pick_window_x_mm
+    x = cfg.layout.robot_x_mm
+    return x + lo - upstream_mm, x + hi + downstream_mm
+
+
 def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
     """The plant twin behind ``models`` (the slave models, or (drives, dio, encoder) at the far end of a plant
     link), with the MuJoCo robot and the X-ray line stream."""
@@ -99,15 +108,24 @@ def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) 
     from cell.sim.xray.stream import make_stream
 
     scene = make_scene(opts)
+    stream = make_stream(scene, cfg, opts.seed)
+    lines = math.ceil(end_travel_mm(cfg, scene) / stream.pitch_mm)
+    if lines * stream.n_pixels * 4 <= PRERENDER_LIMIT_BYTES:
+        # the lines do not depend on the robot: compute them all before the belt starts (before MuJoCo, so
+        # the forked workers copy little), and the running plant only copies them out
+        seconds = stream.prerender(lines, workers=os.cpu_count() or 1)
+        print(f"plant: {lines} X-ray lines rendered ahead in {seconds:.1f} s", flush=True)
+    else:
+        print(f"plant: {lines} X-ray lines are more than {PRERENDER_LIMIT_BYTES >> 20} MiB; rendered as the belt "
+              "runs", flush=True)
     devices = devices_from_scene(scene)
     bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
                          d.angle_rad) for d in devices]
-    robot = RobotTwin(cfg, bodies)
+    robot = RobotTwin(cfg, bodies, live_zone_x_mm=live_zone_x_mm(cfg))
     d = cfg.robot.drive
     cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
     home = np.array([(c - d.zero_offset_counts[k]) / cpr for k, c in enumerate(home_counts(cfg))])
     robot.step(0.5, home, 0.0)  # the arm settles where the drives stand before anything else moves
-    stream = make_stream(scene, cfg, opts.seed)
     plant = SimPlant(cfg, models, devices, robot, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
     return plant
 
@@ -232,8 +250,7 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
             if seq and last_t is None:
                 last_t = t_ns
             elif seq and last_t is not None and t_ns > last_t:
-                dt = min((t_ns - last_t) * 1e-9, 0.02)
-                plant.step(dt, t_ns)
+                plant.step((t_ns - last_t) * 1e-9, t_ns)  # a late step is a long one: the belt lost nothing
                 slaves.push()
                 last_t = t_ns
             ready, _, _ = select.select([ctrl], [], [], 0.0005)

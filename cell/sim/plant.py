@@ -3,7 +3,8 @@
 :class:`SimPlant` stands behind the slave models (the same objects the EtherCAT emulator serves and the fake
 bus maps), and after every cycle of the slaves it
 
-- moves the belt by its speed (the encoder interface counts the same travel),
+- moves the belt by the encoder's travel (one integrator: the robot twin's belt surface moves exactly what the
+  encoder counted in the step, however long the step was),
 - lets the X-ray twin complete the lines that travel triggers and hands them to ``line_sink`` (the line
   ring the vision worker reads),
 - takes the drives' actual positions as the robot twin's joint targets and steps the robot,
@@ -136,6 +137,7 @@ class SimPlant:
         self.travel_mm = 0.0
         self.lines_made = 0
         self.steps = 0
+        self.longest_step_s = 0.0
         self.tracking = TrackingLog()
         self._now_ns = 0
         self._scanner: Any = None
@@ -168,6 +170,7 @@ class SimPlant:
         """One cycle of the plant, after the slaves ran."""
         self.steps += 1
         self.time_s += dt_s
+        self.longest_step_s = max(self.longest_step_s, dt_s)
         travel_now = float(self.encoder.position_counts) / self.cfg.belt.encoder_counts_per_mm
         travel = travel_now - self.travel_mm  # the belt's travel is the encoder's (one integrator)
         self.travel_mm = travel_now
@@ -176,7 +179,11 @@ class SimPlant:
             self.stream.advance(travel, now_ns)
             self._emit_lines()
         self._targets[:] = self.joint_targets_rad()
-        self.robot.step(dt_s, self._targets, self.belt_speed_mm_s)
+        # One belt: the robot twin's belt surface moves exactly the encoder's travel of this step, whatever
+        # the step's length (a late step of a loaded host included), so the devices it carries stay where
+        # the encoder, the X-ray lines, the jobs and the controller's tracking put them.
+        speed = travel / dt_s if dt_s > 0.0 else self.belt_speed_mm_s
+        self.robot.step(dt_s, self._targets, speed)
         valve = bool(self.dio.outputs & (1 << self.dio.wiring.valve_bit))
         self.robot.set_valve(valve)
         held = self.robot.held_device
@@ -204,6 +211,8 @@ class SimPlant:
 
         if self.stream is None or self._scanner is not None:
             return
+        if getattr(self.stream, "lines_ahead", 0) > 0:
+            return  # rendered ahead: handing a line out is a copy, done in the step itself
         stream = self.stream
 
         def scan() -> None:
@@ -272,6 +281,12 @@ class SimPlant:
         """Bring the outcomes up to date (call at the end of a run)."""
         self._update_outcomes()
 
+    def slip_mm(self) -> float | None:
+        """Encoder travel minus the robot twin's belt travel (0 when the one belt holds; None if the robot
+        model does not count its belt)."""
+        belt = getattr(self.robot, "belt_travel_mm", None)
+        return None if belt is None else float(self.travel_mm - belt)
+
     def tracking_rms_mm(self) -> float:
         """RMS distance between the robot's FK and the controller's setpoint FK over the run."""
         t = self.tracking
@@ -297,6 +312,8 @@ class SimPlant:
             "tracking_error_rms_mm": self.tracking_rms_mm(),
             "tracking_error_max_mm": self.tracking.error_max_mm,
             "belt_travel_mm": self.travel_mm,
+            "belt_slip_mm": self.slip_mm(),
+            "longest_step_ms": self.longest_step_s * 1e3,
             "lines": self.lines_made,
             "time_s": self.time_s,
         }

@@ -150,6 +150,7 @@ class Ticker:
         self.lockstep = False
         self.sim_ns = 0
         self.next_tick = time.monotonic_ns()
+        self.skipped_ticks = 0  # periods run as part of one long period after a stall (wall clock)
 
     def cycle_ns(self) -> int:
         """The SYNC0 period the master set (1 ms until it has)."""
@@ -173,7 +174,12 @@ class Ticker:
         if now >= self.next_tick:
             behind = (now - self.next_tick) // cycle
             if behind > _MAX_CATCH_UP_TICKS:
-                self.next_tick = now - _MAX_CATCH_UP_TICKS * cycle
+                # A stalled host: the periods beyond the last few run as one long period, so the slaves
+                # (the belt encoder, the drives' interpolators) still see every nanosecond that passed.
+                skip = (behind - _MAX_CATCH_UP_TICKS) * cycle
+                self.next_tick += skip
+                self.skipped_ticks += behind - _MAX_CATCH_UP_TICKS
+                self._one(skip, self.next_tick - cycle)
             while self.next_tick <= now:
                 self._one(cycle, self.next_tick)
                 self.next_tick += cycle

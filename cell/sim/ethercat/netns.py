@@ -22,9 +22,11 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-NAMESPACE = "cell-ecat"
-MASTER_IF = "cell-m0"
-SLAVE_IF = "cell-s0"
+# The defaults; CELL_NET_NAMESPACE, CELL_NET_MASTER_IF and CELL_NET_SLAVE_IF name another cable, so that two
+# emulated cells (two developers' runs, two CI jobs) can share one host.
+NAMESPACE = os.environ.get("CELL_NET_NAMESPACE", "cell-ecat")
+MASTER_IF = os.environ.get("CELL_NET_MASTER_IF", "cell-m0")
+SLAVE_IF = os.environ.get("CELL_NET_SLAVE_IF", "cell-s0")
 
 
 class NetError(RuntimeError):

@@ -346,9 +346,10 @@ def _add_bin(world: ET.Element, cfg: CellConfig, params: TwinParams) -> None:
              rgba="0.2 0.45 0.2 1")
 
 
-def _add_device(world: ET.Element, equality: ET.Element, d: DeviceBody) -> None:
+def _add_device(world: ET.Element, equality: ET.Element, d: DeviceBody, slot: bool = False) -> None:
     pos = np.array([d.x_mm, d.y_mm, 0.5 * d.height_mm]) * MM
-    body = _sub(world, "body", name=device_body(d.device_id), pos=_vec(pos), quat=_quat(_rz(d.angle_rad)))
+    extra = {"gravcomp": "1"} if slot else {}
+    body = _sub(world, "body", name=device_body(d.device_id), pos=_vec(pos), quat=_quat(_rz(d.angle_rad)), **extra)
     _sub(body, "freejoint", name=f"{device_body(d.device_id)}_free")
     _sub(body, "geom", name=f"{device_body(d.device_id)}_box", type="box", class_="device",
          size=_vec(np.array([d.length_mm, d.width_mm, d.height_mm]) * 0.5 * MM), mass=_f(d.mass_kg))
@@ -356,8 +357,13 @@ def _add_device(world: ET.Element, equality: ET.Element, d: DeviceBody) -> None:
          active="false", class_="closure")
 
 
-def build_mjcf(cfg: CellConfig, devices: Sequence[DeviceBody] = (), params: TwinParams | None = None) -> str:
+def build_mjcf(cfg: CellConfig, devices: Sequence[DeviceBody] = (), params: TwinParams | None = None, *,
+               slots: bool = False) -> str:
     """The MJCF text of the cell's twin for this configuration and these devices.
+
+    ``slots`` True: the devices are body slots a pooled twin fills at run time (:class:`cell.sim.robot.twin.
+    RobotTwin` with a live zone); their bodies may be gravity-compensated (``gravcomp`` 1), so a slot parked
+    out of the way with its contacts off stays where it is.
 
     Promises: the text compiles with ``mujoco.MjModel.from_xml_string``; the model is written at the home pose
     θ = 0 with every loop closure satisfied; lengths are in metres in the belt frame (module docstring).
@@ -404,7 +410,7 @@ def build_mjcf(cfg: CellConfig, devices: Sequence[DeviceBody] = (), params: Twin
     _add_belt(world, cfg, p, devices)
     _add_bin(world, cfg, p)
     for d in devices:
-        _add_device(world, equality, d)
+        _add_device(world, equality, d, slot=slots)
     root.append(equality)
     root.append(actuators)
     ET.indent(root)

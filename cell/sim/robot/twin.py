@@ -47,6 +47,25 @@ from cell.sim.robot.mjcf import (
 )
 
 FloatArray = NDArray[np.float64]
+_PARK_Y_MM = -3000.0  # where a pooled twin keeps its empty body slots: beside the belt, off the floor
+_RETIRE_EVERY = 20  # steps between a pooled twin's checks for bodies to retire
+
+
+def pool_size(devices: Sequence[DeviceBody], zone_x_mm: tuple[float, float], reserve: int = 4) -> int:
+    """Body slots a pooled twin needs: the most devices whose footprints the zone can hold at once while the
+    belt carries them (their spacing never changes while they ride), plus ``reserve`` for devices the cup
+    holds or that come to rest off the belt."""
+    if not devices:
+        return 0
+    reach = [0.5 * max(d.length_mm, d.width_mm) for d in devices]
+    span = zone_x_mm[1] - zone_x_mm[0] + 2.0 * max(reach)
+    xs = sorted(d.x_mm for d in devices)
+    most, j = 0, 0
+    for i, x in enumerate(xs):
+        while xs[j] < x - span:
+            j += 1
+        most = max(most, i - j + 1)
+    return most + reserve
 
 
 @dataclass(frozen=True)
@@ -70,6 +89,7 @@ class TwinCounters:
     grips: int = 0  # seals made
     seals_lost: int = 0  # seals lost before the weld took hold (the cup slid off the face)
     releases: int = 0
+    pool_full: int = 0  # steps on which a device reached the live zone with every body slot taken
 
 
 class RobotTwin:
@@ -77,19 +97,37 @@ class RobotTwin:
 
     def __init__(self, cfg: CellConfig, devices: Sequence[DeviceBody] = (), timestep_s: float = 0.001, *,
                  params: TwinParams | None = None, suction: SuctionParams | None = None,
-                 initial_belt_speed_mm_s: float = 0.0) -> None:
+                 initial_belt_speed_mm_s: float = 0.0, live_zone_x_mm: tuple[float, float] | None = None,
+                 slots: int | None = None) -> None:
         """Build and compile the model (raises ValueError on a bad configuration or device list).
 
         ``initial_belt_speed_mm_s`` starts the belt and every device on it moving at that speed, so a plant
         that starts with the belt running has no slip transient.
+
+        ``live_zone_x_mm`` (belt-frame x range, mm) makes the twin *pooled*: only devices whose footprint
+        reaches into the zone (and devices the cup holds, or that fall, until they come to rest) are MuJoCo
+        bodies, in ``slots`` body slots (default: as many as the device list can ever put in the zone at
+        once, plus a reserve); every other device rides the belt exactly (its x is its start plus the belt's
+        travel) or lies where it came to rest. The physics then costs what a few devices cost, whatever the
+        length of the belt (docs/decisions/0015-realtime-twin.md).
         """
         if not (math.isfinite(timestep_s) and 1e-5 <= timestep_s <= 0.01):
             raise ValueError(f"timestep_s = {timestep_s} is outside 1e-5..0.01 s")
+        if live_zone_x_mm is not None and not live_zone_x_mm[0] < live_zone_x_mm[1]:
+            raise ValueError(f"live_zone_x_mm = {live_zone_x_mm} is not an increasing range")
         self.params = replace(params or TwinParams(), timestep_s=timestep_s)
         self.suction = suction or SuctionParams()
         self.cfg = cfg
         self.devices = {d.device_id: d for d in devices}
-        self.xml = build_mjcf(cfg, devices, self.params)
+        self.live_zone_x_mm = live_zone_x_mm
+        pooled = live_zone_x_mm is not None
+        if pooled:
+            n_slots = slots if slots is not None else pool_size(devices, live_zone_x_mm)  # type: ignore[arg-type]
+            n_slots = max(1, min(int(n_slots), len(devices))) if devices else 0
+            bodies = [DeviceBody(-(s + 1), 100.0, 50.0, 5.0, 0.1, 0.0, _PARK_Y_MM) for s in range(n_slots)]
+        else:
+            bodies = list(devices)
+        self.xml = build_mjcf(cfg, bodies, self.params, slots=pooled)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -104,31 +142,174 @@ class RobotTwin:
         self._belt_v = int(belt.dofadr[0])
         self._platform = int(m.body(PLATFORM).id)
         self._cup = int(m.site(CUP_SITE).id)
-        self._dev_body = {k: int(m.body(device_body(k)).id) for k in self.devices}
-        self._dev_eq = {k: int(m.equality(grip_weld(k)).id) for k in self.devices}
-        self._dev_vadr = {k: int(m.body_dofadr[b]) for k, b in self._dev_body.items()}
         self._bin = bin_box(cfg, self.params)
-        self._ids = np.array(list(self.devices), dtype=np.int64)
-        self._bodies = np.array([self._dev_body[k] for k in self.devices], dtype=np.int64)
-        self._sealable = np.array([d.sealable for d in devices], dtype=np.bool_)
-        self._half = np.array([[0.5 * d.length_mm, 0.5 * d.width_mm, 0.5 * d.height_mm] for d in devices],
-                              dtype=np.float64).reshape(-1, 3)
+        # body slots: MuJoCo's bodies, each holding one device or parked (contacts off, out of the way)
+        self._slot_body = [int(m.body(device_body(b.device_id)).id) for b in bodies]
+        self._slot_eq = [int(m.equality(grip_weld(b.device_id)).id) for b in bodies]
+        self._slot_geom = [int(m.body_geomadr[b]) for b in self._slot_body]
+        self._slot_qadr = [int(m.jnt_qposadr[m.body_jntadr[b]]) for b in self._slot_body]
+        self._slot_vadr = [int(m.body_dofadr[b]) for b in self._slot_body]
+        self._slot_dev: list[int | None] = [None] * len(bodies)
+        self._contype = (int(m.geom_contype[self._slot_geom[0]]), int(m.geom_conaffinity[self._slot_geom[0]])) \
+            if bodies else (0, 0)
+        self._scratch = mujoco.MjData(m) if pooled else None
+        self._dev_slot: dict[int, int] = {}
+        self._dev_body: dict[int, int] = {}
+        self._dev_eq: dict[int, int] = {}
+        self._dev_vadr: dict[int, int] = {}
+        self._ride: dict[int, tuple[float, float, float]] = {}  # not a body: x − belt travel, y, yaw
+        self._rest: dict[int, tuple[float, float, float, float]] = {}  # not a body, at rest off the belt
+        self._settle_s: dict[int, float] = {}  # time a body has lain still off the belt
+        self._upstream: list[int] = []  # riding devices not yet in the zone, most downstream last
         self._target = np.zeros(3)
         self._belt_speed_m_s = 0.0
         self._valve = False
         self._held: int | None = None
         self._welded = False
         self._min_gap_mm = 0.0
+        self._steps = 0
+        self._since_retire = 0.0
         self.time_s = 0.0
         self.belt_travel_mm = 0.0
         self.counters = TwinCounters()
+        if pooled:
+            for s in range(len(bodies)):
+                self._park(s)
+            for dev in sorted(devices, key=lambda d: -d.x_mm):
+                self._ride[dev.device_id] = (dev.x_mm, dev.y_mm, dev.angle_rad)
+                self._upstream.insert(0, dev.device_id)  # pop() takes the most downstream
+        else:
+            for s, dev in enumerate(devices):
+                self._bind(s, dev.device_id)
+        self._refresh_slots()
+        if initial_belt_speed_mm_s:
+            self._belt_speed_m_s = initial_belt_speed_mm_s * MM
+        if pooled:
+            self._admit_due()
         mujoco.mj_forward(m, self.data)
         if initial_belt_speed_mm_s:
-            v = initial_belt_speed_mm_s * MM
-            self._belt_speed_m_s = v
             for adr in self._dev_vadr.values():
-                self.data.qvel[adr] = v
+                self.data.qvel[adr] = self._belt_speed_m_s
         self.data.ctrl[self._act] = self._target
+
+    # -- body slots (the pooled twin) ---------------------------------------------------------------------
+
+    @property
+    def bodies_in_use(self) -> int:
+        """How many devices are MuJoCo bodies now."""
+        return len(self._dev_slot)
+
+    def _bind(self, s: int, k: int) -> None:
+        self._slot_dev[s] = k
+        self._dev_slot[k] = s
+        self._dev_body[k] = self._slot_body[s]
+        self._dev_eq[k] = self._slot_eq[s]
+        self._dev_vadr[k] = self._slot_vadr[s]
+
+    def _park(self, s: int) -> None:
+        """Slot ``s`` holds nothing: its contacts off, gravity compensated, out of the way and at rest."""
+        m, d = self.model, self.data
+        k = self._slot_dev[s]
+        if k is not None:
+            for table in (self._dev_slot, self._dev_body, self._dev_eq, self._dev_vadr):
+                table.pop(k, None)
+            self._slot_dev[s] = None
+        g, b = self._slot_geom[s], self._slot_body[s]
+        m.geom_contype[g] = 0
+        m.geom_conaffinity[g] = 0
+        m.body_gravcomp[b] = 1.0
+        d.eq_active[self._slot_eq[s]] = 0
+        q, v = self._slot_qadr[s], self._slot_vadr[s]
+        d.qpos[q:q + 7] = (0.0, _PARK_Y_MM * MM, 2.0 + 0.2 * s, 1.0, 0.0, 0.0, 0.0)
+        d.qvel[v:v + 6] = 0.0
+
+    def _admit(self, k: int) -> bool:
+        """Make riding device ``k`` a body where the belt has carried it; False if no slot is free."""
+        s = next((i for i, dev in enumerate(self._slot_dev) if dev is None), None)
+        if s is None:
+            return False
+        m, d = self.model, self.data
+        dev = self.devices[k]
+        x0, y, yaw = self._ride.pop(k)
+        hx, hy, hz = 0.5 * dev.length_mm * MM, 0.5 * dev.width_mm * MM, 0.5 * dev.height_mm * MM
+        g, b = self._slot_geom[s], self._slot_body[s]
+        m.geom_size[g] = (hx, hy, hz)
+        m.geom_rbound[g] = math.sqrt(hx * hx + hy * hy + hz * hz)
+        m.geom_aabb[g] = (0.0, 0.0, 0.0, hx, hy, hz)
+        if m.body_bvhadr[b] >= 0:
+            m.bvh_aabb[m.body_bvhadr[b]] = (0.0, 0.0, 0.0, hx, hy, hz)
+        mass = dev.mass_kg
+        m.body_mass[b] = mass
+        lx, ly, lz = 2 * hx, 2 * hy, 2 * hz
+        m.body_inertia[b] = (mass / 12 * (ly * ly + lz * lz), mass / 12 * (lx * lx + lz * lz),
+                             mass / 12 * (lx * lx + ly * ly))
+        m.geom_contype[g], m.geom_conaffinity[g] = self._contype
+        m.body_gravcomp[b] = 0.0
+        assert self._scratch is not None
+        eq_data = m.eq_data.copy()  # mj_setConst also re-derives every weld's pose at qpos0: keep the grip's
+        mujoco.mj_setConst(m, self._scratch)  # subtree masses and the inverse weights of the new body
+        m.eq_data[:] = eq_data
+        q, v = self._slot_qadr[s], self._slot_vadr[s]
+        half = 0.5 * yaw
+        d.qpos[q:q + 7] = ((x0 + self.belt_travel_mm) * MM, y * MM, hz, math.cos(half), 0.0, 0.0, math.sin(half))
+        d.qvel[v:v + 6] = (self._belt_speed_m_s, 0.0, 0.0, 0.0, 0.0, 0.0)
+        d.qacc_warmstart[v:v + 6] = 0.0
+        self._bind(s, k)
+        self._refresh_slots()
+        return True
+
+    def _release(self, k: int, resting: bool) -> None:
+        """Body ``k`` leaves MuJoCo: onto the belt's exact travel (``resting`` False) or at rest where it is."""
+        x, y, z, yaw = self.device_pose_belt(k)
+        if resting:
+            self._rest[k] = (x, y, z, yaw)
+        else:
+            self._ride[k] = (x - self.belt_travel_mm, y, yaw)
+        self._settle_s.pop(k, None)
+        self._park(self._dev_slot[k])
+        self._refresh_slots()
+
+    def _refresh_slots(self) -> None:
+        ids = [k for k in self._slot_dev if k is not None]
+        self._ids = np.array(ids, dtype=np.int64)
+        self._bodies = np.array([self._dev_body[k] for k in ids], dtype=np.int64)
+        self._sealable = np.array([self.devices[k].sealable for k in ids], dtype=np.bool_)
+        self._half = np.array([[0.5 * self.devices[k].length_mm, 0.5 * self.devices[k].width_mm,
+                                0.5 * self.devices[k].height_mm] for k in ids], dtype=np.float64).reshape(-1, 3)
+
+    def _admit_due(self) -> None:
+        """Riding devices whose footprint has reached the zone become bodies (oldest first)."""
+        lo = self.live_zone_x_mm[0] if self.live_zone_x_mm is not None else 0.0
+        while self._upstream:
+            k = self._upstream[-1]
+            dev = self.devices[k]
+            x0, _y, _yaw = self._ride[k]
+            if x0 + self.belt_travel_mm + 0.5 * max(dev.length_mm, dev.width_mm) < lo:
+                return
+            if not self._admit(k):
+                self.counters.pool_full += 1  # it rides on as a ghost until a slot frees
+                return
+            self._upstream.pop()
+
+    def _retire_done(self, dt_s: float) -> None:
+        """Bodies carried out of the zone on the belt ride on exactly; bodies at rest off the belt stay there."""
+        assert self.live_zone_x_mm is not None
+        hi = self.live_zone_x_mm[1]
+        for k in list(self._dev_slot):
+            if k == self._held:
+                continue
+            x, y, z, _yaw = self.device_pose_belt(k)
+            dev = self.devices[k]
+            vx, vy, vz = self.device_velocity_belt_mm_s(k)
+            on_belt = abs(z - 0.5 * dev.height_mm) < 3.0 and 0.0 <= y <= self.cfg.belt.width_mm
+            if on_belt and x - 0.5 * max(dev.length_mm, dev.width_mm) > hi:
+                self._release(k, resting=False)
+            elif not on_belt and z < 0.0 and math.sqrt(vx * vx + vy * vy + vz * vz) < 5.0:
+                self._settle_s[k] = self._settle_s.get(k, 0.0) + dt_s
+                if self._settle_s[k] >= 1.0:
+                    self._release(k, resting=True)
+            else:
+                self._settle_s.pop(k, None)
 
     def carry_at_belt_speed(self, speed_mm_s: float, max_height_above_belt_mm: float = 60.0) -> int:
         """Give every device that rests on the belt (not held, its centre at most ``max_height_above_belt_mm``
@@ -187,17 +368,22 @@ class RobotTwin:
             self.counters.bad_steps += 1
         # Velocity feed-forward: kp·(q* + (kv/kp)·q̇* − q) − kv·q̇ = kp·(q* − q) + kv·(q̇* − q̇).
         target_velocity = (new - self._target) / dt_s
+        old = self._target
         self._target = new
         m, d = self.model, self.data
-        d.ctrl[self._act] = new + self._kv_over_kp * target_velocity
+        feed_forward = self._kv_over_kp * target_velocity
+        d.ctrl[self._act] = new + feed_forward
         n = max(1, math.ceil(dt_s / self.timestep_s - 1e-9))
+        ramp = (new - old) / n  # a long step interpolates the targets over its sub-steps, as a CSP drive does
         h = dt_s / n
         m.opt.timestep = h
         self._try_grip()
         v = self._belt_speed_m_s
-        for _ in range(n):
+        for i in range(n):
             d.qpos[self._belt_q] = 0.0
             d.qvel[self._belt_v] = v
+            if n > 1:
+                d.ctrl[self._act] = old + ramp * (i + 1) + feed_forward
             mujoco.mj_step(m, d)
             if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
                 # MuJoCo has reset the state to the model's (home, every weld off): follow it.
@@ -205,11 +391,23 @@ class RobotTwin:
                 d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
                 self._held = None
                 self._welded = False
+            if i < n - 1 and self._valve and not self._welded:
+                # a long step (a late plant on a loaded host) is many sub-steps: the cup may touch and leave a
+                # face within it, so the suction looks at every sub-step while it could seal or weld
+                self._follow_press()
+                self._try_grip()
         d.qpos[self._belt_q] = 0.0
         self.time_s += dt_s
         self.belt_travel_mm += v * dt_s / MM
         self._follow_press()
         self._try_grip()
+        if self.live_zone_x_mm is not None:
+            self._admit_due()
+            self._steps += 1
+            self._since_retire += dt_s
+            if self._steps % _RETIRE_EVERY == 0:
+                self._retire_done(self._since_retire)
+                self._since_retire = 0.0
 
     # -- suction -------------------------------------------------------------------------------------------
 
@@ -363,14 +561,25 @@ class RobotTwin:
 
         Raises KeyError for an unknown id.
         """
-        b = self._dev_body[device_id]
+        b = self._dev_body.get(device_id)
+        if b is None:
+            ride = self._ride.get(device_id)
+            if ride is not None:
+                return ride[0] + self.belt_travel_mm, ride[1], 0.5 * self.devices[device_id].height_mm, ride[2]
+            return self._rest[device_id]
         p = self.data.xpos[b] / MM
         rot = self.data.xmat[b].reshape(3, 3)
         return float(p[0]), float(p[1]), float(p[2]), float(math.atan2(rot[1, 0], rot[0, 0]))
 
     def device_velocity_belt_mm_s(self, device_id: int) -> tuple[float, float, float]:
         """A device's linear velocity in the belt frame, mm/s."""
-        adr = self._dev_vadr[device_id]
+        adr = self._dev_vadr.get(device_id)
+        if adr is None:
+            if device_id in self._ride:
+                return self.belt_speed_mm_s, 0.0, 0.0
+            if device_id in self._rest:
+                return 0.0, 0.0, 0.0
+            raise KeyError(device_id)
         v = self.data.qvel[adr:adr + 3] / MM
         return float(v[0]), float(v[1]), float(v[2])
 

@@ -190,6 +190,7 @@ class XrayLineStream:
         self._pending: deque[_Pending] = deque()
         self._cached_block = -1
         self._cached: tuple[UInt16Array, UInt16Array] | None = None
+        self._ahead: tuple[UInt16Array, UInt16Array, int, object] | None = None
 
     # --- geometry ---------------------------------------------------------------------------------------
     @property
@@ -295,7 +296,65 @@ class XrayLineStream:
         raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample)
         return raster.stacked(self._names)
 
+    # --- ahead of the belt ------------------------------------------------------------------------------
+    def prerender(self, n_lines: int, workers: int = 1) -> float:
+        """Compute the counts of the first ``n_lines`` lines now (in ``workers`` forked processes), so that
+        :meth:`read` only copies them: the lines do not depend on the robot, and a real-time plant then
+        spends nothing on the physics while the belt runs. Lines past them are computed as they come, as
+        without this. The counts are the same either way (module docstring, "Determinism"). Returns the
+        seconds it took. Memory: 4 bytes per pixel and line (a 120-device belt, ≈ 95 000 binned lines of
+        2 000 pixels: 760 MB)."""
+        t0 = time.perf_counter()
+        blocks = max(0, -(-int(n_lines) // self.block_lines))
+        shape = (blocks * self.block_lines, self.n_pixels)
+        nbytes = 2 * int(np.prod(shape)) * 2
+        if blocks == 0:
+            return 0.0
+        import mmap
+
+        buf = mmap.mmap(-1, nbytes)  # anonymous and shared: forked workers write straight into it
+        te = np.frombuffer(buf, dtype=np.uint16, count=int(np.prod(shape))).reshape(shape)
+        he = np.frombuffer(buf, dtype=np.uint16, count=int(np.prod(shape)), offset=nbytes // 2).reshape(shape)
+        workers = max(1, min(int(workers), blocks))
+        import os
+
+        pids = []
+        for w in range(1, workers):
+            pid = os.fork()
+            if pid == 0:  # pragma: no cover - a child process
+                code = 0
+                try:
+                    self._render_blocks(range(w, blocks, workers), te, he)
+                except BaseException:
+                    code = 1
+                os._exit(code)
+            pids.append(pid)
+        self._render_blocks(range(0, blocks, workers), te, he)
+        failed = sum(os.waitpid(pid, 0)[1] != 0 for pid in pids)
+        if failed:
+            raise RuntimeError(f"prerender: {failed} of {workers} workers failed")
+        self._ahead = (te, he, blocks, buf)
+        self._cached, self._cached_block = None, -1
+        return time.perf_counter() - t0
+
+    @property
+    def lines_ahead(self) -> int:
+        """Lines :meth:`prerender` computed (0 if it was not called)."""
+        return self._ahead[2] * self.block_lines if self._ahead is not None else 0
+
+    def _render_blocks(self, blocks: range, te: UInt16Array, he: UInt16Array) -> None:
+        for block in blocks:
+            lam_te, lam_he = self.expected(block * self.block_lines, self.block_lines)
+            b_te, b_he = sample_counts(self.response, lam_te, lam_he, np.random.default_rng([self.seed, block]))
+            rows = slice(block * self.block_lines, (block + 1) * self.block_lines)
+            te[rows] = b_te
+            he[rows] = b_he
+
     def _block_counts(self, block: int) -> tuple[UInt16Array, UInt16Array]:
+        ahead = self._ahead
+        if ahead is not None and block < ahead[2]:
+            rows = slice(block * self.block_lines, (block + 1) * self.block_lines)
+            return ahead[0][rows], ahead[1][rows]
         if block != self._cached_block or self._cached is None:
             lam_te, lam_he = self.expected(block * self.block_lines, self.block_lines)
             rng = np.random.default_rng([self.seed, block])

@@ -27,6 +27,7 @@ from cell.sim.robot.mjcf import (
 from cell.sim.robot.twin import RobotTwin
 
 DT = 0.001  # the controller's cycle
+POOLED = [pytest.param(None, id="every-device-a-body"), pytest.param((1300.0, 2600.0), id="pooled")]
 
 
 def _robot_to_belt(cfg: CellConfig, p: Sequence[float]) -> np.ndarray:
@@ -157,10 +158,11 @@ def _grip(tw: RobotTwin, geometry: DeltaGeometry, dev: DeviceBody) -> None:
     _move(tw, geometry, (*at, lay.belt_z_robot_mm + cfg.pick.grip_height_mm), 0.15, hold_s=0.05)
 
 
+@pytest.mark.parametrize("zone", POOLED)
 def test_cup_brought_onto_a_device_with_the_valve_on_holds_it_and_lifts_it_within_1mm_of_the_cup(
-        cfg: CellConfig, geometry: DeltaGeometry) -> None:
+        cfg: CellConfig, geometry: DeltaGeometry, zone: tuple[float, float] | None) -> None:
     dev = _device_under_robot(cfg)
-    tw = RobotTwin(cfg, [dev])
+    tw = RobotTwin(cfg, [dev], live_zone_x_mm=zone)
     _grip(tw, geometry, dev)
     assert tw.vacuum_ok and tw.held_device == dev.device_id
     cup0 = np.array(tw.cup_position_belt_mm())
@@ -184,12 +186,13 @@ def test_cup_brought_onto_a_device_with_the_valve_on_holds_it_and_lifts_it_withi
     assert abs(tw.cup_position_belt_mm()[1] - (lay.robot_y_mm - 500.0)) < 1.0
 
 
-def test_cup_tracking_a_device_on_the_moving_belt_grips_it_and_lifts_it_off(cfg: CellConfig,
-                                                                            geometry: DeltaGeometry) -> None:
+@pytest.mark.parametrize("zone", POOLED)
+def test_cup_tracking_a_device_on_the_moving_belt_grips_it_and_lifts_it_off(
+        cfg: CellConfig, geometry: DeltaGeometry, zone: tuple[float, float] | None) -> None:
     lay = cfg.layout
     speed = cfg.belt.speed_mm_s
     dev = DeviceBody(3, 150.0, 80.0, 8.0, 0.4, lay.robot_x_mm - 250.0, lay.robot_y_mm + 100.0, -0.4)
-    tw = RobotTwin(cfg, [dev], initial_belt_speed_mm_s=speed)
+    tw = RobotTwin(cfg, [dev], initial_belt_speed_mm_s=speed, live_zone_x_mm=zone)
 
     def over_device(dz_mm: float) -> np.ndarray:  # predicted from belt travel, as the controller does
         return np.array([dev.x_mm + tw.belt_travel_mm - lay.robot_x_mm, dev.y_mm - lay.robot_y_mm,
@@ -232,10 +235,12 @@ def test_valve_off_releases_the_device_and_it_falls(cfg: CellConfig, geometry: D
     assert not tw.in_bin(dev.device_id)
 
 
-def test_device_released_above_the_bin_ends_in_the_bin(cfg: CellConfig, geometry: DeltaGeometry) -> None:
+@pytest.mark.parametrize("zone", POOLED)
+def test_device_released_above_the_bin_ends_in_the_bin(cfg: CellConfig, geometry: DeltaGeometry,
+                                                       zone: tuple[float, float] | None) -> None:
     dev = _device_under_robot(cfg)
     other = DeviceBody(8, 120.0, 60.0, 8.0, 0.2, cfg.layout.robot_x_mm + 250.0, 600.0)
-    tw = RobotTwin(cfg, [dev, other])
+    tw = RobotTwin(cfg, [dev, other], live_zone_x_mm=zone)
     _grip(tw, geometry, dev)
     _move(tw, geometry, (0.0, 0.0, -760.0), 0.2)
     _move(tw, geometry, cfg.layout.bin_robot_mm, 0.5, hold_s=0.05)
@@ -334,3 +339,40 @@ def test_twin_speed_with_20_devices_is_measured_against_real_time(cfg: CellConfi
           f"({cpu:.2f} s of CPU = {sim_s / cpu:.1f}×; the wall figure drops when the cores are shared)")
     assert tw.time_s == pytest.approx(sim_s)
     assert tw.counters.instabilities == 0
+
+
+def test_a_pooled_twin_makes_bodies_only_near_the_robot_and_every_other_device_rides_the_belt_exactly(
+        cfg: CellConfig) -> None:
+    zone = (1300.0, 2600.0)
+    devices = [DeviceBody(k + 1, 150.0, 70.0, 8.0, 0.3, -300.0 * k, 200.0 + 40.0 * (k % 5), 0.2 * k)
+               for k in range(40)]
+    tw = RobotTwin(cfg, devices, initial_belt_speed_mm_s=350.0, live_zone_x_mm=zone)
+    assert len(tw._slot_body) <= 12  # a 1.3 m zone holds 6 devices 300 mm apart, plus the reserve
+    most = 0
+    for _ in range(8000):  # 2.8 m of belt: devices enter the zone and leave it downstream
+        tw.step(DT, tw.joint_targets_rad, 350.0)
+        most = max(most, tw.bodies_in_use)
+    assert 3 <= most <= len(tw._slot_body) and tw.counters.pool_full == 0
+    for d in devices:
+        x, y, z, _ = tw.device_pose_belt(d.device_id)
+        assert x == pytest.approx(d.x_mm + tw.belt_travel_mm, abs=1.0)  # bodies and riders alike
+        assert y == pytest.approx(d.y_mm, abs=0.5) and z == pytest.approx(4.0, abs=0.5)
+        inside = zone[0] - 80.0 <= x <= zone[1] + 80.0
+        if not (zone[0] + 80.0 <= x <= zone[1] - 80.0 or inside):
+            assert d.device_id not in tw._dev_slot  # far from the robot: no body
+
+
+def test_a_device_entering_the_pooled_twin_while_the_cup_holds_another_leaves_the_grip_as_it_was(
+        cfg: CellConfig, geometry: DeltaGeometry) -> None:
+    dev = _device_under_robot(cfg)
+    coming = DeviceBody(9, 120.0, 60.0, 8.0, 0.5, 1200.0, 300.0)  # reaches the zone after 0.1 s of belt
+    tw = RobotTwin(cfg, [dev, coming], live_zone_x_mm=(1300.0, 2600.0))
+    _grip(tw, geometry, dev)
+    _move(tw, geometry, (0.0, 0.0, -740.0), 0.2)
+    offset0 = np.array(tw.device_pose_belt(dev.device_id)[:3]) - np.array(tw.cup_position_belt_mm())
+    assert coming.device_id not in tw._dev_slot
+    for _ in range(400):
+        tw.step(DT, tw.joint_targets_rad, 350.0)
+    assert coming.device_id in tw._dev_slot
+    offset = np.array(tw.device_pose_belt(dev.device_id)[:3]) - np.array(tw.cup_position_belt_mm())
+    assert np.linalg.norm(offset - offset0) < 1.0 and tw.held_device == dev.device_id
