@@ -31,6 +31,10 @@ from cell.io.lines import Line, LineSource
 
 log = logging.getLogger("cell.vision")
 
+# The worker shares its host with the real-time controller: torch's OpenMP threads (the verifier) sleep
+# while they wait instead of spinning (set before torch is first imported, which is lazy here).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 
 # --- the twin's lines ------------------------------------------------------------------------------------
 def twin_scene(devices: int, seed: int, battery_share: float = 0.7, pitch_mm: tuple[float, float] = (150.0, 450.0)

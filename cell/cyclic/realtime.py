@@ -52,3 +52,58 @@ def reset_realtime() -> None:
     name = ctypes.util.find_library("c")
     if name:
         ctypes.CDLL(name).munlockall()
+
+
+_CLOCK_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def process_cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system, all its threads) process ``pid`` has used so far; None if it is gone or
+    this is not Linux (/proc)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            stat = fh.read()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS
+
+
+class CpuMeter:
+    """Where a run's CPU goes: the CPU seconds each named process used between :meth:`start` and
+    :meth:`stop`, as a share of one core over the same wall time (1.0 = one core busy throughout)."""
+
+    def __init__(self) -> None:
+        self._start: dict[str, tuple[int, float]] = {}
+        self._end: dict[str, float] = {}
+        self._t0: float | None = None
+        self._wall_s = 0.0
+
+    def start(self, now_s: float, processes: dict[str, int]) -> None:
+        """Begin counting for ``processes`` (name → pid) at wall time ``now_s``."""
+        self._t0 = now_s
+        for name, pid in processes.items():
+            self.add(name, pid)
+
+    def add(self, name: str, pid: int) -> None:
+        """Count one more process from now (one started later, or a restarted one under a new name)."""
+        used = process_cpu_s(pid)
+        if used is not None:
+            self._start[name] = (pid, used)
+
+    def stop(self, now_s: float) -> None:
+        """Stop counting (call while the processes still run)."""
+        if self._t0 is None:
+            return
+        self._wall_s = now_s - self._t0
+        for name, (pid, _used) in self._start.items():
+            used = process_cpu_s(pid)
+            if used is not None:
+                self._end[name] = used
+
+    def shares(self) -> dict[str, float]:
+        """name → CPU share of one core (processes that ended before :meth:`stop` are left out)."""
+        if self._wall_s <= 0.0:
+            return {}
+        return {name: round((self._end[name] - used) / self._wall_s, 3)
+                for name, (_pid, used) in self._start.items() if name in self._end}

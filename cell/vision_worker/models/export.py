@@ -53,12 +53,17 @@ def export_onnx(model: Detector | UNet, path: str | Path, rows: int = WINDOW_ROW
 
 
 def onnx_session(path: str | Path, threads: int = 2) -> Any:
-    """An ONNX Runtime session on the CPU with ``threads`` intra-op threads."""
+    """An ONNX Runtime session on the CPU with ``threads`` intra-op threads that sleep, never spin, while they
+    wait for work: the worker shares its host with a real-time controller, emulator and plant, and an idle
+    spinning pool took more than half the worker's CPU here (a window: 54 ms of CPU spinning, 23 ms not, at
+    the same latency, docs/decisions/0015-realtime-twin.md)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
     return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
