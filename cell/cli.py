@@ -296,10 +296,32 @@ def _sim_options(args: argparse.Namespace) -> SimOptions:
                       max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False))
 
 
+def _cmd_run_plant(args: argparse.Namespace) -> int:
+    import logging
+
+    from cell.run.controller import ControllerOptions, StartError, run_controller
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load_config(args.config)
+    opts = ControllerOptions(iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell",
+                             hmi=not args.no_hmi, max_s=args.max_s, cpu=args.cpu)
+    try:
+        run_controller(cfg, opts)
+    except StartError as exc:
+        print(f"cell run: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     if not args.sim:
-        print("cell run: only the simulated cell exists so far: `cell run --sim`", file=sys.stderr)
-        return 2
+        if not args.iface:
+            print("cell run: give --iface IF (a plant's EtherCAT network) or --sim (the simulated cell)",
+                  file=sys.stderr)
+            return 2
+        return _cmd_run_plant(args)
+    if args.out is None:
+        args.out = "runs/sim"
     from cell.sim_report import format_report
     from cell.sim_run import run_sim
 
@@ -444,9 +466,10 @@ def _cmd_plant_ethercat(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     ticker = None
     if args.link:
+        from cell.run.assemble import home_counts
         from cell.sim.ethercat.emulator import Ticker
         from cell.sim.plantlink import PlantLink
-        from cell.sim_run import home_counts, link_slaves
+        from cell.sim_run import link_slaves
 
         chain = build_chain(cfg, home_counts(cfg), 0.0)
         link = PlantLink.attach(args.link)
@@ -500,13 +523,23 @@ def build_parser() -> argparse.ArgumentParser:
     p_vis.add_argument("--seed", type=int, default=1, help="twin: the belt's seed")
     p_vis.set_defaults(func=_cmd_vision)
 
-    p_run = sub.add_parser("run", help="run the cell: `cell run --sim` runs it against the digital twin")
+    p_run = sub.add_parser("run", help="run the cell: `cell run --iface IF --jobs NAME` the controller of a plant, "
+                                       "`cell run --sim` the whole cell against the digital twin")
+    p_run.add_argument("--iface", help="the EtherCAT network interface of the plant (the controller alone)")
+    p_run.add_argument("--jobs", metavar="NAME", help="--iface: the shared-memory job ring to create (the vision "
+                                                     "worker on this host attaches to it: start this first)")
+    p_run.add_argument("--link", metavar="ws://HOST:PORT", help="--iface: take jobs over the WebSocket job link "
+                       "from a vision PC (token in $CELL_LINK_TOKEN, or the variable [vision].link_token_env names)")
+    p_run.add_argument("--no-hmi", action="store_true", help="no status endpoint for `cell hmi`")
+    p_run.add_argument("--max-s", type=float, help="--iface: stop after this many seconds (default: at SIGINT/SIGTERM)")
+    p_run.add_argument("--cpu", type=int, help="--iface: the CPU of the cycle (default: the last)")
     p_run.add_argument("--sim", action="store_true", help="the simulated cell: plant twin, vision, controller")
     _add_scene_args(p_run)
     p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time "
                        "(the default on fewer than 4 CPUs)")
     p_run.add_argument("--realtime", action="store_true", help="real time even on fewer than 4 CPUs")
-    p_run.add_argument("--out", default="runs/sim", help="where the report and plots go")
+    p_run.add_argument("--out", default=None, help="where the report and plots go (runs/sim), or the controller's "
+                       "controller.json and cycles.npz (runs/cell)")
     p_run.add_argument("--backend", choices=["onnx", "torch"], help="vision inference backend")
     p_run.add_argument("--max-belt-s", type=float, help="stop after this much belt time")
     p_run.add_argument("--fake-bus", action="store_true",

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import multiprocessing as mp
 import os
 import time
@@ -19,10 +20,15 @@ from typing import Any
 import numpy as np
 
 from cell.config.schema import CellConfig
+from cell.io.jobs import Job
 
 
 def update_cost(cfg: CellConfig, seconds: float = 30.0) -> dict[str, float]:
-    """p50/p99/max of ``update`` over a lockstep run with a device every 600 mm at the belt speed."""
+    """p50/p99/max of ``update`` over a lockstep run with a device every 600 mm at the belt speed.
+
+    The bench runs the lockstep cell's cycle in its own loop (the clock's wait, then read, update and write,
+    as the executive calls them) and times ``update`` around its direct call.
+    """
     from cell.sim.lockstep import Device
     from cell.wiring import LockstepCell
 
@@ -34,23 +40,63 @@ def update_cost(cfg: CellConfig, seconds: float = 30.0) -> dict[str, float]:
     cell = LockstepCell(devices, cfg)
     cycles = round(seconds / cfg.cycle.period_s)
     times = np.zeros(cycles, dtype=np.int64)
-    inner = cell.controller.update
-    k = [0]
-
-    def timed(now_ns: int) -> None:
-        t0 = time.perf_counter_ns()
-        inner(now_ns)
-        i = k[0]
-        if i < cycles:
-            times[i] = time.perf_counter_ns() - t0
-        k[0] = i + 1
-
-    cell.controller.update = timed  # type: ignore[method-assign]
-    cell.executive.run(cycles, freeze_gc=True)
-    t = times[: min(k[0], cycles)] * 1e-3
+    task, clock, period = cell.controller, cell.clock, cfg.cycle.period_ns
+    deadline = clock.now_ns() + period
+    clock_ns = time.perf_counter_ns
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        for i in range(cycles):
+            clock.sleep_until(deadline)
+            now = clock.now_ns()
+            task.read(now)
+            t0 = clock_ns()
+            task.update(now)
+            times[i] = clock_ns() - t0
+            task.write(now)
+            deadline += period
+    finally:
+        gc.unfreeze()
+        gc.enable()
+    t = times * 1e-3
     return {"update_p50_us": float(np.percentile(t, 50)), "update_p99_us": float(np.percentile(t, 99)),
             "update_p999_us": float(np.percentile(t, 99.9)), "update_max_us": float(t.max()),
             "lockstep_picked": float(cell.machine.counters.picked)}
+
+
+class EncoderJobFeed:
+    """A job source (the job queue's ``pop``/``overflows``) that announces a device every ``pitch_mm`` of
+    belt travel, read from the encoder handle it is given, as the vision worker would at the scan line.
+
+    ``encoder`` is set once the controller's handles exist; until then, and before the first pitch of
+    travel, there is no job.
+    """
+
+    def __init__(self, counts_per_mm: float, pitch_mm: float = 600.0) -> None:
+        self.pitch_counts = round(pitch_mm * counts_per_mm)
+        self.encoder: Any = None
+        self.announced = 0
+        self._next: int | None = None
+
+    def pop(self) -> Job | None:
+        """A device crossing the scan line now, once per pitch of travel; else None."""
+        if self.encoder is None:
+            return None
+        count = int(self.encoder.count())
+        if self._next is None:
+            self._next = count + self.pitch_counts
+            return None
+        if count < self._next:
+            return None
+        self._next += self.pitch_counts
+        self.announced += 1
+        return Job(self.announced, self.announced, (0.0, 400.0), (140.0, 70.0), 0.0, count, 0, 0)
+
+    @property
+    def overflows(self) -> int:
+        """Never any: jobs are made as they are taken."""
+        return 0
 
 
 def _burn(stop_at: float, cpu: int) -> None:
@@ -65,16 +111,13 @@ def _burn(stop_at: float, cpu: int) -> None:
 def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = None) -> dict[str, Any]:
     """The controller at the cycle period over the emulated bus, with the vision load on the other core."""
     from cell.cyclic.clock import RealClock
-    from cell.cyclic.executive import Executive, ExecutiveSettings
+    from cell.cyclic.cyclelog import CycleLog
+    from cell.cyclic.executive import ExecutiveSettings
     from cell.cyclic.realtime import reset_realtime, setup_realtime
-    from cell.io.jobs import FakeJobQueue, Job
-    from cell.io.network import attach_cell_io
     from cell.io.soem import soem_bus_for
+    from cell.run.assemble import build_controller
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
-    from cell.states.controller import Controller
-    from cell.states.machine import PickCycle
     from cell.states.planner import ProcessPlanner
-    from cell.states.tracking import BeltTracker
 
     ncpu = os.cpu_count() or 1
     control_cpu = ncpu - 1
@@ -87,39 +130,22 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
         try:
             bus.configure()
             bus.activate()
-            io = attach_cell_io(cfg, bus)
-            queue = FakeJobQueue(64)
-            tracker = BeltTracker(cfg.belt.encoder_counts_per_mm,
-                                  max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s)))
-            machine = PickCycle(cfg, queue, tracker, planner)
-            controller = Controller(cfg, io, machine, tracker)
-            interval_ns = int(600.0 / cfg.belt.speed_mm_s * 1e9)
-            state = {"next": 0, "id": 1}
-            inner_read = controller.read
-
-            def read_with_jobs(now_ns: int) -> None:
-                inner_read(now_ns)
-                if state["next"] == 0:
-                    state["next"] = now_ns + interval_ns
-                elif now_ns >= state["next"]:
-                    # A device crossing the scan line now, as the vision worker would announce it.
-                    queue.push(Job(state["id"], state["id"], (0.0, 400.0), (140.0, 70.0), 0.0,
-                                   io.encoder.count(), now_ns, 0))
-                    state["id"] += 1
-                    state["next"] += interval_ns
-
-            controller.read = read_with_jobs  # type: ignore[method-assign]
+            feed = EncoderJobFeed(cfg.belt.encoder_counts_per_mm, 600.0)
+            parts = build_controller(cfg, bus, feed, clock=RealClock(), planner=planner,
+                                     cycle_log=CycleLog(capacity=1 << 18, period_ns=cfg.cycle.period_ns),
+                                     settings=ExecutiveSettings(period_ns=cfg.cycle.period_ns,
+                                                                summary_every_cycles=0))
+            feed.encoder = parts.io.encoder
+            machine, executive = parts.machine, parts.executive
             load = mp.get_context("spawn").Process(target=_burn, args=(time.time() + seconds + 5.0, load_cpu),
                                                    daemon=True)
             load.start()
             warnings = setup_realtime(priority=50, cpus={control_cpu}, lock_memory=True)
-            executive = Executive(controller, RealClock(), ExecutiveSettings(period_ns=cfg.cycle.period_ns,
-                                                                           summary_every_cycles=0))
             executive.run(round(seconds / cfg.cycle.period_s))
             s = executive.log.summary()
             return {"late_p50_us": s.late_p50_us, "late_p99_us": s.late_p99_us, "late_p999_us": s.late_p999_us,
                     "late_max_us": s.late_max_us, "overruns": s.overruns, "rt_cycles": s.cycles,
-                    "rt_exec_p99_us": s.exec_p99_us, "rt_jobs": state["id"] - 1,
+                    "rt_exec_p99_us": s.exec_p99_us, "rt_jobs": feed.announced,
                     "rt_missed": float(sum(machine.counters.missed.values())),
                     "rt_final_state": machine.state, "rt_fault": machine.fault_reason,
                     "realtime_refused": "; ".join(warnings)}

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import secrets
 import signal
 import subprocess
 import sys
@@ -36,7 +35,10 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
-from cell.io.jobs import Job
+from cell.io.jobs import RecordingJobs
+from cell.run.assemble import home_counts, vision_liveness
+
+__all__ = ["home_counts", "vision_liveness"]  # their home is cell.run.assemble
 
 FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
 FEED_BELT_SPEED_M_S = 0.35
@@ -77,17 +79,6 @@ def make_scene(opts: SimOptions) -> Any:
 
     lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
     return random_scene(opts.seed, opts.devices, Layout(pitch_mm=(lo, hi)), battery_fraction=opts.battery_share)
-
-
-def home_counts(cfg: CellConfig) -> list[int]:
-    """Drive positions (counts) with the platform 10 mm above home: where the robot starts."""
-    from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
-
-    geom = DeltaGeometry.from_config(cfg.robot.geometry)
-    theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, 10.0]))
-    d = cfg.robot.drive
-    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
-    return [round(t * cpr) + int(d.zero_offset_counts[k]) for k, t in enumerate(theta)]
 
 
 def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
@@ -268,26 +259,6 @@ def _serve_plant_commands(plant: Any, ctrl: Any, running: list[bool]) -> None:
 
 
 # --- the run ----------------------------------------------------------------------------------------------
-class RecordingJobs:
-    """The job ring as the controller sees it, remembering each job it handed out (for the report)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.jobs: list[Job] = []
-
-    def pop(self) -> Job | None:
-        """The ring's next job (and keep it)."""
-        job: Job | None = self.inner.pop()
-        if job is not None:
-            self.jobs.append(job)
-        return job
-
-    @property
-    def overflows(self) -> int:
-        """The ring's overflow count."""
-        return int(self.inner.overflows)
-
-
 @dataclass
 class RunState:
     """What the monitor knows during a run."""
@@ -297,9 +268,6 @@ class RunState:
     vision: Any = None  # the worker's process; restarted by the monitor if it dies
     restart_vision: Any = None
     vision_restarts: int = 0
-    reset_due: bool = False
-    fault_since: float | None = None
-    resets: list[str] = field(default_factory=list)
     started_wall: float = field(default_factory=time.monotonic)
     last_print: float = 0.0
     progress: dict[str, Any] = field(default_factory=dict)
@@ -371,56 +339,6 @@ def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s
         time.sleep(0.1)
 
 
-def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Any = lambda: 0) -> Any:
-    """A function saying whether the vision worker beat on ``job_ring`` within ``vision.silence_alarm_ms``.
-
-    It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first) and ``restarts``
-    (of the worker, by this run); the worker beats on the host's monotonic clock, read here.
-    """
-    timeout_ns = round(cfg.vision.silence_alarm_ms * 1e6)
-
-    def status() -> dict[str, Any]:
-        now = time.monotonic_ns()
-        beat = int(job_ring.producer_heartbeat_ns)
-        return {"alive": bool(job_ring.producer_alive(now, timeout_ns)),
-                "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts())}
-
-    return status
-
-
-def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions, belt_speed: Any,
-                vision: Any = None) -> Any:
-    from cell.cyclic.cyclelog import CycleLog, recent_stats
-    from cell.io.endpoint import StatusEndpoint
-    from cell.io.network import attach_cell_io
-    from cell.states.controller import Controller
-    from cell.states.machine import PickCycle
-    from cell.states.planner import InlinePlanner, ProcessPlanner
-    from cell.states.tracking import BeltTracker
-
-    io = attach_cell_io(cfg, bus)
-    tracker = BeltTracker(cfg.belt.encoder_counts_per_mm,
-                          max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s)))
-    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
-    machine = PickCycle(cfg, jobs, tracker, planner)
-    cycle_log = CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns)
-    endpoint = None
-    if opts.hmi:
-        given = os.environ.get(cfg.endpoint.token_env)
-        token = given or secrets.token_urlsafe(12)
-        endpoint = StatusEndpoint(token, cfg.endpoint.host, cfg.endpoint.port)
-        try:
-            endpoint.start()
-            hint = f"token from ${cfg.endpoint.token_env}" if given else f"`cell hmi --token {token}`"
-            print(f"status endpoint {endpoint.url}: {hint}", file=sys.stderr)
-        except OSError as exc:
-            print(f"status endpoint not started ({exc})", file=sys.stderr)
-            endpoint = None
-    controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(cycle_log),
-                            belt_speed=belt_speed, vision=vision)
-    return controller, machine, planner, cycle_log, endpoint
-
-
 def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_name: str, job_ring: Any,
                  state: RunState, log: Any) -> dict[str, Any]:
     """SOEM over the emulated cable. Lockstep: the plant inside the emulator, ticked by the controller. Real
@@ -470,23 +388,19 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
 
         jobs = RecordingJobs(job_ring)
         alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
-        controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed, alive)
-        stack.callback(planner.close)
-        if endpoint is not None:
-            stack.callback(endpoint.stop)
         if opts.lockstep:
             net.send(cmd="lockstep", on=True)
         set_speed(speed)
 
-        def advance() -> dict[str, Any]:
-            return net.send(cmd="tick", n=1)
+        def advance() -> None:
+            net.send(cmd="tick", n=1)
 
         def progress() -> dict[str, Any]:
             reply: dict[str, Any] = plant_ctl.send(cmd="progress")
             return reply
 
-        stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state,
-                       advance if opts.lockstep else None, progress, log)
+        stats = _drive(cfg, opts, scene, bus, jobs, ring, state, advance if opts.lockstep else None, progress,
+                       set_speed, alive, log)
         report_path = out / "plant.json"
         plant_ctl.send(cmd="report", path=str(report_path.resolve()))
         plant = json.loads(report_path.read_text())
@@ -544,37 +458,63 @@ def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_
     bus.after_step.append(lambda dt: plant.step(dt, round(plant.time_s * 1e9 + dt * 1e9)))
     jobs = RecordingJobs(job_ring)
     alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
-    controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, plant.set_belt_speed, alive)
     try:
         plant.set_belt_speed(opts.belt_speed_m_s * 1000.0)
-        stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state, None,
-                       lambda: progress_of(plant), log)
+        stats = _drive(cfg, opts, scene, bus, jobs, ring, state, None, lambda: progress_of(plant),
+                       plant.set_belt_speed, alive, log)
         report_path = Path(opts.out) / "plant.json"
         write_plant_report(plant, report_path)
     finally:
-        planner.close()
-        if endpoint is not None:
-            endpoint.stop()
         bus.close()
     return {**stats, "plant": json.loads(report_path.read_text()), "jobs": jobs.jobs, "overflows": jobs.overflows}
 
 
-def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machine: Any, cycle_log: Any, ring: Any,
-           state: RunState, advance: Any, progress: Any, log: Any) -> dict[str, Any]:
-    """Run the executive until the belt has carried the last device past the robot (or Ctrl-C)."""
-    from cell.cyclic.clock import RealClock, SimClock
-    from cell.cyclic.executive import Executive, ExecutiveSettings
+def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: RecordingJobs, ring: Any, state: RunState,
+           advance: Any, progress: Any, belt_speed: Any, vision: Any, log: Any) -> dict[str, Any]:
+    """Build the controller on ``bus`` and run it until the belt has carried the last device past the robot
+    (or Ctrl-C).
+
+    Lockstep: a :class:`~cell.cyclic.clock.LockstepClock` whose hook, before each period, waits while the
+    vision worker lags more than :data:`VISION_LAG_LINES` lines, ``advance``s the plant one period (where
+    the plant is ticked from here) and every 1000 cycles checks the run's progress. Real time: the wall
+    clock, and a monitor thread makes the same checks every 0.25 s; a simulated operator (a command source
+    beside the HMI's) resets a fault after 1 s.
+    """
+    from cell.cyclic.clock import LockstepClock, RealClock
+    from cell.cyclic.cyclelog import CycleLog
+    from cell.cyclic.executive import ExecutiveSettings
+    from cell.io.commands import SimulatedOperator
+    from cell.run.assemble import build_controller, start_endpoint
+    from cell.states.planner import InlinePlanner, ProcessPlanner
 
     end = end_travel_mm(cfg, scene)
     speed = opts.belt_speed_m_s * 1000.0
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
-    clock = SimClock(0) if opts.lockstep else RealClock()
+    clock = LockstepClock(0) if opts.lockstep else RealClock()
     ncpu = os.cpu_count() or 1
     rt = {} if opts.lockstep else {"realtime_priority": 50, "cpus": frozenset({ncpu - 1}), "lock_memory": True}
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]
-    executive = Executive(controller, clock, settings, cycle_log=cycle_log)
-    inner_read = controller.read
-    tick = {"n": 0, "travel": 0.0, "waits": 0}
+    operator = SimulatedOperator() if not opts.lockstep and opts.auto_reset else None
+    endpoint = start_endpoint(cfg, sys.stderr) if opts.hmi else None
+    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
+    try:
+        parts = build_controller(cfg, bus, jobs, clock=clock, commands=[operator] if operator else (),
+                                 endpoint=endpoint, cycle_log=CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns),
+                                 planner=planner, settings=settings, belt_speed=belt_speed, vision=vision)
+        return _drive_parts(cfg, opts, parts, clock, operator, ring, state, advance, progress, end, max_belt_s, log)
+    finally:
+        planner.close()
+        if endpoint is not None:
+            endpoint.stop()
+
+
+def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, operator: Any, ring: Any,
+                 state: RunState, advance: Any, progress: Any, end: float, max_belt_s: float,
+                 log: Any) -> dict[str, Any]:
+    from cell.run.assemble import ledger_rows
+
+    machine, executive, cycle_log = parts.machine, parts.executive, parts.cycle_log
+    tick = {"travel": 0.0, "waits": 0}
     check_every = 1000
 
     def on_sigint(*_: object) -> None:
@@ -607,14 +547,6 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
 
     def check() -> None:
         vision_alive()
-        if not opts.lockstep and opts.auto_reset:
-            # real time on a shared machine: a stall can trip the watchdog; a simulated operator resets it
-            if machine.state == "fault":
-                state.fault_since = state.fault_since or time.monotonic()
-                if time.monotonic() - state.fault_since > 1.0 and not state.reset_due:
-                    state.reset_due = True
-            else:
-                state.fault_since = None
         p = progress()
         state.progress = p
         tick["travel"] = float(p["travel_mm"])
@@ -632,30 +564,23 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
                   f"state {machine.state:<8s}{' ' + str(machine.fault_reason) if machine.fault_reason else ''}",
                   end="" if tty else "\n", file=log, flush=True)
 
-    def read(now_ns: int) -> None:
-        if state.reset_due:
-            state.reset_due = False
-            state.resets.append(str(machine.fault_reason))
-            print(f"\nsimulated operator: reset after '{machine.fault_reason}'", file=log, flush=True)
-            machine.operator("reset")
-            executive.rearm()
-        if opts.lockstep:
+    def lockstep_hook(_deadline_ns: int) -> None:
+        # before each period of the simulated clock: the vision worker keeps up, the plant moves one period
+        try:
             wait_for_vision()
-        if advance is not None:
-            advance()
-        inner_read(now_ns)
-        tick["n"] += 1
-        if opts.lockstep and tick["n"] % check_every == 0:
-            try:
+            if advance is not None:
+                advance()
+            if executive.stats.cycles % check_every == check_every - 1:
                 check()
-            except (OSError, RuntimeError) as exc:  # the plant is gone: end the run, keep what is known
-                print(f"\nthe plant does not answer ({exc}); ending the run", file=log)
-                state.stop = True
-                executive.stop()
+        except (OSError, RuntimeError) as exc:  # the plant is gone: end the run, keep what is known
+            print(f"\nthe plant does not answer ({exc}); ending the run", file=log)
+            state.stop = True
+            executive.stop()
 
-    controller.read = read
     monitor = None
-    if not opts.lockstep:
+    if opts.lockstep:
+        clock.add_hook(lockstep_hook)
+    else:
         def watch() -> None:
             while not state.stop:
                 time.sleep(0.25)
@@ -684,18 +609,18 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
     s = cycle_log.summary() if cycle_log.count else None
     signal.signal(signal.SIGINT, old)
     signal.signal(signal.SIGTERM, old_term)
-    return {"cycles": tick["n"], "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
-            "vision_restarts": state.vision_restarts, "resets": list(state.resets),
+    cycles = int(stats.cycles)
+    return {"cycles": cycles, "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
+            "vision_restarts": state.vision_restarts, "resets": list(operator.resets) if operator else [],
             "watchdog_trips": int(stats.watchdog_trips),
-            "ledger": [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None,
-                        e.t_ns, e.grip_error_mm) for e in machine.ledger],
+            "ledger": ledger_rows(machine),
             "counters": {"jobs_seen": machine.counters.jobs_seen, "picked": machine.counters.picked,
                          "missed": dict(machine.counters.missed)},
             "final_state": machine.state, "fault": machine.fault_reason,
             "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
                       "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
                       "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),
-                      "cycles": tick["n"], "clock": "simulated (lockstep)" if opts.lockstep else "wall"}}
+                      "cycles": cycles, "clock": "simulated (lockstep)" if opts.lockstep else "wall"}}
 
 
 def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:

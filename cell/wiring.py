@@ -11,51 +11,46 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
-import numpy as np
-
 from cell.config import CellConfig
-from cell.cyclic.clock import SimClock
-from cell.cyclic.cyclelog import recent_stats
-from cell.cyclic.executive import Executive, ExecutiveSettings
+from cell.cyclic.clock import LockstepClock
+from cell.io.commands import CommandSource
 from cell.io.endpoint import StatusEndpoint
 from cell.io.jobs import FakeJobQueue
-from cell.io.network import attach_cell_io, build_fake_bus
-from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
+from cell.io.network import build_fake_bus
+from cell.run.assemble import build_controller, home_counts
 from cell.sim.lockstep import Device, LockstepPlant
-from cell.states.controller import Controller
-from cell.states.machine import Outcome, PickCycle
-from cell.states.tracking import BeltTracker
+from cell.states.machine import Outcome
 
 
 class LockstepCell:
-    """Everything of the cell but the hardware, stepped one period at a time."""
+    """Everything of the cell but the hardware, stepped one period at a time.
+
+    The controller is :func:`cell.run.assemble.build_controller`'s, on the fake bus (whose steps move the
+    kinematic plant) and a :class:`~cell.cyclic.clock.LockstepClock`; the robot starts where
+    :func:`~cell.run.assemble.home_counts` puts it, zero offsets included.
+    """
 
     def __init__(self, devices: Sequence[Device] = (), cfg: CellConfig | None = None, belt_speed_mm_s: float = 350.0,
-                 queue_capacity: int = 64, endpoint: StatusEndpoint | None = None) -> None:
+                 queue_capacity: int = 64, endpoint: StatusEndpoint | None = None,
+                 commands: Sequence[CommandSource] = ()) -> None:
         self.cfg = cfg = cfg or CellConfig()
-        geom = DeltaGeometry.from_config(cfg.robot.geometry)
-        theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, 10.0]))
-        d = cfg.robot.drive
-        cpr = d.counts_per_motor_rev * d.reduction / (2 * np.pi)
-        self.bus = build_fake_bus(cfg, [round(t * cpr) for t in theta])
+        self.bus = build_fake_bus(cfg, home_counts(cfg))
         self.bus.configure()
         self.bus.activate()
-        self.io = attach_cell_io(cfg, self.bus)
         self.queue = FakeJobQueue(queue_capacity)
         self.plant = LockstepPlant(cfg, self.bus, self.queue, list(devices), belt_speed_mm_s)
-        window = max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s))
-        self.tracker = BeltTracker(cfg.belt.encoder_counts_per_mm, window)
-        self.machine = PickCycle(cfg, self.queue, self.tracker)
-        self.clock = SimClock(0)
-        settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
-        from cell.cyclic.cyclelog import CycleLog
-
-        log = CycleLog(capacity=1 << 16, period_ns=cfg.cycle.period_ns)
-        self.controller = Controller(cfg, self.io, self.machine, self.tracker, endpoint=endpoint,
-                                     cycle_stats=lambda: recent_stats(log), belt_speed=self.plant.set_belt_speed)
-        self.executive = Executive(self.controller, self.clock, settings, cycle_log=log)
+        self.clock = LockstepClock(0)
+        parts = build_controller(cfg, self.bus, self.queue, clock=self.clock, commands=commands, endpoint=endpoint,
+                                 belt_speed=self.plant.set_belt_speed)
+        self.parts = parts
+        self.io = parts.io
+        self.tracker = parts.tracker
+        self.machine = parts.machine
+        self.controller = parts.controller
+        self.executive = parts.executive
         self._thread: threading.Thread | None = None
         self._running = False
+
     @property
     def state(self) -> str:
         return self.machine.state

@@ -51,3 +51,42 @@ def test_pysoem_is_imported_only_by_the_soem_backend() -> None:
                     ("pysoem" in [a.name for a in getattr(n, "names", [])] or getattr(n, "module", None) == "pysoem")
                     for n in ast.walk(ast.parse(p.read_text())))]
     assert users == ["cell/io/soem.py"]
+
+
+def test_the_plant_controller_imports_nothing_of_the_simulation() -> None:
+    """`cell run --iface` (cell.run.controller, reached through cell.cli) loads no module of cell.sim: every
+    import it makes is at module level, so importing it in a fresh interpreter shows all it needs."""
+    import subprocess
+    import sys
+
+    code = ("import sys, cell.cli, cell.run.controller, cell.run.assemble; "
+            "print(sorted(m for m in sys.modules if m == 'cell.sim' or m.startswith(('cell.sim.', 'cell.sim_'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "[]", out.stdout
+    run = ROOT / "cell" / "run"
+    lazy = [m for m in _imports(run / "controller.py") | _imports(run / "assemble.py")
+            if m.startswith(("cell.sim", "cell.wiring"))]
+    assert lazy == []
+
+
+def test_only_composition_roots_build_a_controller() -> None:
+    """The controller is built in one function (DESIGN.md §2): no other module calls Controller(...)."""
+    callers = []
+    for path in (ROOT / "cell").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "Controller":
+                callers.append(path.relative_to(ROOT).as_posix())
+    assert callers == ["cell/run/assemble.py"]
+
+
+def test_nothing_replaces_a_task_method_at_run_time() -> None:
+    """No module assigns to a ``.read``, ``.update`` or ``.write`` attribute (the seams are clocks, job and
+    command sources)."""
+    found = []
+    for path in (ROOT / "cell").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Assign):
+                for t in node.targets:
+                    if isinstance(t, ast.Attribute) and t.attr in ("read", "update", "write"):
+                        found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert found == []

@@ -8,7 +8,7 @@ import uuid
 
 from cell.config.schema import CellConfig
 from cell.io.jobqueue import JobConsumer, JobProducer
-from cell.sim_run import vision_liveness
+from cell.run.assemble import vision_liveness
 from cell.wiring import LockstepCell
 from hmi_cli.app import render_state
 

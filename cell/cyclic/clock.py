@@ -6,6 +6,7 @@ Only the executive asks a clock for the time; everything it calls gets ``now_ns`
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 
@@ -65,3 +66,28 @@ class SimClock:
     def advance(self, ns: int) -> None:
         """Let ``ns`` nanoseconds pass."""
         self._now += ns
+
+
+class LockstepClock(SimClock):
+    """A :class:`SimClock` whose wait for the next deadline first runs the hooks a composition root gave it.
+
+    This is how a lockstep run keeps the executive's loop untouched (as ``use_sim_time`` does in
+    ros2_control): a hook may advance the simulated plant by one period, or wait while a worker process lags,
+    before time jumps to the deadline. Hooks run in the order they were added, each with the deadline it
+    leads up to; a hook must not raise (the executive would take it for the cycle task's error) — it may ask
+    the executive to stop instead.
+    """
+
+    def __init__(self, start_ns: int = 0) -> None:
+        super().__init__(start_ns)
+        self.hooks: list[Callable[[int], None]] = []
+
+    def add_hook(self, hook: Callable[[int], None]) -> None:
+        """Run ``hook(deadline_ns)`` before every jump from now on."""
+        self.hooks.append(hook)
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        """Run every hook, then jump to the deadline (never backwards)."""
+        for hook in self.hooks:
+            hook(deadline_ns)
+        super().sleep_until(deadline_ns)

@@ -101,8 +101,9 @@ class StatusEndpoint:
         """The latest status (the next push sends it)."""
         self._snapshot = snapshot
 
-    def take_command(self) -> Command | None:
-        """The oldest waiting command, or None."""
+    def take_command(self, now_ns: int = 0, state: str = "", fault: str = "") -> Command | None:
+        """The oldest waiting command, or None (a :class:`cell.io.commands.CommandSource`; the cycle's time
+        and state are not needed here: the operator at the HMI decides)."""
         try:
             return self._commands.popleft()
         except IndexError:

@@ -84,3 +84,23 @@ class FakeJobQueue:
 
     def __len__(self) -> int:
         return len(self._q)
+
+
+class RecordingJobs:
+    """A :class:`JobSource` in front of another, remembering each job it handed out (for a run's report)."""
+
+    def __init__(self, inner: JobSource) -> None:
+        self.inner = inner
+        self.jobs: list[Job] = []
+
+    def pop(self) -> Job | None:
+        """The inner source's next job (and keep it)."""
+        job = self.inner.pop()
+        if job is not None:
+            self.jobs.append(job)
+        return job
+
+    @property
+    def overflows(self) -> int:
+        """The inner source's overflow count."""
+        return int(self.inner.overflows)

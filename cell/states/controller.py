@@ -8,12 +8,13 @@ fault becomes a fault of the machine (never an exception out of the cycle).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from cell.config.schema import CellConfig
 from cell.io.bus import BusState, ExchangeResult
 from cell.io.cia402 import Goal
+from cell.io.commands import CommandSource
 from cell.io.endpoint import StatusEndpoint
 from cell.io.network import CellIo
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
@@ -22,15 +23,24 @@ from cell.states.tracking import BeltTracker
 
 
 class Controller:
-    """The :class:`cell.cyclic.executive.CycleTask` of the cell."""
+    """The :class:`cell.cyclic.executive.CycleTask` of the cell.
+
+    Operator commands come from ``commands`` (each polled once a cycle, at most one command taken from each);
+    the status snapshot goes to ``endpoint`` (which is usually one of the command sources too). ``on_reset``
+    is called once each time the machine leaves fault or e-stop (an operator's reset): the composition root
+    re-arms the executive's watchdog there.
+    """
 
     def __init__(self, cfg: CellConfig, io: CellIo, machine: PickCycle, tracker: BeltTracker,
                  endpoint: StatusEndpoint | None = None, cycle_stats: Callable[[], dict[str, Any]] | None = None,
                  belt_speed: Callable[[float], None] | None = None, snapshot_every_cycles: int = 100,
-                 vision: Callable[[], dict[str, Any]] | None = None) -> None:
+                 vision: Callable[[], dict[str, Any]] | None = None, commands: Sequence[CommandSource] = (),
+                 on_reset: Callable[[], None] | None = None) -> None:
         self.cfg = cfg
         self.vision = vision  # the vision worker's liveness (``alive``, ``silent_s``, ...), for the snapshot
         self.endpoint = endpoint
+        self.commands = tuple(commands)
+        self.on_reset = on_reset
         self.cycle_stats = cycle_stats  # the executive's recent timing, for the snapshot
         self.belt_speed = belt_speed
         self.snapshot_every = max(1, snapshot_every_cycles)
@@ -72,13 +82,16 @@ class Controller:
             inp.fault_reason = ""
 
     def update(self, now_ns: int) -> None:
-        """One tick of the state machine (and at most one operator command, and now and then a snapshot)."""
-        ep = self.endpoint
-        if ep is not None:
-            cmd = ep.take_command()
+        """One tick of the state machine (and at most one operator command per source, and now and then a
+        snapshot)."""
+        m = self.machine
+        for source in self.commands:
+            cmd = source.take_command(now_ns, m.state, m.fault_reason)
             if cmd is not None:
                 ok, reason = self._operator(cmd.command, cmd.args)
-                ep.reply(cmd, ok, reason)
+                source.reply(cmd, ok, reason)
+        ep = self.endpoint
+        if ep is not None:
             self._ticks += 1
             if self._ticks % self.snapshot_every == 0:
                 ep.publish(self.snapshot())
@@ -86,6 +99,8 @@ class Controller:
         self.machine.tick(self.inputs)
         if before in ("fault", "estop") and self.machine.state == "homing" and self.io.bus.state is BusState.FAULT:
             self.io.bus.recover()  # an operator reset: bring a faulted bus back (outside the beat, once)
+        if before in ("fault", "estop") and m.state == "homing" and self.on_reset is not None:
+            self.on_reset()
 
     def write(self, now_ns: int) -> None:
         """Commands to the drives and the valve."""

@@ -1,0 +1,141 @@
+"""The one function that builds the controller, and what every process that runs one needs beside it.
+
+:func:`build_controller` turns the configuration and the backends — a configured bus, a job source, a
+clock, operator command sources, a cycle log and a status endpoint — into the cycle task and the
+executive that runs it. `cell run` (a plant), `cell run --sim` (lockstep), the lockstep rig of the tests
+(:class:`cell.wiring.LockstepCell`) and the benchmarks all call it; what differs between them is only the
+backends they hand in, never code that replaces a part's methods.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cell.config.schema import CellConfig
+from cell.cyclic.clock import Clock
+from cell.cyclic.cyclelog import CycleLog, recent_stats
+from cell.cyclic.executive import Executive, ExecutiveSettings
+from cell.io.bus import Bus
+from cell.io.commands import CommandSource
+from cell.io.endpoint import StatusEndpoint
+from cell.io.jobs import JobSource
+from cell.io.network import CellIo, attach_cell_io
+from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
+from cell.states.controller import Controller
+from cell.states.machine import PickCycle
+from cell.states.planner import InlinePlanner, Planner
+from cell.states.tracking import BeltTracker
+
+HOME_LIFT_MM = 10.0  # the robot starts this far above its home point
+
+
+@dataclass(frozen=True)
+class ControllerParts:
+    """What :func:`build_controller` made; the caller runs ``executive`` and closes ``planner`` at the end."""
+
+    io: CellIo
+    tracker: BeltTracker
+    planner: Planner
+    machine: PickCycle
+    controller: Controller
+    cycle_log: CycleLog
+    executive: Executive
+
+
+def home_counts(cfg: CellConfig) -> list[int]:
+    """Drive positions (counts, with each drive's zero offset) that put the platform 10 mm above home: where
+    the robot starts, in the emulator, the fake bus and the plant twin alike."""
+    geom = DeltaGeometry.from_config(cfg.robot.geometry)
+    theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, HOME_LIFT_MM]))
+    d = cfg.robot.drive
+    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
+    return [round(t * cpr) + int(d.zero_offset_counts[k]) for k, t in enumerate(theta)]
+
+
+def belt_tracker(cfg: CellConfig) -> BeltTracker:
+    """The belt tracker with the configured velocity window (in cycles)."""
+    window = max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s))
+    return BeltTracker(cfg.belt.encoder_counts_per_mm, window)
+
+
+def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock,
+                     commands: Sequence[CommandSource] = (), endpoint: StatusEndpoint | None = None,
+                     cycle_log: CycleLog | None = None, planner: Planner | None = None,
+                     settings: ExecutiveSettings | None = None, belt_speed: Callable[[float], None] | None = None,
+                     vision: Callable[[], dict[str, Any]] | None = None) -> ControllerParts:
+    """The controller of the cell on ``bus`` (configured already: SAFE-OP or OP), taking jobs from ``jobs``.
+
+    The drive handles read their scaling from the bus; the planner defaults to the inline one (lockstep;
+    pass a :class:`~cell.states.planner.ProcessPlanner` in real time); the executive runs on ``clock`` with
+    ``settings`` (default: the configured period, no periodic summary) and records into ``cycle_log``
+    (default: 2¹⁶ cycles). The endpoint, when given, gets the status snapshot and is polled for commands
+    before the other ``commands``. Every reset of a fault re-arms the executive's watchdog. ``belt_speed``
+    is the belt's speed command where one exists (simulation), ``vision`` the vision worker's liveness.
+    """
+    io = attach_cell_io(cfg, bus)
+    tracker = belt_tracker(cfg)
+    planner = planner if planner is not None else InlinePlanner(cfg)
+    machine = PickCycle(cfg, jobs, tracker, planner)
+    log = cycle_log if cycle_log is not None else CycleLog(capacity=1 << 16, period_ns=cfg.cycle.period_ns)
+    sources: list[CommandSource] = [endpoint] if endpoint is not None else []
+    sources += list(commands)
+    controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(log),
+                            belt_speed=belt_speed, vision=vision, commands=sources)
+    settings = settings or ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
+    if settings.period_ns != cfg.cycle.period_ns:
+        raise ValueError(f"the executive's period {settings.period_ns} ns is not the configured "
+                         f"{cfg.cycle.period_ns} ns")
+    executive = Executive(controller, clock, settings, cycle_log=log)
+    controller.on_reset = executive.rearm
+    return ControllerParts(io, tracker, planner, machine, controller, log, executive)
+
+
+def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] = lambda: 0
+                    ) -> Callable[[], dict[str, Any]]:
+    """A function saying whether the vision worker beat on ``job_ring`` within ``vision.silence_alarm_ms``.
+
+    It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first) and ``restarts``
+    (of the worker, by this run); the worker beats on the host's monotonic clock, read here (the snapshot
+    is made outside the hot path, every ``snapshot_every_cycles``).
+    """
+    timeout_ns = round(cfg.vision.silence_alarm_ms * 1e6)
+
+    def status() -> dict[str, Any]:
+        now = time.monotonic_ns()
+        beat = int(job_ring.producer_heartbeat_ns)
+        return {"alive": bool(job_ring.producer_alive(now, timeout_ns)),
+                "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts())}
+
+    return status
+
+
+def ledger_rows(machine: PickCycle) -> list[tuple[Any, ...]]:
+    """The machine's ledger as plain rows: job id, device id, outcome, miss reason, time (ns), grip error."""
+    return [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None, e.t_ns, e.grip_error_mm)
+            for e in machine.ledger]
+
+
+def start_endpoint(cfg: CellConfig, log: Any) -> StatusEndpoint | None:
+    """The status endpoint for `cell hmi`, started on the configured address (token from the environment
+    variable the configuration names, else a fresh one printed to ``log``); None, said on ``log``, if the
+    address is taken."""
+    import os
+    import secrets
+
+    given = os.environ.get(cfg.endpoint.token_env)
+    token = given or secrets.token_urlsafe(12)
+    endpoint = StatusEndpoint(token, cfg.endpoint.host, cfg.endpoint.port)
+    try:
+        endpoint.start()
+    except OSError as exc:
+        print(f"status endpoint not started ({exc})", file=log, flush=True)
+        return None
+    hint = f"token from ${cfg.endpoint.token_env}" if given else f"`cell hmi --token {token}`"
+    print(f"status endpoint {endpoint.url}: {hint}", file=log, flush=True)
+    return endpoint

@@ -1,0 +1,221 @@
+"""`cell run --iface IF`: the controller process of a plant, on the wall clock.
+
+It checks the interface and the rights to open it, makes its job source — the shared-memory job ring
+(``--jobs NAME``: this process creates the ring and removes it at the end; the vision worker on the same
+host attaches to it, so start the controller first) or the WebSocket job link to a vision PC
+(``--link ws://HOST:PORT``, token from the environment variable ``[vision].link_token_env`` names) —
+brings up the EtherCAT network (refused, naming each mismatch, unless it matches ``[ethercat].chain``),
+builds the controller with :func:`cell.run.assemble.build_controller` and runs it: homing, then the pick
+cycle, with real-time set-up (SCHED_FIFO, one CPU, locked memory; a warning for each refusal), the
+status endpoint for `cell hmi` and the executive's cycle summaries in the log. SIGINT or SIGTERM ends the
+loop; the drives are then quick-stopped over a few more exchanges, the bus closed, and ``--out`` receives
+``controller.json`` (ledger, counters, jobs, cycle statistics) and ``cycles.npz`` (`cell cycles show`).
+
+Nothing here imports :mod:`cell.sim` (``tests/test_layering.py`` proves it): a plant runs this module as
+it is, and so does the simulated cell in real time, against the emulated network and the plant twin.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from cell.config.schema import CellConfig
+from cell.cyclic.clock import RealClock
+from cell.cyclic.cyclelog import CycleLog
+from cell.cyclic.executive import ExecutiveSettings
+from cell.cyclic.realtime import reset_realtime
+from cell.io.bus import BusError, LayoutError
+from cell.io.joblink import JobLinkClient, job_to_dict
+from cell.io.jobqueue import JobConsumer
+from cell.io.jobs import RecordingJobs
+from cell.io.soem import soem_bus_for
+from cell.run.assemble import ControllerParts, build_controller, ledger_rows, start_endpoint, vision_liveness
+from cell.states.planner import ProcessPlanner
+
+log = logging.getLogger("cell.run")
+
+CAP_NET_RAW = 13
+STOP_EXCHANGES = 200  # at most this many periods of quick stop before the bus is closed
+
+
+class StartError(Exception):
+    """The controller cannot start; the message is one line for the operator (`cell run` exits 2)."""
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """What `cell run --iface` runs."""
+
+    iface: str
+    jobs: str | None = None  # the shared-memory job ring to create
+    link: str | None = None  # ws://HOST:PORT of a vision PC's job link
+    out: str = "runs/cell"
+    hmi: bool = True
+    max_s: float | None = None  # stop after this long on the wall clock (None: until SIGINT/SIGTERM)
+    realtime_priority: int = 50
+    cpu: int | None = None  # the loop's CPU (None: the last one)
+    summary_every_cycles: int = 10_000
+
+
+def raw_socket_problem() -> str | None:
+    """Why this process may not open a raw socket (not root and no CAP_NET_RAW), or None if it may."""
+    if os.geteuid() == 0:
+        return None
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("CapEff:") and int(line.split()[1], 16) >> CAP_NET_RAW & 1:
+                return None
+    except (OSError, ValueError, IndexError):
+        pass
+    return "no rights to raw sockets: run as root or give the interpreter CAP_NET_RAW"
+
+
+def preflight(opts: ControllerOptions) -> list[str]:
+    """Every reason the controller cannot start on ``opts`` before it touches the network."""
+    problems = []
+    if (opts.jobs is None) == (opts.link is None):
+        problems.append("give the job source: --jobs NAME (shared memory) or --link ws://HOST:PORT")
+    if opts.link is not None and not opts.link.startswith(("ws://", "wss://")):
+        problems.append(f"--link {opts.link}: not a ws:// or wss:// address")
+    if not Path("/sys/class/net", opts.iface).exists():
+        problems.append(f"no network interface {opts.iface!r}")
+    raw = raw_socket_problem()
+    if raw:
+        problems.append(raw)
+    return problems
+
+
+def _job_source(cfg: CellConfig, opts: ControllerOptions) -> tuple[Any, Any, Any]:
+    """(job source, its closer, the vision liveness function)."""
+    if opts.jobs is not None:
+        try:
+            ring = JobConsumer.create(opts.jobs, cfg.vision.job_slots)
+        except FileExistsError:
+            raise StartError(f"job ring {opts.jobs!r} exists already (another controller, or a leftover: "
+                             f"remove /dev/shm/{opts.jobs})") from None
+        return ring, ring.close, vision_liveness(cfg, ring)
+    assert opts.link is not None
+    token = os.environ.get(cfg.vision.link_token_env)
+    if not token:
+        raise StartError(f"the job link needs its token in ${cfg.vision.link_token_env}")
+    client = JobLinkClient(opts.link, token)
+    client.start()
+    return client, client.stop, lambda: {"alive": client.connected, "silent_s": None, "restarts": 0}
+
+
+def _bring_up(cfg: CellConfig, iface: str) -> Any:
+    bus = soem_bus_for(cfg, iface)
+    try:
+        bus.configure()
+        bus.activate()
+    except LayoutError as exc:
+        bus.close()
+        raise StartError(f"the EtherCAT network on {iface} does not match [ethercat].chain: "
+                         + "; ".join(str(m) for m in exc.mismatches)) from None
+    except BusError as exc:
+        bus.close()
+        raise StartError(f"EtherCAT bring-up on {iface} failed: {' '.join(str(exc).split())}") from None
+    return bus
+
+
+def _stop_drives(parts: ControllerParts, period_s: float) -> None:
+    """Quick-stop every drive and keep exchanging until none is enabled (at most :data:`STOP_EXCHANGES`)."""
+    io = parts.io
+    io.quick_stop_all()
+    for _ in range(STOP_EXCHANGES):
+        io.write()
+        io.bus.exchange()
+        io.read()
+        if not any(d.enabled for d in io.drives):
+            break
+        time.sleep(period_s)
+
+
+def run_controller(cfg: CellConfig, opts: ControllerOptions, *, out_log: Any = sys.stderr) -> dict[str, Any]:
+    """Run the controller (see the module docstring) until SIGINT, SIGTERM or ``opts.max_s``; returns what
+    it wrote to ``controller.json``. Raises :class:`StartError` (one line) when it cannot start."""
+    problems = preflight(opts)
+    if problems:
+        raise StartError("; ".join(problems))
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs_inner, close_jobs, vision = _job_source(cfg, opts)
+    stack: list[Any] = [close_jobs]
+    try:
+        bus = _bring_up(cfg, opts.iface)
+        stack.append(bus.close)
+        print(f"cell run: {len(bus.slaves)} slaves on {opts.iface} in OP; jobs from "
+              f"{'shared memory ' + str(opts.jobs) if opts.jobs else opts.link}", file=out_log, flush=True)
+        return _run(cfg, opts, bus, jobs_inner, vision, out, out_log, stack)
+    finally:
+        for close in reversed(stack):
+            try:
+                close()
+            except Exception as exc:  # closing must go on: each part is released even if one fails
+                print(f"cell run: closing {close} failed: {exc}", file=out_log)
+
+
+def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vision: Any, out: Path,
+         out_log: Any, stack: list[Any]) -> dict[str, Any]:
+    ncpu = os.cpu_count() or 1
+    cpu = opts.cpu if opts.cpu is not None else ncpu - 1
+    settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=opts.summary_every_cycles,
+                                 realtime_priority=opts.realtime_priority, cpus=frozenset({cpu}), lock_memory=True)
+    endpoint = start_endpoint(cfg, out_log) if opts.hmi else None
+    if endpoint is not None:
+        stack.append(endpoint.stop)
+    planner = ProcessPlanner(cfg)
+    stack.append(planner.close)
+    jobs = RecordingJobs(jobs_inner)
+    cycle_log = CycleLog(capacity=1 << 20, period_ns=cfg.cycle.period_ns)
+    parts = build_controller(cfg, bus, jobs, clock=RealClock(), endpoint=endpoint, cycle_log=cycle_log,
+                             planner=planner, settings=settings, vision=vision)
+    executive = parts.executive
+    interrupted = {"signal": ""}
+
+    def on_signal(signum: int, _frame: object) -> None:
+        interrupted["signal"] = signal.Signals(signum).name
+        executive.stop()
+
+    old_int = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    cycles = None if opts.max_s is None else round(opts.max_s / cfg.cycle.period_s)
+    t0 = time.monotonic()
+    try:
+        stats = executive.run(cycles)
+    finally:
+        reset_realtime()
+        signal.signal(signal.SIGINT, old_int)
+        signal.signal(signal.SIGTERM, old_term)
+        _stop_drives(parts, cfg.cycle.period_s)
+    wall = time.monotonic() - t0
+    m = parts.machine
+    s = cycle_log.summary() if cycle_log.count else None
+    result = {
+        "iface": opts.iface, "jobs_from": opts.jobs or opts.link, "wall_s": wall,
+        "stopped_by": interrupted["signal"] or ("max_s" if cycles is not None else ""),
+        "cycles": int(stats.cycles), "watchdog_trips": int(stats.watchdog_trips),
+        "ledger": ledger_rows(m),
+        "counters": {"jobs_seen": m.counters.jobs_seen, "picked": m.counters.picked, "missed": dict(m.counters.missed)},
+        "final_state": m.state, "fault": m.fault_reason,
+        "jobs": [job_to_dict(j) for j in jobs.jobs], "overflows": jobs.overflows,
+        "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
+                  "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
+                  "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),
+                  "cycles": int(stats.cycles), "clock": "wall"},
+    }
+    cycle_log.save(out / "cycles.npz")
+    (out / "controller.json").write_text(json.dumps(result, indent=1, default=float))
+    print(f"cell run: {m.counters.picked} picked, {sum(m.counters.missed.values())} missed of "
+          f"{m.counters.jobs_seen} jobs in {wall:.1f} s; ended {m.state}"
+          f"{' (' + m.fault_reason + ')' if m.fault_reason else ''}; {out / 'controller.json'}", file=out_log,
+          flush=True)
+    return result
