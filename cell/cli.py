@@ -302,9 +302,10 @@ def _cmd_run_plant(args: argparse.Namespace) -> int:
     from cell.run.controller import ControllerOptions, StartError, run_controller
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("transitions").setLevel(logging.WARNING)  # one line per callback otherwise
     cfg = load_config(args.config)
     opts = ControllerOptions(iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell",
-                             hmi=not args.no_hmi, max_s=args.max_s, cpu=args.cpu)
+                             hmi=not args.no_hmi, max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset)
     try:
         run_controller(cfg, opts)
     except StartError as exc:
@@ -352,10 +353,64 @@ def _cmd_plant_sim(args: argparse.Namespace) -> int:
 
 
 def _cmd_plant_twin(args: argparse.Namespace) -> int:
+    from contextlib import ExitStack
+
     from cell.sim_run import twin_main
 
     cfg = load_config(args.config)
-    return twin_main(cfg, args.link, args.lines, args.control, _sim_options(args))
+    opts = _sim_options(args)
+    with ExitStack() as owned:
+        if args.create:
+            # started by hand: the twin owns the plant link and the line ring (removed when it ends)
+            from cell.io.linering import LineRingWriter
+            from cell.sim.plantlink import PlantLink
+
+            pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+            try:
+                owned.enter_context(PlantLink.create(args.link))
+                owned.enter_context(LineRingWriter.create(args.lines, pixels, cfg.vision.line_slots))
+            except FileExistsError as exc:
+                print(f"cell plant twin: {exc.filename or exc} exists already (another twin, or a leftover in "
+                      "/dev/shm)", file=sys.stderr)
+                return 2
+        if args.calibration:
+            from cell.vision_run import twin_calibration
+
+            twin_calibration(cfg, opts.seed).save(args.calibration)
+            print(f"plant twin: detector calibration written to {args.calibration}", flush=True)
+        return twin_main(cfg, args.link, args.lines, args.control, opts)
+
+
+def _cmd_plant_belt(args: argparse.Namespace) -> int:
+    from cell.sim.ethercat.netns import EmulatorControl
+
+    ctl = EmulatorControl(args.control, timeout_s=5.0)
+    try:
+        ctl.send(cmd="belt_speed", speed_mm_s=args.speed * 1000.0)
+    except (OSError, RuntimeError) as exc:
+        print(f"cell plant belt: the plant twin at {args.control} does not answer: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        ctl.close()
+    print(f"belt at {args.speed:g} m/s")
+    return 0
+
+
+def _cmd_plant_report(args: argparse.Namespace) -> int:
+    from cell.sim.ethercat.netns import EmulatorControl
+
+    ctl = EmulatorControl(args.control, timeout_s=30.0)
+    try:
+        progress = ctl.send(cmd="progress")
+        if args.out:
+            ctl.send(cmd="report", path=str(Path(args.out).resolve()))
+    except (OSError, RuntimeError) as exc:
+        print(f"cell plant report: the plant twin at {args.control} does not answer: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        ctl.close()
+    print(json.dumps({k: v for k, v in progress.items() if k != "ok"}))
+    return 0
 
 
 def _add_scene_args(p: argparse.ArgumentParser) -> None:
@@ -533,6 +588,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--no-hmi", action="store_true", help="no status endpoint for `cell hmi`")
     p_run.add_argument("--max-s", type=float, help="--iface: stop after this many seconds (default: at SIGINT/SIGTERM)")
     p_run.add_argument("--cpu", type=int, help="--iface: the CPU of the cycle (default: the last)")
+    p_run.add_argument("--auto-reset", type=float, metavar="S", help="--iface, unattended runs: a simulated "
+                       "operator resets a fault after S seconds (default: a fault waits for the HMI's reset)")
     p_run.add_argument("--sim", action="store_true", help="the simulated cell: plant twin, vision, controller")
     _add_scene_args(p_run)
     p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time "
@@ -652,12 +709,27 @@ def build_parser() -> argparse.ArgumentParser:
     p_ecat.add_argument("--belt-moving", action="store_true", help="start with the belt at its nominal speed")
     p_ecat.add_argument("--link", help="a plant link (shared memory) to the plant twin in another process")
     p_ecat.set_defaults(func=_cmd_plant_ethercat)
-    p_twin = plant_sub.add_parser("twin", help="the plant twin at the far end of a plant link (`cell run --sim`)")
-    p_twin.add_argument("--link", required=True)
-    p_twin.add_argument("--lines", required=True, help="the shared-memory line ring to write")
-    p_twin.add_argument("--control", required=True, help="Unix socket path for plant commands")
+    p_twin = plant_sub.add_parser("twin", help="the plant twin (robot, belt, X-ray) at the far end of a plant link "
+                                               "to `cell plant ethercat --link`")
+    p_twin.add_argument("--link", default="cell-plnk", help="the plant link (shared memory; default cell-plnk)")
+    p_twin.add_argument("--lines", default="cell-lines",
+                        help="the shared-memory line ring to write (default cell-lines)")
+    p_twin.add_argument("--control", default="/tmp/cell-plant.sock",
+                        help="Unix socket path for plant commands (default /tmp/cell-plant.sock)")
+    p_twin.add_argument("--create", action="store_true", help="make the plant link and the line ring (and remove "
+                        "them at the end): the twin started by hand, before the emulator and the vision worker")
+    p_twin.add_argument("--calibration", metavar="FILE", help="write the twin detector's calibration (dark, flat) "
+                        "here for `cell vision --calibration FILE`")
     _add_scene_args(p_twin)
     p_twin.set_defaults(func=_cmd_plant_twin)
+    p_belt = plant_sub.add_parser("belt", help="set the twin's belt speed (the conveyor switch)")
+    p_belt.add_argument("--speed", type=float, default=0.35, help="m/s (0 stops it; default 0.35)")
+    p_belt.add_argument("--control", default="/tmp/cell-plant.sock", help="the twin's control socket")
+    p_belt.set_defaults(func=_cmd_plant_belt)
+    p_prep = plant_sub.add_parser("report", help="the twin's progress (JSON) and, with --out, its truth file")
+    p_prep.add_argument("--control", default="/tmp/cell-plant.sock", help="the twin's control socket")
+    p_prep.add_argument("--out", metavar="FILE", help="write the plant's truth (plant.json and its .npz) here")
+    p_prep.set_defaults(func=_cmd_plant_report)
     p_psim = plant_sub.add_parser("sim", help="the whole plant twin behind the emulator (used by `cell run --sim`)")
     p_psim.add_argument("--iface", required=True)
     p_psim.add_argument("--control", required=True, help="Unix socket path for plant commands")

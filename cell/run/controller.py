@@ -7,9 +7,12 @@ host attaches to it, so start the controller first) or the WebSocket job link to
 brings up the EtherCAT network (refused, naming each mismatch, unless it matches ``[ethercat].chain``),
 builds the controller with :func:`cell.run.assemble.build_controller` and runs it: homing, then the pick
 cycle, with real-time set-up (SCHED_FIFO, one CPU, locked memory; a warning for each refusal), the
-status endpoint for `cell hmi` and the executive's cycle summaries in the log. SIGINT or SIGTERM ends the
-loop; the drives are then quick-stopped over a few more exchanges, the bus closed, and ``--out`` receives
-``controller.json`` (ledger, counters, jobs, cycle statistics) and ``cycles.npz`` (`cell cycles show`).
+status endpoint for `cell hmi` and the executive's cycle summaries in the log. A fault waits for the
+operator's reset at the HMI; for unattended runs (tests, the simulated cell) ``--auto-reset S`` adds a
+:class:`~cell.io.commands.SimulatedOperator` command source that resets a fault after S seconds.
+SIGINT or SIGTERM ends the loop; the drives are then quick-stopped over a few more exchanges, the bus
+closed, and ``--out`` receives ``controller.json`` (ledger, counters, jobs, cycle statistics) and
+``cycles.npz`` (`cell cycles show`).
 
 Nothing here imports :mod:`cell.sim` (``tests/test_layering.py`` proves it): a plant runs this module as
 it is, and so does the simulated cell in real time, against the emulated network and the plant twin.
@@ -33,6 +36,7 @@ from cell.cyclic.cyclelog import CycleLog
 from cell.cyclic.executive import ExecutiveSettings
 from cell.cyclic.realtime import reset_realtime
 from cell.io.bus import BusError, LayoutError
+from cell.io.commands import SimulatedOperator
 from cell.io.joblink import JobLinkClient, job_to_dict
 from cell.io.jobqueue import JobConsumer
 from cell.io.jobs import RecordingJobs
@@ -63,6 +67,7 @@ class ControllerOptions:
     realtime_priority: int = 50
     cpu: int | None = None  # the loop's CPU (None: the last one)
     summary_every_cycles: int = 10_000
+    auto_reset_s: float | None = None  # unattended runs: a simulated operator resets a fault after this long
 
 
 def raw_socket_problem() -> str | None:
@@ -176,8 +181,10 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     stack.append(planner.close)
     jobs = RecordingJobs(jobs_inner)
     cycle_log = CycleLog(capacity=1 << 20, period_ns=cfg.cycle.period_ns)
+    operator = None if opts.auto_reset_s is None else SimulatedOperator(round(opts.auto_reset_s * 1e9))
     parts = build_controller(cfg, bus, jobs, clock=RealClock(), endpoint=endpoint, cycle_log=cycle_log,
-                             planner=planner, settings=settings, vision=vision)
+                             planner=planner, settings=settings, vision=vision,
+                             commands=[operator] if operator is not None else ())
     executive = parts.executive
     interrupted = {"signal": ""}
 
@@ -207,6 +214,7 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
         "counters": {"jobs_seen": m.counters.jobs_seen, "picked": m.counters.picked, "missed": dict(m.counters.missed)},
         "final_state": m.state, "fault": m.fault_reason,
         "jobs": [job_to_dict(j) for j in jobs.jobs], "overflows": jobs.overflows,
+        "resets": list(operator.resets) if operator is not None else [],
         "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
                   "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
                   "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),
