@@ -1,10 +1,11 @@
-"""The ``cell`` command: one entry point that wires the parts together.
+"""The ``cell`` command: argparse and dispatch to the composition roots and benchmarks.
 
-Subcommands so far: ``config show``, ``config check FILE``, ``bench motion``, ``bench bus``,
-``bench cycle``, ``bench xray``, ``bus scan``, ``sim net up|down``, ``sim mjcf``, ``plant ethercat``, ``cycles show``,
-``dataset make``, ``dataset kinds``, ``train``, ``eval``, ``hmi``, ``vision``, ``record``, ``bench vision``.
-Each returns an exit status; configuration
-problems are printed all at once with their key paths. Only this module wires ``cell.sim`` in.
+Subcommands: ``config show|check``, ``run --iface IF --jobs NAME | --link URL`` (the controller of a plant,
+:mod:`cell.run.controller`), ``run --sim`` (the simulated cell), ``vision``, ``hmi``, ``plant twin|ethercat|
+sim|belt|report`` (the plant twin's processes), ``sim net up|down``, ``sim mjcf``, ``bus scan``,
+``cycles show``, ``dataset make|kinds``, ``train``, ``eval``, ``record``, ``bench motion|bus|cycle|pick|xray|
+vision-models|vision|e2e``. Each returns an exit status; configuration problems are printed all at once with
+their key paths.
 """
 
 from __future__ import annotations

@@ -1,20 +1,22 @@
-"""`cell run --sim` and `cell plant sim`: the whole cell against the digital twin (CLI layer; DESIGN.md §2).
+"""`cell run --sim` and `cell plant sim`: the whole cell against the digital twin (a composition root; DESIGN.md §2).
 
-Processes (README, "Processes"):
+In real time the simulated cell is the processes a plant would have, each started with the command the README
+gives a plant engineer (:func:`_run_processes`, decision 0014):
 
-- **plant** (`cell plant sim`, inside the network namespace): the EtherCAT slave emulator whose drive models
-  move the MuJoCo robot, the belt and its encoder, the X-ray twin writing lines into the shared-memory
-  line ring, the suction (:class:`cell.sim.plant.SimPlant`);
-- **vision worker** (`cell vision --lines shm:… --jobs …`): lines → jobs into the shared-memory job ring;
-- **controller** (this process): the SOEM master over the veth cable, the pick-cycle state machine, the
-  status endpoint for `cell hmi`.
+- **plant twin** (`cell plant twin --create`): the MuJoCo robot, the belt, the X-ray twin writing lines into the
+  shared-memory line ring, the suction (:class:`cell.sim.plant.SimPlant`), behind a plant link;
+- **EtherCAT slaves** (`cell plant ethercat --link`, inside the network namespace): the slave emulator;
+- **controller** (`cell run --iface cell-m0 --jobs NAME`, :mod:`cell.run.controller`): the SOEM master, the
+  pick cycle, the status endpoint for `cell hmi`; it writes ``controller.json`` when it is stopped;
+- **vision worker** (`cell vision --lines shm:… --jobs …`): lines → jobs into the job ring.
 
-Without the rights to make a network namespace the same drive models run behind the in-process fake bus and
-the plant runs in this process (said in one line). ``--lockstep`` runs one simulated clock: every cycle the
-controller tells the plant to advance one period (a control-socket round trip, or a direct call), and it
-waits while the vision worker is more than :data:`VISION_LAG_LINES` lines behind the scanner, so a slow
-machine makes the run slower, never different. In real time the plant keeps the wall clock and a slow
-machine shows up in the cycle statistics of the report (DESIGN.md §4).
+This process only starts them, watches the belt's progress, restarts a vision worker that died, stops them and
+writes the report. ``--lockstep`` runs one simulated clock in this process: the controller is built by the same
+:func:`cell.run.assemble.build_controller` on a :class:`~cell.cyclic.clock.LockstepClock` whose hook, before
+every period, waits while the vision worker is more than :data:`VISION_LAG_LINES` lines behind the scanner and
+tells the plant (inside the emulator, `cell plant sim --lockstep`) to advance one period, so a slow machine
+makes the run slower, never different. Without the rights to make a network namespace the same drive models
+run behind the in-process fake bus and the plant runs in this process (said in one line).
 """
 
 from __future__ import annotations
@@ -294,8 +296,12 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     scene = make_scene(opts)
     state = RunState()
     cal_path = out / "calibration.npz"
-    twin_calibration(cfg, opts.seed).save(cal_path)
     ok_net, why = can_make_networks() if opts.network else (False, "asked for the fake bus")
+    if ok_net and not opts.lockstep:
+        result = _run_processes(cfg, opts, scene, state, log)
+        result["transport"] = "soem+emulator"
+        return _report(cfg, opts, scene, result, out)
+    twin_calibration(cfg, opts.seed).save(cal_path)
     with LineRingWriter.create(line_name, pixels, cfg.vision.line_slots) as ring, \
             JobConsumer.create(job_name, cfg.vision.job_slots) as job_ring:
         state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
@@ -320,13 +326,113 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     return report
 
 
+def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunState, log: Any) -> dict[str, Any]:
+    """Real time over the emulated network: the plant's processes and the controller, each started as the
+    README tells a plant engineer (decision 0014).
+
+    The plant twin first (``cell plant twin --create``: it makes the plant link and the line ring and writes
+    the detector calibration), then the namespace and the emulator (``cell plant ethercat --link``), the
+    controller (``cell run --iface cell-m0 --jobs NAME``: it makes the job ring), the vision worker
+    (``cell vision --lines shm:… --jobs …``) and the belt. This process only watches: it ends the run when
+    the belt has carried the last device past the robot (SIGTERM to the controller, which writes
+    ``controller.json``), restarts a vision worker that died, and reads the plant's truth for the report.
+    """
+    from contextlib import ExitStack
+
+    from cell.io.joblink import job_from_dict
+    from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
+
+    out = Path(opts.out)
+    uid = uuid.uuid4().hex[:8]
+    link, line_name, job_name = f"cell-plnk-{uid}", f"cell-lines-{uid}", f"cell-jobs-{uid}"
+    cal_path, sock, ctl_out = out / "calibration.npz", str(out.resolve() / "plant.sock"), out / "controller"
+    scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
+                  str(opts.battery_share), "--spacing", str(opts.pitch_mm))
+    ncpu = os.cpu_count() or 1
+    end = end_travel_mm(cfg, scene)
+    speed = opts.belt_speed_m_s * 1000.0
+    max_belt_s = opts.max_belt_s or (end / speed + 30.0)
+    cell = [sys.executable, "-m", "cell.cli"]
+
+    def on_signal(*_: object) -> None:
+        state.stop = state.interrupted = True
+
+    old = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    t0 = time.monotonic()
+    try:
+        with ExitStack() as stack:
+            twin = subprocess.Popen([*cell, "plant", "twin", "--create", "--link", link, "--lines", line_name,
+                                     "--control", sock, "--calibration", str(cal_path), *scene_args],
+                                    stdout=stack.enter_context((out / "plant.log").open("wb")),
+                                    stderr=subprocess.STDOUT, start_new_session=True)
+            stack.callback(_stop_process, twin)
+            ctl = _wait_control(sock, twin, out / "plant.log")
+            stack.callback(ctl.close)
+            plant_ctl = _Commands(ctl)
+            stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
+                                                cpu=0 if ncpu > 1 else None))
+            run_cmd = [*cell, "run", "--iface", MASTER_IF, "--jobs", job_name, "--out", str(ctl_out),
+                       "--auto-reset", "1" if opts.auto_reset else "1e9", "--cpu", str(ncpu - 1)]
+            if not opts.hmi:
+                run_cmd.append("--no-hmi")
+            controller = subprocess.Popen(run_cmd, stdout=stack.enter_context((out / "controller.log").open("wb")),
+                                          stderr=subprocess.STDOUT, start_new_session=True)
+            stack.callback(_stop_process, controller)
+            deadline = time.monotonic() + 60.0
+            while not Path("/dev/shm", job_name).exists():
+                if controller.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the controller did not start: {(out / 'controller.log').read_text()[-2000:]}")
+                time.sleep(0.1)
+            state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
+            state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
+            stack.callback(lambda: _stop_process(state.vision))
+            _wait_vision(state.vision, out / "vision.json", log)
+            plant_ctl.send(cmd="belt_speed", speed_mm_s=speed)
+            while not state.stop:
+                time.sleep(0.25)
+                if controller.poll() is not None:
+                    print(f"\nthe controller exited with {controller.returncode}; ending the run", file=log)
+                    break
+                if state.vision.poll() is not None:
+                    state.vision_restarts += 1
+                    print(f"\nthe vision worker exited with {state.vision.returncode}; restarting it "
+                          f"(restart {state.vision_restarts})", file=log, flush=True)
+                    state.vision = state.restart_vision()
+                try:
+                    p = plant_ctl.send(cmd="progress")
+                except (OSError, RuntimeError) as exc:
+                    print(f"\nprogress query failed: {exc}", file=log)
+                    continue
+                state.progress = p
+                if float(p["travel_mm"]) >= end or p["time_s"] >= max_belt_s:
+                    break
+                if opts.progress and time.monotonic() - state.last_print >= 10.0:
+                    state.last_print = time.monotonic()
+                    print(f"belt {p['time_s']:6.1f} s  {float(p['travel_mm']) / 1000.0:6.2f} m  "
+                          f"outcomes {p['outcomes']}", file=log, flush=True)
+            _stop_process(controller)
+            report_path = out / "plant.json"
+            plant_ctl.send(cmd="report", path=str(report_path.resolve()))
+            plant = json.loads(report_path.read_text())
+    finally:
+        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
+    r = json.loads((ctl_out / "controller.json").read_text())
+    return {"cycles": r["cycles"], "wall_s": time.monotonic() - t0, "vision_waits": 0,
+            "interrupted": state.interrupted, "vision_restarts": state.vision_restarts, "resets": r["resets"],
+            "watchdog_trips": r["watchdog_trips"], "ledger": r["ledger"], "counters": r["counters"],
+            "final_state": r["final_state"], "fault": r["fault"], "cycle": r["cycle"], "plant": plant,
+            "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"]}
+
+
 def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: SimOptions) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, "-m", "cell.cli", "vision", "--lines", f"shm:{line_name}", "--jobs", job_name,
            "--calibration", str(cal), "--stats", str(out / "vision.json"), "--samples", str(out / "windows")]
     if opts.backend:
         cmd += ["--backend", opts.backend]
-    logf = (out / "vision.log").open("wb")
-    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+    with (out / "vision.log").open("ab") as logf:  # the child keeps its own descriptor; a restart appends
+        return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s: float = 180.0) -> None:
@@ -341,68 +447,47 @@ def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s
 
 def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_name: str, job_ring: Any,
                  state: RunState, log: Any) -> dict[str, Any]:
-    """SOEM over the emulated cable. Lockstep: the plant inside the emulator, ticked by the controller. Real
-    time: the emulator alone on one core answering frames, the plant twin in a process of its own behind a
-    plant link (:mod:`cell.sim.plantlink`)."""
+    """Lockstep over the emulated cable: SOEM in this process, the plant inside the emulator (`cell plant sim
+    --lockstep`), ticked one period by the lockstep clock's hook before each cycle (real time:
+    :func:`_run_processes`)."""
     from contextlib import ExitStack
 
     from cell.io.soem import soem_bus_for
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
-    from cell.sim.plantlink import PlantLink
 
     scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
                   str(opts.battery_share), "--spacing", str(opts.pitch_mm))
     ncpu = os.cpu_count() or 1
     out = Path(opts.out)
     with ExitStack() as stack:
-        twin = None
-        if opts.lockstep:
-            net = stack.enter_context(EmulatedNetwork(
-                plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
-                ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None))
-            plant_ctl: Any = net
-        else:
-            link = PlantLink.create(f"cell-plnk-{uuid.uuid4().hex[:8]}")
-            stack.callback(link.close)
-            sock = str(out.resolve() / "plant.sock")
-            twin = subprocess.Popen([sys.executable, "-m", "cell.cli", "plant", "twin", "--link", link.name,
-                                     "--lines", line_name, "--control", sock, *scene_args],
-                                    stdout=(out / "plant.log").open("wb"), stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-            stack.callback(_stop_process, twin)
-            ctl = _wait_control(sock, twin, out / "plant.log")
-            stack.callback(ctl.close)
-            plant_ctl = _Commands(ctl)
-            net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link.name), ready_timeout_s=60.0,
-                                                      cpu=0 if ncpu > 1 else None))
+        net = stack.enter_context(EmulatedNetwork(
+            plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
+            ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None))
         bus = soem_bus_for(cfg, MASTER_IF)
         bus.configure()
         bus.activate()
         stack.callback(bus.close)
-        if opts.lockstep:
-            bus.receive_timeout_us = 500_000  # the simulated clock stands still while the plant computes
+        bus.receive_timeout_us = 500_000  # the simulated clock stands still while the plant computes
         speed = opts.belt_speed_m_s * 1000.0
 
         def set_speed(v: float) -> None:
-            plant_ctl.send(cmd="belt_speed", speed_mm_s=v)
+            net.send(cmd="belt_speed", speed_mm_s=v)
 
         jobs = RecordingJobs(job_ring)
         alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
-        if opts.lockstep:
-            net.send(cmd="lockstep", on=True)
+        net.send(cmd="lockstep", on=True)
         set_speed(speed)
 
         def advance() -> None:
             net.send(cmd="tick", n=1)
 
         def progress() -> dict[str, Any]:
-            reply: dict[str, Any] = plant_ctl.send(cmd="progress")
+            reply: dict[str, Any] = net.send(cmd="progress")
             return reply
 
-        stats = _drive(cfg, opts, scene, bus, jobs, ring, state, advance if opts.lockstep else None, progress,
-                       set_speed, alive, log)
+        stats = _drive(cfg, opts, scene, bus, jobs, ring, state, advance, progress, set_speed, alive, log)
         report_path = out / "plant.json"
-        plant_ctl.send(cmd="report", path=str(report_path.resolve()))
+        net.send(cmd="report", path=str(report_path.resolve()))
         plant = json.loads(report_path.read_text())
     return {**stats, "plant": plant, "jobs": jobs.jobs, "overflows": jobs.overflows}
 
