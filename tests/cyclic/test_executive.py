@@ -234,3 +234,15 @@ def test_the_executive_asks_for_real_time_and_carries_on_when_refused(caplog: py
         import os
 
         os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+
+
+def test_a_lockstep_clock_runs_its_hooks_before_each_jump() -> None:
+    from cell.cyclic.clock import LockstepClock
+
+    clock = LockstepClock(0)
+    seen: list[tuple[int, int]] = []
+    clock.add_hook(lambda deadline: seen.append((clock.now_ns(), deadline)))
+    clock.sleep_until(1_000)
+    clock.sleep_until(2_000)
+    assert seen == [(0, 1_000), (1_000, 2_000)]
+    assert clock.now_ns() == 2_000

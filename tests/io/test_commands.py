@@ -1,0 +1,38 @@
+"""Operator command sources: the simulated operator decides from the time and state it is handed."""
+
+from __future__ import annotations
+
+from cell.io.commands import SimulatedOperator
+from cell.sim.lockstep import Device
+from cell.wiring import LockstepCell
+
+
+def test_the_simulated_operator_resets_a_fault_after_its_wait_once_per_stay() -> None:
+    op = SimulatedOperator(reset_after_ns=1_000)
+    assert op.take_command(0, "idle", "") is None
+    assert op.take_command(10, "fault", "bus") is None  # the fault begins
+    assert op.take_command(900, "fault", "bus") is None
+    cmd = op.take_command(1_010, "fault", "bus")
+    assert cmd is not None and cmd.command == "reset"
+    assert op.take_command(1_020, "fault", "bus") is None  # asked once
+    op.reply(cmd, True)
+    assert op.resets == ["bus"]
+    assert op.take_command(2_000, "homing", "") is None
+    assert op.take_command(3_000, "fault", "drive") is None
+    refused = op.take_command(4_000, "fault", "drive")
+    assert refused is not None
+    op.reply(refused, False, "no")
+    assert op.resets == ["bus"]  # a refused reset is not counted, and is tried again after the wait
+    assert op.take_command(4_500, "fault", "drive") is None
+    assert op.take_command(5_600, "fault", "drive") is not None
+
+
+def test_a_reset_from_a_command_source_rearms_the_watchdog() -> None:
+    op = SimulatedOperator(reset_after_ns=200_000_000)
+    cell = LockstepCell([Device(1, x_mm=-3000.0, y_mm=400.0)], commands=[op])
+    cell.run(0.5)
+    cell.executive._trip("a test stall")  # what a watchdog trip does
+    assert cell.executive.tripped and cell.state == "fault"
+    cell.run(0.5)
+    assert op.resets == ["watchdog: a test stall"]
+    assert cell.state != "fault" and not cell.executive.tripped
