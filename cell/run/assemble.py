@@ -83,10 +83,8 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
     planner = planner if planner is not None else InlinePlanner(cfg)
     machine = PickCycle(cfg, jobs, tracker, planner)
     log = cycle_log if cycle_log is not None else CycleLog(capacity=1 << 16, period_ns=cfg.cycle.period_ns)
-    sources: list[CommandSource] = [endpoint] if endpoint is not None else []
-    sources += list(commands)
     controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(log),
-                            belt_speed=belt_speed, vision=vision, commands=sources)
+                            belt_speed=belt_speed, vision=vision, commands=commands)
     settings = settings or ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
     if settings.period_ns != cfg.cycle.period_ns:
         raise ValueError(f"the executive's period {settings.period_ns} ns is not the configured "

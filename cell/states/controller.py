@@ -25,8 +25,8 @@ from cell.states.tracking import BeltTracker
 class Controller:
     """The :class:`cell.cyclic.executive.CycleTask` of the cell.
 
-    Operator commands come from ``commands`` (each polled once a cycle, at most one command taken from each);
-    the status snapshot goes to ``endpoint`` (which is usually one of the command sources too). ``on_reset``
+    Operator commands come from ``endpoint`` (the HMI's) and ``commands`` (each polled once a cycle, at most
+    one command taken from each, the endpoint first); the status snapshot goes to ``endpoint``. ``on_reset``
     is called once each time the machine leaves fault or e-stop (an operator's reset): the composition root
     re-arms the executive's watchdog there.
     """
@@ -85,12 +85,11 @@ class Controller:
         """One tick of the state machine (and at most one operator command per source, and now and then a
         snapshot)."""
         m = self.machine
-        for source in self.commands:
-            cmd = source.take_command(now_ns, m.state, m.fault_reason)
-            if cmd is not None:
-                ok, reason = self._operator(cmd.command, cmd.args)
-                source.reply(cmd, ok, reason)
         ep = self.endpoint
+        if ep is not None:
+            self._command_from(ep, now_ns)
+        for source in self.commands:
+            self._command_from(source, now_ns)
         if ep is not None:
             self._ticks += 1
             if self._ticks % self.snapshot_every == 0:
@@ -101,6 +100,13 @@ class Controller:
             self.io.bus.recover()  # an operator reset: bring a faulted bus back (outside the beat, once)
         if before in ("fault", "estop") and m.state == "homing" and self.on_reset is not None:
             self.on_reset()
+
+    def _command_from(self, source: CommandSource, now_ns: int) -> None:
+        m = self.machine
+        cmd = source.take_command(now_ns, m.state, m.fault_reason)
+        if cmd is not None:
+            ok, reason = self._operator(cmd.command, cmd.args)
+            source.reply(cmd, ok, reason)
 
     def write(self, now_ns: int) -> None:
         """Commands to the drives and the valve."""
