@@ -190,3 +190,26 @@ def format_report(report: dict[str, Any]) -> str:
     if r["interrupted"]:
         lines.append("interrupted by Ctrl-C: the report covers the run so far")
     return "\n".join(lines)
+
+
+def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
+    """Device for device, where two runs of the same belt (e.g. one seed in lockstep and in real time) differ.
+
+    Reads each run's ``plant.json``; a device *agrees* when both runs removed it or both did not, and when
+    both picked it or neither did. Raises ValueError when the runs did not carry the same devices (another
+    seed, count or spacing).
+    """
+    runs = [json.loads((Path(p) / "plant.json").read_text()) for p in (a, b)]
+    lists = [{d["device_id"]: d for d in r["device_list"] if d["scanned"]} for r in runs]
+    if sorted(lists[0]) != sorted(lists[1]) or any(
+            lists[0][k]["kind"] != lists[1][k]["kind"] for k in lists[0]):
+        raise ValueError(f"{a} and {b} did not run the same belt")
+    differ = []
+    for k in sorted(lists[0]):
+        da, db = lists[0][k], lists[1][k]
+        removed = (da["outcome"] == "in bin", db["outcome"] == "in bin")
+        picked = (da["gripped_at_s"] is not None, db["gripped_at_s"] is not None)
+        if removed[0] != removed[1] or picked[0] != picked[1]:
+            differ.append({"device_id": k, "kind": da["kind"], "has_battery": da["has_battery"],
+                           "outcome": [da["outcome"], db["outcome"]]})
+    return {"devices": len(lists[0]), "differ": differ, "agree": len(lists[0]) - len(differ)}

@@ -1,20 +1,22 @@
-"""`cell run --sim` and `cell plant sim`: the whole cell against the digital twin (CLI layer; DESIGN.md §2).
+"""`cell run --sim` and `cell plant sim`: the whole cell against the digital twin (a composition root; DESIGN.md §2).
 
-Processes (README, "Processes"):
+In real time the simulated cell is the processes a plant would have, each started with the command the README
+gives a plant engineer (:func:`_run_processes`, decision 0014):
 
-- **plant** (`cell plant sim`, inside the network namespace): the EtherCAT slave emulator whose drive models
-  move the MuJoCo robot, the belt and its encoder, the X-ray twin writing lines into the shared-memory
-  line ring, the suction (:class:`cell.sim.plant.SimPlant`);
-- **vision worker** (`cell vision --lines shm:… --jobs …`): lines → jobs into the shared-memory job ring;
-- **controller** (this process): the SOEM master over the veth cable, the pick-cycle state machine, the
-  status endpoint for `cell hmi`.
+- **plant twin** (`cell plant twin --create`): the MuJoCo robot, the belt, the X-ray twin writing lines into the
+  shared-memory line ring, the suction (:class:`cell.sim.plant.SimPlant`), behind a plant link;
+- **EtherCAT slaves** (`cell plant ethercat --link`, inside the network namespace): the slave emulator;
+- **controller** (`cell run --iface cell-m0 --jobs NAME`, :mod:`cell.run.controller`): the SOEM master, the
+  pick cycle, the status endpoint for `cell hmi`; it writes ``controller.json`` when it is stopped;
+- **vision worker** (`cell vision --lines shm:… --jobs …`): lines → jobs into the job ring.
 
-Without the rights to make a network namespace the same drive models run behind the in-process fake bus and
-the plant runs in this process (said in one line). ``--lockstep`` runs one simulated clock: every cycle the
-controller tells the plant to advance one period (a control-socket round trip, or a direct call), and it
-waits while the vision worker is more than :data:`VISION_LAG_LINES` lines behind the scanner, so a slow
-machine makes the run slower, never different. In real time the plant keeps the wall clock and a slow
-machine shows up in the cycle statistics of the report (DESIGN.md §4).
+This process only starts them, watches the belt's progress, restarts a vision worker that died, stops them and
+writes the report. ``--lockstep`` runs one simulated clock in this process: the controller is built by the same
+:func:`cell.run.assemble.build_controller` on a :class:`~cell.cyclic.clock.LockstepClock` whose hook, before
+every period, waits while the vision worker is more than :data:`VISION_LAG_LINES` lines behind the scanner and
+tells the plant (inside the emulator, `cell plant sim --lockstep`) to advance one period, so a slow machine
+makes the run slower, never different. Without the rights to make a network namespace the same drive models
+run behind the in-process fake bus and the plant runs in this process (said in one line).
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import secrets
 import signal
 import subprocess
 import sys
@@ -36,7 +37,10 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
-from cell.io.jobs import Job
+from cell.io.jobs import RecordingJobs
+from cell.run.assemble import home_counts, vision_liveness
+
+__all__ = ["home_counts", "vision_liveness"]  # their home is cell.run.assemble
 
 FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
 FEED_BELT_SPEED_M_S = 0.35
@@ -78,17 +82,6 @@ def make_scene(opts: SimOptions) -> Any:
 
     lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
     return random_scene(opts.seed, opts.devices, Layout(pitch_mm=(lo, hi)), battery_fraction=opts.battery_share)
-
-
-def home_counts(cfg: CellConfig) -> list[int]:
-    """Drive positions (counts) with the platform 10 mm above home: where the robot starts."""
-    from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
-
-    geom = DeltaGeometry.from_config(cfg.robot.geometry)
-    theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, 10.0]))
-    d = cfg.robot.drive
-    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
-    return [round(t * cpr) + int(d.zero_offset_counts[k]) for k, t in enumerate(theta)]
 
 
 def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: float = 300.0) -> tuple[float, float]:
@@ -285,26 +278,6 @@ def _serve_plant_commands(plant: Any, ctrl: Any, running: list[bool]) -> None:
 
 
 # --- the run ----------------------------------------------------------------------------------------------
-class RecordingJobs:
-    """The job ring as the controller sees it, remembering each job it handed out (for the report)."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.jobs: list[Job] = []
-
-    def pop(self) -> Job | None:
-        """The ring's next job (and keep it)."""
-        job: Job | None = self.inner.pop()
-        if job is not None:
-            self.jobs.append(job)
-        return job
-
-    @property
-    def overflows(self) -> int:
-        """The ring's overflow count."""
-        return int(self.inner.overflows)
-
-
 @dataclass
 class RunState:
     """What the monitor knows during a run."""
@@ -314,9 +287,6 @@ class RunState:
     vision: Any = None  # the worker's process; restarted by the monitor if it dies
     restart_vision: Any = None
     vision_restarts: int = 0
-    reset_due: bool = False
-    fault_since: float | None = None
-    resets: list[str] = field(default_factory=list)
     started_wall: float = field(default_factory=time.monotonic)
     last_print: float = 0.0
     progress: dict[str, Any] = field(default_factory=dict)
@@ -343,8 +313,12 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     scene = make_scene(opts)
     state = RunState()
     cal_path = out / "calibration.npz"
-    twin_calibration(cfg, opts.seed).save(cal_path)
     ok_net, why = can_make_networks() if opts.network else (False, "asked for the fake bus")
+    if ok_net and not opts.lockstep:
+        result = _run_processes(cfg, opts, scene, state, log)
+        result["transport"] = "soem+emulator"
+        return _report(cfg, opts, scene, result, out)
+    twin_calibration(cfg, opts.seed).save(cal_path)
     with LineRingWriter.create(line_name, pixels, cfg.vision.line_slots) as ring, \
             JobConsumer.create(job_name, cfg.vision.job_slots) as job_ring:
         state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
@@ -369,13 +343,113 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     return report
 
 
+def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunState, log: Any) -> dict[str, Any]:
+    """Real time over the emulated network: the plant's processes and the controller, each started as the
+    README tells a plant engineer (decision 0014).
+
+    The plant twin first (``cell plant twin --create``: it makes the plant link and the line ring and writes
+    the detector calibration), then the namespace and the emulator (``cell plant ethercat --link``), the
+    controller (``cell run --iface cell-m0 --jobs NAME``: it makes the job ring), the vision worker
+    (``cell vision --lines shm:… --jobs …``) and the belt. This process only watches: it ends the run when
+    the belt has carried the last device past the robot (SIGTERM to the controller, which writes
+    ``controller.json``), restarts a vision worker that died, and reads the plant's truth for the report.
+    """
+    from contextlib import ExitStack
+
+    from cell.io.joblink import job_from_dict
+    from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
+
+    out = Path(opts.out)
+    uid = uuid.uuid4().hex[:8]
+    link, line_name, job_name = f"cell-plnk-{uid}", f"cell-lines-{uid}", f"cell-jobs-{uid}"
+    cal_path, sock, ctl_out = out / "calibration.npz", str(out.resolve() / "plant.sock"), out / "controller"
+    scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
+                  str(opts.battery_share), "--spacing", str(opts.pitch_mm))
+    ncpu = os.cpu_count() or 1
+    end = end_travel_mm(cfg, scene)
+    speed = opts.belt_speed_m_s * 1000.0
+    max_belt_s = opts.max_belt_s or (end / speed + 30.0)
+    cell = [sys.executable, "-m", "cell.cli"]
+
+    def on_signal(*_: object) -> None:
+        state.stop = state.interrupted = True
+
+    old = signal.signal(signal.SIGINT, on_signal)
+    old_term = signal.signal(signal.SIGTERM, on_signal)
+    t0 = time.monotonic()
+    try:
+        with ExitStack() as stack:
+            twin = subprocess.Popen([*cell, "plant", "twin", "--create", "--link", link, "--lines", line_name,
+                                     "--control", sock, "--calibration", str(cal_path), *scene_args],
+                                    stdout=stack.enter_context((out / "plant.log").open("wb")),
+                                    stderr=subprocess.STDOUT, start_new_session=True)
+            stack.callback(_stop_process, twin)
+            ctl = _wait_control(sock, twin, out / "plant.log")
+            stack.callback(ctl.close)
+            plant_ctl = _Commands(ctl)
+            stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
+                                                cpu=0 if ncpu > 1 else None))
+            run_cmd = [*cell, "run", "--iface", MASTER_IF, "--jobs", job_name, "--out", str(ctl_out),
+                       "--auto-reset", "1" if opts.auto_reset else "1e9", "--cpu", str(ncpu - 1)]
+            if not opts.hmi:
+                run_cmd.append("--no-hmi")
+            controller = subprocess.Popen(run_cmd, stdout=stack.enter_context((out / "controller.log").open("wb")),
+                                          stderr=subprocess.STDOUT, start_new_session=True)
+            stack.callback(_stop_process, controller)
+            deadline = time.monotonic() + 60.0
+            while not Path("/dev/shm", job_name).exists():
+                if controller.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the controller did not start: {(out / 'controller.log').read_text()[-2000:]}")
+                time.sleep(0.1)
+            state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
+            state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
+            stack.callback(lambda: _stop_process(state.vision))
+            _wait_vision(state.vision, out / "vision.json", log)
+            plant_ctl.send(cmd="belt_speed", speed_mm_s=speed)
+            while not state.stop:
+                time.sleep(0.25)
+                if controller.poll() is not None:
+                    print(f"\nthe controller exited with {controller.returncode}; ending the run", file=log)
+                    break
+                if state.vision.poll() is not None:
+                    state.vision_restarts += 1
+                    print(f"\nthe vision worker exited with {state.vision.returncode}; restarting it "
+                          f"(restart {state.vision_restarts})", file=log, flush=True)
+                    state.vision = state.restart_vision()
+                try:
+                    p = plant_ctl.send(cmd="progress")
+                except (OSError, RuntimeError) as exc:
+                    print(f"\nprogress query failed: {exc}", file=log)
+                    continue
+                state.progress = p
+                if float(p["travel_mm"]) >= end or p["time_s"] >= max_belt_s:
+                    break
+                if opts.progress and time.monotonic() - state.last_print >= 10.0:
+                    state.last_print = time.monotonic()
+                    print(f"belt {p['time_s']:6.1f} s  {float(p['travel_mm']) / 1000.0:6.2f} m  "
+                          f"outcomes {p['outcomes']}", file=log, flush=True)
+            _stop_process(controller)
+            report_path = out / "plant.json"
+            plant_ctl.send(cmd="report", path=str(report_path.resolve()))
+            plant = json.loads(report_path.read_text())
+    finally:
+        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
+    r = json.loads((ctl_out / "controller.json").read_text())
+    return {"cycles": r["cycles"], "wall_s": time.monotonic() - t0, "vision_waits": 0,
+            "interrupted": state.interrupted, "vision_restarts": state.vision_restarts, "resets": r["resets"],
+            "watchdog_trips": r["watchdog_trips"], "ledger": r["ledger"], "counters": r["counters"],
+            "final_state": r["final_state"], "fault": r["fault"], "cycle": r["cycle"], "plant": plant,
+            "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"]}
+
+
 def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: SimOptions) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, "-m", "cell.cli", "vision", "--lines", f"shm:{line_name}", "--jobs", job_name,
            "--calibration", str(cal), "--stats", str(out / "vision.json"), "--samples", str(out / "windows")]
     if opts.backend:
         cmd += ["--backend", opts.backend]
-    logf = (out / "vision.log").open("wb")
-    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+    with (out / "vision.log").open("ab") as logf:  # the child keeps its own descriptor; a restart appends
+        return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s: float = 180.0) -> None:
@@ -388,124 +462,49 @@ def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s
         time.sleep(0.1)
 
 
-def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Any = lambda: 0) -> Any:
-    """A function saying whether the vision worker beat on ``job_ring`` within ``vision.silence_alarm_ms``.
-
-    It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first) and ``restarts``
-    (of the worker, by this run); the worker beats on the host's monotonic clock, read here.
-    """
-    timeout_ns = round(cfg.vision.silence_alarm_ms * 1e6)
-
-    def status() -> dict[str, Any]:
-        now = time.monotonic_ns()
-        beat = int(job_ring.producer_heartbeat_ns)
-        return {"alive": bool(job_ring.producer_alive(now, timeout_ns)),
-                "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts())}
-
-    return status
-
-
-def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions, belt_speed: Any,
-                vision: Any = None) -> Any:
-    from cell.cyclic.cyclelog import CycleLog, recent_stats
-    from cell.io.endpoint import StatusEndpoint
-    from cell.io.network import attach_cell_io
-    from cell.states.controller import Controller
-    from cell.states.machine import PickCycle
-    from cell.states.planner import InlinePlanner, ProcessPlanner
-    from cell.states.tracking import BeltTracker
-
-    io = attach_cell_io(cfg, bus)
-    tracker = BeltTracker(cfg.belt.encoder_counts_per_mm,
-                          max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s)))
-    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
-    machine = PickCycle(cfg, jobs, tracker, planner)
-    cycle_log = CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns)
-    endpoint = None
-    if opts.hmi:
-        given = os.environ.get(cfg.endpoint.token_env)
-        token = given or secrets.token_urlsafe(12)
-        endpoint = StatusEndpoint(token, cfg.endpoint.host, cfg.endpoint.port)
-        try:
-            endpoint.start()
-            hint = f"token from ${cfg.endpoint.token_env}" if given else f"`cell hmi --token {token}`"
-            print(f"status endpoint {endpoint.url}: {hint}", file=sys.stderr)
-        except OSError as exc:
-            print(f"status endpoint not started ({exc})", file=sys.stderr)
-            endpoint = None
-    controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(cycle_log),
-                            belt_speed=belt_speed, vision=vision)
-    return controller, machine, planner, cycle_log, endpoint
-
-
 def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_name: str, job_ring: Any,
                  state: RunState, log: Any) -> dict[str, Any]:
-    """SOEM over the emulated cable. Lockstep: the plant inside the emulator, ticked by the controller. Real
-    time: the emulator alone on one core answering frames, the plant twin in a process of its own behind a
-    plant link (:mod:`cell.sim.plantlink`)."""
+    """Lockstep over the emulated cable: SOEM in this process, the plant inside the emulator (`cell plant sim
+    --lockstep`), ticked one period by the lockstep clock's hook before each cycle (real time:
+    :func:`_run_processes`)."""
     from contextlib import ExitStack
 
     from cell.io.soem import soem_bus_for
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
-    from cell.sim.plantlink import PlantLink
 
     scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
                   str(opts.battery_share), "--spacing", str(opts.pitch_mm))
     ncpu = os.cpu_count() or 1
     out = Path(opts.out)
     with ExitStack() as stack:
-        twin = None
-        if opts.lockstep:
-            net = stack.enter_context(EmulatedNetwork(
-                plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
-                ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None))
-            plant_ctl: Any = net
-        else:
-            link = PlantLink.create(f"cell-plnk-{uuid.uuid4().hex[:8]}")
-            stack.callback(link.close)
-            sock = str(out.resolve() / "plant.sock")
-            twin = subprocess.Popen([sys.executable, "-m", "cell.cli", "plant", "twin", "--link", link.name,
-                                     "--lines", line_name, "--control", sock, *scene_args],
-                                    stdout=(out / "plant.log").open("wb"), stderr=subprocess.STDOUT,
-                                    start_new_session=True)
-            stack.callback(_stop_process, twin)
-            ctl = _wait_control(sock, twin, out / "plant.log")
-            stack.callback(ctl.close)
-            plant_ctl = _Commands(ctl)
-            net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link.name), ready_timeout_s=60.0,
-                                                      cpu=0 if ncpu > 1 else None))
+        net = stack.enter_context(EmulatedNetwork(
+            plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
+            ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None))
         bus = soem_bus_for(cfg, MASTER_IF)
         bus.configure()
         bus.activate()
         stack.callback(bus.close)
-        if opts.lockstep:
-            bus.receive_timeout_us = 500_000  # the simulated clock stands still while the plant computes
+        bus.receive_timeout_us = 500_000  # the simulated clock stands still while the plant computes
         speed = opts.belt_speed_m_s * 1000.0
 
         def set_speed(v: float) -> None:
-            plant_ctl.send(cmd="belt_speed", speed_mm_s=v)
+            net.send(cmd="belt_speed", speed_mm_s=v)
 
         jobs = RecordingJobs(job_ring)
         alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
-        controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed, alive)
-        stack.callback(planner.close)
-        if endpoint is not None:
-            stack.callback(endpoint.stop)
-        if opts.lockstep:
-            net.send(cmd="lockstep", on=True)
+        net.send(cmd="lockstep", on=True)
         set_speed(speed)
 
-        def advance() -> dict[str, Any]:
-            return net.send(cmd="tick", n=1)
+        def advance() -> None:
+            net.send(cmd="tick", n=1)
 
         def progress() -> dict[str, Any]:
-            reply: dict[str, Any] = plant_ctl.send(cmd="progress")
+            reply: dict[str, Any] = net.send(cmd="progress")
             return reply
 
-        stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state,
-                       advance if opts.lockstep else None, progress, log)
+        stats = _drive(cfg, opts, scene, bus, jobs, ring, state, advance, progress, set_speed, alive, log)
         report_path = out / "plant.json"
-        plant_ctl.send(cmd="report", path=str(report_path.resolve()))
+        net.send(cmd="report", path=str(report_path.resolve()))
         plant = json.loads(report_path.read_text())
     return {**stats, "plant": plant, "jobs": jobs.jobs, "overflows": jobs.overflows}
 
@@ -561,37 +560,63 @@ def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_
     bus.after_step.append(lambda dt: plant.step(dt, round(plant.time_s * 1e9 + dt * 1e9)))
     jobs = RecordingJobs(job_ring)
     alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
-    controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, plant.set_belt_speed, alive)
     try:
         plant.set_belt_speed(opts.belt_speed_m_s * 1000.0)
-        stats = _drive(cfg, opts, scene, controller, machine, cycle_log, ring, state, None,
-                       lambda: progress_of(plant), log)
+        stats = _drive(cfg, opts, scene, bus, jobs, ring, state, None, lambda: progress_of(plant),
+                       plant.set_belt_speed, alive, log)
         report_path = Path(opts.out) / "plant.json"
         write_plant_report(plant, report_path)
     finally:
-        planner.close()
-        if endpoint is not None:
-            endpoint.stop()
         bus.close()
     return {**stats, "plant": json.loads(report_path.read_text()), "jobs": jobs.jobs, "overflows": jobs.overflows}
 
 
-def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machine: Any, cycle_log: Any, ring: Any,
-           state: RunState, advance: Any, progress: Any, log: Any) -> dict[str, Any]:
-    """Run the executive until the belt has carried the last device past the robot (or Ctrl-C)."""
-    from cell.cyclic.clock import RealClock, SimClock
-    from cell.cyclic.executive import Executive, ExecutiveSettings
+def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: RecordingJobs, ring: Any, state: RunState,
+           advance: Any, progress: Any, belt_speed: Any, vision: Any, log: Any) -> dict[str, Any]:
+    """Build the controller on ``bus`` and run it until the belt has carried the last device past the robot
+    (or Ctrl-C).
+
+    Lockstep: a :class:`~cell.cyclic.clock.LockstepClock` whose hook, before each period, waits while the
+    vision worker lags more than :data:`VISION_LAG_LINES` lines, ``advance``s the plant one period (where
+    the plant is ticked from here) and every 1000 cycles checks the run's progress. Real time: the wall
+    clock, and a monitor thread makes the same checks every 0.25 s; a simulated operator (a command source
+    beside the HMI's) resets a fault after 1 s.
+    """
+    from cell.cyclic.clock import LockstepClock, RealClock
+    from cell.cyclic.cyclelog import CycleLog
+    from cell.cyclic.executive import ExecutiveSettings
+    from cell.io.commands import SimulatedOperator
+    from cell.run.assemble import build_controller, start_endpoint
+    from cell.states.planner import InlinePlanner, ProcessPlanner
 
     end = end_travel_mm(cfg, scene)
     speed = opts.belt_speed_m_s * 1000.0
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
-    clock = SimClock(0) if opts.lockstep else RealClock()
+    clock = LockstepClock(0) if opts.lockstep else RealClock()
     ncpu = os.cpu_count() or 1
     rt = {} if opts.lockstep else {"realtime_priority": 50, "cpus": frozenset({ncpu - 1}), "lock_memory": True}
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]
-    executive = Executive(controller, clock, settings, cycle_log=cycle_log)
-    inner_read = controller.read
-    tick = {"n": 0, "travel": 0.0, "waits": 0}
+    operator = SimulatedOperator() if not opts.lockstep and opts.auto_reset else None
+    endpoint = start_endpoint(cfg, sys.stderr) if opts.hmi else None
+    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
+    try:
+        parts = build_controller(cfg, bus, jobs, clock=clock, commands=[operator] if operator else (),
+                                 endpoint=endpoint, cycle_log=CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns),
+                                 planner=planner, settings=settings, belt_speed=belt_speed, vision=vision)
+        return _drive_parts(cfg, opts, parts, clock, operator, ring, state, advance, progress, end, max_belt_s, log)
+    finally:
+        planner.close()
+        if endpoint is not None:
+            endpoint.stop()
+
+
+def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, operator: Any, ring: Any,
+                 state: RunState, advance: Any, progress: Any, end: float, max_belt_s: float,
+                 log: Any) -> dict[str, Any]:
+    from cell.run.assemble import ledger_rows
+
+    machine, executive, cycle_log = parts.machine, parts.executive, parts.cycle_log
+    tick = {"travel": 0.0, "waits": 0}
     check_every = 1000
 
     def on_sigint(*_: object) -> None:
@@ -624,14 +649,6 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
 
     def check() -> None:
         vision_alive()
-        if not opts.lockstep and opts.auto_reset:
-            # real time on a shared machine: a stall can trip the watchdog; a simulated operator resets it
-            if machine.state == "fault":
-                state.fault_since = state.fault_since or time.monotonic()
-                if time.monotonic() - state.fault_since > 1.0 and not state.reset_due:
-                    state.reset_due = True
-            else:
-                state.fault_since = None
         p = progress()
         state.progress = p
         tick["travel"] = float(p["travel_mm"])
@@ -649,30 +666,23 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
                   f"state {machine.state:<8s}{' ' + str(machine.fault_reason) if machine.fault_reason else ''}",
                   end="" if tty else "\n", file=log, flush=True)
 
-    def read(now_ns: int) -> None:
-        if state.reset_due:
-            state.reset_due = False
-            state.resets.append(str(machine.fault_reason))
-            print(f"\nsimulated operator: reset after '{machine.fault_reason}'", file=log, flush=True)
-            machine.operator("reset")
-            executive.rearm()
-        if opts.lockstep:
+    def lockstep_hook(_deadline_ns: int) -> None:
+        # before each period of the simulated clock: the vision worker keeps up, the plant moves one period
+        try:
             wait_for_vision()
-        if advance is not None:
-            advance()
-        inner_read(now_ns)
-        tick["n"] += 1
-        if opts.lockstep and tick["n"] % check_every == 0:
-            try:
+            if advance is not None:
+                advance()
+            if executive.stats.cycles % check_every == check_every - 1:
                 check()
-            except (OSError, RuntimeError) as exc:  # the plant is gone: end the run, keep what is known
-                print(f"\nthe plant does not answer ({exc}); ending the run", file=log)
-                state.stop = True
-                executive.stop()
+        except (OSError, RuntimeError) as exc:  # the plant is gone: end the run, keep what is known
+            print(f"\nthe plant does not answer ({exc}); ending the run", file=log)
+            state.stop = True
+            executive.stop()
 
-    controller.read = read
     monitor = None
-    if not opts.lockstep:
+    if opts.lockstep:
+        clock.add_hook(lockstep_hook)
+    else:
         def watch() -> None:
             while not state.stop:
                 time.sleep(0.25)
@@ -701,18 +711,18 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, controller: Any, machi
     s = cycle_log.summary() if cycle_log.count else None
     signal.signal(signal.SIGINT, old)
     signal.signal(signal.SIGTERM, old_term)
-    return {"cycles": tick["n"], "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
-            "vision_restarts": state.vision_restarts, "resets": list(state.resets),
+    cycles = int(stats.cycles)
+    return {"cycles": cycles, "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
+            "vision_restarts": state.vision_restarts, "resets": list(operator.resets) if operator else [],
             "watchdog_trips": int(stats.watchdog_trips),
-            "ledger": [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None,
-                        e.t_ns, e.grip_error_mm) for e in machine.ledger],
+            "ledger": ledger_rows(machine),
             "counters": {"jobs_seen": machine.counters.jobs_seen, "picked": machine.counters.picked,
                          "missed": dict(machine.counters.missed)},
             "final_state": machine.state, "fault": machine.fault_reason,
             "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
                       "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
                       "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),
-                      "cycles": tick["n"], "clock": "simulated (lockstep)" if opts.lockstep else "wall"}}
+                      "cycles": cycles, "clock": "simulated (lockstep)" if opts.lockstep else "wall"}}
 
 
 def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:
