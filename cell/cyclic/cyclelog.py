@@ -149,6 +149,13 @@ class CycleLog:
         idx = (np.arange(n) + start) % self.capacity
         return self.late[idx], self.exec[idx], self.missed[idx]
 
+    def tail(self, cycles: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int32]]:
+        """Lateness, execution time and missed periods of the last ``cycles`` cycles, oldest first: copies only
+        those (the cost does not grow with the log, so a status snapshot can ask for it every 100 cycles)."""
+        n = min(self.count, self.capacity, max(0, int(cycles)))
+        idx = (np.arange(self.count - n, self.count)) % self.capacity
+        return self.late[idx], self.exec[idx], self.missed[idx]
+
     def summary(self) -> CycleSummary:
         """Exact figures over the cycles in the rings (outside the loop)."""
         return summarize(*self.arrays())
@@ -219,12 +226,12 @@ def recent_stats(log: CycleLog, cycles: int = 2000) -> dict[str, float | int]:
     """Lateness and execution figures of the last ``cycles`` cycles, for a status snapshot (µs)."""
     if not log.count:
         return {}
-    late, ex, _missed = log.arrays()
-    tail = slice(-min(len(late), cycles), None)
-    return {"late_p50_us": round(float(np.percentile(late[tail], 50)) * 1e-3, 1),
-            "late_p99_us": round(float(np.percentile(late[tail], 99)) * 1e-3, 1),
-            "late_max_us": round(float(late[tail].max()) * 1e-3, 1),
-            "exec_p99_us": round(float(np.percentile(ex[tail], 99)) * 1e-3, 1),
+    late, ex, _missed = log.tail(cycles)  # never the whole log: this runs inside the cycle, 10 times a second
+    late_p50, late_p99 = np.percentile(late, [50, 99])
+    return {"late_p50_us": round(float(late_p50) * 1e-3, 1),
+            "late_p99_us": round(float(late_p99) * 1e-3, 1),
+            "late_max_us": round(float(late.max()) * 1e-3, 1),
+            "exec_p99_us": round(float(np.percentile(ex, 99)) * 1e-3, 1),
             "overruns": int(log.overruns)}
 
 

@@ -246,3 +246,19 @@ def test_a_lockstep_clock_runs_its_hooks_before_each_jump() -> None:
     clock.sleep_until(2_000)
     assert seen == [(0, 1_000), (1_000, 2_000)]
     assert clock.now_ns() == 2_000
+
+
+def test_the_snapshot_figures_look_at_the_last_cycles_only() -> None:
+    from cell.cyclic.cyclelog import recent_stats
+
+    log = CycleLog(capacity=1 << 17, period_ns=1_000_000)
+    for k in range(100_000):  # a slow start, then fast cycles: the snapshot must show the recent ones
+        log.record(900_000 if k < 98_000 else 1_000, 500_000 if k < 98_000 else 2_000, 0)
+    late, ex, _ = log.tail(2000)
+    assert len(late) == 2000 and late.max() == 1_000 and ex.max() == 2_000
+    stats = recent_stats(log, cycles=2000)
+    assert stats["late_max_us"] == 1.0 and stats["exec_p99_us"] == 2.0
+    small = CycleLog(capacity=8, period_ns=1_000_000)
+    for k in range(11):  # wrapped once: the last five, oldest first
+        small.record(k, k, 0)
+    assert list(small.tail(5)[0]) == [6, 7, 8, 9, 10] and list(small.tail(50)[0]) == [3, 4, 5, 6, 7, 8, 9, 10]
