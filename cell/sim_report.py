@@ -93,7 +93,9 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path) 
                 "battery_share": opts.battery_share, "belt_speed_m_s": opts.belt_speed_m_s,
                 "spacing_mm": opts.pitch_mm, "seed": opts.seed, "belt_time_s": plant["time_s"],
                 "wall_s": result["wall_s"], "interrupted": result["interrupted"],
-                "vision_waits": result["vision_waits"], "vision_restarts": result.get("vision_restarts", 0)},
+                "vision_waits": result["vision_waits"], "vision_restarts": result.get("vision_restarts", 0),
+                "belt_slip_mm": plant.get("belt_slip_mm"), "longest_plant_step_ms": plant.get("longest_step_ms")},
+        "cpu_share": result.get("cpu", {}),  # real time: each process's CPU, as a share of one core
     }
 
 
@@ -184,6 +186,11 @@ def format_report(report: dict[str, Any]) -> str:
         f"cycle lateness p50 / p99     {f(c['late_p50_us'], '.1f')} / {f(c['late_p99_us'], '.1f')} µs "
         f"({c['clock']} clock), {c['overruns']} overruns in {c['cycles']} cycles",
     ]
+    if c.get("watchdog_trips"):
+        lines.append(f"watchdog trips               {c['watchdog_trips']}")
+    if report.get("cpu_share"):
+        lines.append("CPU (share of one core)      " + ", ".join(
+            f"{name} {100 * share:.0f} %" for name, share in report["cpu_share"].items()))
     if c.get("operator_resets"):
         lines.append(f"faults reset by the simulated operator: {len(c['operator_resets'])} "
                      f"({'; '.join(sorted(set(c['operator_resets'])))})")

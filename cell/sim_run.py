@@ -44,6 +44,7 @@ __all__ = ["home_counts", "vision_liveness"]  # their home is cell.run.assemble
 
 FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
 FEED_BELT_SPEED_M_S = 0.35
+TWIN_RT_PRIORITY = 20  # SCHED_FIFO of `cell plant twin` (emulator 40, controller 50)
 PRERENDER_LIMIT_BYTES = 3 << 30  # X-ray lines of a belt up to this size are rendered before it starts
 VISION_LAG_LINES = 600  # lockstep: the controller waits while the worker is further behind than this
 
@@ -235,6 +236,12 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     signal.signal(signal.SIGINT, lambda *_: running.__setitem__(0, False))
     sys.setswitchinterval(0.0002)
     plant.start_scanner_thread()
+    # The plant is the hardware: it keeps time below the emulator (40) and the controller (50) and above the
+    # vision worker, the one process that may fall behind (its line ring buffers seconds).
+    from cell.cyclic.realtime import setup_realtime
+
+    for warning in setup_realtime(priority=TWIN_RT_PRIORITY, cpus=None, lock_memory=False):
+        print(f"plant twin: {warning}; it keeps time less well on a loaded host", flush=True)
     print(f"plant twin: {len(plant.devices)} devices, link {link_name}, lines to {lines}", flush=True)
     last_t: int | None = None
     try:
@@ -356,6 +363,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
     """
     from contextlib import ExitStack
 
+    from cell.cyclic.realtime import CpuMeter, child_pids, process_cmdline
     from cell.io.joblink import job_from_dict
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
@@ -387,8 +395,8 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             ctl = _wait_control(sock, twin, out / "plant.log")
             stack.callback(ctl.close)
             plant_ctl = _Commands(ctl)
-            stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
-                                                cpu=0 if ncpu > 1 else None))
+            net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
+                                                      cpu=0 if ncpu > 1 else None))
             run_cmd = [*cell, "run", "--iface", MASTER_IF, "--jobs", job_name, "--out", str(ctl_out),
                        "--auto-reset", "1" if opts.auto_reset else "1e9", "--cpu", str(ncpu - 1)]
             if not opts.hmi:
@@ -406,6 +414,12 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             stack.callback(lambda: _stop_process(state.vision))
             _wait_vision(state.vision, out / "vision.json", log)
             plant_ctl.send(cmd="belt_speed", speed_mm_s=speed)
+            cpu = CpuMeter()  # where the CPU goes while the belt runs, per process
+            pids = {"controller": controller.pid, "emulator": net.process.pid if net.process else None,
+                    "plant twin": twin.pid, "vision worker": state.vision.pid, "orchestrator": os.getpid()}
+            planners = [pid for pid in child_pids(controller.pid) if "resource_tracker" not in process_cmdline(pid)]
+            pids.update({f"planner{'' if k == 0 else k}": pid for k, pid in enumerate(planners)})
+            cpu.start(time.monotonic(), {k: v for k, v in pids.items() if v is not None})
             while not state.stop:
                 time.sleep(0.25)
                 if controller.poll() is not None:
@@ -416,6 +430,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
                     print(f"\nthe vision worker exited with {state.vision.returncode}; restarting it "
                           f"(restart {state.vision_restarts})", file=log, flush=True)
                     state.vision = state.restart_vision()
+                    cpu.add(f"vision worker {state.vision_restarts + 1}", state.vision.pid)
                 try:
                     p = plant_ctl.send(cmd="progress")
                 except (OSError, RuntimeError) as exc:
@@ -428,6 +443,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
                     state.last_print = time.monotonic()
                     print(f"belt {p['time_s']:6.1f} s  {float(p['travel_mm']) / 1000.0:6.2f} m  "
                           f"outcomes {p['outcomes']}", file=log, flush=True)
+            cpu.stop(time.monotonic())
             _stop_process(controller)
             report_path = out / "plant.json"
             plant_ctl.send(cmd="report", path=str(report_path.resolve()))
@@ -440,7 +456,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             "interrupted": state.interrupted, "vision_restarts": state.vision_restarts, "resets": r["resets"],
             "watchdog_trips": r["watchdog_trips"], "ledger": r["ledger"], "counters": r["counters"],
             "final_state": r["final_state"], "fault": r["fault"], "cycle": r["cycle"], "plant": plant,
-            "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"]}
+            "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"], "cpu": cpu.shares()}
 
 
 def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: SimOptions) -> subprocess.Popen[bytes]:

@@ -69,6 +69,31 @@ def process_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / _CLOCK_TICKS
 
 
+def child_pids(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux /proc; empty elsewhere or if it is gone)."""
+    out: list[int] = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/children") as fh:
+                out += [int(c) for c in fh.read().split()]
+        except (OSError, ValueError):
+            continue
+    return sorted(set(out))
+
+
+def process_cmdline(pid: int) -> str:
+    """The command line of ``pid``, arguments joined by spaces ("" if it is gone)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            return fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
+    except OSError:
+        return ""
+
+
 class CpuMeter:
     """Where a run's CPU goes: the CPU seconds each named process used between :meth:`start` and
     :meth:`stop`, as a share of one core over the same wall time (1.0 = one core busy throughout)."""
