@@ -2,13 +2,19 @@
 
 * ``fake``: the in-process :class:`~cell.io.fake_bus.FakeBus`, stepped in lockstep (no sleeping).
 * ``emulated``: the real SOEM master (pysoem) on one end of a veth pair, the slave emulator in a network
-  namespace on the other, paced at the cycle period in real time. Needs root, as CI runs.
+  namespace on the other. Needs root, as CI runs. The bring-up runs on the wall clock (SOEM's own
+  timeouts); from the first cycle on, the slaves run in lockstep: each cycle first tells the emulator to run
+  its slaves one period (``tick`` on its control socket), then exchanges real frames, and the master waits
+  up to ``LOCKSTEP_RECEIVE_TIMEOUT_US`` for each reply. So the slaves' clock (drive motion, the belt, the
+  vacuum, the process-data watchdog) counts cycles, not wall time, and a stall of this shared VM (a
+  preempted master, a hypervisor pause) delays a cycle without losing its frame: the contract's outcomes are
+  the same on every run, as on the fake bus. How the bus keeps time at 1 kHz is measured elsewhere
+  (``tests/sim/ethercat/test_soem_end_to_end.py``, ``cell bench bus``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -18,6 +24,10 @@ from cell.io.bus import Bus, ExchangeResult
 from cell.io.fake_bus import FakeBus
 from cell.io.network import CellIo, attach_cell_io, build_fake_bus
 from cell.io.slave_models import DioSlave, EncoderSlave
+
+# How long a lockstep cycle waits for its frame: a lost frame (a fault switch) costs this much wall time; a
+# stall shorter than this costs nothing.
+LOCKSTEP_RECEIVE_TIMEOUT_US = 100_000
 
 
 @dataclass
@@ -30,6 +40,7 @@ class Harness:
     fake: FakeBus | None = None
     net: object | None = None
     results: list[ExchangeResult] = field(default_factory=list)
+    lockstep: bool = False
 
     def bring_up(self) -> CellIo:
         """configure → activate → handles."""
@@ -38,23 +49,29 @@ class Harness:
         return attach_cell_io(self.cfg, self.bus)
 
     def cycle(self, io: CellIo | None, n: int = 1) -> list[tuple[ExchangeResult, int]]:
-        """Run ``n`` cycles: write handles, exchange, read handles (paced in real time when emulated)."""
+        """Run ``n`` cycles: write handles, (emulated: the slaves one period), exchange, read handles."""
         out = []
-        period = self.cfg.cycle.period_s
-        t0 = time.perf_counter()
-        for k in range(n):
+        for _ in range(n):
             if io is not None:
                 io.write()
+            self.tick()
             r = self.bus.exchange()
             out.append(r)
             self.results.append(r[0])
             if io is not None:
                 io.read()
-            if self.kind == "emulated":
-                delay = t0 + (k + 1) * period - time.perf_counter()
-                if delay > 0:
-                    time.sleep(delay)
         return out
+
+    def tick(self) -> None:
+        """Emulated: the slaves run one period (the first call switches the emulator to lockstep); fake: nothing,
+        the fake bus runs its models inside ``exchange``."""
+        if self.fake is not None:
+            return
+        if not self.lockstep:
+            self._send(cmd="lockstep", on=True)
+            self.bus.receive_timeout_us = LOCKSTEP_RECEIVE_TIMEOUT_US  # type: ignore[attr-defined]
+            self.lockstep = True
+        self._send(cmd="tick", n=1)
 
     # --- fault switches, one meaning on both backends -------------------------------------------
     def _send(self, **msg: object) -> None:

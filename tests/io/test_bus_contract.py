@@ -6,11 +6,10 @@ the pysoem master here; it needs root (CI runs as root) and is skipped, with the
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 
 import pytest
-
-import dataclasses
 
 from cell.io.bus import Bus, BusState, ExchangeResult, LayoutError
 from cell.io.cia402 import DriveState, Goal, decode_statusword
@@ -21,11 +20,10 @@ from cell.sim.ethercat.netns import can_make_networks
 from tests.io.bus_harness import Harness, make_harness
 
 _CAN, _WHY = can_make_networks()
-# Real time on a shared VM: a hypervisor stall of a few milliseconds (up to 156 ms measured, decision 0005)
-# costs a 1 kHz bus more frames in a row than any limit allows. Such a run is repeated, up to twice; a real
-# regression fails every run. The fake bus runs in lockstep and is never repeated.
-_REAL_TIME = [pytest.mark.skipif(not _CAN, reason=_WHY), pytest.mark.flaky(reruns=2, reruns_delay=1)]
-BACKENDS = ["fake", pytest.param("emulated", marks=_REAL_TIME)]
+# Both backends run the slaves in lockstep with the cycles (the emulated one through the emulator's `tick`,
+# see tests/io/bus_harness.py), so no outcome here depends on how this shared VM schedules the processes:
+# none is repeated on failure.
+BACKENDS = ["fake", pytest.param("emulated", marks=pytest.mark.skipif(not _CAN, reason=_WHY))]
 
 
 @pytest.fixture(params=BACKENDS)
@@ -116,7 +114,7 @@ def test_encoder_counts_the_moving_belt(harness: Harness) -> None:
     harness.cycle(io, 200)
     moved = io.encoder.count() - before
     expected = 350.0 * 10.0 * 200 * harness.cfg.cycle.period_s  # mm/s × counts/mm × s
-    assert moved == pytest.approx(expected, rel=0.35)  # the emulated belt runs on wall-clock time
+    assert moved == pytest.approx(expected, rel=0.02)  # the belt runs on the slaves' clock: 200 periods
     assert moved > 0
 
 
@@ -258,7 +256,6 @@ def test_inputs_are_readable_while_inactive(harness: Harness) -> None:
 
 
 @pytest.mark.skipif(not _CAN, reason=_WHY)
-@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_a_pdo_read_back_cut_short_on_the_wire_makes_the_bring_up_start_again() -> None:
     # SOEM reads each slave's PDO mapping back over the mailbox; a reply that is lost there shortens the
     # mapping without an error. The bring-up must notice the size and start again, not refuse the network.
@@ -271,7 +268,6 @@ def test_a_pdo_read_back_cut_short_on_the_wire_makes_the_bring_up_start_again() 
 
 
 @pytest.mark.skipif(not _CAN, reason=_WHY)
-@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_a_pdo_read_back_that_stays_short_is_refused_naming_the_slave() -> None:
     with make_harness("emulated") as h:
         h._send(cmd="fail_mapping_reads", position=1, reads=3)  # one per bring-up attempt
@@ -280,7 +276,6 @@ def test_a_pdo_read_back_that_stays_short_is_refused_naming_the_slave() -> None:
 
 
 @pytest.mark.skipif(not _CAN, reason=_WHY)
-@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_a_network_where_no_slave_answers_is_tried_again_then_refused_listing_every_slave() -> None:
     with make_harness("emulated") as h:
         h._send(cmd="silent", on=True)
@@ -290,3 +285,4 @@ def test_a_network_where_no_slave_answers_is_tried_again_then_refused_listing_ev
         h._send(cmd="silent", on=False)  # the link came up after all: a fresh bring-up finds every slave
         h.bus.configure()
         assert h.bus.state is BusState.INACTIVE
+

@@ -14,12 +14,21 @@ from cell.io.bus import BusState, ExchangeResult
 from cell.io.cia402 import Goal
 from cell.io.network import attach_cell_io, chain_specs
 from cell.sim.ethercat.netns import MASTER_IF, NAMESPACE, EmulatedNetwork, can_make_networks, exists
+from tests.io.bus_harness import LOCKSTEP_RECEIVE_TIMEOUT_US
 
 _CAN, _WHY = can_make_networks()
-# Real time on a shared VM: a hypervisor stall of a few milliseconds (up to 156 ms measured, decision 0005)
-# costs a 1 kHz bus more frames in a row than any limit allows. Such a run is repeated, up to twice; a real
-# regression fails every run.
-pytestmark = [pytest.mark.skipif(not _CAN, reason=_WHY), pytest.mark.flaky(reruns=2, reruns_delay=1)]
+pytestmark = pytest.mark.skipif(not _CAN, reason=_WHY)
+
+
+def _lockstep_cycle(net, bus, io, n: int) -> list[ExchangeResult]:  # type: ignore[no-untyped-def]
+    """``n`` cycles with the slaves in lockstep: each first runs them one period, then exchanges."""
+    out = []
+    for _ in range(n):
+        io.write()
+        net.send(cmd="tick", n=1)
+        out.append(bus.exchange()[0])
+        io.read()
+    return out
 
 
 def _cycle(bus, io, n: int, period_s: float) -> list[ExchangeResult]:  # type: ignore[no-untyped-def]
@@ -35,6 +44,10 @@ def _cycle(bus, io, n: int, period_s: float) -> list[ExchangeResult]:  # type: i
     return out
 
 
+# Wall clock by nature: the master and the emulator at 1 kHz in real time, every frame due within SOEM's 2 ms.
+# A stall of this shared VM (up to 156 ms measured, decision 0005) loses more frames than the run allows,
+# whatever the code does; such a run is repeated, up to twice (a real regression fails every run).
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_soem_master_brings_the_whole_emulated_chain_up_and_runs_it() -> None:
     from cell.io.soem import SoemBus
 
@@ -115,9 +128,13 @@ def test_corrupted_replies_count_as_bad_working_counters() -> None:
             bus.configure()
             bus.activate()
             io = attach_cell_io(cfg, bus)
-            _cycle(bus, io, 10, cfg.cycle.period_s)
+            # the slaves in lockstep and a long wait for each frame: only the two corrupted replies are bad,
+            # however this shared VM schedules the two processes (tests/io/bus_harness.py)
+            net.send(cmd="lockstep", on=True)
+            bus.receive_timeout_us = LOCKSTEP_RECEIVE_TIMEOUT_US
+            _lockstep_cycle(net, bus, io, 10)
             net.send(cmd="corrupt", frames=2)
-            results = _cycle(bus, io, 10, cfg.cycle.period_s)
+            results = _lockstep_cycle(net, bus, io, 10)
             assert results.count(ExchangeResult.WKC_WARNING) == 2
             assert bus.state is BusState.ACTIVE
         finally:
