@@ -14,7 +14,8 @@ Lifecycle, after ros2_control's hardware components:
 * FAULT: more than ``bad_wkc_limit`` consecutive cycles came back with a wrong working counter
   (DESIGN.md §4: a burst up to the limit is only a warning), or a slave left OP. ``exchange()``
   goes on running (inputs may still arrive), returns BUS_FAULT, and the
-  cell must hold the drives; ``recover()`` (outside the cycle) tries to bring the slaves back.
+  cell must hold the drives; ``recover()`` (outside the cycle) tries to bring the slaves back. The cell
+  calls it from :class:`cell.io.supervisor.BusSupervisor`'s thread, never from the cycle.
 
 ``exchange()`` is the only call made inside the cycle: it sends the outputs, receives the inputs and
 returns a result code and the working counter; it never raises. Configuration, activation, recovery
@@ -47,6 +48,7 @@ class ExchangeResult(enum.IntEnum):
     WKC_WARNING = 1  # wrong working counter, fewer than the limit in a row: data of this cycle is stale
     BUS_FAULT = 2  # the limit was reached, or a slave left OP: the bus is in FAULT
     NOT_ACTIVE = 3  # exchange() outside ACTIVE/FAULT: nothing was sent
+    BUS_BUSY = 4  # the bus supervisor holds the bus (a recovery under way): nothing was sent this cycle
 
 
 @dataclass(frozen=True)

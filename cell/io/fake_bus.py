@@ -5,11 +5,12 @@ period and returns their inputs, exactly as a real network would deliver them a 
 frames, sockets or a clock. The models are those the EtherCAT emulator runs (:mod:`cell.io.slave_models`).
 
 Fault switches, for tests and ``--sim`` runs: drop frames, offset the working counter, lose a slave,
-freeze a drive's feedback, stick a digital input, raise a drive error code.
+freeze a drive's feedback, stick a digital input, raise a drive error code, make recovery slow.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 
 from cell.io.bringup import setup_steps
@@ -51,6 +52,7 @@ class FakeBus:
         self._since_outputs: list[float] = []
         self._drop_frames = 0
         self._wkc_offset = 0
+        self._recovery_delay_s = 0.0
         self.cycles = 0
         self.wkc_errors = 0
         self.after_step: list[Callable[[float], None]] = []  # a plant stepped with the slaves
@@ -185,6 +187,8 @@ class FakeBus:
         """After a fault: back to ACTIVE if every slave answers again."""
         if self._state is not BusState.FAULT:
             return self._state is BusState.ACTIVE
+        if self._recovery_delay_s > 0.0:
+            time.sleep(self._recovery_delay_s)  # what a real network's state changes and reconfiguration take
         if self._lost:
             return False
         for pos in sorted(self._needs_setup):  # a slave that lost power comes back unconfigured
@@ -225,6 +229,10 @@ class FakeBus:
     def offset_wkc(self, delta: int) -> None:
         """Add ``delta`` to every returned working counter until set back to 0."""
         self._wkc_offset = delta
+
+    def slow_recovery(self, seconds: float) -> None:
+        """Every :meth:`recover` call takes ``seconds`` of wall-clock time (0: as fast as the models)."""
+        self._recovery_delay_s = seconds
 
     def lose_slave(self, position: int) -> None:
         """The slave at ``position`` stops answering (cable pulled, power lost)."""

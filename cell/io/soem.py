@@ -253,12 +253,12 @@ class SoemBus:
         m.read_state()
         raise BusError("slaves did not reach OP: " + self._describe_states())
 
-    def _raw_exchange(self) -> int:
+    def _raw_exchange(self, release_gil: bool = False) -> int:
         m = self._master
         for sd, slave in zip(self._slaves, m.slaves, strict=True):
             slave.output = bytes(sd.out_buffer)
         m.send_processdata()
-        wkc = int(m.receive_processdata(self.receive_timeout_us))
+        wkc = int(m.receive_processdata(self.receive_timeout_us, release_gil=release_gil))
         # In SAFE-OP the slaves take no outputs, so a good cycle counts only the reads of the inputs.
         good = self._expected if self._state is not BusState.INACTIVE else self._expected_inputs
         if wkc == good:
@@ -302,7 +302,14 @@ class SoemBus:
         return [k + 1 for k, s in enumerate(self._master.slaves) if s.state != want]
 
     def recover(self) -> bool:
-        """Bring slaves that left OP back: acknowledge errors, reconfigure power-cycled ones, OP again."""
+        """Bring slaves that left OP back: acknowledge errors, reconfigure power-cycled ones, OP again.
+
+        The cell calls it from the bus supervisor's thread (:mod:`cell.io.supervisor`), which holds the bus
+        meanwhile. pysoem keeps the GIL inside its calls, stopping the cycle's thread for as long as a call
+        lasts: so no call here waits long. A state is awaited by polls of one frame each with sleeps between
+        (not ``state_check``, which spins with the GIL held until its timeout), and process data is received
+        with the GIL released.
+        """
         if self._state is not BusState.FAULT:
             return self._state is BusState.ACTIVE
         m = self._master
@@ -317,20 +324,31 @@ class SoemBus:
             elif state & 0x10:
                 slave.state = (state & 0x0F) | 0x10  # acknowledge the error
                 slave.write_state()
-            if slave.state_check(pysoem.SAFEOP_STATE, 200_000) != pysoem.SAFEOP_STATE:
+            if not self._await_state(slave, pysoem.SAFEOP_STATE, 0.2):
                 slave.state = pysoem.SAFEOP_STATE
                 slave.write_state()
             slave.state = pysoem.OP_STATE
             slave.write_state()
         deadline = time.monotonic() + self.state_timeout_s
         while time.monotonic() < deadline:
-            wkc = self._raw_exchange()
+            wkc = self._raw_exchange(release_gil=True)
             if wkc == self._expected and not self.lost_slaves():
                 self._supervisor.reset()
                 self._state = BusState.ACTIVE
                 return True
             time.sleep(self.period_ns * 1e-9)
         return False
+
+    def _await_state(self, slave: Any, state: int, timeout_s: float, poll_s: float = 0.002) -> bool:
+        """Whether ``slave`` reaches ``state`` within ``timeout_s``: one state read per poll, asleep between."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._master.read_state()
+            if slave.state == state:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
 
     def sdo_read(self, position: int, index: int, subindex: int) -> bytes:
         """Read a CoE object (outside the cycle)."""

@@ -3,7 +3,9 @@
 ``read`` exchanges process data and decodes drives, vacuum and encoder; ``update`` ticks the state
 machine; ``write`` turns its Cartesian setpoint into joint targets through the inverse kinematics and
 its goals into CiA 402 controlwords. A setpoint the kinematics cannot reach, a bus fault or a drive
-fault becomes a fault of the machine (never an exception out of the cycle).
+fault becomes a fault of the machine (never an exception out of the cycle). The bus is brought back by a
+:class:`~cell.io.supervisor.BusSupervisor` (its thread, off the beat): after an operator reset the cycle
+asks for a recovery and, until the supervisor reports, exchanges nothing (``BUS_BUSY``) and homing waits.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from cell.io.bus import BusState, ExchangeResult
 from cell.io.cia402 import Goal
 from cell.io.endpoint import StatusEndpoint
 from cell.io.network import CellIo
+from cell.io.supervisor import BusSupervisor, RecoveryState
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 from cell.states.machine import Inputs, PickCycle
 from cell.states.tracking import BeltTracker
@@ -27,8 +30,10 @@ class Controller:
     def __init__(self, cfg: CellConfig, io: CellIo, machine: PickCycle, tracker: BeltTracker,
                  endpoint: StatusEndpoint | None = None, cycle_stats: Callable[[], dict[str, Any]] | None = None,
                  belt_speed: Callable[[float], None] | None = None, snapshot_every_cycles: int = 100,
-                 vision: Callable[[], dict[str, Any]] | None = None) -> None:
+                 vision: Callable[[], dict[str, Any]] | None = None, supervisor: BusSupervisor | None = None) -> None:
         self.cfg = cfg
+        # Owns the bus's recovery; without one given, an unstarted supervisor recovers inline (lockstep, tests).
+        self.supervisor = supervisor if supervisor is not None else BusSupervisor(io.bus)
         self.vision = vision  # the vision worker's liveness (``alive``, ``silent_s``, ...), for the snapshot
         self.endpoint = endpoint
         self.cycle_stats = cycle_stats  # the executive's recent timing, for the snapshot
@@ -47,8 +52,10 @@ class Controller:
 
     def read(self, now_ns: int) -> None:
         """Exchange and decode."""
-        result, _wkc = self.io.bus.exchange()
+        sup = self.supervisor
+        result, _wkc = sup.exchange()  # BUS_BUSY, nothing sent, while the supervisor holds the bus
         self.last_result = result
+        recovery = sup.state
         io = self.io
         io.read()
         self.tracker.update(io.encoder.count(), now_ns)
@@ -61,10 +68,13 @@ class Controller:
         if p is not None:
             inp.position_mm = p
         inp.vacuum = io.vacuum.get()
+        inp.bus_recovering = recovery is RecoveryState.RECOVERING
         if self._setpoint_fault:
             inp.fault_reason, self._setpoint_fault = self._setpoint_fault, ""
+        elif inp.bus_recovering:
+            inp.fault_reason = ""  # the inputs are stale until the bus is back; homing waits for it
         elif result is ExchangeResult.BUS_FAULT:
-            inp.fault_reason = "EtherCAT bus fault"
+            inp.fault_reason = sup.reason if recovery is RecoveryState.FAILED else "EtherCAT bus fault"
         elif inp.drives_faulted:
             codes = ", ".join(f"{d.name} 0x{d.error_code:04X}" for d in drives if d.faulted)
             inp.fault_reason = f"drive fault: {codes}"
@@ -85,7 +95,7 @@ class Controller:
         before = self.machine.state
         self.machine.tick(self.inputs)
         if before in ("fault", "estop") and self.machine.state == "homing" and self.io.bus.state is BusState.FAULT:
-            self.io.bus.recover()  # an operator reset: bring a faulted bus back (outside the beat, once)
+            self.supervisor.request_recovery()  # an operator reset: the supervisor brings the bus back, off the beat
 
     def write(self, now_ns: int) -> None:
         """Commands to the drives and the valve."""
@@ -148,6 +158,7 @@ class Controller:
         cycle: dict[str, Any] = self.cycle_stats() if self.cycle_stats is not None else {}
         return {
             "state": m.state, "fault": m.fault_reason, "bus": self.io.bus.state.value,
+            "bus_recovery": self.supervisor.state.value,
             "belt_speed_mm_s": round(speed, 1), "valve": m.out.valve, "vacuum": self.inputs.vacuum,
             "job": None if current is None else job_row(current),
             "queue": [job_row(j) for j in sorted(m.pending, key=lambda j: -m.device_x_now(j))][:10],

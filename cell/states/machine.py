@@ -96,6 +96,7 @@ class Inputs:
     position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)  # platform, from the FK of the actual joints
     vacuum: bool = False
     fault_reason: str = ""
+    bus_recovering: bool = False  # the bus supervisor is bringing the bus back: homing waits for it
 
 
 @dataclass
@@ -295,9 +296,22 @@ class PickCycle:
             self._fail(inputs.fault_reason or "a drive faulted")
         elif self.state == "homing" and inputs.fault_reason:
             self._fail(inputs.fault_reason)
+        elif self.state == "homing" and inputs.bus_recovering:
+            self._wait_for_bus()
+            return self.out
         handler = getattr(self, f"_tick_{self.state}")
         handler()
         return self.out
+
+    def _wait_for_bus(self) -> None:
+        """Homing after a reset, while the bus comes back: drives held in quick stop, the valve as it is (a
+        held device stays held), no timeout counted; homing starts afresh once the bus is back."""
+        o = self.out
+        o.quick_stop = True
+        o.enable = False
+        o.fault_reset = False
+        o.setpoint_mm = None
+        self._wait = 0
 
     def _fail(self, reason: str) -> None:
         self.fault_reason = reason

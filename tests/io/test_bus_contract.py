@@ -7,7 +7,8 @@ the pysoem master here; it needs root (CI runs as root) and is skipped, with the
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -15,14 +16,19 @@ from cell.io.bus import Bus, BusState, ExchangeResult, LayoutError
 from cell.io.cia402 import DriveState, Goal, decode_statusword
 from cell.io.drive_model import ERR_OVERCURRENT
 from cell.io.fake_bus import FakeBus
+from cell.io.jobs import FakeJobQueue
 from cell.io.network import CellIo, chain_specs, slave_models
+from cell.io.supervisor import BusSupervisor, RecoveryState
 from cell.sim.ethercat.netns import can_make_networks
+from cell.states.controller import Controller
+from cell.states.machine import PickCycle
+from cell.states.tracking import BeltTracker
 from tests.io.bus_harness import Harness, make_harness
 
 _CAN, _WHY = can_make_networks()
 # Both backends run the slaves in lockstep with the cycles (the emulated one through the emulator's `tick`,
-# see tests/io/bus_harness.py), so no outcome here depends on how this shared VM schedules the processes:
-# none is repeated on failure.
+# see tests/io/bus_harness.py), so no outcome here depends on how this shared VM schedules the processes, and
+# no test is repeated on failure, but the one that measures wall-clock cycle lengths by nature.
 BACKENDS = ["fake", pytest.param("emulated", marks=pytest.mark.skipif(not _CAN, reason=_WHY))]
 
 
@@ -286,3 +292,81 @@ def test_a_network_where_no_slave_answers_is_tried_again_then_refused_listing_ev
         h.bus.configure()
         assert h.bus.state is BusState.INACTIVE
 
+
+class _Cell:
+    """The controller on the harness's bus with a started bus supervisor, cycled by the test as fast as it
+    goes (the slaves in lockstep with it); the length of each cycle during a recovery, and the states."""
+
+    def __init__(self, h: Harness, io: CellIo, supervisor: BusSupervisor) -> None:
+        self.h = h
+        self.tracker = BeltTracker(h.cfg.belt.encoder_counts_per_mm, 10)
+        self.machine = PickCycle(h.cfg, FakeJobQueue(8), self.tracker)
+        self.controller = Controller(h.cfg, io, self.machine, self.tracker, supervisor=supervisor)
+        self.period_ns = h.cfg.cycle.period_ns
+        self.now_ns = time.monotonic_ns()
+        self.cycle_ns: list[int] = []  # the cycles during which the supervisor was recovering
+        self.results: list[ExchangeResult] = []
+        self.states: list[str] = []
+
+    def run_until(self, done: Callable[[], bool], wall_s: float, action: Callable[[], None] | None = None,
+                  action_at_s: float = 0.0) -> bool:
+        """Cycle until ``done()`` or ``wall_s`` seconds; ``action`` runs once, ``action_at_s`` seconds in."""
+        c = self.controller
+        t0 = time.monotonic()
+        while not done():
+            if time.monotonic() - t0 > wall_s:
+                return False
+            if action is not None and time.monotonic() - t0 >= action_at_s:
+                action()
+                action = None
+            self.now_ns += self.period_ns
+            recovering = c.supervisor.state is RecoveryState.RECOVERING
+            a = time.perf_counter_ns()
+            self.h.tick()
+            c.read(self.now_ns)
+            c.update(self.now_ns)
+            c.write(self.now_ns)
+            if recovering or c.supervisor.state is RecoveryState.RECOVERING:
+                self.cycle_ns.append(time.perf_counter_ns() - a)
+            self.results.append(c.last_result)
+            if not self.states or self.states[-1] != self.machine.state:
+                self.states.append(self.machine.state)
+        return True
+
+
+# Wall clock by nature: it measures how long cycles take while another thread recovers the bus, and a stall
+# of this shared VM (up to 156 ms measured, decision 0005) lengthens a cycle whatever the code does.
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
+def test_a_faulted_bus_recovers_after_an_operator_reset_without_the_cycle_ever_blocking(harness: Harness) -> None:
+    # A slave drops off the line: the bus faults, the cell faults. The operator resets while it is still off;
+    # it comes back 0.5 s later. The supervisor's thread brings the bus back (on the fake bus every recover()
+    # call also takes 0.5 s, as a real network's reconfiguration may) while the cycle keeps its beat: it
+    # exchanges nothing while the supervisor holds the bus, homing waits, and then the cell homes to idle.
+    io = harness.bring_up()
+    with BusSupervisor(harness.bus, retry_s=0.02) as supervisor:
+        cell = _Cell(harness, io, supervisor)
+        assert cell.run_until(lambda: cell.machine.state == "idle", 20.0), cell.states
+        harness.remove_last_slave()
+        assert cell.run_until(lambda: cell.machine.state == "fault", 2.0), cell.states
+        assert "EtherCAT bus fault" in cell.machine.fault_reason
+        assert harness.bus.state is BusState.FAULT
+        if harness.fake is not None:
+            harness.fake.slow_recovery(0.5)
+        assert cell.machine.operator("reset") == (True, "")
+        cell.cycle_ns.clear()
+        cell.states.clear()
+        t_reset = time.monotonic()
+        assert cell.run_until(lambda: cell.machine.state == "idle", 20.0, action=harness.reconnect,
+                              action_at_s=0.5), (cell.states, cell.machine.fault_reason, supervisor.reason)
+        wall_s = time.monotonic() - t_reset
+    assert cell.states == ["homing", "idle"]  # homing waited for the bus, never failed back to fault
+    assert supervisor.state is RecoveryState.OK and supervisor.recoveries == 1
+    assert harness.bus.state is BusState.ACTIVE and harness.bus.lost_slaves() == []
+    recovery_s = supervisor.last_recovery_s
+    assert 0.5 <= recovery_s < wall_s
+    assert supervisor.busy_exchanges > 0 and ExchangeResult.BUS_BUSY in cell.results  # it ran while held
+    longest_s = max(cell.cycle_ns) * 1e-9
+    print(f"{harness.kind}: recovery {recovery_s:.3f} s in {supervisor.attempts} attempt(s), longest of "
+          f"{len(cell.cycle_ns)} cycles meanwhile {longest_s * 1e3:.2f} ms, {supervisor.busy_exchanges} found the "
+          "bus held")
+    assert longest_s < recovery_s / 10, (longest_s, recovery_s)
