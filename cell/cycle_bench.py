@@ -70,6 +70,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
     from cell.io.jobs import FakeJobQueue, Job
     from cell.io.network import attach_cell_io
     from cell.io.soem import soem_bus_for
+    from cell.io.supervisor import BusSupervisor
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
     from cell.states.controller import Controller
     from cell.states.machine import PickCycle
@@ -84,6 +85,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
         affinity = os.sched_getaffinity(0)
         load = None
         planner = ProcessPlanner(cfg)
+        supervisor = BusSupervisor(bus)
         try:
             bus.configure()
             bus.activate()
@@ -92,7 +94,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
             tracker = BeltTracker(cfg.belt.encoder_counts_per_mm,
                                   max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s)))
             machine = PickCycle(cfg, queue, tracker, planner)
-            controller = Controller(cfg, io, machine, tracker)
+            controller = Controller(cfg, io, machine, tracker, supervisor=supervisor.start())
             interval_ns = int(600.0 / cfg.belt.speed_mm_s * 1e9)
             state = {"next": 0, "id": 1}
             inner_read = controller.read
@@ -124,6 +126,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
                     "rt_final_state": machine.state, "rt_fault": machine.fault_reason,
                     "realtime_refused": "; ".join(warnings)}
         finally:
+            supervisor.stop()
             reset_realtime()
             os.sched_setaffinity(0, affinity)
             if load is not None and load.is_alive():

@@ -393,6 +393,7 @@ def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions
     from cell.cyclic.cyclelog import CycleLog, recent_stats
     from cell.io.endpoint import StatusEndpoint
     from cell.io.network import attach_cell_io
+    from cell.io.supervisor import BusSupervisor
     from cell.states.controller import Controller
     from cell.states.machine import PickCycle
     from cell.states.planner import InlinePlanner, ProcessPlanner
@@ -416,8 +417,11 @@ def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions
         except OSError as exc:
             print(f"status endpoint not started ({exc})", file=sys.stderr)
             endpoint = None
+    supervisor = BusSupervisor(bus)  # lockstep: recovers at once, in the cycle, while the simulated clock stands
+    if not opts.lockstep:
+        supervisor.start()  # real time: its own thread, off the beat (the caller stops it)
     controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(cycle_log),
-                            belt_speed=belt_speed, vision=vision)
+                            belt_speed=belt_speed, vision=vision, supervisor=supervisor)
     return controller, machine, planner, cycle_log, endpoint
 
 
@@ -471,6 +475,7 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
         jobs = RecordingJobs(job_ring)
         alive = vision_liveness(cfg, job_ring, lambda: state.vision_restarts)
         controller, machine, planner, cycle_log, endpoint = _controller(cfg, bus, jobs, opts, set_speed, alive)
+        stack.callback(controller.supervisor.stop)
         stack.callback(planner.close)
         if endpoint is not None:
             stack.callback(endpoint.stop)
@@ -552,6 +557,7 @@ def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_
         report_path = Path(opts.out) / "plant.json"
         write_plant_report(plant, report_path)
     finally:
+        controller.supervisor.stop()
         planner.close()
         if endpoint is not None:
             endpoint.stop()
