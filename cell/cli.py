@@ -637,13 +637,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the ``cell`` command; returns the process exit status."""
+    """Run the ``cell`` command; returns the process exit status (128 + the signal's number when a SIGINT or
+    SIGTERM stopped it, after everything it started was stopped: see :mod:`cell.shutdown`)."""
+    from cell.shutdown import StopRequested, stop_on_signals
+
     args = build_parser().parse_args(argv)
+    stop_on_signals()
     try:
         status: int = args.func(args)
     except ConfigError as exc:
         print(exc, file=sys.stderr)
         return 2
+    except StopRequested as stop:
+        print(f"cell: {stop}; everything it started is stopped", file=sys.stderr)
+        return stop.exit_status
     return status
 
 

@@ -341,12 +341,7 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
                       "in-process fake bus", file=log)
                 result = _run_fake_bus(cfg, opts, scene, ring, job_ring, state, log)
         finally:
-            vision = state.vision
-            vision.send_signal(signal.SIGTERM)
-            try:
-                vision.wait(20)
-            except subprocess.TimeoutExpired:
-                vision.kill()
+            _stop_process(state.vision, 20.0)
     result["transport"] = "soem+emulator" if ok_net else "fake bus"
     report = _report(cfg, opts, scene, result, out)
     return report
@@ -529,13 +524,21 @@ def _wait_control(path: str, proc: subprocess.Popen[bytes], logfile: Path, timeo
     raise RuntimeError("the plant twin did not come up")
 
 
-def _stop_process(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
+def _stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL after ``timeout_s``; ``proc`` is gone on return, also when a stop signal
+    (:mod:`cell.shutdown`) interrupts the wait."""
+    if proc.poll() is not None:
+        return
+    try:
         proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+    except BaseException:
+        proc.kill()
+        proc.wait(5)
+        raise
 
 
 def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_ring: Any, state: RunState,

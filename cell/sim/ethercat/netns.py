@@ -225,18 +225,38 @@ class EmulatedNetwork:
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
-        if self.control is not None:
-            self.control.close()
-            self.control = None
-        if self.process is not None and self.process.poll() is None:
-            self.process.terminate()
+        """Stop the emulator, remove the namespace and the pair, release the claim: each step runs even when
+        one before it failed, or a stop signal (:mod:`cell.shutdown`: only the first raises) cut it short."""
+        try:
+            if self.control is not None:
+                self.control.close()
+                self.control = None
+            self._stop_emulator()
+        finally:
             try:
-                self.process.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(timeout=5)
-        net_down(self.namespace, self.master_if)
-        shutil.rmtree(self._tmp, ignore_errors=True)
-        if self._claim is not None:
-            os.close(self._claim)  # releases the lock
-            self._claim = None
+                try:
+                    net_down(self.namespace, self.master_if)
+                except BaseException:
+                    net_down(self.namespace, self.master_if)  # once more: the first try may have been cut short
+                    raise
+            finally:
+                shutil.rmtree(self._tmp, ignore_errors=True)
+                if self._claim is not None:
+                    os.close(self._claim)  # releases the lock
+                    self._claim = None
+
+    def _stop_emulator(self) -> None:
+        """SIGTERM, then SIGKILL after 5 s; the emulator is gone on return, also when the wait is interrupted."""
+        proc = self.process
+        if proc is None or proc.poll() is not None:
+            return
+        try:
+            proc.terminate()
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+        except BaseException:
+            proc.kill()
+            proc.wait(timeout=5)
+            raise
