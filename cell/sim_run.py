@@ -409,7 +409,7 @@ def _controller(cfg: CellConfig, bus: Any, jobs: RecordingJobs, opts: SimOptions
             endpoint.start()
             hint = f"token from ${cfg.endpoint.token_env}" if given else f"`cell hmi --token {token}`"
             print(f"status endpoint {endpoint.url}: {hint}", file=sys.stderr)
-        except OSError as exc:
+        except (OSError, RuntimeError) as exc:  # start() says RuntimeError when its thread could not bind
             print(f"status endpoint not started ({exc})", file=sys.stderr)
             endpoint = None
     supervisor = BusSupervisor(bus)  # lockstep: recovers at once, in the cycle, while the simulated clock stands
