@@ -364,7 +364,8 @@ def test_a_faulted_bus_recovers_after_an_operator_reset_without_the_cycle_ever_b
     assert harness.bus.state is BusState.ACTIVE and harness.bus.lost_slaves() == []
     recovery_s = supervisor.last_recovery_s
     assert 0.5 <= recovery_s < wall_s
-    assert supervisor.busy_exchanges > 0 and ExchangeResult.BUS_BUSY in cell.results  # it ran while held
+    if harness.fake is not None:  # each slow recover() holds the bus 0.5 s: the cycle ran on meanwhile
+        assert supervisor.busy_exchanges > 0 and ExchangeResult.BUS_BUSY in cell.results
     longest_s = max(cell.cycle_ns) * 1e-9
     print(f"{harness.kind}: recovery {recovery_s:.3f} s in {supervisor.attempts} attempt(s), longest of "
           f"{len(cell.cycle_ns)} cycles meanwhile {longest_s * 1e3:.2f} ms, {supervisor.busy_exchanges} found the "

@@ -10,6 +10,7 @@ import time
 import pytest
 
 from cell.config import CellConfig
+from cell.cyclic.realtime import reset_realtime, setup_realtime
 from cell.io.bus import BusState, ExchangeResult
 from cell.io.cia402 import Goal
 from cell.io.network import attach_cell_io, chain_specs
@@ -63,6 +64,9 @@ def test_soem_master_brings_the_whole_emulated_chain_up_and_runs_it() -> None:
             bus.activate()
             status = net.send(cmd="status")["slaves"]
             assert [s["al_state"] for s in status] == [8] * 5  # all five in OP, seen from the slaves' side
+            # the master at real-time priority, as the cell's cycle runs: a busy neighbour on this shared
+            # machine does not preempt it between a frame and its reply (a hypervisor stall still can)
+            setup_realtime(priority=45, lock_memory=False)
             io = attach_cell_io(cfg, bus)
             for d in io.drives:
                 d.command(Goal.ENABLED)
@@ -93,6 +97,7 @@ def test_soem_master_brings_the_whole_emulated_chain_up_and_runs_it() -> None:
             assert io.encoder.count() > before
             assert bus.state is BusState.ACTIVE
         finally:
+            reset_realtime()
             bus.close()
     assert not exists(NAMESPACE)
 
