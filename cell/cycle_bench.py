@@ -115,6 +115,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
     from cell.cyclic.executive import ExecutiveSettings
     from cell.cyclic.realtime import reset_realtime, setup_realtime
     from cell.io.soem import soem_bus_for
+    from cell.io.supervisor import BusSupervisor
     from cell.run.assemble import build_controller
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
     from cell.states.planner import ProcessPlanner
@@ -127,11 +128,12 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
         affinity = os.sched_getaffinity(0)
         load = None
         planner = ProcessPlanner(cfg)
+        supervisor = BusSupervisor(bus)
         try:
             bus.configure()
             bus.activate()
             feed = EncoderJobFeed(cfg.belt.encoder_counts_per_mm, 600.0)
-            parts = build_controller(cfg, bus, feed, clock=RealClock(), planner=planner,
+            parts = build_controller(cfg, bus, feed, clock=RealClock(), planner=planner, supervisor=supervisor.start(),
                                      cycle_log=CycleLog(capacity=1 << 18, period_ns=cfg.cycle.period_ns),
                                      settings=ExecutiveSettings(period_ns=cfg.cycle.period_ns,
                                                                 summary_every_cycles=0))
@@ -150,6 +152,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
                     "rt_final_state": machine.state, "rt_fault": machine.fault_reason,
                     "realtime_refused": "; ".join(warnings)}
         finally:
+            supervisor.stop()
             reset_realtime()
             os.sched_setaffinity(0, affinity)
             if load is not None and load.is_alive():

@@ -339,12 +339,7 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
                       "in-process fake bus", file=log)
                 result = _run_fake_bus(cfg, opts, scene, ring, job_ring, state, log)
         finally:
-            vision = state.vision
-            vision.send_signal(signal.SIGTERM)
-            try:
-                vision.wait(20)
-            except subprocess.TimeoutExpired:
-                vision.kill()
+            _stop_process(state.vision, 20.0)
     result["transport"] = "soem+emulator" if ok_net else "fake bus"
     report = _report(cfg, opts, scene, result, out)
     return report
@@ -556,13 +551,21 @@ def _wait_control(path: str, proc: subprocess.Popen[bytes], logfile: Path, timeo
     raise RuntimeError("the plant twin did not come up")
 
 
-def _stop_process(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
+def _stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL after ``timeout_s``; ``proc`` is gone on return, also when a stop signal
+    (:mod:`cell.shutdown`) interrupts the wait."""
+    if proc.poll() is not None:
+        return
+    try:
         proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+    except BaseException:
+        proc.kill()
+        proc.wait(5)
+        raise
 
 
 def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_ring: Any, state: RunState,
@@ -602,6 +605,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     from cell.cyclic.cyclelog import CycleLog
     from cell.cyclic.executive import ExecutiveSettings
     from cell.io.commands import SimulatedOperator
+    from cell.io.supervisor import BusSupervisor
     from cell.run.assemble import build_controller, start_endpoint
     from cell.states.planner import InlinePlanner, ProcessPlanner
 
@@ -615,12 +619,17 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     operator = SimulatedOperator() if not opts.lockstep and opts.auto_reset else None
     endpoint = start_endpoint(cfg, sys.stderr) if opts.hmi else None
     planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
+    # lockstep: recovery after a reset runs at once, in the cycle, while the simulated clock stands still;
+    # real time: the supervisor's own thread, off the beat
+    supervisor = BusSupervisor(bus) if opts.lockstep else BusSupervisor(bus).start()
     try:
         parts = build_controller(cfg, bus, jobs, clock=clock, commands=[operator] if operator else (),
                                  endpoint=endpoint, cycle_log=CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns),
-                                 planner=planner, settings=settings, belt_speed=belt_speed, vision=vision)
+                                 planner=planner, settings=settings, belt_speed=belt_speed, vision=vision,
+                                 supervisor=supervisor)
         return _drive_parts(cfg, opts, parts, clock, operator, ring, state, advance, progress, end, max_belt_s, log)
     finally:
+        supervisor.stop()
         planner.close()
         if endpoint is not None:
             endpoint.stop()

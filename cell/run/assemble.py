@@ -26,6 +26,7 @@ from cell.io.commands import CommandSource
 from cell.io.endpoint import StatusEndpoint
 from cell.io.jobs import JobSource
 from cell.io.network import CellIo, attach_cell_io
+from cell.io.supervisor import BusSupervisor
 from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
 from cell.states.controller import Controller
 from cell.states.machine import PickCycle
@@ -68,7 +69,8 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
                      commands: Sequence[CommandSource] = (), endpoint: StatusEndpoint | None = None,
                      cycle_log: CycleLog | None = None, planner: Planner | None = None,
                      settings: ExecutiveSettings | None = None, belt_speed: Callable[[float], None] | None = None,
-                     vision: Callable[[], dict[str, Any]] | None = None) -> ControllerParts:
+                     vision: Callable[[], dict[str, Any]] | None = None,
+                     supervisor: BusSupervisor | None = None) -> ControllerParts:
     """The controller of the cell on ``bus`` (configured already: SAFE-OP or OP), taking jobs from ``jobs``.
 
     The drive handles read their scaling from the bus; the planner defaults to the inline one (lockstep;
@@ -77,6 +79,8 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
     (default: 2¹⁶ cycles). The endpoint, when given, gets the status snapshot and is polled for commands
     before the other ``commands``. Every reset of a fault re-arms the executive's watchdog. ``belt_speed``
     is the belt's speed command where one exists (simulation), ``vision`` the vision worker's liveness.
+    ``supervisor`` owns the bus's recovery (start it for a real-time run; without one, recovery after a reset
+    runs inline in the cycle that asks for it, deterministic for lockstep runs and tests).
     """
     io = attach_cell_io(cfg, bus)
     tracker = belt_tracker(cfg)
@@ -84,7 +88,7 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
     machine = PickCycle(cfg, jobs, tracker, planner)
     log = cycle_log if cycle_log is not None else CycleLog(capacity=1 << 16, period_ns=cfg.cycle.period_ns)
     controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(log),
-                            belt_speed=belt_speed, vision=vision, commands=commands)
+                            belt_speed=belt_speed, vision=vision, commands=commands, supervisor=supervisor)
     settings = settings or ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
     if settings.period_ns != cfg.cycle.period_ns:
         raise ValueError(f"the executive's period {settings.period_ns} ns is not the configured "
@@ -131,7 +135,7 @@ def start_endpoint(cfg: CellConfig, log: Any) -> StatusEndpoint | None:
     endpoint = StatusEndpoint(token, cfg.endpoint.host, cfg.endpoint.port)
     try:
         endpoint.start()
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:  # start() says RuntimeError when its thread could not bind
         print(f"status endpoint not started ({exc})", file=log, flush=True)
         return None
     hint = f"token from ${cfg.endpoint.token_env}" if given else f"`cell hmi --token {token}`"

@@ -41,6 +41,7 @@ from cell.io.joblink import JobLinkClient, job_to_dict
 from cell.io.jobqueue import JobConsumer
 from cell.io.jobs import RecordingJobs
 from cell.io.soem import soem_bus_for
+from cell.io.supervisor import BusSupervisor
 from cell.run.assemble import ControllerParts, build_controller, ledger_rows, start_endpoint, vision_liveness
 from cell.states.planner import ProcessPlanner
 
@@ -181,12 +182,14 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
         stack.append(endpoint.stop)
     planner = ProcessPlanner(cfg)
     stack.append(planner.close)
+    supervisor = BusSupervisor(bus).start()  # owns the bus's recovery, off the beat
+    stack.append(supervisor.stop)  # before the bus closes (the stack unwinds in reverse)
     jobs = RecordingJobs(jobs_inner)
     cycle_log = CycleLog(capacity=1 << 20, period_ns=cfg.cycle.period_ns)
     operator = None if opts.auto_reset_s is None else SimulatedOperator(round(opts.auto_reset_s * 1e9))
     parts = build_controller(cfg, bus, jobs, clock=RealClock(), endpoint=endpoint, cycle_log=cycle_log,
                              planner=planner, settings=settings, vision=vision,
-                             commands=[operator] if operator is not None else ())
+                             commands=[operator] if operator is not None else (), supervisor=supervisor)
     executive = parts.executive
     interrupted = {"signal": ""}
 
