@@ -133,7 +133,8 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
             bus.configure()
             bus.activate()
             feed = EncoderJobFeed(cfg.belt.encoder_counts_per_mm, 600.0)
-            parts = build_controller(cfg, bus, feed, clock=RealClock(), planner=planner, supervisor=supervisor.start(),
+            parts = build_controller(cfg, bus, feed, clock=RealClock(cfg.cycle.wake_spin_ns), planner=planner,
+                                     supervisor=supervisor.start(),
                                      cycle_log=CycleLog(capacity=1 << 18, period_ns=cfg.cycle.period_ns),
                                      settings=ExecutiveSettings(period_ns=cfg.cycle.period_ns,
                                                                 summary_every_cycles=0))

@@ -247,13 +247,18 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     try:
         while running[0]:
             seq, t_ns = slaves.refresh()
+            wait_s = 0.0003  # nothing new yet: look again soon
             if seq and last_t is None:
                 last_t = t_ns
             elif seq and last_t is not None and t_ns > last_t:
+                started = time.monotonic()
                 plant.step((t_ns - last_t) * 1e-9, t_ns)  # a late step is a long one: the belt lost nothing
                 slaves.push()
                 last_t = t_ns
-            ready, _, _ = select.select([ctrl], [], [], 0.0005)
+                # the emulator publishes once a period: sleep until about the next one (every wake-up of this
+                # loop is CPU the vision worker needs on a 2-core host)
+                wait_s = max(0.0002, 0.001 - (time.monotonic() - started))
+            ready, _, _ = select.select([ctrl], [], [], wait_s)
             if ready:
                 _serve_plant_commands(plant, ctrl, running)
     finally:
@@ -612,7 +617,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     end = end_travel_mm(cfg, scene)
     speed = opts.belt_speed_m_s * 1000.0
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
-    clock = LockstepClock(0) if opts.lockstep else RealClock()
+    clock = LockstepClock(0) if opts.lockstep else RealClock(cfg.cycle.wake_spin_ns)
     ncpu = os.cpu_count() or 1
     rt = {} if opts.lockstep else {"realtime_priority": 50, "cpus": frozenset({ncpu - 1}), "lock_memory": True}
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]

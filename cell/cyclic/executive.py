@@ -19,7 +19,7 @@ from typing import Protocol
 
 from cell.cyclic.clock import Clock
 from cell.cyclic.cyclelog import CycleLog, CycleSummary
-from cell.cyclic.realtime import setup_realtime
+from cell.cyclic.realtime import promote_other_threads, setup_realtime
 
 log = logging.getLogger("cell.cyclic")
 
@@ -56,6 +56,7 @@ class ExecutiveSettings:
     realtime_priority: int | None = None  # SCHED_FIFO priority for the loop's thread (None: leave as is)
     cpus: frozenset[int] | None = None  # CPU affinity for the loop's thread
     lock_memory: bool = False  # mlockall before the loop
+    helper_priority: int | None = None  # the process's other threads to SCHED_FIFO at this priority, on ``cpus``
 
 
 @dataclass
@@ -100,6 +101,9 @@ class Executive:
         gc_was_enabled = gc.isenabled()
         if s.realtime_priority or s.cpus or s.lock_memory:
             for warning in setup_realtime(s.realtime_priority, set(s.cpus) if s.cpus else None, s.lock_memory):
+                log.warning("real-time set-up: %s; carrying on without it", warning)
+        if s.helper_priority:
+            for warning in promote_other_threads(s.helper_priority, set(s.cpus) if s.cpus else None):
                 log.warning("real-time set-up: %s; carrying on without it", warning)
         if freeze_gc:
             gc.collect()

@@ -38,6 +38,32 @@ def setup_realtime(priority: int | None = 50, cpus: set[int] | None = None,
     return warnings
 
 
+def promote_other_threads(priority: int, cpus: set[int] | None) -> list[str]:
+    """Every other thread of this process (Linux) to SCHED_FIFO ``priority`` on ``cpus``; a warning per
+    refusal. The cycle's thread shares the interpreter lock with them: a helper thread that an ordinary
+    process could push off its CPU while it holds the lock would hold up the cycle for a whole time slice
+    (priority inversion through the GIL). At a real-time priority below the cycle's, on the cycle's CPU, a
+    helper runs only while the cycle sleeps and gives the lock back within the switch interval."""
+    import threading
+
+    warnings: list[str] = []
+    me = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError as exc:
+        return [f"the process's threads cannot be listed: {exc}"]
+    for tid in tids:
+        if tid == me:
+            continue
+        try:
+            if cpus:
+                os.sched_setaffinity(tid, cpus)
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            warnings.append(f"thread {tid} to SCHED_FIFO {priority} refused: {exc}")
+    return warnings
+
+
 def current_policy() -> tuple[str, int]:
     """The calling thread's scheduling policy name and priority."""
     policy = os.sched_getscheduler(0)

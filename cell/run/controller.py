@@ -174,7 +174,8 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     ncpu = os.cpu_count() or 1
     cpu = opts.cpu if opts.cpu is not None else ncpu - 1
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=opts.summary_every_cycles,
-                                 realtime_priority=opts.realtime_priority, cpus=frozenset({cpu}), lock_memory=True)
+                                 realtime_priority=opts.realtime_priority, cpus=frozenset({cpu}), lock_memory=True,
+                                 helper_priority=max(1, opts.realtime_priority - 5))
     # the status endpoint's thread must hand the interpreter back to the cycle within 0.2 ms, not 5 ms
     sys.setswitchinterval(0.0002)
     endpoint = start_endpoint(cfg, out_log) if opts.hmi else None
@@ -187,7 +188,8 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     jobs = RecordingJobs(jobs_inner)
     cycle_log = CycleLog(capacity=1 << 20, period_ns=cfg.cycle.period_ns)
     operator = None if opts.auto_reset_s is None else SimulatedOperator(round(opts.auto_reset_s * 1e9))
-    parts = build_controller(cfg, bus, jobs, clock=RealClock(), endpoint=endpoint, cycle_log=cycle_log,
+    parts = build_controller(cfg, bus, jobs, clock=RealClock(cfg.cycle.wake_spin_ns), endpoint=endpoint,
+                             cycle_log=cycle_log,
                              planner=planner, settings=settings, vision=vision,
                              commands=[operator] if operator is not None else (), supervisor=supervisor)
     executive = parts.executive

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 
 import numpy as np
 import pytest
@@ -262,3 +263,25 @@ def test_the_snapshot_figures_look_at_the_last_cycles_only() -> None:
     for k in range(11):  # wrapped once: the last five, oldest first
         small.record(k, k, 0)
     assert list(small.tail(5)[0]) == [6, 7, 8, 9, 10] and list(small.tail(50)[0]) == [3, 4, 5, 6, 7, 8, 9, 10]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root (CAP_SYS_NICE)")
+def test_the_controllers_helper_threads_are_raised_to_a_real_time_priority_on_the_cycles_cpu() -> None:
+    import threading
+
+    from cell.cyclic.realtime import promote_other_threads
+
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait, name="helper")
+    helper.start()
+    try:
+        cpu = max(os.sched_getaffinity(0))
+        assert promote_other_threads(10, {cpu}) == []
+        tid = helper.native_id
+        assert tid is not None
+        assert os.sched_getscheduler(tid) == os.SCHED_FIFO and os.sched_getparam(tid).sched_priority == 10
+        assert os.sched_getaffinity(tid) == {cpu}
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the calling thread is left as it was
+    finally:
+        stop.set()
+        helper.join()
