@@ -25,6 +25,10 @@ if TYPE_CHECKING:
     from cell.sim_run import SimOptions
 
 
+# `cell run --sim` runs on the wall clock from this many CPUs (two hold the paper's experiment: decision 0015)
+REALTIME_MIN_CPUS = 2
+
+
 def _cmd_config_show(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     sys.stdout.write(to_toml(cfg, comments=not args.bare))
@@ -328,11 +332,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from cell.sim_run import run_sim
 
     cfg = load_config(args.config)
-    if not args.lockstep and not args.realtime and (os.cpu_count() or 1) < 4:
-        print(f"cell run --sim: {os.cpu_count()} CPUs cannot hold the controller's 1 ms cycle beside the emulator, "
+    if not args.lockstep and not args.realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
+        print(f"cell run --sim: {os.cpu_count()} CPU cannot hold the controller's 1 ms cycle beside the emulator, "
               "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",
               file=sys.stderr)
         args.lockstep = True
+    if not args.lockstep and not args.realtime:
+        from cell.sim.ethercat.netns import can_make_networks
+
+        ok, why = (False, "asked for the fake bus") if args.fake_bus else can_make_networks()
+        if not ok:
+            # the in-process fake bus puts the plant's physics into the controller's cycle: measured in
+            # lockstep only (decision 0015), so that is its default
+            print(f"cell run --sim: no emulated network ({why}): running --lockstep (--realtime insists)",
+                  file=sys.stderr)
+            args.lockstep = True
     opts = _sim_options(args)
     from cell.sim.ethercat.netns import NetworkInUseError
 
@@ -594,8 +608,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--sim", action="store_true", help="the simulated cell: plant twin, vision, controller")
     _add_scene_args(p_run)
     p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time "
-                       "(the default on fewer than 4 CPUs)")
-    p_run.add_argument("--realtime", action="store_true", help="real time even on fewer than 4 CPUs")
+                       "(the default on one CPU; for slower machines)")
+    p_run.add_argument("--realtime", action="store_true", help="real time even on one CPU")
     p_run.add_argument("--out", default=None, help="where the report and plots go (runs/sim), or the controller's "
                        "controller.json and cycles.npz (runs/cell)")
     p_run.add_argument("--backend", choices=["onnx", "torch"], help="vision inference backend")

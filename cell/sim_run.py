@@ -397,6 +397,12 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             plant_ctl = _Commands(ctl)
             net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
                                                       cpu=0 if ncpu > 1 else None))
+            # the vision worker loads its models before the controller starts (it waits for the job ring the
+            # controller makes): seconds of CPU on both cores must not meet the controller's first cycles
+            state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
+            state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
+            stack.callback(lambda: _stop_process(state.vision))
+            _wait_log(state.vision, out / "vision.log", "waiting for the job ring", log)
             run_cmd = [*cell, "run", "--iface", MASTER_IF, "--jobs", job_name, "--out", str(ctl_out),
                        "--auto-reset", "1" if opts.auto_reset else "1e9", "--cpu", str(ncpu - 1)]
             if not opts.hmi:
@@ -409,9 +415,6 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
                 if controller.poll() is not None or time.monotonic() > deadline:
                     raise RuntimeError(f"the controller did not start: {(out / 'controller.log').read_text()[-2000:]}")
                 time.sleep(0.1)
-            state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
-            state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
-            stack.callback(lambda: _stop_process(state.vision))
             _wait_vision(state.vision, out / "vision.json", log)
             plant_ctl.send(cmd="belt_speed", speed_mm_s=speed)
             cpu = CpuMeter()  # where the CPU goes while the belt runs, per process
@@ -466,6 +469,22 @@ def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: Sim
         cmd += ["--backend", opts.backend]
     with (out / "vision.log").open("ab") as logf:  # the child keeps its own descriptor; a restart appends
         return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _wait_log(proc: subprocess.Popen[bytes], path: Path, text: str, log: Any, timeout_s: float = 180.0) -> None:
+    """Until ``proc`` has written ``text`` to its log ``path`` (RuntimeError if it exits or takes too long)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            if text in path.read_text(errors="replace"):
+                return
+        except OSError:
+            pass
+        if proc.poll() is not None:
+            raise RuntimeError(f"the process logging to {path} exited with {proc.returncode}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"no {text!r} in {path} within {timeout_s:.0f} s")
+        time.sleep(0.1)
 
 
 def _wait_vision(proc: subprocess.Popen[bytes], stats: Path, log: Any, timeout_s: float = 180.0) -> None:

@@ -203,6 +203,29 @@ class _IterSource:
         return next(self._it, None)
 
 
+JOB_RING_WAIT_S = 300.0  # how long `cell vision --jobs NAME` waits for the controller to make the job ring
+
+
+def _attach_when_made(name: str, wait_s: float, stop: threading.Event | None) -> Any:
+    """The job ring ``name`` once its owner (the controller, `cell run --jobs NAME`) has made it; waits up to
+    ``wait_s`` (FileNotFoundError after that), saying once that it waits."""
+    from cell.io.jobqueue import JobProducer
+
+    deadline = time.monotonic() + wait_s
+    said = False
+    while True:
+        try:
+            return JobProducer.attach(name)
+        except FileNotFoundError:
+            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+                raise FileNotFoundError(f"no job ring {name!r} after {wait_s:.0f} s: start the controller "
+                                        f"(`cell run --iface IF --jobs {name}`)") from None
+            if not said:
+                log.info("models loaded; waiting for the job ring %s (the controller makes it)", name)
+                said = True
+            time.sleep(0.1)
+
+
 def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: str | None = None,
                 jobs_out: str | None = None, link: bool = False, link_token: str | None = None,
                 backend: str | None = None, until_end: bool | None = None, stats: str | None = None,
@@ -220,12 +243,15 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
         cal = Calibration.load(calibration)
     if cal is None:
         raise ValueError(f"no calibration for {lines}: give --calibration FILE")
+    v = cfg.vision
+    # the models first (seconds of CPU): a worker may be started before the controller that makes its job ring,
+    # so that loading them never competes with the controller's start-up
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
     ring = None
     if jobs:
-        ring = JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs else JobProducer.attach(jobs)
+        ring = (JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs
+                else _attach_when_made(jobs, JOB_RING_WAIT_S, stop))
     history = [j for _, j in ring.history()] if ring is not None else []
-    v = cfg.vision
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
     threshold = v.score_threshold or device_threshold()
     pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history,
                               on_window=SampleWriter(samples, cfg) if samples else None)
