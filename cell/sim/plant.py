@@ -313,6 +313,8 @@ class SimPlant:
             "tracking_error_max_mm": self.tracking.error_max_mm,
             "belt_travel_mm": self.travel_mm,
             "belt_slip_mm": self.slip_mm(),
+            "robot_counters": dict(vars(self.robot.counters)) if hasattr(self.robot, "counters") else {},
+            "robot_pool_full_bodies": list(getattr(self.robot, "pool_full_bodies", [])),
             "longest_step_ms": self.longest_step_s * 1e3,
             "lines": self.lines_made,
             "time_s": self.time_s,

@@ -51,7 +51,7 @@ _PARK_Y_MM = -3000.0  # where a pooled twin keeps its empty body slots: beside t
 _RETIRE_EVERY = 20  # steps between a pooled twin's checks for bodies to retire
 
 
-def pool_size(devices: Sequence[DeviceBody], zone_x_mm: tuple[float, float], reserve: int = 4) -> int:
+def pool_size(devices: Sequence[DeviceBody], zone_x_mm: tuple[float, float], reserve: int = 6) -> int:
     """Body slots a pooled twin needs: the most devices whose footprints the zone can hold at once while the
     belt carries them (their spacing never changes while they ride), plus ``reserve`` for devices the cup
     holds or that come to rest off the belt."""
@@ -160,7 +160,9 @@ class RobotTwin:
         self._ride: dict[int, tuple[float, float, float]] = {}  # not a body: x − belt travel, y, yaw
         self._rest: dict[int, tuple[float, float, float, float]] = {}  # not a body, at rest off the belt
         self._settle_s: dict[int, float] = {}  # time a body has lain still off the belt
+        self._off_belt_s: dict[int, float] = {}  # time a body has been off the belt
         self._upstream: list[int] = []  # riding devices not yet in the zone, most downstream last
+        self.pool_full_bodies: list[dict[str, float]] = []  # the bodies when the pool first ran full
         self._target = np.zeros(3)
         self._belt_speed_m_s = 0.0
         self._valve = False
@@ -198,6 +200,14 @@ class RobotTwin:
     def bodies_in_use(self) -> int:
         """How many devices are MuJoCo bodies now."""
         return len(self._dev_slot)
+
+    def body_state(self, k: int) -> dict[str, float]:
+        """Where body ``k`` is and how fast it moves (belt frame, mm, mm/s), for diagnostics."""
+        x, y, z, _yaw = self.device_pose_belt(k)
+        vx, vy, vz = self.device_velocity_belt_mm_s(k)
+        return {"device_id": k, "x_mm": round(x, 1), "y_mm": round(y, 1), "z_mm": round(z, 1),
+                "speed_mm_s": round(math.sqrt(vx * vx + vy * vy + vz * vz), 1),
+                "resting_s": round(self._settle_s.get(k, 0.0), 3), "held": k == self._held}
 
     def _bind(self, s: int, k: int) -> None:
         self._slot_dev[s] = k
@@ -266,6 +276,7 @@ class RobotTwin:
         else:
             self._ride[k] = (x - self.belt_travel_mm, y, yaw)
         self._settle_s.pop(k, None)
+        self._off_belt_s.pop(k, None)
         self._park(self._dev_slot[k])
         self._refresh_slots()
 
@@ -288,28 +299,38 @@ class RobotTwin:
                 return
             if not self._admit(k):
                 self.counters.pool_full += 1  # it rides on as a ghost until a slot frees
+                if self.counters.pool_full == 1:
+                    self.pool_full_bodies = [self.body_state(b) for b in self._dev_slot]
                 return
             self._upstream.pop()
 
     def _retire_done(self, dt_s: float) -> None:
-        """Bodies carried out of the zone on the belt ride on exactly; bodies at rest off the belt stay there."""
+        """Bodies that leave the zone downstream on the belt ride on exactly (flat where they are: a device
+        stacked on another or tilted rides too); bodies off the belt (in the bin, on the floor, on the bin's
+        rim) stay where they are once they have lain still for 1 s, or after 3 s off the belt in any case (a
+        device jittering in a pile). The held one stays a body."""
         assert self.live_zone_x_mm is not None
         hi = self.live_zone_x_mm[1]
+        width = self.cfg.belt.width_mm
         for k in list(self._dev_slot):
             if k == self._held:
                 continue
             x, y, z, _yaw = self.device_pose_belt(k)
             dev = self.devices[k]
-            vx, vy, vz = self.device_velocity_belt_mm_s(k)
-            on_belt = abs(z - 0.5 * dev.height_mm) < 3.0 and 0.0 <= y <= self.cfg.belt.width_mm
-            if on_belt and x - 0.5 * max(dev.length_mm, dev.width_mm) > hi:
-                self._release(k, resting=False)
-            elif not on_belt and z < 0.0 and math.sqrt(vx * vx + vy * vy + vz * vz) < 5.0:
-                self._settle_s[k] = self._settle_s.get(k, 0.0) + dt_s
-                if self._settle_s[k] >= 1.0:
-                    self._release(k, resting=True)
-            else:
+            if 0.0 <= y <= width and z > -5.0:  # on the belt, however it lies
                 self._settle_s.pop(k, None)
+                self._off_belt_s.pop(k, None)
+                if x - 0.5 * max(dev.length_mm, dev.width_mm) > hi:
+                    self._release(k, resting=False)
+                continue
+            vx, vy, vz = self.device_velocity_belt_mm_s(k)
+            off = self._off_belt_s[k] = self._off_belt_s.get(k, 0.0) + dt_s
+            if math.sqrt(vx * vx + vy * vy + vz * vz) < 5.0:
+                self._settle_s[k] = self._settle_s.get(k, 0.0) + dt_s
+            else:
+                self._settle_s[k] = 0.0
+            if self._settle_s[k] >= 1.0 or off >= 3.0:
+                self._release(k, resting=True)
 
     def carry_at_belt_speed(self, speed_mm_s: float, max_height_above_belt_mm: float = 60.0) -> int:
         """Give every device that rests on the belt (not held, its centre at most ``max_height_above_belt_mm``

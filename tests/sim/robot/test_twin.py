@@ -376,3 +376,16 @@ def test_a_device_entering_the_pooled_twin_while_the_cup_holds_another_leaves_th
     assert coming.device_id in tw._dev_slot
     offset = np.array(tw.device_pose_belt(dev.device_id)[:3]) - np.array(tw.cup_position_belt_mm())
     assert np.linalg.norm(offset - offset0) < 1.0 and tw.held_device == dev.device_id
+
+
+def test_a_device_stacked_on_another_leaves_the_pooled_twin_with_it_and_rides_on(cfg: CellConfig) -> None:
+    below = DeviceBody(1, 160.0, 80.0, 10.0, 0.4, 2400.0, 300.0)
+    above = DeviceBody(2, 100.0, 50.0, 6.0, 0.1, 2400.0, 300.0)
+    tw = RobotTwin(cfg, [below, above], initial_belt_speed_mm_s=350.0, live_zone_x_mm=(1300.0, 2600.0))
+    q = tw._slot_qadr[tw._dev_slot[above.device_id]]
+    tw.data.qpos[q + 2] = (below.height_mm + 0.5 * above.height_mm + 0.5) * 1e-3  # lying on the other one
+    for _ in range(1500):  # 0.5 m: both carried out of the zone
+        tw.step(DT, tw.joint_targets_rad, 350.0)
+    assert tw.bodies_in_use == 0  # neither holds a slot (the stacked one used to, for good)
+    x, y, _z, _ = tw.device_pose_belt(above.device_id)
+    assert x == pytest.approx(2400.0 + tw.belt_travel_mm, abs=5.0) and y == pytest.approx(300.0, abs=5.0)

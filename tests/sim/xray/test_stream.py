@@ -110,6 +110,21 @@ def test_read_and_render_give_the_same_counts_however_the_belt_moved(phone_scene
     assert not np.array_equal(st.make_stream(phone_scene, CONFIG, 4, spectrum=spectrum).render(0, 300)[0], te)
 
 
+def test_lines_rendered_ahead_in_two_workers_are_the_lines_rendered_as_the_belt_runs(
+        phone_scene: sc.Scene, spectrum: ph.TubeSpectrum) -> None:
+    live = _stream(phone_scene, spectrum)
+    ahead = _stream(phone_scene, spectrum)
+    ahead.prerender(200, workers=2)  # four blocks of 64: two per worker; the lines past them come as usual
+    assert ahead.lines_ahead == 256
+    for s in (live, ahead):
+        s.advance(350.0 * 0.4, 10**9)  # 350 lines, the last 94 past the rendered ones
+    got = [list(iter(s.read, None)) for s in (live, ahead)]
+    assert len(got[0]) == len(got[1]) == 350
+    for a, b in zip(*got, strict=True):
+        assert np.array_equal(a.te, b.te) and np.array_equal(a.he, b.he)
+        assert (a.line_index, a.encoder_count, a.t_ns) == (b.line_index, b.encoder_count, b.t_ns)
+
+
 def test_batteries_pcbs_and_screws_attenuate_more_than_housing_only(phone_scene: sc.Scene,
                                                                     spectrum: ph.TubeSpectrum) -> None:
     stream = _stream(phone_scene, spectrum)
