@@ -298,7 +298,8 @@ def _sim_options(args: argparse.Namespace) -> SimOptions:
     return SimOptions(devices=args.devices, battery_share=args.battery_share, belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
                       out=getattr(args, "out", "runs/sim"), backend=getattr(args, "backend", None),
-                      max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False))
+                      max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False),
+                      config_path=args.config)
 
 
 def _cmd_run_plant(args: argparse.Namespace) -> int:

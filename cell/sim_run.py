@@ -67,6 +67,7 @@ class SimOptions:
     hmi: bool = True
     network: bool = True  # False: the fake bus even where a network namespace could be made
     auto_reset: bool = True  # real time: a simulated operator resets a fault after 1 s (counted in the report)
+    config_path: str | None = None  # the configuration file every process of the run is started with
 
     @property
     def pitch_mm(self) -> float:
@@ -77,6 +78,11 @@ class SimOptions:
 
 
 # --- the twin's scene and plant ---------------------------------------------------------------------------
+def cell_command(opts: SimOptions) -> list[str]:
+    """The `cell` command line prefix every process of the run starts with (its configuration file too)."""
+    return [sys.executable, "-m", "cell.cli", *(("--config", opts.config_path) if opts.config_path else ())]
+
+
 def make_scene(opts: SimOptions) -> Any:
     """The belt of devices the run uses (the plant and the report build the same one from the options)."""
     from cell.sim.xray.scene import Layout, random_scene
@@ -377,7 +383,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
     end = end_travel_mm(cfg, scene)
     speed = opts.belt_speed_m_s * 1000.0
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
-    cell = [sys.executable, "-m", "cell.cli"]
+    cell = cell_command(opts)
 
     def on_signal(*_: object) -> None:
         state.stop = state.interrupted = True
@@ -396,6 +402,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             stack.callback(ctl.close)
             plant_ctl = _Commands(ctl)
             net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
+                                                      config_path=opts.config_path,
                                                       cpu=0 if ncpu > 1 else None))
             # the vision worker loads its models before the controller starts (it waits for the job ring the
             # controller makes): seconds of CPU on both cores must not meet the controller's first cycles
@@ -463,7 +470,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
 
 
 def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: SimOptions) -> subprocess.Popen[bytes]:
-    cmd = [sys.executable, "-m", "cell.cli", "vision", "--lines", f"shm:{line_name}", "--jobs", job_name,
+    cmd = [*cell_command(opts), "vision", "--lines", f"shm:{line_name}", "--jobs", job_name,
            "--calibration", str(cal), "--stats", str(out / "vision.json"), "--samples", str(out / "windows")]
     if opts.backend:
         cmd += ["--backend", opts.backend]
@@ -514,7 +521,7 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
     with ExitStack() as stack:
         net = stack.enter_context(EmulatedNetwork(
             plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
-            ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None))
+            ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None, config_path=opts.config_path))
         bus = soem_bus_for(cfg, MASTER_IF)
         bus.configure()
         bus.activate()
