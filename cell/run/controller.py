@@ -72,15 +72,18 @@ class ControllerOptions:
 
 
 def raw_socket_problem() -> str | None:
-    """Why this process may not open a raw socket (not root and no CAP_NET_RAW), or None if it may."""
-    if os.geteuid() == 0:
-        return None
+    """Why this process may not open a raw socket (no CAP_NET_RAW in its effective set: not root, or a root
+    whose capabilities were dropped, as in a container), or None if it may. Where /proc cannot tell, root may."""
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("CapEff:") and int(line.split()[1], 16) >> CAP_NET_RAW & 1:
-                return None
+            if line.startswith("CapEff:"):
+                if int(line.split()[1], 16) >> CAP_NET_RAW & 1:
+                    return None
+                return "no rights to raw sockets: run as root or give the interpreter CAP_NET_RAW"
     except (OSError, ValueError, IndexError):
         pass
+    if os.geteuid() == 0:
+        return None
     return "no rights to raw sockets: run as root or give the interpreter CAP_NET_RAW"
 
 
