@@ -183,9 +183,9 @@ class PickConfig:
 
     grip_height_mm: float = setting(6.0, 0.0, 200.0, "cup height above the belt at the grip (into the cup's "
                                     "compliance over a flat device)")
-    hover_mm: float = setting(20.0, 1.0, 300.0, "approach ends this far above the grip height (at the search's "
+    hover_mm: float = setting(30.0, 1.0, 300.0, "approach ends this far above the grip height (at the search's "
                               "top, as by default, the Pi path's own descent is the whole descent)")
-    search_mm: float = setting(20.0, 0.0, 200.0, "the grip feels down from this far above the grip height for a "
+    search_mm: float = setting(30.0, 0.0, 200.0, "the grip feels down from this far above the grip height for a "
                                "taller device's top (vacuum switch), then waits at the grip height")
     search_speed_mm_s: float = setting(140.0, 1.0, 2000.0, "speed of that search (the cup's compliance must take "
                                        "the travel during the vacuum switch's delay)")

@@ -69,6 +69,7 @@ class MissReason(enum.Enum):
     TOO_CLOSE = "too close to the previous"
     ALREADY_PAST = "already past"
     VACUUM_NEVER_SEALED = "vacuum never sealed"
+    SEAL_OUT_OF_REACH = "not sealed before the reach's end"  # a later seal would leave no place move
     GRIP_LOST = "grip lost"
     FAULT = "fault"
     ESTOP = "e-stop"
@@ -124,12 +125,21 @@ class _Active:
     attempts: int = 0
     wait: int = 0
     empty: bool = False
+    empty_reason: MissReason = MissReason.VACUUM_NEVER_SEALED
     place: MovingProfile | None = None
     place_ticket: int = 0
     place_start: tuple[float, float, float] | None = None
     place_correction: tuple[float, float, float] = (0.0, 0.0, 0.0)
     grip_error_mm: float | None = None
     grip_z_mm: float | None = None  # where the vacuum switch closed
+    # How late after the grip's start a seal may come (a thin device seals on the retry) so that a place move
+    # leaves from where the lift ends: known to hold at ``seal_ok_s``, known to fail at ``seal_fail_s``, refined
+    # by bisection in the background while the approach runs (``seal_ticket`` asks about ``seal_ask_s``).
+    x_grip_mm: float = 0.0
+    seal_ok_s: float = 0.0
+    seal_fail_s: float = math.inf
+    seal_ticket: int = 0
+    seal_ask_s: float = 0.0
 
 
 @dataclass
@@ -142,6 +152,9 @@ class _Planning:
     count: int
     speed_mm_s: float
     requested_ns: int
+    approach: MovingProfile | None = None  # answered; then the place move from the pick's nominal end is asked
+    x_grip_mm: float = 0.0  # where the grip starts, robot frame
+    place_ticket: int = 0
 
 
 @dataclass
@@ -195,6 +208,8 @@ class PickCycle:
         mid = np.array([0.0, 0.0, self.grip_z])
         self.search_mm = min(p.search_mm, p.hover_mm)
         self.search_step_mm = p.search_speed_mm_s * self.period_s
+        self._t_search = self.search_mm / p.search_speed_mm_s  # the nominal seal: by the end of the search
+        self._t_seal_latest = self._t_search + (1 + p.grip_retries) * p.vacuum_timeout_ms * 1e-3
         # hover at the search's top (the default): the approach's own descent ends there, nothing to add
         self.descend_z = (vertical_profile(self.settings, mid + np.array([0.0, 0.0, p.hover_mm]),
                                            -(p.hover_mm - self.search_mm))
@@ -469,31 +484,88 @@ class PickCycle:
         self.pending = keep
 
     def _collect_approach(self) -> None:
-        """The planner's answer for the chosen job: start the approach, or record why not."""
+        """The planner's answers for the chosen job: the approach, then the place move from where the pick
+        would end (the search down to the grip height and the lift, tracking the belt); start the approach when
+        both exist, else record why not."""
         pl = self.planning
         assert pl is not None
-        plan = self.planner.poll(pl.ticket)
-        if plan is None:
-            if self.inputs.now_ns - pl.requested_ns > 500_000_000:
-                self._fail("the planner did not answer within 0.5 s")
+        if self.inputs.now_ns - pl.requested_ns > 500_000_000:
+            self._fail("the planner did not answer within 0.5 s")
+            return
+        if pl.approach is None:
+            plan = self.planner.poll(pl.ticket)
+            if plan is None:
+                return
+            if not plan.ok:
+                self.planning = None
+                # Its lane is reachable (checked before planning): a device already in the window that no
+                # approach can meet inside the reach was left too late, by the previous pick.
+                unreachable = (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT, PlanStatus.NEAR_SINGULARITY)
+                upstream = pl.x0_mm < self.window[0]
+                reason = MissReason.OUT_OF_REACH if plan.status in unreachable and upstream else MissReason.TOO_CLOSE
+                self._record(pl.job, Outcome.MISSED, reason)
+                return
+            lag = round((self.inputs.now_ns - pl.requested_ns) * 1e-9 / self.period_s)
+            t_descend = len(self.descend_z) * self.period_s
+            x_grip = pl.x0_mm + pl.speed_mm_s * ((lag + plan.samples) * self.period_s + t_descend)
+            if x_grip > self.window[1]:
+                self.planning = None
+                self._record(pl.job, Outcome.MISSED, MissReason.TOO_CLOSE)
+                return
+            pl.approach = plan
+            pl.x_grip_mm = x_grip
+            pl.place_ticket = self._ask_place(pl.job, x_grip, pl.speed_mm_s, self._t_search)
+            return
+        place = self.planner.poll(pl.place_ticket)
+        if place is None:
             return
         self.planning = None
-        if not plan.ok:
-            # Its lane is reachable (checked before planning): a device already in the window that no
-            # approach can meet inside the reach was left too late, by the previous pick.
-            unreachable = (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT, PlanStatus.NEAR_SINGULARITY)
-            upstream = pl.x0_mm < self.window[0]
-            reason = MissReason.OUT_OF_REACH if plan.status in unreachable and upstream else MissReason.TOO_CLOSE
-            self._record(pl.job, Outcome.MISSED, reason)
-            return
-        lag = round((self.inputs.now_ns - pl.requested_ns) * 1e-9 / self.period_s)
-        t_descend = len(self.descend_z) * self.period_s
-        x_grip = pl.x0_mm + pl.speed_mm_s * ((lag + plan.samples) * self.period_s + t_descend)
-        if x_grip > self.window[1]:
+        if not place.ok:
+            # The grip would start inside the window, but the pick would end where no place move leaves from:
+            # the device came too late after the previous one.
             self._record(pl.job, Outcome.MISSED, MissReason.TOO_CLOSE)
             return
-        self.active = _Active(pl.job, plan, pl.x0_mm, pl.count, pl.speed_mm_s, lag)
+        lag = round((self.inputs.now_ns - pl.requested_ns) * 1e-9 / self.period_s)
+        a = _Active(pl.job, pl.approach, pl.x0_mm, pl.count, pl.speed_mm_s, lag)
+        a.x_grip_mm, a.seal_ok_s, a.seal_ask_s = pl.x_grip_mm, self._t_search, self._t_seal_latest
+        a.seal_ticket = self._ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s)
+        self.active = a
         self.begin()
+
+    def _ask_place(self, job: Job, x_grip_mm: float, speed_mm_s: float, t_seal_s: float) -> int:
+        """Ask for the place move from where the lift ends after a seal ``t_seal_s`` after the grip's start
+        (below the grip height by the retries pressed by then)."""
+        p = self.cfg.pick
+        wait_s = p.vacuum_timeout_ms * 1e-3
+        retries = min(p.grip_retries, max(0, math.ceil((t_seal_s - self._t_search) / wait_s - 1e-9) - 1))
+        start = (x_grip_mm + speed_mm_s * (t_seal_s + len(self.lift_z) * self.period_s), self.device_y(job),
+                 self.grip_z - retries * p.retry_depth_mm + float(self.lift_z[-1]))
+        drop = (float(self.drop[0]), float(self.drop[1]), float(self.drop[2]))
+        return self.planner.submit(PlanRequest("place", start, drop, speed_mm_s))
+
+    def _refine_seal_deadline(self, ask_more: bool = True) -> None:
+        """One bisection step of how late a seal may come, when the planner has answered the last; after the
+        seal (``ask_more`` false) only the pending answer is collected, so none is left with the planner."""
+        a = self.active
+        if a is None or a.seal_ticket == 0:
+            return
+        answer = self.planner.poll(a.seal_ticket)
+        if answer is None:
+            return
+        a.seal_ticket = 0
+        if answer.ok:
+            a.seal_ok_s = a.seal_ask_s
+        else:
+            a.seal_fail_s = a.seal_ask_s
+        if ask_more and math.isfinite(a.seal_fail_s) and a.seal_fail_s - a.seal_ok_s > 0.01:
+            a.seal_ask_s = 0.5 * (a.seal_ok_s + a.seal_fail_s)
+            a.seal_ticket = self._ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s)
+
+    def _lift_end_max_x(self, a: _Active) -> float:
+        """The furthest x (robot frame) at which the lift may end: a place move is known to leave from there."""
+        if a.seal_fail_s == math.inf and a.seal_ticket == 0:
+            return math.inf
+        return a.x_grip_mm + a.speed_mm_s * (a.seal_ok_s + len(self.lift_z) * self.period_s)
 
     def _lane_reachable(self, y_mm: float) -> bool:
         """Whether the grip and hover heights are reachable at this y in the middle of the window (cached)."""
@@ -511,6 +583,7 @@ class PickCycle:
     def _tick_approach(self) -> None:
         a = self.active
         assert a is not None
+        self._refine_seal_deadline()
         o = self.out
         o.enable, o.valve = True, False
         n = a.approach.samples
@@ -533,6 +606,7 @@ class PickCycle:
     def _tick_track(self) -> None:
         a = self.active
         assert a is not None
+        self._refine_seal_deadline()
         z = self.hover_z + self.descend_z[min(a.k, len(self.descend_z) - 1)]
         self._set((self._track_x(), self.device_y(a.job), float(z)))
         a.k += 1
@@ -556,23 +630,29 @@ class PickCycle:
             a.k = 0
             self.gripped()
             return
-        if z > bottom:
+        speed = max(0.0, self.tracker.velocity_mm_s)
+        self._refine_seal_deadline()
+        too_late = self._track_x() + speed * len(self.lift_z) * self.period_s > self._lift_end_max_x(a)
+        if z > bottom and not too_late:
             a.k += 1
             return
         a.wait += 1
-        if a.wait >= self.vacuum_cycles:
-            if a.attempts < self.cfg.pick.grip_retries:
+        if a.wait >= self.vacuum_cycles or too_late:
+            if a.attempts < self.cfg.pick.grip_retries and not too_late:
                 a.attempts += 1
                 a.wait = 0
                 return
             self.out.valve = False
             a.empty = True
+            if too_late:
+                a.empty_reason = MissReason.SEAL_OUT_OF_REACH
             a.k = 0
             self.give_up()
 
     def _tick_lift(self) -> None:
         a = self.active
         assert a is not None
+        self._refine_seal_deadline(ask_more=False)
         self.out.valve = not a.empty
         base = a.grip_z_mm if a.grip_z_mm is not None else self.grip_z - a.attempts * self.cfg.pick.retry_depth_mm
         n = len(self.lift_z)
@@ -590,7 +670,7 @@ class PickCycle:
         if a.k < n:
             return
         if a.empty:
-            self._record(a.job, Outcome.MISSED, MissReason.VACUUM_NEVER_SEALED)
+            self._record(a.job, Outcome.MISSED, a.empty_reason)
             self.active = None
             self.lifted_empty()
             return
@@ -616,6 +696,7 @@ class PickCycle:
     def _tick_place(self) -> None:
         a = self.active
         assert a is not None and a.place is not None
+        self._refine_seal_deadline(ask_more=False)
         self.out.valve = True
         n = a.place.samples
         p = a.place.position_mm[min(a.k, n - 1)]
@@ -630,6 +711,7 @@ class PickCycle:
     def _tick_release(self) -> None:
         a = self.active
         assert a is not None
+        self._refine_seal_deadline(ask_more=False)
         self.out.valve = False
         self._hold()
         if not self.inputs.vacuum:

@@ -41,7 +41,7 @@ def test_one_device_is_picked_and_dropped_in_the_bin() -> None:
         assert state in rig.states_seen
 
 
-@pytest.mark.parametrize(("hover_mm", "lift_mm"), [(30.0, 60.0), (20.0, 0.0)])
+@pytest.mark.parametrize(("hover_mm", "lift_mm"), [(40.0, 60.0), (30.0, 0.0)])
 def test_a_pick_works_with_a_separate_descent_or_without_a_straight_lift(hover_mm: float, lift_mm: float) -> None:
     base = CellConfig()
     cfg = dataclasses.replace(base, pick=dataclasses.replace(base.pick, hover_mm=hover_mm, lift_mm=lift_mm))
@@ -86,6 +86,27 @@ def test_on_a_fast_belt_devices_left_too_late_are_recorded_so_not_as_out_of_reac
     picked, missed = rig.picked(), rig.missed()
     assert picked and missed
     assert set(missed.values()) <= {MissReason.TOO_CLOSE.value, MissReason.ALREADY_PAST.value}, missed
+
+
+@pytest.mark.parametrize("gap_mm", [150.0, 200.0, 300.0])
+def test_a_thin_device_that_seals_only_on_the_retry_at_the_reach_s_end_is_a_recorded_miss_not_a_fault(
+        gap_mm: float) -> None:
+    # At 0.7 m/s the second device is gripped late in the window, at the belt's far lane; 4 mm tall, it seals only
+    # when the retry presses deeper. Following it that long would end the lift where no place move leaves from.
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-200.0 - gap_mm, y_mm=680.0, height_mm=4.0)]
+    rig = Rig(devices, belt_speed_mm_s=700.0)
+    assert rig.run_until(lambda: len(rig.machine.ledger) == 2 and rig.state == "idle", 10.0, step_s=0.05), \
+        rig.machine.fault_reason
+    assert "fault" not in rig.states_seen
+    outcome = {e.device_id: (e.outcome, e.reason) for e in rig.machine.ledger}
+    assert outcome[1] == (Outcome.PICKED, None)
+    # Picked when the retry's seal still leaves a place move, else missed with that reason and left on the belt.
+    assert outcome[2] in ((Outcome.PICKED, None), (Outcome.MISSED, MissReason.SEAL_OUT_OF_REACH))
+    assert (devices[1].where is Where.IN_BIN) == (outcome[2][0] is Outcome.PICKED)
+    if gap_mm == 150.0:
+        assert outcome[2][1] is MissReason.SEAL_OUT_OF_REACH
+    if gap_mm == 300.0:
+        assert outcome[2][0] is Outcome.PICKED
 
 
 def test_the_belt_stops_while_the_grip_tracks_it_and_restarts() -> None:
