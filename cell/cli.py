@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 from cell.config import ConfigError, check_file, load_config, to_toml
 
 if TYPE_CHECKING:
-    from cell.sim_run import SimOptions
+    from cell.run.sim import SimOptions
 
 
 # `cell run --sim` runs on the wall clock from this many CPUs (two hold the paper's experiment: decision 0015)
@@ -49,7 +49,7 @@ def _cmd_config_check(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.name == "motion":
-        from cell.motion.bench import format_table, run_motion_bench
+        from cell.bench.motion import format_table, run_motion_bench
 
         result = run_motion_bench(cfg, points=args.points)
         print(format_table(result))
@@ -57,7 +57,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps(result.as_dict()))
         return 0
     if args.name == "bus":
-        from cell.bus_bench import format_bus_table, run_bus_bench
+        from cell.bench.bus import format_bus_table, run_bus_bench
         from cell.sim.ethercat.netns import can_make_networks
 
         ok, why = can_make_networks()
@@ -70,7 +70,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps(figures))
         return 0
     if args.name == "cycle":
-        from cell.cycle_bench import format_cycle_table, realtime, update_cost
+        from cell.bench.cycle import format_cycle_table, realtime, update_cost
         from cell.sim.ethercat.netns import can_make_networks
 
         cycle_figures: dict[str, object] = dict(update_cost(cfg, seconds=min(args.seconds, 30.0)))
@@ -85,7 +85,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps(cycle_figures))
         return 0
     if args.name == "pick":
-        from cell.pick_bench import bench_pick, format_pick_table
+        from cell.bench.pick import bench_pick, format_pick_table
 
         pick = bench_pick(cfg)
         print(format_pick_table(pick))
@@ -107,7 +107,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                               "onnx_with_verifier_ms": total}))
         return 0
     if args.name == "vision":
-        from cell.vision_run import bench_vision
+        from cell.run.vision import bench_vision
 
         bv = bench_vision(cfg, devices=args.devices, seed=args.seed)
         print(f"vision worker on the twin's lines ({bv['devices']} devices, {bv['lines']} lines, "
@@ -123,7 +123,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps(bv))
         return 0
     if args.name == "e2e":
-        from cell.sim_run import bench_e2e
+        from cell.run.sim import bench_e2e
 
         e2e = bench_e2e(cfg, devices=args.devices if args.devices != 30 else 20)
         print("\nend to end, lockstep (removal must stay at 100 %)")
@@ -136,7 +136,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             print(json.dumps(e2e))
         return 0
     if args.name == "xray":
-        from cell.datasets import measure_acquisition
+        from cell.run.dataset import measure_acquisition
         from cell.sim.xray.stream import measure_lines_per_s
 
         twin = measure_lines_per_s()
@@ -158,13 +158,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_dataset(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.dataset_command == "make":
-        from cell.datasets import make_dataset
+        from cell.run.dataset import make_dataset
 
         s = make_dataset(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
         print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
               f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
         return 0
-    from cell.datasets import kind_sheet
+    from cell.run.dataset import kind_sheet
 
     print(kind_sheet(cfg, args.out, args.seed))
     return 0
@@ -241,7 +241,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data
         if data is None:
-            from cell.datasets import make_dataset
+            from cell.run.dataset import make_dataset
 
             data = str(Path(tmp) / "heldout")
             make_dataset(cfg, args.devices, args.seed, data, progress=None)
@@ -258,7 +258,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from cell.vision_run import record_twin
+    from cell.run.vision import record_twin
 
     cfg = load_config(args.config)
     r = record_twin(cfg, args.out, args.devices, args.seed, args.battery_share)
@@ -269,7 +269,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
 def _cmd_vision(args: argparse.Namespace) -> int:
     import logging
 
-    from cell.vision_run import worker_main
+    from cell.run.vision import worker_main
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     cfg = load_config(args.config)
@@ -293,7 +293,7 @@ def _cmd_vision(args: argparse.Namespace) -> int:
 
 
 def _sim_options(args: argparse.Namespace) -> SimOptions:
-    from cell.sim_run import SimOptions
+    from cell.run.sim import SimOptions
 
     return SimOptions(devices=args.devices, battery_share=args.battery_share, belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
@@ -329,8 +329,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return _cmd_run_plant(args)
     if args.out is None:
         args.out = "runs/sim"
-    from cell.sim_report import format_report
-    from cell.sim_run import run_sim
+    from cell.run.report import format_report
+    from cell.run.sim import run_sim
 
     cfg = load_config(args.config)
     if not args.lockstep and not args.realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
@@ -362,7 +362,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_plant_sim(args: argparse.Namespace) -> int:
-    from cell.sim_run import plant_main
+    from cell.run.sim import plant_main
 
     cfg = load_config(args.config)
     return plant_main(cfg, args.iface, args.control, args.lines, _sim_options(args), args.cpu)
@@ -371,14 +371,14 @@ def _cmd_plant_sim(args: argparse.Namespace) -> int:
 def _cmd_plant_twin(args: argparse.Namespace) -> int:
     from contextlib import ExitStack
 
-    from cell.sim_run import twin_main
+    from cell.run.sim import twin_main
 
     cfg = load_config(args.config)
     opts = _sim_options(args)
     with ExitStack() as owned:
         if args.create:
             # started by hand: the twin owns the plant link and the line ring (removed when it ends)
-            from cell.io.linering import LineRingWriter
+            from cell.io.links.linering import LineRingWriter
             from cell.sim.plantlink import PlantLink
 
             pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
@@ -390,7 +390,7 @@ def _cmd_plant_twin(args: argparse.Namespace) -> int:
                       "/dev/shm)", file=sys.stderr)
                 return 2
         if args.calibration:
-            from cell.vision_run import twin_calibration
+            from cell.run.vision import twin_calibration
 
             twin_calibration(cfg, opts.seed).save(args.calibration)
             print(f"plant twin: detector calibration written to {args.calibration}", flush=True)
@@ -472,8 +472,8 @@ def _cmd_cycles_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_bus_scan(args: argparse.Namespace) -> int:
-    from cell.io.bus import BusError
-    from cell.io.soem import scan
+    from cell.io.ethercat.bus import BusError
+    from cell.io.ethercat.soem import scan
 
     try:
         found = scan(args.iface)
@@ -538,9 +538,9 @@ def _cmd_plant_ethercat(args: argparse.Namespace) -> int:
     ticker = None
     if args.link:
         from cell.run.assemble import home_counts
+        from cell.run.sim import link_slaves
         from cell.sim.ethercat.emulator import Ticker
         from cell.sim.plantlink import PlantLink
-        from cell.sim_run import link_slaves
 
         chain = build_chain(cfg, home_counts(cfg), 0.0)
         link = PlantLink.attach(args.link)
@@ -759,8 +759,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``cell`` command; returns the process exit status (128 + the signal's number when a SIGINT or
-    SIGTERM stopped it, after everything it started was stopped: see :mod:`cell.shutdown`)."""
-    from cell.shutdown import StopRequested, stop_on_signals
+    SIGTERM stopped it, after everything it started was stopped: see :mod:`cell.run.shutdown`)."""
+    from cell.run.shutdown import StopRequested, stop_on_signals
 
     args = build_parser().parse_args(argv)
     stop_on_signals()

@@ -1,6 +1,6 @@
 """The operator's text HMI: a Textual app over the controller's status/command endpoint.
 
-The app reads status snapshots (:class:`cell.io.endpoint.StatusClient`, the only part of ``cell`` it uses,
+The app reads status snapshots (:class:`cell.io.links.endpoint.StatusClient`, the only part of ``cell`` it uses,
 DESIGN.md §2) and sends operator commands as messages. It fits 80×24 and grows with the terminal:
 
 * a state bar (cell state, fault reason, bus, belt speed, valve, vacuum, whether the vision worker is alive);
@@ -32,7 +32,7 @@ from textual.screen import ModalScreen, Screen
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
-from cell.io.endpoint import StatusClient
+from cell.io.links.endpoint import StatusClient
 
 RETRY_S = 0.5
 """Seconds between reconnection attempts."""

@@ -17,7 +17,7 @@ ALLOWED = {
     "cell.cyclic": {"cell.config", "cell.states", "cell.io"},
     "cell.vision_worker": {"cell.config", "cell.io"},
     "cell.sim": {"cell.config", "cell.motion", "cell.io"},
-    "hmi_cli": {"cell.io.endpoint"},
+    "hmi_cli": {"cell.io.links.endpoint"},
 }
 
 
@@ -50,7 +50,7 @@ def test_pysoem_is_imported_only_by_the_soem_backend() -> None:
              if any(isinstance(n, (ast.Import, ast.ImportFrom)) and
                     ("pysoem" in [a.name for a in getattr(n, "names", [])] or getattr(n, "module", None) == "pysoem")
                     for n in ast.walk(ast.parse(p.read_text())))]
-    assert users == ["cell/io/soem.py"]
+    assert users == ["cell/io/ethercat/soem.py"]
 
 
 def test_the_plant_controller_imports_nothing_of_the_simulation() -> None:
@@ -65,7 +65,7 @@ def test_the_plant_controller_imports_nothing_of_the_simulation() -> None:
     assert out.stdout.strip() == "[]", out.stdout
     run = ROOT / "cell" / "run"
     lazy = [m for m in _imports(run / "controller.py") | _imports(run / "assemble.py")
-            if m.startswith(("cell.sim", "cell.wiring"))]
+            if m.startswith(("cell.sim", "cell.run.lockstep"))]
     assert lazy == []
 
 

@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 from cell.config.schema import CellConfig
-from cell.pick_bench import PICK_STATES, pick_phases
+from cell.bench.pick import PICK_STATES, pick_phases
 
 
 def test_the_phases_of_every_pick_add_up_to_its_cycle() -> None:

@@ -7,9 +7,9 @@ import time
 import uuid
 
 from cell.config.schema import CellConfig
-from cell.io.jobqueue import JobConsumer, JobProducer
+from cell.io.links.jobqueue import JobConsumer, JobProducer
 from cell.run.assemble import vision_liveness
-from cell.wiring import LockstepCell
+from cell.run.lockstep import LockstepCell
 from hmi_cli.app import render_state
 
 

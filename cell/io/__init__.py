@@ -1,6 +1,10 @@
 """Hardware behind small protocols, real and fake side by side (DESIGN.md §2, §9).
 
-So far: the fieldbus protocol (:mod:`cell.io.bus`), the CiA 402 drive profile (:mod:`cell.io.cia402`),
-the slaves' process-data images (:mod:`cell.io.slaves`), the slave behaviours shared by the fake bus
-and the emulator (:mod:`cell.io.slave_models`, :mod:`cell.io.drive_model`), and the fake bus.
+- :mod:`cell.io.ethercat`: the EtherCAT master side — the bus protocol and SOEM backend, the slaves' process
+  images, CiA 402, bring-up, the drive handle, the bus supervisor; :mod:`cell.io.ethercat.fake` its in-process
+  sibling with the slave models the emulator also runs.
+- :mod:`cell.io.links`: the links between processes — jobs and their rings and WebSocket link, X-ray lines and
+  their ring and file, the status endpoint.
+- :mod:`cell.io.points` (valve, vacuum switch, encoder over a bus), :mod:`cell.io.cell_io` (the controller's
+  handles on the configured chain), :mod:`cell.io.commands` (operator command sources).
 """

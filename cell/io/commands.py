@@ -2,7 +2,7 @@
 
 The controller polls every :class:`CommandSource` it was given once a cycle, passing the cycle's time and
 the machine's state, and answers each command it takes through the source's ``reply``. The status
-endpoint (:class:`cell.io.endpoint.StatusEndpoint`) is one source: a person at `cell hmi`. The
+endpoint (:class:`cell.io.links.endpoint.StatusEndpoint`) is one source: a person at `cell hmi`. The
 :class:`SimulatedOperator` is another, for unattended simulated runs: it resets a fault once the cell
 has stood in it for a while, deciding only from the ``now_ns`` and state it is handed (it never reads a
 clock), and counts the resets it made for the run report.
@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 from typing import Protocol
 
-from cell.io.endpoint import Command
+from cell.io.links.endpoint import Command
 
 log = logging.getLogger("cell.io.commands")
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from typing import Any, Protocol, runtime_checkable
 
-from cell.io.bus import SlaveData
-from cell.io.slaves import ENCODER_CONTROL_SET_COUNTER, DioInputs, DioOutputs, EncoderInputs, EncoderOutputs
+from cell.io.ethercat.bus import SlaveData
+from cell.io.ethercat.slaves import ENCODER_CONTROL_SET_COUNTER, DioInputs, DioOutputs, EncoderInputs, EncoderOutputs
 
 
 @runtime_checkable

@@ -3,7 +3,7 @@
 :func:`build_controller` turns the configuration and the backends — a configured bus, a job source, a
 clock, operator command sources, a cycle log and a status endpoint — into the cycle task and the
 executive that runs it. `cell run` (a plant), `cell run --sim` (lockstep), the lockstep rig of the tests
-(:class:`cell.wiring.LockstepCell`) and the benchmarks all call it; what differs between them is only the
+(:class:`cell.run.lockstep.LockstepCell`) and the benchmarks all call it; what differs between them is only the
 backends they hand in, never code that replaces a part's methods.
 """
 
@@ -21,12 +21,12 @@ from cell.config.schema import CellConfig
 from cell.cyclic.clock import Clock
 from cell.cyclic.cyclelog import CycleLog, recent_stats
 from cell.cyclic.executive import Executive, ExecutiveSettings
-from cell.io.bus import Bus
+from cell.io.cell_io import CellIo, attach_cell_io
 from cell.io.commands import CommandSource
-from cell.io.endpoint import StatusEndpoint
-from cell.io.jobs import JobSource
-from cell.io.network import CellIo, attach_cell_io
-from cell.io.supervisor import BusSupervisor
+from cell.io.ethercat.bus import Bus
+from cell.io.ethercat.supervisor import BusSupervisor
+from cell.io.links.endpoint import StatusEndpoint
+from cell.io.links.jobs import JobSource
 from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
 from cell.states.controller import Controller
 from cell.states.machine import PickCycle

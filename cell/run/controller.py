@@ -35,13 +35,13 @@ from cell.cyclic.clock import RealClock
 from cell.cyclic.cyclelog import CycleLog
 from cell.cyclic.executive import ExecutiveSettings
 from cell.cyclic.realtime import reset_realtime
-from cell.io.bus import BusError, LayoutError
 from cell.io.commands import SimulatedOperator
-from cell.io.joblink import JobLinkClient, job_to_dict
-from cell.io.jobqueue import JobConsumer
-from cell.io.jobs import RecordingJobs
-from cell.io.soem import soem_bus_for
-from cell.io.supervisor import BusSupervisor
+from cell.io.ethercat.bus import BusError, LayoutError
+from cell.io.ethercat.soem import soem_bus_for
+from cell.io.ethercat.supervisor import BusSupervisor
+from cell.io.links.joblink import JobLinkClient, job_to_dict
+from cell.io.links.jobqueue import JobConsumer
+from cell.io.links.jobs import RecordingJobs
 from cell.run.assemble import ControllerParts, build_controller, ledger_rows, start_endpoint, vision_liveness
 from cell.states.planner import ProcessPlanner
 

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell.config.schema import CellConfig
-from cell.io.fake_bus import FakeBus
-from cell.io.jobs import FakeJobQueue, Job
-from cell.io.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.ethercat.fake.fake_bus import FakeBus
+from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.links.jobs import FakeJobQueue, Job
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 
 

@@ -28,8 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.config import CellConfig
-from cell.io.lines import Line
-from cell.io.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.links.lines import Line
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import struct
 from typing import Any, Self
 
-from cell.io import shm as segments
+from cell.io.links import shm as segments
 
 MAGIC = b"CELLPLNK"
 SIZE = 128

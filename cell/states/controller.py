@@ -4,7 +4,7 @@
 machine; ``write`` turns its Cartesian setpoint into joint targets through the inverse kinematics and
 its goals into CiA 402 controlwords. A setpoint the kinematics cannot reach, a bus fault or a drive
 fault becomes a fault of the machine (never an exception out of the cycle). The bus is brought back by a
-:class:`~cell.io.supervisor.BusSupervisor` (its thread, off the beat): after an operator reset the cycle
+:class:`~cell.io.ethercat.supervisor.BusSupervisor` (its thread, off the beat): after an operator reset the cycle
 asks for a recovery and, until the supervisor reports, exchanges nothing (``BUS_BUSY``) and homing waits.
 """
 
@@ -14,12 +14,12 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from cell.config.schema import CellConfig
-from cell.io.bus import BusState, ExchangeResult
-from cell.io.cia402 import Goal
+from cell.io.cell_io import CellIo
 from cell.io.commands import CommandSource
-from cell.io.endpoint import StatusEndpoint
-from cell.io.network import CellIo
-from cell.io.supervisor import BusSupervisor, RecoveryState
+from cell.io.ethercat.bus import BusState, ExchangeResult
+from cell.io.ethercat.cia402 import Goal
+from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
+from cell.io.links.endpoint import StatusEndpoint
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 from cell.states.machine import Inputs, PickCycle
 from cell.states.tracking import BeltTracker

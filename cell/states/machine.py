@@ -24,7 +24,7 @@ import numpy as np
 from transitions import Machine
 
 from cell.config.schema import CellConfig
-from cell.io.jobs import Job, JobSource
+from cell.io.links.jobs import Job, JobSource
 from cell.motion.kinematics import WorkspaceStatus, check_workspace
 from cell.motion.pick import MotionSettings, PlanStatus, plan_line_move, plan_pi_move
 from cell.motion.trajectory import JointLimits

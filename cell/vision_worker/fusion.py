@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.io.jobs import BATTERY_CLASSES, Battery, Job
+from cell.io.links.jobs import BATTERY_CLASSES, Battery, Job
 
 
 def detection_rows(rows: int, *, first: bool = False, last: bool = False) -> tuple[int, int]:

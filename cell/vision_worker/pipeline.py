@@ -16,8 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.config import CellConfig
-from cell.io.jobs import Job
-from cell.io.lines import Line
+from cell.io.links.jobs import Job
+from cell.io.links.lines import Line
 from cell.vision_worker.acquisition import Acquisition, Calibration, Window
 from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels

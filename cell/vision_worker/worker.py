@@ -29,9 +29,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from cell.config import CellConfig
-from cell.io.jobqueue import JobProducer
-from cell.io.jobs import Job
-from cell.io.lines import LineSource
+from cell.io.links.jobqueue import JobProducer
+from cell.io.links.jobs import Job
+from cell.io.links.lines import LineSource
 from cell.vision_worker.pipeline import VisionPipeline
 
 log = logging.getLogger("cell.vision")
@@ -53,7 +53,7 @@ class JsonLinesSink:
     """Jobs as JSON lines (the link's schema) in a file, for regression runs."""
 
     def __init__(self, path: str | Path) -> None:
-        from cell.io.joblink import job_to_dict
+        from cell.io.links.joblink import job_to_dict
 
         self._to_dict = job_to_dict
         self._fh = Path(path).open("a")  # noqa: SIM115 - held open for the worker's life, closed by close()

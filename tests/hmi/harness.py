@@ -1,6 +1,6 @@
 """A real controller for the HMI tests: the lockstep cell, paced in a thread, behind the real endpoint.
 
-Nothing is mocked: the HMI talks WebSocket to :class:`cell.io.endpoint.StatusEndpoint`, which the real
+Nothing is mocked: the HMI talks WebSocket to :class:`cell.io.links.endpoint.StatusEndpoint`, which the real
 :class:`cell.states.controller.Controller` feeds with snapshots and asks for commands every tick.
 """
 
@@ -11,9 +11,9 @@ from collections.abc import Callable
 
 from textual.pilot import Pilot
 
-from cell.io.endpoint import StatusEndpoint
+from cell.io.links.endpoint import StatusEndpoint
 from cell.sim.lockstep import Device
-from cell.wiring import LockstepCell
+from cell.run.lockstep import LockstepCell
 from hmi_cli.app import HmiApp
 
 TOKEN = "operator-secret"

@@ -1,6 +1,6 @@
 """One harness over both bus backends, so the same contract tests run against each.
 
-* ``fake``: the in-process :class:`~cell.io.fake_bus.FakeBus`, stepped in lockstep (no sleeping).
+* ``fake``: the in-process :class:`~cell.io.ethercat.fake.fake_bus.FakeBus`, stepped in lockstep (no sleeping).
 * ``emulated``: the real SOEM master (pysoem) on one end of a veth pair, the slave emulator in a network
   namespace on the other. Needs root, as CI runs. The bring-up runs on the wall clock (SOEM's own
   timeouts); from the first cycle on, the slaves run in lockstep: each cycle first tells the emulator to run
@@ -20,10 +20,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from cell.config import CellConfig
-from cell.io.bus import Bus, ExchangeResult
-from cell.io.fake_bus import FakeBus
-from cell.io.network import CellIo, attach_cell_io, build_fake_bus
-from cell.io.slave_models import DioSlave, EncoderSlave
+from cell.io.ethercat.bus import Bus, ExchangeResult
+from cell.io.cell_io import CellIo, attach_cell_io
+from cell.io.ethercat.fake.fake_bus import FakeBus
+from cell.io.ethercat.fake.chain import build_fake_bus
+from cell.io.ethercat.fake.slave_models import DioSlave, EncoderSlave
 
 # How long a lockstep cycle waits for its frame: a lost frame (a fault switch) costs this much wall time; a
 # stall shorter than this costs nothing.
@@ -153,7 +154,7 @@ def make_harness(kind: str, cfg: CellConfig | None = None) -> Iterator[Harness]:
         finally:
             fake.close()
         return
-    from cell.io.soem import soem_bus_for
+    from cell.io.ethercat.soem import soem_bus_for
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
     with EmulatedNetwork() as net:

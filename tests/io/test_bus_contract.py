@@ -12,13 +12,15 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from cell.io.bus import Bus, BusState, ExchangeResult, LayoutError
-from cell.io.cia402 import DriveState, Goal, decode_statusword
-from cell.io.drive_model import ERR_OVERCURRENT
-from cell.io.fake_bus import FakeBus
-from cell.io.jobs import FakeJobQueue
-from cell.io.network import CellIo, chain_specs, slave_models
-from cell.io.supervisor import BusSupervisor, RecoveryState
+from cell.io.ethercat.bus import Bus, BusState, ExchangeResult, LayoutError
+from cell.io.cell_io import CellIo
+from cell.io.ethercat.cia402 import DriveState, Goal, decode_statusword
+from cell.io.ethercat.fake.drive_model import ERR_OVERCURRENT
+from cell.io.ethercat.fake.fake_bus import FakeBus
+from cell.io.ethercat.fake.chain import slave_models
+from cell.io.links.jobs import FakeJobQueue
+from cell.io.ethercat.slaves import chain_specs
+from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
 from cell.sim.ethercat.netns import can_make_networks
 from cell.states.controller import Controller
 from cell.states.machine import PickCycle
@@ -209,7 +211,7 @@ def test_a_network_that_differs_from_the_chain_is_refused_listing_every_mismatch
     if harness.fake is not None:  # the real network stays as it is; only the expectation changes
         bus = FakeBus(chain_specs(wrong), slave_models(cfg, chain_specs(cfg)), cfg.cycle.period_s)
     else:
-        from cell.io.soem import SoemBus
+        from cell.io.ethercat.soem import SoemBus
         from cell.sim.ethercat.netns import MASTER_IF
 
         bus = SoemBus(MASTER_IF, chain_specs(wrong), cfg.cycle.period_ns)
@@ -253,7 +255,7 @@ def test_inputs_are_readable_while_inactive(harness: Harness) -> None:
     harness.bus.configure()
     results = harness.cycle(None, 5)
     assert {r for r, _ in results} == {ExchangeResult.OK}
-    from cell.io.slaves import El7Inputs
+    from cell.io.ethercat.slaves import El7Inputs
 
     inputs = harness.bus.slaves[0].inputs
     assert isinstance(inputs, El7Inputs)

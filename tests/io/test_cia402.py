@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from cell.io.cia402 import (
+from cell.io.ethercat.cia402 import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
     CW_FAULT_RESET_BIT,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cell.io.cia402 import (
+from cell.io.ethercat.cia402 import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
     CW_FAULT_RESET_BIT,
@@ -15,7 +15,7 @@ from cell.io.cia402 import (
     DriveState,
     decode_statusword,
 )
-from cell.io.drive_model import ERR_FOLLOWING_ERROR, ERR_OVERCURRENT, Cia402DriveModel
+from cell.io.ethercat.fake.drive_model import ERR_FOLLOWING_ERROR, ERR_OVERCURRENT, Cia402DriveModel
 
 DT = 1e-3
 

@@ -9,9 +9,9 @@ from collections.abc import Iterator
 import pytest
 from websockets.asyncio.client import connect
 
-from cell.io.endpoint import ProtocolError, StatusClient, StatusEndpoint, parse_message
+from cell.io.links.endpoint import ProtocolError, StatusClient, StatusEndpoint, parse_message
 from cell.sim.lockstep import Device
-from cell.wiring import LockstepCell
+from cell.run.lockstep import LockstepCell
 
 TOKEN = "s3cret"
 

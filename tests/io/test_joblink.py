@@ -15,8 +15,8 @@ import websockets
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import ServerConnection, serve
 
-from cell.io.endpoint import ProtocolError
-from cell.io.joblink import (
+from cell.io.links.endpoint import ProtocolError
+from cell.io.links.joblink import (
     BATTERY_CLASSES,
     JobLinkClient,
     JobLinkServer,
@@ -25,7 +25,7 @@ from cell.io.joblink import (
     job_to_dict,
     parse_link_message,
 )
-from cell.io.jobs import Battery, Job
+from cell.io.links.jobs import Battery, Job
 
 TOKEN = "s3cret"
 FAST: dict[str, Any] = {"backoff_s": (0.02, 0.2)}
@@ -263,7 +263,7 @@ def test_a_dropped_connection_resumes_without_loss_or_doubling(
 def test_a_bad_message_from_a_client_is_rejected_with_the_reason_and_the_link_stays_up(
         raw: str | bytes, kind: str, server: JobLinkServer, clients: Callable[..., JobLinkClient],
         caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="cell.io.joblink")
+    caplog.set_level(logging.WARNING, logger="cell.io.links.joblink")
     other = clients(server.url)
     wait_until(lambda: other.connected, what="the other client")
 
@@ -280,7 +280,7 @@ def test_a_bad_message_from_a_client_is_rejected_with_the_reason_and_the_link_st
 
     asyncio.run(go())
     assert server.rejected == {kind: 1}
-    assert any(kind in r.getMessage() and r.name == "cell.io.joblink" for r in caplog.records)
+    assert any(kind in r.getMessage() and r.name == "cell.io.links.joblink" for r in caplog.records)
     wait_until(lambda: len(other) == 1, what="the other client's job")
     assert other.connections == 1 and other.rejected == {}
 
@@ -294,7 +294,7 @@ def test_a_bad_message_from_a_client_is_rejected_with_the_reason_and_the_link_st
 def test_an_unauthenticated_client_is_refused_and_closed_while_others_are_served(
         first: str | None, kind: str, code: int, server: JobLinkServer,
         clients: Callable[..., JobLinkClient], caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="cell.io.joblink")
+    caplog.set_level(logging.WARNING, logger="cell.io.links.joblink")
     other = clients(server.url)
     wait_until(lambda: other.connected, what="the other client")
 
@@ -317,7 +317,7 @@ def test_an_unauthenticated_client_is_refused_and_closed_while_others_are_served
 
 def test_a_wrong_token_is_refused(server: JobLinkServer, clients: Callable[..., JobLinkClient],
                                   caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="cell.io.joblink")
+    caplog.set_level(logging.WARNING, logger="cell.io.links.joblink")
     client = clients(server.url, token="guess")
     wait_until(lambda: client.refusals >= 1, what="the refusal")
     server.publish(1, make_job(1))
@@ -330,7 +330,7 @@ def test_a_wrong_token_is_refused(server: JobLinkServer, clients: Callable[..., 
 
 def test_history_overflow_is_reported_as_a_counted_gap(
         clients: Callable[..., JobLinkClient], caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="cell.io.joblink")
+    caplog.set_level(logging.WARNING, logger="cell.io.links.joblink")
     srv = JobLinkServer(TOKEN, history=10, heartbeat_s=0.2)
     srv.start()
     try:
@@ -379,7 +379,7 @@ def test_the_workers_overflows_reach_the_controller_and_add_up_across_servers(
 
 def test_the_client_rejects_bad_messages_from_the_server_and_drops_doubled_jobs(
         caplog: pytest.LogCaptureFixture) -> None:
-    caplog.set_level(logging.WARNING, logger="cell.io.joblink")
+    caplog.set_level(logging.WARNING, logger="cell.io.links.joblink")
 
     def job(seq: int, **change: Any) -> str:
         d = job_to_dict(make_job(seq))

@@ -11,8 +11,8 @@ from multiprocessing import shared_memory
 
 import pytest
 
-from cell.io.jobqueue import MAX_BATTERIES, JobConsumer, JobProducer, QueueError, decode_job, encode_job
-from cell.io.jobs import Battery, Job
+from cell.io.links.jobqueue import MAX_BATTERIES, JobConsumer, JobProducer, QueueError, decode_job, encode_job
+from cell.io.links.jobs import Battery, Job
 
 
 def _job(i: int, batteries: int = 1) -> Job:

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.io.linefile import LineFileError, LineFileReader, LineFileWriter
-from cell.io.linering import LineRingError, LineRingReader, LineRingWriter
-from cell.io.lines import Line
+from cell.io.links.linefile import LineFileError, LineFileReader, LineFileWriter
+from cell.io.links.linering import LineRingError, LineRingReader, LineRingWriter
+from cell.io.links.lines import Line
 
 PIX = 64
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cell.io.lines import Line, LineQueue, LineSource
+from cell.io.links.lines import Line, LineQueue, LineSource
 
 
 def _line(i: int) -> Line:

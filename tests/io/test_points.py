@@ -5,10 +5,11 @@ from __future__ import annotations
 import pytest
 
 from cell.config import CellConfig
-from cell.io.bus import BusState, SlaveData
-from cell.io.cia402 import DriveState, Goal
-from cell.io.drive_model import ERR_SYNC_WATCHDOG
-from cell.io.network import attach_cell_io, build_fake_bus
+from cell.io.ethercat.bus import BusState, SlaveData
+from cell.io.cell_io import attach_cell_io
+from cell.io.ethercat.cia402 import DriveState, Goal
+from cell.io.ethercat.fake.drive_model import ERR_SYNC_WATCHDOG
+from cell.io.ethercat.fake.chain import build_fake_bus
 from cell.io.points import (
     EthercatDigitalOutput,
     EthercatEncoder,
@@ -17,7 +18,7 @@ from cell.io.points import (
     FakeEncoder,
     GpiodOutput,
 )
-from cell.io.slaves import DIO_SPEC, ENCODER_SPEC, el7_spec
+from cell.io.ethercat.slaves import DIO_SPEC, ENCODER_SPEC, el7_spec
 
 
 def test_encoder_count_unwraps_across_the_32_bit_counter() -> None:

@@ -11,7 +11,7 @@ import pytest
 
 from cell.config import CellConfig
 from cell.sim.ethercat.netns import can_make_networks
-from cell.sim_run import SimOptions, run_sim
+from cell.run.sim import SimOptions, run_sim
 
 _CAN, _WHY = can_make_networks()
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from cell.config.schema import CellConfig
-from cell.io.drive_model import ERR_OVERCURRENT
-from cell.io.jobs import Job
+from cell.io.ethercat.fake.drive_model import ERR_OVERCURRENT
+from cell.io.links.jobs import Job
 from cell.sim.lockstep import Device, Where
 from cell.states.machine import STATES, MissReason, Outcome
 from tests.states.rig import Rig

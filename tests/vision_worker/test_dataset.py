@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from cell.config import CellConfig
-from cell.datasets import CLASSES, make_dataset
+from cell.run.dataset import CLASSES, make_dataset
 
 
 def test_a_small_dataset_has_consistent_images_labels_masks_and_a_device_disjoint_split(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cell.io.jobs import Job
+from cell.io.links.jobs import Job
 from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings, belt_position_mm
 
 PITCH = 0.4

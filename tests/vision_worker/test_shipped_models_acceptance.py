@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from cell.config import CellConfig
-from cell.datasets import make_dataset
+from cell.run.dataset import make_dataset
 from cell.vision_worker.classes import CLASSES
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.metrics import VisionMetrics

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from cell.config import CellConfig
-from cell.datasets import make_dataset
+from cell.run.dataset import make_dataset
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.inference import TorchModels
 from cell.vision_worker.models.detector import Detection

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from cell.config import CellConfig
-from cell.io.joblink import JobLinkClient, JobLinkServer
-from cell.io.jobqueue import JobConsumer
-from cell.io.jobs import Job
-from cell.io.linering import LineRingWriter
-from cell.vision_run import record_twin, scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
+from cell.io.links.joblink import JobLinkClient, JobLinkServer
+from cell.io.links.jobqueue import JobConsumer
+from cell.io.links.jobs import Job
+from cell.io.links.linering import LineRingWriter
+from cell.run.vision import record_twin, scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
 from cell.vision_worker.inference import device_threshold, load_models
 from cell.vision_worker.pipeline import VisionPipeline
 from cell.vision_worker.worker import VisionWorker
@@ -80,7 +80,7 @@ def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost_on_ring_or
     models = load_models("onnx", 2)
     pipe = VisionPipeline(CFG, twin_calibration(CFG, 777), models, score_threshold=device_threshold())
     with JobConsumer.create(name, capacity=4) as cons:
-        from cell.io.jobqueue import JobProducer
+        from cell.io.links.jobqueue import JobProducer
 
         prod = JobProducer.attach(name)
 

@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from cell.config.schema import CellConfig
-from cell.io.network import chain_specs, slave_models
-from cell.io.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.ethercat.fake.chain import slave_models
+from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.ethercat.slaves import chain_specs
 from cell.sim.ethercat.esc import EscChain, EscSlave
 from cell.sim.ethercat.od_dump import extend_dictionary, parse_dump
 from cell.sim.ethercat.sii import build_sii

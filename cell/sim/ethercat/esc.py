@@ -5,7 +5,7 @@ address, AL control/status with the state machine's checks and status codes, the
 the SM0/SM1 mailboxes with a CoE SDO server (expedited, normal and segmented transfers, abort codes),
 FMMU-mapped process data for LRD/LWR/LRW with the working-counter rules, distributed-clock registers
 (receive-time latch, system time, offset, delay, SYNC0 activation and cycle time) and a process-data
-watchdog. Behind the process data sits the slave's behaviour model (:mod:`cell.io.slave_models`),
+watchdog. Behind the process data sits the slave's behaviour model (:mod:`cell.io.ethercat.fake.slave_models`),
 run once per SYNC0 period by :meth:`EscChain.tick`.
 
 :class:`EscChain` is a line of slaves as on a real cable: auto-increment addressing counts along it, the
@@ -19,9 +19,9 @@ import struct
 from collections import deque
 from dataclasses import dataclass
 
-from cell.io.bringup import SdoStep
-from cell.io.slave_models import ABORT_STATE, SdoAbortError, SlaveModel
-from cell.io.slaves import SlaveSpec
+from cell.io.ethercat.bringup import SdoStep
+from cell.io.ethercat.fake.slave_models import ABORT_STATE, SdoAbortError, SlaveModel
+from cell.io.ethercat.slaves import SlaveSpec
 from cell.sim.ethercat.sii import layout_for
 
 # Datagram commands.

@@ -228,7 +228,7 @@ class EmulatedNetwork:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         """Stop the emulator, remove the namespace and the pair, release the claim: each step runs even when
-        one before it failed, or a stop signal (:mod:`cell.shutdown`: only the first raises) cut it short."""
+        one before it failed, or a stop signal (:mod:`cell.run.shutdown`: only the first raises) cut it short."""
         try:
             if self.control is not None:
                 self.control.close()

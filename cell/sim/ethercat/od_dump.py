@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from cell.io.slave_models import ObjectDictionary
+from cell.io.ethercat.fake.slave_models import ObjectDictionary
 
 _IDX = re.compile(r"^ Index: ([0-9a-fA-F]{4}) Datatype: ([0-9a-fA-F]{4}) Objectcode: ([0-9a-fA-F]{2}) "
                   r"Name: (.*)$")

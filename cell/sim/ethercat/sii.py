@@ -11,7 +11,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
-from cell.io.slaves import PdoEntry, SlaveSpec
+from cell.io.ethercat.slaves import PdoEntry, SlaveSpec
 
 CAT_STRINGS = 10
 CAT_GENERAL = 30

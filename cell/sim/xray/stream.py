@@ -1,6 +1,6 @@
 """The X-ray twin's line stream: what the encoder-triggered dual-energy line scanner delivers.
 
-:class:`XrayLineStream` implements :class:`cell.io.lines.LineSource`. It is driven by belt travel, never
+:class:`XrayLineStream` implements :class:`cell.io.links.lines.LineSource`. It is driven by belt travel, never
 by a clock: ``advance(travel_mm, now_ns)`` says the belt moved this far by ``now_ns`` (or
 ``advance_at_speed(speed_mm_s, now_ns)``, the travel since the previous call at that speed), and every
 line pitch of travel completes one line; ``read()`` hands the lines out. A stopped belt completes none.
@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.config import CellConfig
-from cell.io.lines import Line
+from cell.io.links.lines import Line
 from cell.sim.xray.materials import LIBRARY
 from cell.sim.xray.physics import (
     COUNT_MAX,

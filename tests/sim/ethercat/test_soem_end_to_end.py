@@ -11,9 +11,10 @@ import pytest
 
 from cell.config import CellConfig
 from cell.cyclic.realtime import reset_realtime, setup_realtime
-from cell.io.bus import BusState, ExchangeResult
-from cell.io.cia402 import Goal
-from cell.io.network import attach_cell_io, chain_specs
+from cell.io.ethercat.bus import BusState, ExchangeResult
+from cell.io.cell_io import attach_cell_io
+from cell.io.ethercat.cia402 import Goal
+from cell.io.ethercat.slaves import chain_specs
 from cell.sim.ethercat.netns import MASTER_IF, NAMESPACE, EmulatedNetwork, can_make_networks, exists
 from tests.io.bus_harness import LOCKSTEP_RECEIVE_TIMEOUT_US
 
@@ -50,7 +51,7 @@ def _cycle(bus, io, n: int, period_s: float) -> list[ExchangeResult]:  # type: i
 # whatever the code does; such a run is repeated, up to twice (a real regression fails every run).
 @pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_soem_master_brings_the_whole_emulated_chain_up_and_runs_it() -> None:
-    from cell.io.soem import SoemBus
+    from cell.io.ethercat.soem import SoemBus
 
     cfg = CellConfig()
     period = cfg.cycle.period_s
@@ -124,7 +125,7 @@ def test_bus_scan_lists_the_slaves_of_a_network_as_json() -> None:
 
 
 def test_corrupted_replies_count_as_bad_working_counters() -> None:
-    from cell.io.soem import SoemBus
+    from cell.io.ethercat.soem import SoemBus
 
     cfg = CellConfig()
     with EmulatedNetwork() as net:

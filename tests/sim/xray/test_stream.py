@@ -7,7 +7,7 @@ import pytest
 
 from cell.config import CellConfig, DetectorConfig
 from cell.cyclic.clock import SimClock
-from cell.io.lines import Line, LineSource
+from cell.io.links.lines import Line, LineSource
 from cell.sim.xray import devices as dv
 from cell.sim.xray import physics as ph
 from cell.sim.xray import scene as sc

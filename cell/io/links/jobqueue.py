@@ -38,8 +38,8 @@ import zlib
 from multiprocessing import shared_memory
 from typing import ClassVar, Self
 
-from cell.io import shm as segments
-from cell.io.jobs import BATTERY_CLASSES, Battery, Job
+from cell.io.links import shm as segments
+from cell.io.links.jobs import BATTERY_CLASSES, Battery, Job
 
 MAGIC = b"CELLJOBQ"
 VERSION = 1
@@ -241,7 +241,7 @@ class JobProducer(JobRing):
 
 
 class JobConsumer(JobRing):
-    """The controller's side, a :class:`cell.io.jobs.JobSource`: :meth:`pop` in the cycle."""
+    """The controller's side, a :class:`cell.io.links.jobs.JobSource`: :meth:`pop` in the cycle."""
 
     def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
         super().__init__(shm, owner=owner)

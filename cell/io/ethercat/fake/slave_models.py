@@ -13,9 +13,9 @@ import ctypes
 import struct
 from dataclasses import dataclass, field, replace
 
-from cell.io.cia402 import MODE_CSP, DriveState
-from cell.io.drive_model import ERR_SYNC_WATCHDOG, Cia402DriveModel, DriveModelParams
-from cell.io.slaves import (
+from cell.io.ethercat.cia402 import MODE_CSP, DriveState
+from cell.io.ethercat.fake.drive_model import ERR_SYNC_WATCHDOG, Cia402DriveModel, DriveModelParams
+from cell.io.ethercat.slaves import (
     ENCODER_CONTROL_SET_COUNTER,
     ENCODER_STATUS_SET_COUNTER_DONE,
     El7Inputs,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from cell.io.cia402 import (
+from cell.io.ethercat.cia402 import (
     CW_FAULT_RESET_BIT,
     MODE_CSP,
     SW_CSP_FOLLOWING,

@@ -15,7 +15,7 @@ from typing import Any, BinaryIO, Self
 
 import numpy as np
 
-from cell.io.lines import Line
+from cell.io.links.lines import Line
 
 MAGIC = b"CELLLINES"
 VERSION = 1
@@ -58,7 +58,7 @@ class LineFileWriter:
 
 
 class LineFileReader:
-    """A recorded file as a :class:`cell.io.lines.LineSource`: one line per :meth:`read`, None at the end."""
+    """A recorded file as a :class:`cell.io.links.lines.LineSource`: one line per :meth:`read`, None at the end."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)

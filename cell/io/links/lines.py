@@ -5,7 +5,7 @@ belt travel (0.1 mm native, 0.4 mm when the detector bins 4×4): the high-energy
 every pixel, the line's index, the belt encoder count at which it was acquired and the (monotonic) time.
 A stopped belt gives no lines.
 
-The protocol is the *non-blocking read* form, like :class:`cell.io.jobs.JobSource`: ``read()`` returns the
+The protocol is the *non-blocking read* form, like :class:`cell.io.links.jobs.JobSource`: ``read()`` returns the
 oldest line not yet read, or ``None`` at once when none has arrived, so a consumer polls it from its own loop
 and never waits inside a driver. (An iterator form would have to block or to end at the first gap; a poll
 does neither.)

@@ -21,7 +21,7 @@ on the wall clock, with stale inputs, and the state machine holds (homing waits 
 
 What the lock cannot stop: pysoem holds the GIL inside most of its calls (``state_check``, ``read_state``,
 ``write_state``, a slave's ``recover``/``reconfig``), so a call made by the supervisor stops the cycle's
-thread for as long as the call lasts. :meth:`cell.io.soem.SoemBus.recover` therefore waits for states by
+thread for as long as the call lasts. :meth:`cell.io.ethercat.soem.SoemBus.recover` therefore waits for states by
 polling (one frame per poll, sleeping between polls) instead of ``state_check`` with a long timeout, and
 receives its frames with the GIL released; what remains is a few frame round trips per call.
 
@@ -38,9 +38,9 @@ import time
 from collections.abc import Callable
 from types import TracebackType
 
-from cell.io.bus import Bus, BusState, ExchangeResult
+from cell.io.ethercat.bus import Bus, BusState, ExchangeResult
 
-log = logging.getLogger("cell.io.supervisor")
+log = logging.getLogger("cell.io.ethercat.supervisor")
 
 _BUSY = (ExchangeResult.BUS_BUSY, 0)
 

@@ -2,7 +2,7 @@
 
 Each :meth:`FakeBus.exchange` hands the outputs to every slave model, advances the models by one cycle
 period and returns their inputs, exactly as a real network would deliver them a cycle later — without
-frames, sockets or a clock. The models are those the EtherCAT emulator runs (:mod:`cell.io.slave_models`).
+frames, sockets or a clock. The models are those the EtherCAT emulator runs (:mod:`cell.io.ethercat.fake.slave_models`).
 
 Fault switches, for tests and ``--sim`` runs: drop frames, offset the working counter, lose a slave,
 freeze a drive's feedback, stick a digital input, raise a drive error code, make recovery slow.
@@ -13,8 +13,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 
-from cell.io.bringup import setup_steps
-from cell.io.bus import (
+from cell.io.ethercat.bringup import setup_steps
+from cell.io.ethercat.bus import (
     BusError,
     BusState,
     ExchangeResult,
@@ -25,14 +25,14 @@ from cell.io.bus import (
     WkcSupervisor,
     check_layout,
 )
-from cell.io.slave_models import DioSlave, DriveSlave, SdoAbortError, SlaveModel
-from cell.io.slaves import SlaveSpec
+from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, SdoAbortError, SlaveModel
+from cell.io.ethercat.slaves import SlaveSpec
 
 _WKC_PER_SLAVE = 3  # LRW: +1 for the read of its inputs, +2 for the write of its outputs
 
 
 class FakeBus:
-    """The :class:`cell.io.bus.Bus` protocol over in-process slave models."""
+    """The :class:`cell.io.ethercat.bus.Bus` protocol over in-process slave models."""
 
     def __init__(self, chain: Sequence[SlaveSpec], models: Sequence[SlaveModel], period_s: float,
                  bad_wkc_limit: int = 3, following_error_window_counts: int = 30000,

@@ -11,9 +11,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from cell.io.bus import BusError
-from cell.io.cia402 import MODE_CSP, PositionScaling
-from cell.io.slaves import SlaveSpec
+from cell.io.ethercat.bus import BusError
+from cell.io.ethercat.cia402 import MODE_CSP, PositionScaling
+from cell.io.ethercat.slaves import SlaveSpec
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
-from cell.io.jobs import Job
-from cell.io.lines import Line, LineSource
+from cell.io.links.jobs import Job
+from cell.io.links.lines import Line, LineSource
 
 log = logging.getLogger("cell.vision")
 
@@ -69,7 +69,7 @@ def scene_lines(scene: Any, cfg: CellConfig, seed: int, lead_out_mm: float = 200
 
 def twin_calibration(cfg: CellConfig, seed: int) -> Any:
     """The calibration of the twin detector drawn from ``seed`` (dark: source off; flat: empty belt)."""
-    from cell.datasets import calibrate_twin
+    from cell.run.dataset import calibrate_twin
 
     return calibrate_twin(cfg, seed)
 
@@ -77,7 +77,7 @@ def twin_calibration(cfg: CellConfig, seed: int) -> Any:
 def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
                 battery_share: float = 0.7) -> dict[str, Any]:
     """Write the lines of a random belt to ``out`` and its calibration to ``out`` + ``.calibration.npz``."""
-    from cell.io.linefile import LineFileWriter
+    from cell.io.links.linefile import LineFileWriter
 
     out = Path(out)
     scene = twin_scene(devices, seed, battery_share)
@@ -176,7 +176,7 @@ def open_source(spec: str, cfg: CellConfig, *, devices: int = 30, seed: int = 1,
     from cell.vision_worker.acquisition import Calibration
 
     if spec.startswith("shm:"):
-        from cell.io.linering import LineRingReader
+        from cell.io.links.linering import LineRingReader
 
         reader = LineRingReader.attach(spec[4:])
         return reader, None, {}, reader
@@ -186,7 +186,7 @@ def open_source(spec: str, cfg: CellConfig, *, devices: int = 30, seed: int = 1,
         lines = scene_lines(scene, cfg, seed)
         src: LineSource = PacedTwinSource(lines, period) if paced else _IterSource(lines)
         return src, twin_calibration(cfg, seed), {"truth": truth_records(scene), "seed": seed}, None
-    from cell.io.linefile import LineFileReader
+    from cell.io.links.linefile import LineFileReader
 
     f = LineFileReader(spec)
     cal = None
@@ -209,7 +209,7 @@ JOB_RING_WAIT_S = 300.0  # how long `cell vision --jobs NAME` waits for the cont
 def _attach_when_made(name: str, wait_s: float, stop: threading.Event | None) -> Any:
     """The job ring ``name`` once its owner (the controller, `cell run --jobs NAME`) has made it; waits up to
     ``wait_s`` (FileNotFoundError after that), saying once that it waits."""
-    from cell.io.jobqueue import JobProducer
+    from cell.io.links.jobqueue import JobProducer
 
     deadline = time.monotonic() + wait_s
     said = False
@@ -232,7 +232,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                 devices: int = 30, seed: int = 1, create_jobs: bool = False,
                 stop: threading.Event | None = None, samples: str | None = None) -> dict[str, Any]:
     """`cell vision`: run the worker (see the module docstring); returns its final figures."""
-    from cell.io.jobqueue import JobProducer
+    from cell.io.links.jobqueue import JobProducer
     from cell.vision_worker.acquisition import Calibration
     from cell.vision_worker.inference import device_threshold, load_models
     from cell.vision_worker.pipeline import VisionPipeline
@@ -270,7 +270,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     if jobs_out:
         sinks.append(JsonLinesSink(jobs_out))
     if link:
-        from cell.io.joblink import JobLinkServer
+        from cell.io.links.joblink import JobLinkServer
 
         token = link_token or os.environ.get(v.link_token_env)
         if not token:
@@ -298,7 +298,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     out = {"worker": result.as_dict(), "pipeline": pipeline.stats.as_dict(), "fusion": pipeline.fusion.stats.__dict__,
            "acquisition": pipeline.acquisition.stats.__dict__}
     if "truth" in meta and jobs_out:
-        from cell.io.joblink import job_from_dict
+        from cell.io.links.joblink import job_from_dict
 
         sent = [job_from_dict(json.loads(row)["job"]) for row in Path(jobs_out).read_text().splitlines()]
         out["score"] = score_jobs(sent, meta["truth"], cfg.belt.encoder_counts_per_mm).as_dict()

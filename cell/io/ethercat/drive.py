@@ -9,8 +9,8 @@ transition per cycle, and flags a following error against its own window.
 
 from __future__ import annotations
 
-from cell.io.bus import SlaveData
-from cell.io.cia402 import (
+from cell.io.ethercat.bus import SlaveData
+from cell.io.ethercat.cia402 import (
     DriveState,
     Goal,
     PositionScaling,
@@ -19,7 +19,7 @@ from cell.io.cia402 import (
     next_controlword,
     target_for,
 )
-from cell.io.slaves import El7Inputs, El7Outputs
+from cell.io.ethercat.slaves import El7Inputs, El7Outputs
 
 
 class Cia402Drive:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from cell.config.schema import CellConfig
-from cell.io.jobs import Job
+from cell.io.links.jobs import Job
 
 
 def update_cost(cfg: CellConfig, seconds: float = 30.0) -> dict[str, float]:
@@ -29,8 +29,8 @@ def update_cost(cfg: CellConfig, seconds: float = 30.0) -> dict[str, float]:
     The bench runs the lockstep cell's cycle in its own loop (the clock's wait, then read, update and write,
     as the executive calls them) and times ``update`` around its direct call.
     """
+    from cell.run.lockstep import LockstepCell
     from cell.sim.lockstep import Device
-    from cell.wiring import LockstepCell
 
     n = int(seconds * cfg.belt.speed_mm_s / 600.0) + 2
     rng = np.random.default_rng(3)
@@ -114,8 +114,8 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
     from cell.cyclic.cyclelog import CycleLog
     from cell.cyclic.executive import ExecutiveSettings
     from cell.cyclic.realtime import reset_realtime, setup_realtime
-    from cell.io.soem import soem_bus_for
-    from cell.io.supervisor import BusSupervisor
+    from cell.io.ethercat.soem import soem_bus_for
+    from cell.io.ethercat.supervisor import BusSupervisor
     from cell.run.assemble import build_controller
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
     from cell.states.planner import ProcessPlanner

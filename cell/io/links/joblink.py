@@ -2,7 +2,7 @@
 
 On one host jobs go through the shared-memory ring; on two (vision PC and robot PC, as in the paper) the
 vision worker serves them with a :class:`JobLinkServer` and the controller takes them from a
-:class:`JobLinkClient`, which is a :class:`~cell.io.jobs.JobSource` like the ring. Both sides run
+:class:`JobLinkClient`, which is a :class:`~cell.io.links.jobs.JobSource` like the ring. Both sides run
 ``websockets`` in a thread of their own with their own asyncio loop, as the status endpoint does; the
 worker's :meth:`JobLinkServer.publish` and the cycle's :meth:`JobLinkClient.pop` never wait on the network.
 
@@ -16,7 +16,7 @@ overflows the worker reports, and logs both: nothing is lost silently.
 Messages are JSON text frames, each an object with ``"v": 1`` and a ``type``; both sides check the length
 first (so an oversized message is answered, not a reason for the library to drop the link), then the
 JSON, the version, the type and every field, and reject anything else with a logged reason (logger
-``cell.io.joblink``) counted in ``rejected`` (reason → count). Protocol::
+``cell.io.links.joblink``) counted in ``rejected`` (reason → count). Protocol::
 
     → {"v": 1, "type": "hello", "token": "…", "resume_after": 41}
     ← {"v": 1, "type": "welcome", "server": "cell-vision", "instance": "9f…", "last_seq": 57,
@@ -67,10 +67,10 @@ import websockets
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import ServerConnection, serve
 
-from cell.io.endpoint import VERSION, ProtocolError
-from cell.io.jobs import BATTERY_CLASSES, Battery, Job
+from cell.io.links.endpoint import VERSION, ProtocolError
+from cell.io.links.jobs import BATTERY_CLASSES, Battery, Job
 
-log = logging.getLogger("cell.io.joblink")
+log = logging.getLogger("cell.io.links.joblink")
 
 MAX_BATTERIES = 64
 MAX_ABS_MM = 1e6
@@ -587,7 +587,7 @@ class JobLinkServer:
 
 # --- the client (controller side) ------------------------------------------------------------------------------
 class JobLinkClient:
-    """A :class:`~cell.io.jobs.JobSource` fed by a :class:`JobLinkServer` on another host.
+    """A :class:`~cell.io.links.jobs.JobSource` fed by a :class:`JobLinkServer` on another host.
 
     A background thread keeps a connection up (reconnecting with exponential back-off between
     ``backoff_s[0]`` and ``backoff_s[1]``), resumes after the last sequence number it holds and fills a

@@ -1,7 +1,7 @@
 """Detector lines between processes on one host: a ring of lines in shared memory.
 
 The plant (or a scanner's driver process) writes every line as it comes; the vision worker reads them as a
-:class:`cell.io.lines.LineSource`. The writer never waits: a reader that falls more than ``capacity``
+:class:`cell.io.links.lines.LineSource`. The writer never waits: a reader that falls more than ``capacity``
 lines behind loses the oldest (counted in :attr:`LineRingReader.lost`, and the acquisition sees the gap
 in the line indices). The ring keeps the last ``capacity`` lines, so a vision worker that died and came
 back resumes at the line it needs (:meth:`LineRingReader.seek`; the worker stores that line in the ring's
@@ -24,8 +24,8 @@ from typing import Self
 
 import numpy as np
 
-from cell.io import shm as segments
-from cell.io.lines import Line
+from cell.io.links import shm as segments
+from cell.io.links.lines import Line
 
 MAGIC = b"CELLLINE"
 VERSION = 1
@@ -107,7 +107,7 @@ class LineRingWriter(_LineRing):
 
 
 class LineRingReader(_LineRing):
-    """The reading side, a :class:`cell.io.lines.LineSource` (never blocks)."""
+    """The reading side, a :class:`cell.io.links.lines.LineSource` (never blocks)."""
 
     def __init__(self, shm: shared_memory.SharedMemory, *, owner: bool) -> None:
         super().__init__(shm, owner=owner)

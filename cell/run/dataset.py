@@ -1,6 +1,6 @@
 """Datasets from the X-ray twin: windows as the models will see them, with their ground truth.
 
-Part of the CLI layer (like ``cell/wiring.py``): it joins the twin (``cell/sim``) with the vision worker's
+Part of the CLI layer (like ``cell/run/lockstep.py``): it joins the twin (``cell/sim``) with the vision worker's
 acquisition, which runtime code must not do (DESIGN.md §2).
 
 ``cell dataset make --devices N --seed S --out DIR`` renders a random belt of N devices with the binned

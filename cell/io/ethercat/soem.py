@@ -2,7 +2,7 @@
 
 This is the only module that imports pysoem. Bring-up follows DESIGN.md §7: ``config_init`` → check the
 found slaves against the configured chain (every mismatch at once) → per-slave setup in PRE-OP (the
-shared :mod:`cell.io.bringup` steps, through pysoem's PRE-OP→SAFE-OP hook) → ``config_map`` → check the
+shared :mod:`cell.io.ethercat.bringup` steps, through pysoem's PRE-OP→SAFE-OP hook) → ``config_map`` → check the
 mapped sizes → ``config_dc`` → SAFE-OP → ``dc_sync`` with the cycle period → priming cycles → OP.
 Each cycle, :meth:`SoemBus.exchange` copies the outputs into SOEM's IO map, sends, receives, and
 copies the inputs back only when the working counter is right, so stale data never looks fresh.
@@ -19,8 +19,8 @@ from typing import Any
 import pysoem
 
 from cell.config.schema import CellConfig
-from cell.io.bringup import setup_steps
-from cell.io.bus import (
+from cell.io.ethercat.bringup import setup_steps
+from cell.io.ethercat.bus import (
     BusError,
     BusState,
     ExchangeResult,
@@ -32,9 +32,9 @@ from cell.io.bus import (
     WkcSupervisor,
     check_layout,
 )
-from cell.io.slaves import SlaveSpec
+from cell.io.ethercat.slaves import SlaveSpec
 
-log = logging.getLogger("cell.io.soem")
+log = logging.getLogger("cell.io.ethercat.soem")
 
 _STATE_NAMES = {0: "NONE", 1: "INIT", 2: "PRE-OP", 3: "BOOT", 4: "SAFE-OP", 8: "OP"}
 _RECEIVE_TIMEOUT_US = 2000
@@ -77,7 +77,7 @@ class _SizeMismatchError(LayoutError):
 
 
 class SoemBus:
-    """The :class:`cell.io.bus.Bus` protocol over a real EtherCAT network (or the emulator)."""
+    """The :class:`cell.io.ethercat.bus.Bus` protocol over a real EtherCAT network (or the emulator)."""
 
     def __init__(self, interface: str, chain: Sequence[SlaveSpec], period_ns: int, *, bad_wkc_limit: int = 3,
                  following_error_window_counts: int = 30000, priming_cycles: int = 10,
@@ -304,7 +304,7 @@ class SoemBus:
     def recover(self) -> bool:
         """Bring slaves that left OP back: acknowledge errors, reconfigure power-cycled ones, OP again.
 
-        The cell calls it from the bus supervisor's thread (:mod:`cell.io.supervisor`), which holds the bus
+        The cell calls it from the bus supervisor's thread (:mod:`cell.io.ethercat.supervisor`), which holds the bus
         meanwhile. pysoem keeps the GIL inside its calls, stopping the cycle's thread for as long as a call
         lasts: so no call here waits long. A state is awaited by polls of one frame each with sleeps between
         (not ``state_check``, which spins with the GIL held until its timeout), and process data is received
@@ -398,7 +398,7 @@ class SoemBus:
 
 def soem_bus_for(cfg: CellConfig, interface: str | None = None) -> SoemBus:
     """The SOEM bus for the configured chain, cycle and bring-up settings (``interface`` overrides the config's)."""
-    from cell.io.network import chain_specs
+    from cell.io.ethercat.slaves import chain_specs
 
     e = cfg.ethercat
     return SoemBus(interface or e.interface, chain_specs(cfg), cfg.cycle.period_ns,

@@ -19,6 +19,8 @@ from __future__ import annotations
 import ctypes
 from dataclasses import dataclass
 
+from cell.config.schema import CellConfig
+
 u8, i8, u16, u32, i32 = ctypes.c_uint8, ctypes.c_int8, ctypes.c_uint16, ctypes.c_uint32, ctypes.c_int32
 
 
@@ -153,3 +155,8 @@ assert ctypes.sizeof(El7Outputs) == sum(e.bits for e in EL7_RX_PDO[1]) // 8
 assert ctypes.sizeof(El7Inputs) == sum(e.bits for e in EL7_TX_PDO[1]) // 8
 assert ctypes.sizeof(EncoderOutputs) == sum(e.bits for e in ENCODER_RX_PDO[1]) // 8
 assert ctypes.sizeof(EncoderInputs) == sum(e.bits for e in ENCODER_TX_PDO[1]) // 8
+
+
+def chain_specs(cfg: CellConfig) -> list[SlaveSpec]:
+    """The configured chain, position 1 first."""
+    return [spec_for(kind, cfg.ethercat.drive_product_code) for kind in cfg.ethercat.chain]

@@ -1,6 +1,6 @@
 """`cell bench pick`: how long each phase of a pick takes, on the kinematic lockstep rig.
 
-The rig is the cell's own lockstep wiring (:class:`cell.wiring.LockstepCell`: the pick cycle, the
+The rig is the cell's own lockstep wiring (:class:`cell.run.lockstep.LockstepCell`: the pick cycle, the
 controller, the fake bus with the drive models, a kinematic belt); no MuJoCo and no vision, so the figures
 are the controller's and the motion limits', the same on any machine.
 """
@@ -25,8 +25,8 @@ def pick_phases(cfg: CellConfig, belt_speed_mm_s: float, *, devices: int = 24, p
     mean milliseconds per pick) and ``cycle_ms`` (their sum: one pick from the approach's start to the
     release's end, without waiting in idle).
     """
+    from cell.run.lockstep import LockstepCell
     from cell.sim.lockstep import Device
-    from cell.wiring import LockstepCell
 
     rng = np.random.default_rng(seed)
     belt = [Device(i + 1, x_mm=-200.0 - pitch_mm * i, y_mm=float(rng.uniform(150.0, 650.0)),

@@ -15,7 +15,7 @@ Lifecycle, after ros2_control's hardware components:
   (DESIGN.md §4: a burst up to the limit is only a warning), or a slave left OP. ``exchange()``
   goes on running (inputs may still arrive), returns BUS_FAULT, and the
   cell must hold the drives; ``recover()`` (outside the cycle) tries to bring the slaves back. The cell
-  calls it from :class:`cell.io.supervisor.BusSupervisor`'s thread, never from the cycle.
+  calls it from :class:`cell.io.ethercat.supervisor.BusSupervisor`'s thread, never from the cycle.
 
 ``exchange()`` is the only call made inside the cycle: it sends the outputs, receives the inputs and
 returns a result code and the working counter; it never raises. Configuration, activation, recovery
@@ -29,7 +29,7 @@ import enum
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from cell.io.slaves import SlaveSpec
+from cell.io.ethercat.slaves import SlaveSpec
 
 
 class BusState(enum.Enum):

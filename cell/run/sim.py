@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
-from cell.io.jobs import RecordingJobs
+from cell.io.links.jobs import RecordingJobs
 from cell.run.assemble import home_counts, vision_liveness
 
 __all__ = ["home_counts", "vision_liveness"]  # their home is cell.run.assemble
@@ -166,7 +166,7 @@ def write_plant_report(plant: Any, path: str | Path) -> None:
 
 def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimOptions, cpu: int | None) -> int:
     """`cell plant sim`: serve the twin on ``iface`` (see the module docstring)."""
-    from cell.io.linering import LineRingWriter
+    from cell.io.links.linering import LineRingWriter
     from cell.sim.ethercat.emulator import Ticker, build_chain, serve
 
     chain = build_chain(cfg, home_counts(cfg), 0.0)
@@ -201,7 +201,7 @@ def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimO
 def link_slaves(cfg: CellConfig, models: Any, link: Any) -> Any:
     """The emulator's side of a plant link: a per-period hook that puts the slaves' wires on the link and
     takes the plant's answers (vacuum switch, belt speed) back."""
-    from cell.io.slave_models import DioSlave, DriveSlave, EncoderSlave
+    from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
 
     drives = [m for m in models if isinstance(m, DriveSlave)]
     dio = next(m for m in models if isinstance(m, DioSlave))
@@ -226,7 +226,7 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     import select
     import socket
 
-    from cell.io.linering import LineRingWriter
+    from cell.io.links.linering import LineRingWriter
     from cell.sim.plantlink import LinkedSlaves, PlantLink
 
     link = PlantLink.attach(link_name)
@@ -318,10 +318,10 @@ def end_travel_mm(cfg: CellConfig, scene: Any) -> float:
 
 def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict[str, Any]:
     """Run the simulated cell end to end and write the report (see the module docstring); returns it."""
-    from cell.io.jobqueue import JobConsumer
-    from cell.io.linering import LineRingWriter
+    from cell.io.links.jobqueue import JobConsumer
+    from cell.io.links.linering import LineRingWriter
+    from cell.run.vision import twin_calibration
     from cell.sim.ethercat.netns import can_make_networks
-    from cell.vision_run import twin_calibration
 
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -370,7 +370,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
     from contextlib import ExitStack
 
     from cell.cyclic.realtime import CpuMeter, child_pids, process_cmdline
-    from cell.io.joblink import job_from_dict
+    from cell.io.links.joblink import job_from_dict
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
     out = Path(opts.out)
@@ -511,7 +511,7 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
     :func:`_run_processes`)."""
     from contextlib import ExitStack
 
-    from cell.io.soem import soem_bus_for
+    from cell.io.ethercat.soem import soem_bus_for
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
     scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
@@ -584,7 +584,7 @@ def _wait_control(path: str, proc: subprocess.Popen[bytes], logfile: Path, timeo
 
 def _stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> None:
     """SIGTERM, then SIGKILL after ``timeout_s``; ``proc`` is gone on return, also when a stop signal
-    (:mod:`cell.shutdown`) interrupts the wait."""
+    (:mod:`cell.run.shutdown`) interrupts the wait."""
     if proc.poll() is not None:
         return
     try:
@@ -601,7 +601,7 @@ def _stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 10.0) -> Non
 
 def _run_fake_bus(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, job_ring: Any, state: RunState,
                   log: Any) -> dict[str, Any]:
-    from cell.io.network import build_fake_bus
+    from cell.io.ethercat.fake.chain import build_fake_bus
 
     bus = build_fake_bus(cfg, home_counts(cfg))
     bus.configure()
@@ -636,7 +636,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     from cell.cyclic.cyclelog import CycleLog
     from cell.cyclic.executive import ExecutiveSettings
     from cell.io.commands import SimulatedOperator
-    from cell.io.supervisor import BusSupervisor
+    from cell.io.ethercat.supervisor import BusSupervisor
     from cell.run.assemble import build_controller, start_endpoint
     from cell.states.planner import InlinePlanner, ProcessPlanner
 
@@ -782,7 +782,7 @@ def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, oper
 
 
 def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:
-    from cell.sim_report import build_report, write_plots
+    from cell.run.report import build_report, write_plots
 
     report = build_report(cfg, opts, result, out)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))

@@ -14,9 +14,9 @@ from collections.abc import Callable, Sequence
 from cell.config import CellConfig
 from cell.cyclic.clock import LockstepClock
 from cell.io.commands import CommandSource
-from cell.io.endpoint import StatusEndpoint
-from cell.io.jobs import FakeJobQueue
-from cell.io.network import build_fake_bus
+from cell.io.ethercat.fake.chain import build_fake_bus
+from cell.io.links.endpoint import StatusEndpoint
+from cell.io.links.jobs import FakeJobQueue
 from cell.run.assemble import build_controller, home_counts
 from cell.sim.lockstep import Device, LockstepPlant
 from cell.states.machine import Outcome

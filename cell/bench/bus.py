@@ -21,10 +21,10 @@ import numpy as np
 
 from cell.config.schema import CellConfig
 from cell.cyclic.realtime import reset_realtime, setup_realtime
-from cell.io.bus import ExchangeResult
-from cell.io.cia402 import Goal
-from cell.io.network import attach_cell_io
-from cell.io.soem import soem_bus_for
+from cell.io.cell_io import attach_cell_io
+from cell.io.ethercat.bus import ExchangeResult
+from cell.io.ethercat.cia402 import Goal
+from cell.io.ethercat.soem import soem_bus_for
 from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
 

@@ -1,0 +1,1 @@
+"""The benchmarks (`cell bench NAME`): each measures one target and returns its figures."""
