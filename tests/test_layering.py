@@ -7,41 +7,100 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# package → the cell packages it may import (besides itself). The CLI layer (cli.py and the wiring modules
-# beside it) may import everything.
-ALLOWED = {
+# Every module of cell/ and hmi_cli/ belongs to the layer with the longest name that prefixes it; a layer may
+# import itself and the layers it lists. A module in no layer fails the test: a new package must be placed here.
+LAYERS: dict[str, set[str]] = {
     "cell.config": set(),
     "cell.motion": {"cell.config"},
-    "cell.io": {"cell.config"},
-    "cell.states": {"cell.config", "cell.motion", "cell.io"},
-    "cell.cyclic": {"cell.config", "cell.states", "cell.io"},
-    "cell.vision_worker": {"cell.config", "cell.io"},
-    "cell.sim": {"cell.config", "cell.motion", "cell.io"},
-    "hmi_cli": {"cell.io.links.endpoint"},
+    "cell.io": {"cell.config", "cell.io.ethercat", "cell.io.links"},
+    "cell.io.ethercat": {"cell.config"},  # the master side: never its fake sibling
+    "cell.io.ethercat.fake": {"cell.config", "cell.io.ethercat"},
+    "cell.io.links": {"cell.config"},
+    "cell.states": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.links"},
+    "cell.cyclic": {"cell.config"},
+    "cell.vision_worker": {"cell.config", "cell.io.links"},
+    "cell.sim": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
+                 "cell.io.links"},
+    # composition roots and benchmarks: everything below them
+    "cell.run": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
+                 "cell.io.links", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.sim"},
+    "cell.bench": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
+                   "cell.io.links", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.sim", "cell.run"},
+    "cell.cli": {"*"},  # argparse and dispatch: every package
+    "cell": set(),  # the package face, cell/__init__.py
+    "hmi_cli": {"cell.io.links", "cell.states"},
 }
+# What runs in a plant never loads the twin or the fake bus.
+RUNTIME = ("cell.config", "cell.motion", "cell.io", "cell.states", "cell.cyclic", "cell.vision_worker",
+           "cell.run.assemble", "cell.run.controller", "hmi_cli")
+RUNTIME_NEVER = ("cell.sim", "cell.io.ethercat.fake")
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for top in ("cell", "hmi_cli"):
+        for path in (ROOT / top).rglob("*.py"):
+            parts = list(path.relative_to(ROOT).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join(parts)] = path
+    return out
+
+
+def _within(module: str, prefix: str) -> bool:
+    return module == prefix or module.startswith(prefix + ".")
+
+
+def _layer(module: str) -> str | None:
+    candidates = [layer for layer in LAYERS if _within(module, layer)]
+    return max(candidates, key=len) if candidates else None
 
 
 def _imports(path: Path) -> set[str]:
-    tree = ast.parse(path.read_text())
+    """Every cell / hmi_cli module that ``path`` imports, at module level or inside a function."""
+    here = list(path.relative_to(ROOT).with_suffix("").parts)
+    package = here[:-1]
     out = set()
-    for node in ast.walk(tree):
+    for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module)
-    return {m for m in out if m == "cell" or m.startswith(("cell.", "hmi_cli"))}
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            out.add(mod)
+            out |= {f"{mod}.{a.name}" for a in node.names}  # `from package import module`
+    known = _modules()
+    return {m for m in out if m in known}
 
 
-def test_every_package_imports_only_what_design_allows() -> None:
+def test_every_module_is_in_a_layer() -> None:
+    assert [m for m in _modules() if _layer(m) is None] == []
+
+
+def test_the_top_level_of_cell_holds_only_the_cli_and_the_package_face() -> None:
+    assert sorted(p.name for p in (ROOT / "cell").glob("*.py")) == ["__init__.py", "cli.py"]
+
+
+def test_every_module_imports_only_what_its_layer_may() -> None:
     problems = []
-    for package, allowed in ALLOWED.items():
-        folder = ROOT.joinpath(*package.split("."))
-        for path in folder.rglob("*.py"):
-            for module in _imports(path):
-                if module.startswith(package):
-                    continue
-                if not any(module == a or module.startswith(a + ".") for a in allowed):
-                    problems.append(f"{path.relative_to(ROOT)} imports {module}")
+    for module, path in _modules().items():
+        layer = _layer(module)
+        assert layer is not None
+        allowed = LAYERS[layer]
+        for imported in _imports(path):
+            target = _layer(imported)
+            if target == layer or target in allowed or "*" in allowed:
+                continue
+            problems.append(f"{module} ({layer}) imports {imported} ({target})")
+    assert problems == []
+
+
+def test_runtime_packages_never_import_the_twin_or_the_fake_bus() -> None:
+    problems = []
+    for module, path in _modules().items():
+        if not any(_within(module, r) for r in RUNTIME) or _within(module, "cell.io.ethercat.fake"):
+            continue
+        problems += [f"{module} imports {m}" for m in _imports(path) if any(_within(m, n) for n in RUNTIME_NEVER)]
     assert problems == []
 
 
