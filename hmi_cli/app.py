@@ -1,10 +1,14 @@
 """The operator's text HMI: a Textual app over the controller's status/command endpoint.
 
-The app reads status snapshots (:class:`cell.io.links.endpoint.StatusClient`, the only part of ``cell`` it uses,
-DESIGN.md §2) and sends operator commands as messages. It fits 80×24 and grows with the terminal:
+The app reads typed status snapshots (:class:`cell.io.links.status.StatusSnapshot`, decoded and checked by
+:class:`cell.io.links.endpoint.StatusClient`, the only part of ``cell`` it uses, DESIGN.md §2) and sends operator
+commands as messages. Each panel is a pure function of a snapshot (:data:`PANELS`), and every field of the
+snapshot shows in one (tests/hmi/test_render.py). It fits 80×24 and grows with the terminal:
 
-* a state bar (cell state, fault reason, bus, belt speed, valve, vacuum, whether the vision worker is alive);
-* the current job and the queue with each job's time to the pick window (negative: it has reached it);
+* a state bar (cell state, fault reason, bus and its recovery, belt speed, valve, vacuum, whether the vision
+  worker is alive and how often it was restarted);
+* the current job and the queue with each device's x, y and time to the pick window (negative: it has
+  reached it);
   the counters;
 * the drive table, cycle timing, recent events;
 * a command line that says how the last command went (a refused one with the controller's reason);
@@ -21,7 +25,7 @@ import asyncio
 import contextlib
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 from rich.text import Text
@@ -32,7 +36,7 @@ from textual.screen import ModalScreen, Screen
 from textual.widget import Widget
 from textual.widgets import Footer, Static
 
-from cell.io.links.endpoint import StatusClient
+from cell.io.links.endpoint import JobRow, Reply, StatusClient, StatusSnapshot
 
 RETRY_S = 0.5
 """Seconds between reconnection attempts."""
@@ -66,105 +70,111 @@ def _why(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {str(exc)[:60]}"
 
 
-def _num(value: Any, fmt: str, missing: str = "—") -> str:
-    return missing if not isinstance(value, (int, float)) or isinstance(value, bool) else format(value, fmt)
+def _num(value: float | None, fmt: str, missing: str = "—") -> str:
+    return missing if value is None else format(value, fmt)
 
 
-def render_state(s: dict[str, Any]) -> Text:
-    """The state bar."""
-    state = str(s.get("state", "?"))
-    style = STATE_STYLE.get(state, "bold black on green" if state in MOVING else "bold")
+def render_state(s: StatusSnapshot) -> Text:
+    """The state bar: state, bus (and its recovery, while there is one), belt, valve, vacuum, vision; the fault."""
+    style = STATE_STYLE.get(s.state, "bold black on green" if s.state in MOVING else "bold")
     t = Text()
-    t.append(f" {state_label(state)} ", style=style)
-    t.append(f"  bus {s.get('bus', '?')}  belt {_num(s.get('belt_speed_mm_s'), '.0f')} mm/s")
-    t.append(f"  valve {'on' if s.get('valve') else 'off'}  vacuum {'on' if s.get('vacuum') else 'off'}")
-    vision = s.get("vision")
-    if isinstance(vision, dict):
-        if vision.get("alive"):
+    t.append(f" {state_label(s.state)} ", style=style)
+    t.append(f"  bus {s.bus}")
+    if s.bus_recovery != "ok":
+        t.append(f" ({s.bus_recovery})", style="bold yellow" if s.bus_recovery == "recovering" else "bold red")
+    t.append(f"  belt {s.belt_speed_mm_s:.0f} mm/s")
+    t.append(f"  valve {'on' if s.valve else 'off'}  vacuum {'on' if s.vacuum else 'off'}")
+    vision = s.vision
+    if vision is not None:
+        if vision.alive:
             t.append("  vision ok")
         else:
-            silent = vision.get("silent_s")
+            silent = vision.silent_s
             t.append("  vision LOST", style="bold red")
             t.append("\nvision: ", style="bold red")
-            t.append("no heartbeat " + (f"for {silent:.1f} s" if isinstance(silent, (int, float)) else "yet")
+            t.append("no heartbeat " + (f"for {silent:.1f} s" if silent is not None else "yet")
                      + ": devices scanned now get no decision", style="red")
-    if s.get("fault"):
+        if vision.restarts:
+            t.append(f"  (restarted {vision.restarts}×)", style="yellow")
+    if s.fault:
         t.append("\nfault: ", style="bold red")
-        t.append(str(s["fault"]), style="red")
+        t.append(s.fault, style="red")
     return t
 
 
-def _job_line(job: dict[str, Any]) -> str:
-    to = job.get("to_window_s")
-    when = _num(to, "6.2f")
-    return f"{job.get('job', '?'):>4} {job.get('device', '?'):>5} {_num(job.get('x_mm'), '7.1f'):>7}  {when:>6}"
+def _job_line(job: JobRow) -> str:
+    return (f"{job.job:>4} {job.device:>4} {job.x_mm:6.1f} {job.y_mm:6.1f} "
+            f"{_num(job.to_window_s, '6.2f'):>6}")
 
 
-def render_queue(s: dict[str, Any], rows: int = 10) -> Text:
-    """The current job (▶, bold) and the queue, each with its time to the pick window."""
+def render_queue(s: StatusSnapshot, rows: int = 10) -> Text:
+    """The current job (▶, bold) and the queue, each with where it is and its time to the pick window."""
     t = Text()
-    t.append("  job   dev    x mm  window s", style="dim")
-    job = s.get("job")
-    if isinstance(job, dict):
-        t.append("\n▶" + _job_line(job), style="bold")
+    t.append("  job  dev   x mm   y mm  win s", style="dim")
+    if s.job is not None:
+        t.append("\n▶" + _job_line(s.job), style="bold")
     else:
         t.append("\n▶ no job in progress", style="dim")
-    queue = s.get("queue") or []
-    for row in queue[:rows]:
-        if isinstance(row, dict):
-            t.append("\n " + _job_line(row))
-    if not queue:
+    for row in s.queue[:rows]:
+        t.append("\n " + _job_line(row))
+    if not s.queue:
         t.append("\n  queue empty", style="dim")
     return t
 
 
-def render_counters(s: dict[str, Any]) -> Text:
+def render_counters(s: StatusSnapshot) -> Text:
     """Jobs, picked, missed by reason, queue overflows."""
-    c = s.get("counters") or {}
-    missed = c.get("missed") or {}
-    total = sum(v for v in missed.values() if isinstance(v, int))
+    c = s.counters
+    total = sum(c.missed.values())
     t = Text()
-    t.append(f"jobs      {c.get('jobs', 0):>5}\npicked    {c.get('picked', 0):>5}\n")
+    t.append(f"jobs      {c.jobs:>5}\npicked    {c.picked:>5}\n")
     t.append(f"missed    {total:>5}", style="bold red" if total else "")
-    for reason, n in sorted(missed.items()):
+    for reason, n in sorted(c.missed.items()):
         t.append(f"\n {n:>4} {reason}", style="red")
-    overflows = c.get("queue_overflows", 0)
-    t.append(f"\noverflows {overflows:>5}", style="bold red" if overflows else "")
+    t.append(f"\noverflows {c.queue_overflows:>5}", style="bold red" if c.queue_overflows else "")
     return t
 
 
-def render_drives(s: dict[str, Any]) -> Text:
+def render_drives(s: StatusSnapshot) -> Text:
     """Drive table: state, position, following error, fault code."""
     t = Text()
     t.append("drive  state      pos rad  f.err  fault", style="dim")
-    for d in s.get("drives") or []:
-        state = str(d.get("state", "?"))
-        code = d.get("error_code") or 0
-        line = (f"\n{str(d.get('name', '?'))[:6]:<6} {DRIVE_SHORT.get(state, state.lower())[:10]:<10} "
-                f"{_num(d.get('position_rad'), '7.4f'):>7}  {_num(d.get('following_error'), 'd'):>5}  ")
-        t.append(line, style="bold red" if state.startswith("FAULT") else "")
-        t.append(f"0x{code:04X}" if code else "—", style="bold red" if code else "")
+    for d in s.drives:
+        line = (f"\n{d.name[:6]:<6} {DRIVE_SHORT.get(d.state, d.state.lower())[:10]:<10} "
+                f"{d.position_rad:7.4f}  {d.following_error:>5d}  ")
+        t.append(line, style="bold red" if d.state.startswith("FAULT") else "")
+        t.append(f"0x{d.error_code:04X}" if d.error_code else "—", style="bold red" if d.error_code else "")
     return t
 
 
-def render_cycle(s: dict[str, Any]) -> Text:
+def render_cycle(s: StatusSnapshot) -> Text:
     """Cycle timing: lateness p50/p99/max, execution p99, overruns."""
-    c = s.get("cycle") or {}
-    if not c:
+    c = s.cycle
+    if c is None:
         return Text("no cycles yet", style="dim")
-    t = Text(f"late p50 {_num(c.get('late_p50_us'), '.1f')}  p99 {_num(c.get('late_p99_us'), '.1f')}  "
-             f"max {_num(c.get('late_max_us'), '.1f')} µs\nexec p99 {_num(c.get('exec_p99_us'), '.1f')} µs  ")
-    overruns = c.get("overruns", 0)
-    t.append(f"overruns {overruns}", style="bold red" if overruns else "")
+    t = Text(f"late p50 {c.late_p50_us:.1f}  p99 {c.late_p99_us:.1f}  max {c.late_max_us:.1f} µs\n"
+             f"exec p99 {c.exec_p99_us:.1f} µs  ")
+    t.append(f"overruns {c.overruns}", style="bold red" if c.overruns else "")
     return t
 
 
-def render_events(s: dict[str, Any]) -> Text:
+def render_events(s: StatusSnapshot) -> Text:
     """Recent state changes, newest last."""
-    events = s.get("events") or []
-    if not events:
+    if not s.events:
         return Text("none yet", style="dim")
-    return Text("\n".join(f"{_num(e.get('t_s'), '9.3f')} s  → {e.get('state', '?')}" for e in events))
+    return Text("\n".join(f"{e.t_s:9.3f} s  → {e.state}" for e in s.events))
+
+
+PANELS: dict[str, Callable[[StatusSnapshot], Text]] = {
+    "#statebar": render_state, "#queue": render_queue, "#counters": render_counters, "#drives": render_drives,
+    "#cycle": render_cycle, "#events": render_events,
+}
+"""Each widget of the main screen and the pure function that renders a snapshot into it."""
+
+
+def render_all(s: StatusSnapshot) -> dict[str, Text]:
+    """Every panel's text for ``s`` (what :meth:`HmiApp.show_status` puts on the screen)."""
+    return {selector: render(s) for selector, render in PANELS.items()}
 
 
 class ConfirmScreen(ModalScreen[bool]):
@@ -230,7 +240,7 @@ class HmiApp(App[None]):
         self.url = url
         self.token = token
         self.client: StatusClient | None = None
-        self.status: dict[str, Any] | None = None
+        self.status: StatusSnapshot | None = None
         """The latest snapshot (None before the first)."""
         self.pushes = 0
         """Status snapshots shown so far."""
@@ -239,7 +249,7 @@ class HmiApp(App[None]):
         """The controller's reason when it refused our token (then the app stops trying)."""
         self.attempts = 0
         """Failed connection attempts since the last connection."""
-        self.last_reply: dict[str, Any] | None = None
+        self.last_reply: Reply | None = None
         self._belt_target: float | None = None
         self._home: Screen[Any] | None = None
         self._closing = False
@@ -312,11 +322,10 @@ class HmiApp(App[None]):
             self._on_connected()
             why = "closed by the controller"
             try:
-                async for msg in client.messages():
+                async for snapshot in client.messages():
                     if not self._live():
                         break
-                    if msg.get("type") == "status" and isinstance(msg.get("data"), dict):
-                        self.show_status(msg["data"])
+                    self.show_status(snapshot)
             except Exception as exc:  # an abnormal close
                 why = _why(exc)
             finally:
@@ -363,18 +372,14 @@ class HmiApp(App[None]):
         self.set_message(Text(f"refused: {reason}", style="bold red"))
 
     # --- status ---------------------------------------------------------------------------------
-    def show_status(self, s: dict[str, Any]) -> None:
+    def show_status(self, s: StatusSnapshot) -> None:
         """Show one snapshot."""
         self.status = s
         self.pushes += 1
-        if s.get("state") == "estop":
+        if s.state == "estop":
             self._estop_sent = False
-        self._static("#statebar").update(render_state(s))
-        self._static("#queue").update(render_queue(s))
-        self._static("#counters").update(render_counters(s))
-        self._static("#drives").update(render_drives(s))
-        self._static("#cycle").update(render_cycle(s))
-        self._static("#events").update(render_events(s))
+        for selector, text in render_all(s).items():
+            self._static(selector).update(text)
 
     def set_message(self, text: Text) -> None:
         """The command line under the panels."""
@@ -391,7 +396,7 @@ class HmiApp(App[None]):
 
     def action_reset(self) -> None:
         """Reset faults; leaving e-stop asks first."""
-        if self._estop_sent or (self.status is not None and self.status.get("state") == "estop"):
+        if self._estop_sent or (self.status is not None and self.status.state == "estop"):
             def answered(yes: bool | None) -> None:
                 if yes:
                     self.action_command("reset")
@@ -404,10 +409,10 @@ class HmiApp(App[None]):
 
     def action_belt(self, direction: int) -> None:
         """Belt speed ± BELT_STEP_MM_S (simulation)."""
-        measured = self.status.get("belt_speed_mm_s") if self.status else None
+        measured = self.status.belt_speed_mm_s if self.status is not None else None
         base = self._belt_target
         if base is None:
-            if not isinstance(measured, (int, float)):
+            if measured is None:
                 self.set_message(Text("belt speed not known yet", style="yellow"))
                 return
             base = round(float(measured) / 10.0) * 10.0
@@ -415,7 +420,7 @@ class HmiApp(App[None]):
         self._belt_target = target
         self.action_command("belt_speed", speed_mm_s=target)
 
-    async def send_command(self, name: str, **args: Any) -> dict[str, Any] | None:
+    async def send_command(self, name: str, **args: Any) -> Reply | None:
         """Send a command and show the outcome; the reply, or None if it could not be sent or went unanswered."""
         label = name if not args else f"{name} {' '.join(f'{v:g}' for v in args.values())}"
         client = self.client
@@ -434,8 +439,8 @@ class HmiApp(App[None]):
             self.set_message(Text(f"{label}: not sent ({type(exc).__name__})", style="bold red"))
             return None
         self.last_reply = reply
-        reason = str(reply.get("reason") or "")
-        if reply.get("ok"):
+        reason = reply.reason
+        if reply.ok:
             self.set_message(Text(f"{label}: ok" + (f" — {reason}" if reason else ""), style="green"))
         else:
             if name == "belt_speed":

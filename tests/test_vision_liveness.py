@@ -8,6 +8,7 @@ import uuid
 
 from cell.config.schema import CellConfig
 from cell.io.links.jobqueue import JobConsumer, JobProducer
+from cell.io.links.status import VisionStatus
 from cell.run.assemble import vision_liveness
 from cell.run.lockstep import LockstepCell
 from hmi_cli.app import render_state
@@ -31,14 +32,14 @@ def test_a_worker_that_beats_is_alive_and_one_that_went_quiet_is_lost() -> None:
 
 def test_the_status_snapshot_carries_the_vision_state() -> None:
     cell = LockstepCell([])
-    assert cell.controller.snapshot()["vision"] is None  # nothing to say without a worker
+    assert cell.controller.snapshot().vision is None  # nothing to say without a worker
     cell.controller.vision = lambda: {"alive": False, "silent_s": 3.2, "restarts": 0}
-    assert cell.controller.snapshot()["vision"] == {"alive": False, "silent_s": 3.2, "restarts": 0}
+    assert cell.controller.snapshot().vision == VisionStatus(alive=False, silent_s=3.2, restarts=0)
 
 
 def test_the_state_bar_says_plainly_when_the_vision_is_lost() -> None:
-    base = {"state": "idle", "bus": "active", "belt_speed_mm_s": 350.0, "valve": False, "vacuum": False}
-    lost = render_state({**base, "vision": {"alive": False, "silent_s": 3.2, "restarts": 0}}).plain
+    base = dataclasses.replace(LockstepCell([]).controller.snapshot(), state="idle", vision=None)
+    lost = render_state(dataclasses.replace(base, vision=VisionStatus(False, 3.2, 0))).plain
     assert "vision LOST" in lost and "no heartbeat for 3.2 s" in lost and "no decision" in lost
-    assert "vision ok" in render_state({**base, "vision": {"alive": True, "silent_s": 0.1}}).plain
+    assert "vision ok" in render_state(dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0))).plain
     assert "vision" not in render_state(base).plain

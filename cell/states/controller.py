@@ -20,6 +20,7 @@ from cell.io.ethercat.bus import BusState, ExchangeResult
 from cell.io.ethercat.cia402 import Goal
 from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
 from cell.io.links.endpoint import StatusEndpoint
+from cell.io.links.status import Counters, CycleStats, DriveStatus, Event, JobRow, StatusSnapshot, VisionStatus
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 from cell.states.machine import Inputs, PickCycle
 from cell.states.tracking import BeltTracker
@@ -160,35 +161,39 @@ class Controller:
             return True, ""
         return self.machine.operator(command)
 
-    def snapshot(self) -> dict[str, Any]:
-        """What the HMI shows: state, job, queue, counters, drives, cycle timing, recent events, vision."""
+    def snapshot(self) -> StatusSnapshot:
+        """What the HMI shows: state, job, queue, counters, drives, cycle timing, recent events, vision.
+
+        Built every ``snapshot_every_cycles`` only: it allocates (rows, tuples, the dataclasses), which the
+        rest of the cycle does not.
+        """
         m = self.machine
         speed = self.tracker.velocity_mm_s
         x_window = self.cfg.layout.pick_window_x_mm[0]
 
-        def job_row(job: Any) -> dict[str, Any]:
+        def job_row(job: Any) -> JobRow:
             x = m.device_x_now(job)
             to_window = (x_window - x) / speed if speed > 1.0 else None
-            return {"job": job.job_id, "device": job.device_id, "x_mm": round(x, 1), "y_mm": round(m.device_y(job), 1),
-                    "to_window_s": None if to_window is None else round(to_window, 2)}
+            return JobRow(job.job_id, job.device_id, round(x, 1), round(m.device_y(job), 1),
+                          None if to_window is None else round(to_window, 2))
 
         current = m.active.job if m.active is not None else (m.planning.job if m.planning is not None else None)
         c = m.counters
-        drives = [{"name": d.name, "state": d.state.name, "position_rad": round(d.actual_rad, 4),
-                   "following_error": d.following_error_counts, "error_code": d.error_code} for d in self.io.drives]
-        cycle: dict[str, Any] = self.cycle_stats() if self.cycle_stats is not None else {}
-        return {
-            "state": m.state, "fault": m.fault_reason, "bus": self.io.bus.state.value,
-            "bus_recovery": self.supervisor.state.value,
-            "belt_speed_mm_s": round(speed, 1), "valve": m.out.valve, "vacuum": self.inputs.vacuum,
-            "job": None if current is None else job_row(current),
-            "queue": [job_row(j) for j in sorted(m.pending, key=lambda j: -m.device_x_now(j))][:10],
-            "counters": {"jobs": c.jobs_seen, "picked": c.picked, "missed": dict(c.missed),
-                         "queue_overflows": int(m.jobs.overflows)},
-            "drives": drives, "cycle": cycle,
-            "events": [{"t_s": round(t * 1e-9, 3), "state": s} for t, s in m.events[-8:]],
-            "vision": self.vision() if self.vision is not None else None,
-        }
+        drives = tuple(DriveStatus(d.name, d.state.name, round(d.actual_rad, 4), d.following_error_counts,
+                                   d.error_code) for d in self.io.drives)
+        cycle = self.cycle_stats() if self.cycle_stats is not None else {}
+        vision = self.vision() if self.vision is not None else None
+        return StatusSnapshot(
+            state=m.state, fault=m.fault_reason, bus=self.io.bus.state.value,
+            bus_recovery=self.supervisor.state.value,
+            belt_speed_mm_s=round(speed, 1), valve=m.out.valve, vacuum=self.inputs.vacuum,
+            job=None if current is None else job_row(current),
+            queue=tuple(job_row(j) for j in sorted(m.pending, key=lambda j: -m.device_x_now(j))[:10]),
+            counters=Counters(c.jobs_seen, c.picked, dict(c.missed), int(m.jobs.overflows)),
+            drives=drives, cycle=CycleStats(**cycle) if cycle else None,
+            events=tuple(Event(round(t * 1e-9, 3), s) for t, s in m.events[-8:]),
+            vision=None if vision is None else VisionStatus(**vision),
+        )
 
     def safe_state(self, reason: str) -> None:
         """The watchdog tripped: quick stop now, and the machine to fault."""

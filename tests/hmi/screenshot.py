@@ -21,9 +21,8 @@ def take(target: Path) -> None:
         app = HmiApp(live.url, TOKEN)
         async with app.run_test(size=(80, 24)) as pilot:
             def mid_run() -> bool:
-                s = app.status or {}
-                c = s.get("counters") or {}
-                return s.get("state") == "track" and c.get("picked", 0) >= 4 and bool(c.get("missed"))
+                s = app.status
+                return s is not None and s.state == "track" and s.counters.picked >= 4 and bool(s.counters.missed)
 
             await wait_for(pilot, mid_run, "a run with picks and misses", timeout_s=30.0)
             await pilot.pause(0.05)

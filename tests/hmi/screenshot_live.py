@@ -35,9 +35,9 @@ def take(target: Path, realtime: bool = False) -> None:
         app = HmiApp("ws://127.0.0.1:8765", TOKEN)
         async with app.run_test(size=(80, 24)) as pilot:
             def busy() -> bool:
-                s = app.status or {}
-                c = s.get("counters") or {}
-                return c.get("picked", 0) >= 3 and s.get("state") in ("approach", "track", "grip", "lift", "place")
+                s = app.status
+                return s is not None and s.counters.picked >= 3 and s.state in ("approach", "track", "grip", "lift",
+                                                                                "place")
 
             await wait_for(pilot, busy, "a live run with picks", timeout_s=240.0)
             await pilot.pause(0.05)

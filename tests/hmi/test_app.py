@@ -99,7 +99,7 @@ def test_a_refused_command_shows_the_controllers_reason(live: LiveCell) -> None:
         screen = await wait_for_text(pilot, "resume refused: already running")
         await press(pilot, "x")
         screen = await wait_for_text(pilot, "reset refused: nothing to reset: the cell is")
-        assert app.last_reply is not None and app.last_reply["ok"] is False
+        assert app.last_reply is not None and app.last_reply.ok is False
         assert "CONNECTION LOST" not in screen
 
     drive(app, scenario)
@@ -212,7 +212,7 @@ def test_the_layout_fits_80x24_with_every_key_in_the_footer(live: LiveCell) -> N
             region = widget.region
             assert region.height >= 3 and region.right <= 80 and region.bottom <= 24, title
         screen = screen_text(app)
-        for label in ("jobs", "picked", "missed", "overflows", "p99", "overruns", "f.err", "window s"):
+        for label in ("jobs", "picked", "missed", "overflows", "p99", "overruns", "f.err", "win s", "y mm"):
             assert label in screen
 
     drive(app, scenario)

@@ -34,7 +34,10 @@ def served() -> Iterator[tuple[StatusEndpoint, LockstepCell]]:
     ("[1, 2]", "JSON object"),
     ('{"v": 2, "type": "hello", "token": "x"}', "version"),
     ('{"v": 1, "type": "dance"}', "unexpected message type"),
-    ('{"v": 1, "type": "command", "id": "7", "command": "pause"}', "integer id"),
+    ('{"v": 1, "type": "command", "id": "7", "command": "pause"}', "command.id must be an integer, not str"),
+    ('{"v": 1, "type": "command", "id": 7}', "command: missing command"),
+    ('{"v": 1, "type": "command", "id": 7, "command": "pause", "colour": 1}', "command: unknown colour"),
+    ('{"v": 1, "type": "hello", "token": 7}', "hello.token must be a string"),
     ('{"v": 1, "type": "command", "id": 7, "command": "fly"}', "unknown command"),
     ('{"v": 1, "type": "command", "id": 7, "command": "pause", "args": [1]}', "args must be an object"),
 ])
@@ -75,23 +78,23 @@ def test_snapshots_arrive_and_commands_change_the_state_or_say_why_not(
         reader = asyncio.create_task(_drain(client))
         for _ in range(50):
             await asyncio.sleep(0.05)
-            if client.last_status and client.last_status["data"].get("state") == "idle":
+            if client.last_status is not None and client.last_status.state == "idle":
                 break
-        data = client.last_status["data"]  # type: ignore[index]
-        assert data["state"] == "idle" and len(data["drives"]) == 3
-        assert {"jobs", "picked", "missed", "queue_overflows"} <= set(data["counters"])
-        assert (await client.command("reset"))["ok"] is False
-        assert "nothing to reset" in (await client.command("reset"))["reason"]
-        assert (await client.command("pause"))["ok"] is True
-        assert (await client.command("belt_speed", speed_mm_s=-5))["reason"].startswith("speed_mm_s must be")
-        assert (await client.command("belt_speed", speed_mm_s=200.0))["ok"] is True
+        data = client.last_status
+        assert data is not None and data.state == "idle" and len(data.drives) == 3
+        assert data.counters.jobs >= 0 and data.counters.queue_overflows == 0 and client.last_seq >= 1
+        assert (await client.command("reset")).ok is False
+        assert "nothing to reset" in (await client.command("reset")).reason
+        assert (await client.command("pause")).ok is True
+        assert (await client.command("belt_speed", speed_mm_s=-5)).reason.startswith("speed_mm_s must be")
+        assert (await client.command("belt_speed", speed_mm_s=200.0)).ok is True
         for _ in range(50):
             await asyncio.sleep(0.05)
-            if client.last_status["data"]["state"] == "paused":  # type: ignore[index]
+            if client.last_status.state == "paused":
                 break
-        assert client.last_status["data"]["state"] == "paused"  # type: ignore[index]
+        assert client.last_status.state == "paused"
         await client._conn.send('{"v": 1, "type": "command", "id": 99, "command": "fly"}')  # type: ignore[union-attr]
-        assert (await client.command("estop"))["ok"] is True  # the connection survived the bad message
+        assert (await client.command("estop")).ok is True  # the connection survived the bad message
         reader.cancel()
         await client.close()
 

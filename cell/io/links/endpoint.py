@@ -11,9 +11,14 @@ and posts the outcome (:meth:`StatusEndpoint.reply`). Protocol::
 
     → {"v": 1, "type": "hello", "token": "…"}
     ← {"v": 1, "type": "welcome", "server": "cell"}      or {"v": 1, "type": "error", "reason": "…"} and close
-    ← {"v": 1, "type": "status", "seq": 17, "data": {…}}
+    ← {"v": 1, "type": "status", "seq": 17, "data": SNAPSHOT}
     → {"v": 1, "type": "command", "id": 3, "command": "pause", "args": {}}
     ← {"v": 1, "type": "reply", "id": 3, "ok": false, "reason": "…"}
+
+``SNAPSHOT`` is a :class:`cell.io.links.status.StatusSnapshot` as JSON. Both sides check every field of what
+they receive (:mod:`cell.io.links.validate`); the server answers a malformed message with an ``error`` naming
+the field, the client raises :class:`ProtocolError`. The server's loop is a
+:class:`~cell.io.links.loopthread.LoopThread`.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import asyncio
 import contextlib
 import hmac
 import json
-import threading
+import logging
 from collections import deque
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
@@ -32,36 +37,56 @@ import websockets
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import Server, ServerConnection, serve
 
+from cell.io.links import validate as v
+from cell.io.links.loopthread import LoopThread
+from cell.io.links.status import JobRow, StatusSnapshot
+from cell.io.links.validate import ProtocolError
+
+# The HMI's whole view of cell: this module, with the snapshot's types re-exported for it.
+__all__ = ["COMMANDS", "VERSION", "Command", "JobRow", "ProtocolError", "Reply", "StatusClient", "StatusEndpoint",
+           "StatusSnapshot", "parse_message", "parse_server_message"]
+
+log = logging.getLogger("cell.io.links.endpoint")
+
 VERSION = 1
 COMMANDS = ("start", "stop", "pause", "resume", "estop", "reset", "home", "belt_speed")
-
-
-class ProtocolError(ValueError):
-    """A message that does not follow the protocol; the text says how."""
+_MAX_TOKEN_CHARS = 1024
 
 
 def parse_message(raw: str | bytes, allowed: tuple[str, ...]) -> dict[str, Any]:
-    """A validated message (version, type, fields), or :class:`ProtocolError`."""
-    try:
-        msg = json.loads(raw)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ProtocolError(f"not JSON: {exc}") from exc
-    if not isinstance(msg, dict):
-        raise ProtocolError("a message is a JSON object")
-    if msg.get("v") != VERSION:
-        raise ProtocolError(f"unsupported protocol version {msg.get('v')!r} (this is {VERSION})")
-    kind = msg.get("type")
-    if kind not in allowed:
-        raise ProtocolError(f"unexpected message type {kind!r} (expected one of {', '.join(allowed)})")
-    if kind == "hello" and not isinstance(msg.get("token"), str):
-        raise ProtocolError("hello needs a token (a string)")
-    if kind == "command":
-        if not isinstance(msg.get("id"), int):
-            raise ProtocolError("a command needs an integer id")
-        if msg.get("command") not in COMMANDS:
-            raise ProtocolError(f"unknown command {msg.get('command')!r} (known: {', '.join(COMMANDS)})")
-        if not isinstance(msg.get("args", {}), dict):
-            raise ProtocolError("args must be an object")
+    """A message a client may send (``hello``, ``command``) of one of the ``allowed`` types, every field
+    checked (:mod:`cell.io.links.validate`), or :class:`ProtocolError` naming the field."""
+    msg = v.envelope(raw, VERSION, allowed)
+    kind = msg["type"]
+    if kind == "hello":
+        v.fields(msg, "hello", ("v", "type", "token"))
+        v.text(msg["token"], "hello.token", _MAX_TOKEN_CHARS)
+    elif kind == "command":
+        v.fields(msg, "command", ("v", "type", "id", "command"), ("args",))
+        v.integer(msg["id"], "command.id")
+        v.choice(msg["command"], "command.command", COMMANDS, "command")
+        v.obj(msg.get("args", {}), "command.args")
+    return msg
+
+
+def parse_server_message(raw: str | bytes) -> dict[str, Any]:
+    """A message the server sends (``welcome``, ``error``, ``reply``, ``status``), its fields checked except a
+    status's ``data`` (:meth:`StatusSnapshot.from_data` checks that), or :class:`ProtocolError`."""
+    msg = v.envelope(raw, VERSION, ("welcome", "error", "reply", "status"))
+    kind = msg["type"]
+    if kind == "welcome":
+        v.fields(msg, "welcome", ("v", "type", "server"))
+    elif kind == "error":
+        v.fields(msg, "error", ("v", "type", "reason"))
+        v.text(msg["reason"], "error.reason")
+    elif kind == "reply":
+        v.fields(msg, "reply", ("v", "type", "id", "ok", "reason"))
+        v.integer(msg["id"], "reply.id")
+        v.boolean(msg["ok"], "reply.ok")
+        v.text(msg["reason"], "reply.reason")
+    else:
+        v.fields(msg, "status", ("v", "type", "seq", "data"))
+        v.integer(msg["seq"], "status.seq", 0)
     return msg
 
 
@@ -72,7 +97,16 @@ class Command:
     command: str
     args: dict[str, Any]
     id: int
-    _reply: Any = field(default=None, repr=False)  # (loop, connection) to answer on
+    _reply: Any = field(default=None, repr=False)  # (loop thread, connection) to answer on
+
+
+@dataclass(frozen=True)
+class Reply:
+    """The controller's answer to a command: whether it was carried out and, if not, why."""
+
+    id: int
+    ok: bool
+    reason: str = ""
 
 
 class StatusEndpoint:
@@ -85,20 +119,17 @@ class StatusEndpoint:
         self.host = host
         self.port = port
         self.rate_hz = rate_hz
-        self._snapshot: dict[str, Any] = {}
+        self._snapshot: StatusSnapshot | None = None
         self._seq = 0
         self._commands: deque[Command] = deque(maxlen=64)
         self._clients: set[ServerConnection] = set()
-        self._loop: asyncio.AbstractEventLoop | None = None
+        self._lt: LoopThread | None = None
         self._server: Server | None = None
-        self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
-        self._stop: asyncio.Event | None = None
         self.refused_clients = 0
 
     # --- for the cycle ---------------------------------------------------------------------------
-    def publish(self, snapshot: dict[str, Any]) -> None:
-        """The latest status (the next push sends it)."""
+    def publish(self, snapshot: StatusSnapshot) -> None:
+        """The latest status (the next push sends it; nothing is pushed before the first)."""
         self._snapshot = snapshot
 
     def take_command(self, now_ns: int = 0, state: str = "", fault: str = "") -> Command | None:
@@ -110,48 +141,55 @@ class StatusEndpoint:
             return None
 
     def reply(self, command: Command, ok: bool, reason: str = "") -> None:
-        """Send the outcome of ``command`` to the client that sent it."""
-        loop, conn = command._reply
+        """Send the outcome of ``command`` to the client that sent it (never waits; nothing if the endpoint
+        has stopped)."""
+        lt, conn = command._reply
         msg = json.dumps({"v": VERSION, "type": "reply", "id": command.id, "ok": ok, "reason": reason})
-        if loop is not None and not loop.is_closed():
-            asyncio.run_coroutine_threadsafe(self._send(conn, msg), loop)
+        if lt is not None:
+            lt.submit(self._send(conn, msg))
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> int:
-        """Serve in a background thread; returns the port (useful with port 0)."""
-        self._thread = threading.Thread(target=self._run, name="cell-endpoint", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(5.0):
-            raise RuntimeError("the status endpoint did not start")
+        """Serve in a background thread; returns the port (useful with port 0). :class:`OSError` if the
+        address is taken, :class:`RuntimeError` if the thread did not start."""
+        lt = LoopThread("cell-endpoint")
+        lt.start()
+        self._lt = lt  # before the first client: its commands are answered on it
+        try:
+            self.port = lt.run(self._open())
+        except BaseException:
+            self._lt = None
+            lt.stop()
+            raise
         return self.port
 
     def stop(self) -> None:
         """Close every connection and the server."""
-        if self._loop is not None and self._stop is not None:
-            self._loop.call_soon_threadsafe(self._stop.set)
-        if self._thread is not None:
-            self._thread.join(5.0)
+        lt, self._lt = self._lt, None
+        if lt is None:
+            return
+        with contextlib.suppress(RuntimeError):
+            lt.run(self._close())
+        lt.stop()
 
     @property
     def url(self) -> str:
         """Where clients connect."""
         return f"ws://{self.host}:{self.port}"
 
-    def _run(self) -> None:
-        asyncio.run(self._main())
+    async def _open(self) -> int:
+        server = await serve(self._handle, self.host, self.port)
+        self._server = server
+        asyncio.create_task(self._push())  # noqa: RUF006 - the loop thread's stop() cancels it
+        return int(next(iter(server.sockets)).getsockname()[1])
 
-    async def _main(self) -> None:
-        self._loop = asyncio.get_running_loop()
-        self._stop = asyncio.Event()
-        async with serve(self._handle, self.host, self.port) as server:
-            self._server = server
-            self.port = next(iter(server.sockets)).getsockname()[1]
-            self._ready.set()
-            pusher = asyncio.create_task(self._push())
-            await self._stop.wait()
-            pusher.cancel()
-            for c in list(self._clients):
-                await c.close()
+    async def _close(self) -> None:
+        for c in list(self._clients):
+            await c.close()
+        if self._server is not None:
+            self._server.close()
+            await self._server.wait_closed()
+            self._server = None
 
     async def _send(self, conn: ServerConnection, msg: str) -> None:
         with contextlib.suppress(websockets.ConnectionClosed):
@@ -161,10 +199,16 @@ class StatusEndpoint:
         period = 1.0 / self.rate_hz
         while True:
             await asyncio.sleep(period)
-            if not self._clients:
+            snapshot = self._snapshot
+            if not self._clients or snapshot is None:
+                continue
+            try:
+                data = snapshot.to_json()
+            except ValueError as exc:  # a NaN in it: said, not sent
+                log.warning("status snapshot not sent: %s", exc)
                 continue
             self._seq += 1
-            msg = json.dumps({"v": VERSION, "type": "status", "seq": self._seq, "data": self._snapshot})
+            msg = f'{{"v":{VERSION},"type":"status","seq":{self._seq},"data":{data}}}'
             for c in list(self._clients):
                 await self._send(c, msg)
 
@@ -189,7 +233,7 @@ class StatusEndpoint:
                 except ProtocolError as exc:
                     await self._send(conn, json.dumps({"v": VERSION, "type": "error", "reason": str(exc)}))
                     continue
-                cmd = Command(msg["command"], dict(msg.get("args", {})), msg["id"], (self._loop, conn))
+                cmd = Command(msg["command"], dict(msg.get("args", {})), msg["id"], (self._lt, conn))
                 if len(self._commands) == self._commands.maxlen:
                     await self._send(conn, json.dumps({"v": VERSION, "type": "reply", "id": cmd.id, "ok": False,
                                                        "reason": "too many commands waiting"}))
@@ -202,46 +246,57 @@ class StatusEndpoint:
 
 
 class StatusClient:
-    """The HMI's side: connect with the token, read status pushes, send commands and await replies."""
+    """The HMI's side: connect with the token, read status pushes, send commands and await replies.
+
+    Every message from the server is checked (:func:`parse_server_message`); a status push arrives as a
+    :class:`~cell.io.links.status.StatusSnapshot`, a reply as a :class:`Reply`.
+    """
 
     def __init__(self, url: str, token: str) -> None:
         self.url = url
         self.token = token
         self._conn: ClientConnection | None = None
         self._next_id = 1
-        self._waiting: dict[int, asyncio.Future[dict[str, Any]]] = {}
-        self.last_status: dict[str, Any] | None = None
+        self._waiting: dict[int, asyncio.Future[Reply]] = {}
+        self.last_status: StatusSnapshot | None = None
+        """The latest status push (None before the first)."""
+        self.last_seq = 0
+        """Its sequence number."""
 
     async def connect(self, timeout_s: float = 3.0) -> None:
         """Open the connection and say hello; raises PermissionError for a refused token."""
         self._conn = await asyncio.wait_for(connect(self.url), timeout_s)
         await self._conn.send(json.dumps({"v": VERSION, "type": "hello", "token": self.token}))
         answer = json.loads(await asyncio.wait_for(self._conn.recv(), timeout_s))
-        if answer.get("type") != "welcome":
+        if not isinstance(answer, dict) or answer.get("type") != "welcome":
             await self._conn.close()
             self._conn = None
-            raise PermissionError(answer.get("reason", "refused"))
+            raise PermissionError(answer.get("reason", "refused") if isinstance(answer, dict) else "refused")
 
-    async def messages(self) -> AsyncIterator[dict[str, Any]]:
-        """Status pushes (and other server messages) as they arrive; replies resolve their commands."""
+    async def messages(self) -> AsyncIterator[StatusSnapshot]:
+        """Status pushes as they arrive (replies resolve their commands; an ``error`` from the server is
+        logged); :class:`ProtocolError` naming the field when the server sends something malformed."""
         assert self._conn is not None
         async for raw in self._conn:
-            msg = json.loads(raw)
-            if msg.get("type") == "reply":
-                fut = self._waiting.pop(int(msg.get("id", -1)), None)
+            msg = parse_server_message(raw)
+            kind = msg["type"]
+            if kind == "reply":
+                fut = self._waiting.pop(msg["id"], None)
                 if fut is not None and not fut.done():
-                    fut.set_result(msg)
-                continue
-            if msg.get("type") == "status":
-                self.last_status = msg
-            yield msg
+                    fut.set_result(Reply(msg["id"], msg["ok"], msg["reason"]))
+            elif kind == "status":
+                snapshot = StatusSnapshot.from_data(msg["data"], "status.data")
+                self.last_status, self.last_seq = snapshot, msg["seq"]
+                yield snapshot
+            elif kind == "error":
+                log.warning("status endpoint %s says: %s", self.url, msg["reason"])
 
-    async def command(self, name: str, timeout_s: float = 3.0, **args: Any) -> dict[str, Any]:
-        """Send a command; the server's reply (``ok``, ``reason``). ``messages()`` must be running."""
+    async def command(self, name: str, timeout_s: float = 3.0, **args: Any) -> Reply:
+        """Send a command; the server's reply. ``messages()`` must be running."""
         assert self._conn is not None
         cid = self._next_id
         self._next_id += 1
-        fut: asyncio.Future[dict[str, Any]] = asyncio.get_running_loop().create_future()
+        fut: asyncio.Future[Reply] = asyncio.get_running_loop().create_future()
         self._waiting[cid] = fut
         await self._conn.send(json.dumps({"v": VERSION, "type": "command", "id": cid, "command": name, "args": args}))
         return await asyncio.wait_for(fut, timeout_s)
