@@ -3,8 +3,9 @@
 On one host jobs go through the shared-memory ring; on two (vision PC and robot PC, as in the paper) the
 vision worker serves them with a :class:`JobLinkServer` and the controller takes them from a
 :class:`JobLinkClient`, which is a :class:`~cell.io.links.jobs.JobSource` like the ring. Both sides run
-``websockets`` in a thread of their own with their own asyncio loop, as the status endpoint does; the
-worker's :meth:`JobLinkServer.publish` and the cycle's :meth:`JobLinkClient.pop` never wait on the network.
+``websockets`` on an asyncio loop in a thread of their own (a :class:`~cell.io.links.loopthread.LoopThread`,
+as the status endpoint does); the worker's :meth:`JobLinkServer.publish` and the cycle's
+:meth:`JobLinkClient.pop` never wait on the network.
 
 Every job carries the worker's sequence number (1, 2, 3, … continuing across worker restarts). The server
 keeps the last ``history`` jobs; a client says in its ``hello`` the last sequence number it holds and gets
@@ -15,7 +16,8 @@ overflows the worker reports, and logs both: nothing is lost silently.
 
 Messages are JSON text frames, each an object with ``"v": 1`` and a ``type``; both sides check the length
 first (so an oversized message is answered, not a reason for the library to drop the link), then the
-JSON, the version, the type and every field, and reject anything else with a logged reason (logger
+JSON, the version, the type and every field (:mod:`cell.io.links.validate`, as the status endpoint does),
+and reject anything else with a logged reason (logger
 ``cell.io.links.joblink``) counted in ``rejected`` (reason → count). Protocol::
 
     → {"v": 1, "type": "hello", "token": "…", "resume_after": 41}
@@ -60,23 +62,25 @@ import numbers
 import secrets
 import threading
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import websockets
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.asyncio.server import ServerConnection, serve
+from websockets.asyncio.server import Server, ServerConnection, serve
 
-from cell.io.links.endpoint import VERSION, ProtocolError
+from cell.io.links import validate as v
+from cell.io.links.endpoint import VERSION
 from cell.io.links.jobs import BATTERY_CLASSES, Battery, Job
+from cell.io.links.loopthread import LoopThread
+from cell.io.links.validate import ProtocolError
 
 log = logging.getLogger("cell.io.links.joblink")
 
 MAX_BATTERIES = 64
 MAX_ABS_MM = 1e6
 MAX_ANGLE_RAD = 2 * math.pi
-_INT64_MAX = 2**63 - 1
-_INT64_MIN = -(2**63)
+_INT64_MAX = v.INT64_MAX
 _MAX_TOKEN_CHARS = 1024
 _MAX_TEXT_CHARS = 1000
 
@@ -85,11 +89,23 @@ _NO_PROXY: dict[str, Any] = {"proxy": None} if "proxy" in inspect.signature(conn
 
 
 class LinkProtocolError(ProtocolError):
-    """A message that breaks the job-link protocol; ``kind`` is the short reason counted in ``rejected``."""
+    """A message that breaks the job-link protocol; ``kind`` is the short reason counted in ``rejected``
+    (and the text's first words)."""
 
     def __init__(self, kind: str, detail: str) -> None:
-        super().__init__(f"{kind}: {detail}")
-        self.kind = kind
+        super().__init__(f"{kind}: {detail}", kind)
+
+
+@contextlib.contextmanager
+def _as_link_error(kind: str | None = None) -> Iterator[None]:
+    """A :class:`ProtocolError` from the checks inside becomes a :class:`LinkProtocolError` of ``kind``
+    (default: the check's own kind)."""
+    try:
+        yield
+    except LinkProtocolError:
+        raise
+    except ProtocolError as exc:
+        raise LinkProtocolError(kind or exc.kind, str(exc)) from None
 
 
 # --- the job schema ------------------------------------------------------------------------------------
@@ -128,161 +144,89 @@ def _plain(x: Any) -> Any:
     return x
 
 
+_JOB_FIELDS = ("job_id", "device_id", "centre_mm", "size_mm", "angle_rad", "encoder_count", "acquired_ns",
+               "window_id", "batteries")
+
+
 def job_from_dict(d: Any) -> Job:
     """The :class:`Job` that ``d`` (parsed JSON: pairs as lists or tuples) describes, every field checked.
 
     Raises :class:`ProtocolError` (a :class:`LinkProtocolError` of kind ``bad job``) naming the first
-    field that breaks the schema of the module docstring.
+    field that breaks the schema of the module docstring by its path (``job.batteries[0].confidence``).
     """
-    _fields(d, "job", ("job_id", "device_id", "centre_mm", "size_mm", "angle_rad", "encoder_count",
-                       "acquired_ns", "window_id", "batteries"))
-    batteries = d["batteries"]
-    if not isinstance(batteries, list | tuple):
-        raise LinkProtocolError("bad job", "batteries must be a list")
-    if len(batteries) > MAX_BATTERIES:
-        raise LinkProtocolError("bad job", f"{len(batteries)} batteries (at most {MAX_BATTERIES})")
-    return Job(
-        job_id=_int(d, "job_id", "job", 0, _INT64_MAX),
-        device_id=_int(d, "device_id", "job", 0, _INT64_MAX),
-        centre_mm=_pair(d, "centre_mm", "job", positive=False),
-        size_mm=_pair(d, "size_mm", "job", positive=True),
-        angle_rad=_num(d, "angle_rad", "job", -MAX_ANGLE_RAD, MAX_ANGLE_RAD),
-        encoder_count=_int(d, "encoder_count", "job", _INT64_MIN, _INT64_MAX),
-        acquired_ns=_int(d, "acquired_ns", "job", 0, _INT64_MAX),
-        window_id=_int(d, "window_id", "job", 0, _INT64_MAX),
-        batteries=tuple(_battery(b, i) for i, b in enumerate(batteries)),
-    )
+    with _as_link_error("bad job"):
+        v.fields(d, "job", _JOB_FIELDS)
+        batteries = v.array(d["batteries"], "job.batteries")
+        if len(batteries) > MAX_BATTERIES:
+            raise ProtocolError(f"job.batteries: {len(batteries)} batteries (at most {MAX_BATTERIES})")
+        return Job(
+            job_id=v.integer(d["job_id"], "job.job_id", 0),
+            device_id=v.integer(d["device_id"], "job.device_id", 0),
+            centre_mm=v.pair(d["centre_mm"], "job.centre_mm", MAX_ABS_MM),
+            size_mm=v.pair(d["size_mm"], "job.size_mm", MAX_ABS_MM, positive=True),
+            angle_rad=v.number(d["angle_rad"], "job.angle_rad", -MAX_ANGLE_RAD, MAX_ANGLE_RAD),
+            encoder_count=v.integer(d["encoder_count"], "job.encoder_count"),
+            acquired_ns=v.integer(d["acquired_ns"], "job.acquired_ns", 0),
+            window_id=v.integer(d["window_id"], "job.window_id", 0),
+            batteries=tuple(_battery(b, v.at("job.batteries", i)) for i, b in enumerate(batteries)),
+        )
 
 
-def _battery(b: Any, i: int) -> Battery:
-    where = f"battery {i}"
-    _fields(b, where, ("cls", "centre_mm", "size_mm", "confidence"))
-    if b["cls"] not in BATTERY_CLASSES:
-        raise LinkProtocolError("bad job", f"{where}: unknown class {str(b['cls'])[:40]!r} "
-                                           f"(known: {', '.join(BATTERY_CLASSES)})")
-    return Battery(cls=b["cls"], centre_mm=_pair(b, "centre_mm", where, positive=False),
-                   size_mm=_pair(b, "size_mm", where, positive=True),
-                   confidence=_num(b, "confidence", where, 0.0, 1.0))
-
-
-def _fields(d: Any, where: str, names: tuple[str, ...]) -> None:
-    if not isinstance(d, dict):
-        raise LinkProtocolError("bad job", f"{where} must be an object")
-    _keys(d, names, "bad job", where)
-
-
-def _keys(d: Mapping[Any, Any], names: Iterable[str], kind: str, where: str) -> None:
-    """:class:`LinkProtocolError` of ``kind`` unless ``d`` has exactly the keys ``names``."""
-    known = set(names)
-    missing = sorted(n for n in known if n not in d)
-    extra = sorted(str(k)[:40] for k in d if k not in known)
-    problems = [f"missing {', '.join(missing)}"] if missing else []
-    problems += [f"unknown {', '.join(extra)}"] if extra else []
-    if problems:
-        raise LinkProtocolError(kind, f"{where}: {'; '.join(problems)}")
-
-
-def _int(d: Mapping[str, Any], key: str, where: str, lo: int, hi: int, kind: str = "bad job") -> int:
-    v = d[key]
-    if type(v) is not int:  # not bool, not float
-        raise LinkProtocolError(kind, f"{where}: {key} must be an integer, not {type(v).__name__}")
-    if not lo <= v <= hi:
-        raise LinkProtocolError(kind, f"{where}: {key} = {v} is outside [{lo}, {hi}]")
-    return v
-
-
-def _num(d: Mapping[str, Any], key: str, where: str, lo: float, hi: float, kind: str = "bad job") -> float:
-    v = d[key]
-    if type(v) not in (int, float):
-        raise LinkProtocolError(kind, f"{where}: {key} must be a number, not {type(v).__name__}")
-    x = float(v)
-    if not math.isfinite(x):
-        raise LinkProtocolError(kind, f"{where}: {key} must be finite")
-    if not lo <= x <= hi:
-        raise LinkProtocolError(kind, f"{where}: {key} = {x} is outside [{lo:g}, {hi:g}]")
-    return x
-
-
-def _pair(d: Mapping[str, Any], key: str, where: str, *, positive: bool) -> tuple[float, float]:
-    v = d[key]
-    if not isinstance(v, list | tuple) or len(v) != 2:
-        raise LinkProtocolError("bad job", f"{where}: {key} must be a pair of numbers")
-    a = _num({key: v[0]}, key, where, -MAX_ABS_MM, MAX_ABS_MM)
-    b = _num({key: v[1]}, key, where, -MAX_ABS_MM, MAX_ABS_MM)
-    if positive and not (a > 0 and b > 0):
-        raise LinkProtocolError("bad job", f"{where}: {key} = ({a}, {b}) must be > 0")
-    return (a, b)
+def _battery(b: Any, path: str) -> Battery:
+    v.fields(b, path, ("cls", "centre_mm", "size_mm", "confidence"))
+    return Battery(cls=v.choice(b["cls"], v.at(path, "cls"), BATTERY_CLASSES, "class"),
+                   centre_mm=v.pair(b["centre_mm"], v.at(path, "centre_mm"), MAX_ABS_MM),
+                   size_mm=v.pair(b["size_mm"], v.at(path, "size_mm"), MAX_ABS_MM, positive=True),
+                   confidence=v.number(b["confidence"], v.at(path, "confidence"), 0.0, 1.0))
 
 
 # --- messages --------------------------------------------------------------------------------------------
-def _seq0(d: Mapping[str, Any], k: str) -> None:
-    _int(d, k, "message", 0, _INT64_MAX, "bad field")
+_Check = Callable[[Any, str], object]
 
 
-def _seq1(d: Mapping[str, Any], k: str) -> None:
-    _int(d, k, "message", 1, _INT64_MAX, "bad field")
+def _seq0(x: Any, path: str) -> int:
+    return v.integer(x, path, 0)
 
 
-def _text(limit: int) -> Callable[[Mapping[str, Any], str], None]:
-    def check(d: Mapping[str, Any], k: str) -> None:
-        if not isinstance(d[k], str) or not 0 < len(d[k]) <= limit:
-            raise LinkProtocolError("bad field", f"{k} must be a non-empty string of at most {limit} characters")
-    return check
+def _seq1(x: Any, path: str) -> int:
+    return v.integer(x, path, 1)
 
 
-def _object(d: Mapping[str, Any], k: str) -> None:
-    if not isinstance(d[k], dict):
-        raise LinkProtocolError("bad field", f"{k} must be an object")
+def _text(limit: int) -> _Check:
+    return lambda x, path: v.text(x, path, limit, 1)
 
 
-def _period(d: Mapping[str, Any], k: str) -> None:
-    _num(d, k, "message", 1e-3, 3600.0, "bad field")
+def _period(x: Any, path: str) -> float:
+    return v.number(x, path, 1e-3, 3600.0)
 
 
-_MESSAGES: dict[str, dict[str, Callable[[Mapping[str, Any], str], None]]] = {
+_MESSAGES: dict[str, dict[str, _Check]] = {
     "hello": {"token": _text(_MAX_TOKEN_CHARS), "resume_after": _seq0},
     "welcome": {"server": _text(64), "instance": _text(64), "last_seq": _seq0, "oldest_seq": _seq1,
                 "overflows": _seq0, "heartbeat_s": _period},
-    "job": {"seq": _seq1, "job": _object},
+    "job": {"seq": _seq1, "job": v.obj},
     "stats": {"instance": _text(64), "last_seq": _seq0, "oldest_seq": _seq1, "published": _seq0,
               "overflows": _seq0, "clients": _seq0},
     "error": {"reason": _text(_MAX_TEXT_CHARS)},
 }
 
 
-def _refuse_constant(name: str) -> None:
-    raise ValueError(f"{name} is not JSON")
-
-
 def parse_link_message(raw: str | bytes, allowed: tuple[str, ...], max_bytes: int = 65536) -> dict[str, Any]:
     """A message of one of the ``allowed`` types with every field checked, or :class:`LinkProtocolError`.
 
-    The checks run in this order, each with its ``kind``: ``oversized`` (more than ``max_bytes`` UTF-8
-    bytes), ``binary frame``, ``not JSON`` (NaN and infinities included), ``not an object``, ``wrong
-    version``, ``wrong type``, ``bad field`` (missing, unknown or out of range). A job's own content is
-    checked by :func:`job_from_dict`.
+    The checks (:mod:`cell.io.links.validate`) run in this order, each with its ``kind``: ``oversized``
+    (more than ``max_bytes`` UTF-8 bytes), ``binary frame``, ``not JSON`` (NaN and infinities included),
+    ``not an object``, ``wrong version``, ``wrong type``, ``bad field`` (missing, unknown or out of range,
+    named by its path: ``hello.resume_after``). A job's own content is checked by :func:`job_from_dict`.
     """
-    size = len(raw) if isinstance(raw, bytes) else len(raw.encode("utf-8", "surrogatepass"))
-    if size > max_bytes:
-        raise LinkProtocolError("oversized", f"message of {size} bytes (at most {max_bytes})")
-    if isinstance(raw, bytes):
-        raise LinkProtocolError("binary frame", "messages are JSON text frames")
-    try:
-        msg = json.loads(raw, parse_constant=_refuse_constant)
-    except (ValueError, RecursionError) as exc:
-        raise LinkProtocolError("not JSON", str(exc)[:200]) from exc
-    if not isinstance(msg, dict):
-        raise LinkProtocolError("not an object", "a message is a JSON object")
-    if type(msg.get("v")) is not int or msg["v"] != VERSION:
-        raise LinkProtocolError("wrong version", f"protocol version {str(msg.get('v'))[:20]!r} (this is {VERSION})")
-    kind = msg.get("type")
-    if not isinstance(kind, str) or kind not in allowed:
-        expected = ", ".join(allowed) if allowed else "nothing"
-        raise LinkProtocolError("wrong type", f"message type {str(kind)[:40]!r} (expected {expected})")
+    with _as_link_error():
+        msg = v.envelope(raw, VERSION, allowed, max_bytes=max_bytes, text_only=True)
+    kind = msg["type"]
     spec = _MESSAGES[kind]
-    _keys(msg, [*spec, "v", "type"], "bad field", kind)
-    for key, check in spec.items():
-        check(msg, key)
+    with _as_link_error("bad field"):
+        v.fields(msg, kind, ["v", "type", *spec])
+        for key, check in spec.items():
+            check(msg[key], v.at(kind, key))
     return msg
 
 
@@ -330,18 +274,15 @@ class JobLinkServer:
         self.instance = secrets.token_hex(8)
         self.rejected: dict[str, int] = {}
         self.bound: list[tuple[str, int]] = []
-        self._lock = threading.Lock()  # guards the history, the counters and _loop
+        self._lock = threading.Lock()  # guards the history, the counters and _lt
         self._history: deque[tuple[int, str]] = deque(maxlen=history)
         self._last_seq = 0
         self._evicted_seq = 0  # the newest sequence number that has left the history
         self._published = 0
         self._overflows = 0
         self._clients: set[ServerConnection] = set()
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
-        self._start_errors: list[BaseException] = []
-        self._stop: asyncio.Event | None = None
+        self._lt: LoopThread | None = None  # while serving
+        self._server: Server | None = None
         self._tick: asyncio.Event | None = None
 
     # --- for the vision worker ----------------------------------------------------------------------------
@@ -366,8 +307,8 @@ class JobLinkServer:
             self._history.append((seq, text))
             self._last_seq = seq
             self._published += 1
-            loop = self._loop
-        self._wake(loop)
+            lt = self._lt
+        self._wake(lt)
 
     def report_overflows(self, n: int) -> None:
         """Add ``n`` jobs the worker could not queue to the count every client is told (at once)."""
@@ -375,11 +316,11 @@ class JobLinkServer:
             raise ValueError(f"an overflow count is an integer ≥ 0, not {n!r}")
         with self._lock:
             self._overflows += n
-            loop = self._loop
+            lt = self._lt
         if n:
             log.warning("job link: the vision worker reports %d jobs it could not queue (%d in all)",
                         n, self._overflows)
-        self._wake(loop)
+        self._wake(lt)
 
     @property
     def last_seq(self) -> int:
@@ -398,39 +339,40 @@ class JobLinkServer:
 
     # --- lifecycle -------------------------------------------------------------------------------------------
     def start(self) -> int:
-        """Serve in a background thread; returns the port (the chosen one with port 0, kept for a restart)."""
-        if self._thread is not None and self._thread.is_alive():
+        """Serve in a background thread; returns the port (the chosen one with port 0, kept for a restart).
+        :class:`OSError` if the address is taken."""
+        if self._lt is not None:
             raise RuntimeError("the job link server is already running")
-        self._ready = threading.Event()
-        self._start_errors = []
-        self._thread = threading.Thread(target=self._run, name="cell-joblink-server", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(5.0):
-            raise RuntimeError("the job link server did not start")
-        if self._start_errors:
-            self._thread.join(1.0)
-            raise self._start_errors[0]
+        lt = LoopThread("cell-joblink-server")
+        lt.start()
+        try:
+            self.port = lt.run(self._open())
+        except BaseException:
+            lt.stop()
+            raise
+        with self._lock:
+            self._lt = lt
+        log.info("job link serving on %s", self.url)
         return self.port
 
     def stop(self) -> None:
         """Close every connection (code 1001) and the server; the history stays for the next start."""
         with self._lock:
-            loop, stop = self._loop, self._stop
-        if loop is not None and stop is not None:
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(stop.set)
-        if self._thread is not None:
-            self._thread.join(5.0)
+            lt, self._lt = self._lt, None
+        if lt is None:
+            return
+        with contextlib.suppress(RuntimeError):
+            lt.run(self._close())
+        lt.stop()
 
     def disconnect_all(self) -> None:
         """Abort every client's connection without a closing handshake, as a broken network would.
 
         The clients reconnect and resume; tests use it, and an operator may to force a resynchronisation.
         """
-        loop = self._loop
-        if loop is not None:
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(self._abort_all)
+        lt = self._lt
+        if lt is not None:
+            lt.call(self._abort_all)
 
     @property
     def url(self) -> str:
@@ -439,38 +381,24 @@ class JobLinkServer:
         return f"ws://{host}:{self.port}"
 
     # --- inside the server's loop ---------------------------------------------------------------------------
-    def _run(self) -> None:
-        try:
-            asyncio.run(self._main())
-        except BaseException as exc:  # reported by start(), or logged when it happens later
-            if not self._ready.is_set():
-                self._start_errors.append(exc)
-                self._ready.set()
-            else:
-                log.exception("job link server stopped on an error")
+    async def _open(self) -> int:
+        self._tick = asyncio.Event()
+        server = await serve(self._handle, self.host, self.port, max_size=4 * self.max_message_bytes,
+                             close_timeout=1.0)
+        self._server = server
+        self.bound = [s.getsockname()[:2] for s in server.sockets]
+        return int(self.bound[0][1])
 
-    async def _main(self) -> None:
-        stop, tick = asyncio.Event(), asyncio.Event()
-        self._stop, self._tick = stop, tick
-        async with serve(self._handle, self.host, self.port, max_size=4 * self.max_message_bytes,
-                         close_timeout=1.0) as server:
-            self.bound = [s.getsockname()[:2] for s in server.sockets]
-            self.port = self.bound[0][1]
-            with self._lock:
-                self._loop = asyncio.get_running_loop()
-            self._ready.set()
-            log.info("job link serving on %s", self.url)
-            try:
-                await stop.wait()
-            finally:
-                with self._lock:
-                    self._loop = None
+    async def _close(self) -> None:
+        server, self._server = self._server, None
+        if server is not None:
+            server.close()  # every connection with 1001 (going away)
+            await server.wait_closed()
         self._clients.clear()
 
-    def _wake(self, loop: asyncio.AbstractEventLoop | None) -> None:
-        if loop is not None:
-            with contextlib.suppress(RuntimeError):  # the loop closed meanwhile: nobody to wake
-                loop.call_soon_threadsafe(self._notify)
+    def _wake(self, lt: LoopThread | None) -> None:
+        if lt is not None:
+            lt.call(self._notify)
 
     def _notify(self) -> None:
         old = self._tick
@@ -623,10 +551,7 @@ class JobLinkClient:
         self._instance_overflows = 0
         self._earlier_overflows = 0  # reported by server instances before the current one
         self._connected = False
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._task: asyncio.Task[Any] | None = None
-        self._thread: threading.Thread | None = None
-        self._ready = threading.Event()
+        self._lt: LoopThread | None = None
 
     # --- JobSource ------------------------------------------------------------------------------------------
     def pop(self) -> Job | None:
@@ -662,32 +587,21 @@ class JobLinkClient:
     # --- lifecycle -------------------------------------------------------------------------------------------
     def start(self) -> None:
         """Start the background thread; it connects (and reconnects) on its own, so this returns at once."""
-        if self._thread is not None and self._thread.is_alive():
+        if self._lt is not None and self._lt.running:
             raise RuntimeError("the job link client is already running")
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="cell-joblink-client", daemon=True)
-        self._thread.start()
-        if not self._ready.wait(5.0):
-            raise RuntimeError("the job link client did not start")
+        lt = LoopThread("cell-joblink-client")
+        lt.start()
+        lt.submit(self._main())
+        self._lt = lt
 
     def stop(self) -> None:
         """Close the connection and end the thread; jobs not yet popped stay poppable."""
-        loop, task = self._loop, self._task
-        if loop is not None and task is not None:
-            with contextlib.suppress(RuntimeError):
-                loop.call_soon_threadsafe(task.cancel)
-        if self._thread is not None:
-            self._thread.join(5.0)
+        lt, self._lt = self._lt, None
+        if lt is not None:
+            lt.stop()
 
     # --- inside the client's loop ---------------------------------------------------------------------------
-    def _run(self) -> None:
-        with contextlib.suppress(asyncio.CancelledError):
-            asyncio.run(self._main())
-
     async def _main(self) -> None:
-        self._loop = asyncio.get_running_loop()
-        self._task = asyncio.current_task()
-        self._ready.set()
         delay = self.backoff_s[0]
         failures = 0
         try:
@@ -714,7 +628,6 @@ class JobLinkClient:
                 delay = min(2 * delay, self.backoff_s[1])
         finally:
             self._connected = False
-            self._loop = None
 
     def _reject(self, kind: str, detail: str) -> None:
         _count(self.rejected, kind)
