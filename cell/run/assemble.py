@@ -9,7 +9,6 @@ backends they hand in, never code that replaces a part's methods.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from cell.cyclic.executive import Executive, ExecutiveSettings
 from cell.io.cell_io import CellIo, attach_cell_io
 from cell.io.commands import CommandSource
 from cell.io.ethercat.bus import Bus
+from cell.io.ethercat.cia402 import PositionScaling
 from cell.io.ethercat.supervisor import BusSupervisor
 from cell.io.links.endpoint import StatusEndpoint
 from cell.io.links.jobs import JobSource
@@ -54,9 +54,7 @@ def home_counts(cfg: CellConfig) -> list[int]:
     the robot starts, in the emulator, the fake bus and the plant twin alike."""
     geom = DeltaGeometry.from_config(cfg.robot.geometry)
     theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, HOME_LIFT_MM]))
-    d = cfg.robot.drive
-    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
-    return [round(t * cpr) + int(d.zero_offset_counts[k]) for k, t in enumerate(theta)]
+    return [sc.to_counts(t) for sc, t in zip(PositionScaling.for_arms(cfg.robot.drive), theta, strict=True)]
 
 
 def belt_tracker(cfg: CellConfig) -> BeltTracker:

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
+from cell.io.ethercat.cia402 import PositionScaling
 from cell.io.links.jobs import RecordingJobs
 from cell.run.assemble import home_counts, vision_liveness
 
@@ -100,7 +101,7 @@ def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: f
 
 
 def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
-    """The plant twin behind ``models`` (the slave models, or (drives, dio, encoder) at the far end of a plant
+    """The plant twin behind ``models`` (the slave models, or the ports of those at the far end of a plant
     link), with the MuJoCo robot and the X-ray line stream."""
     from cell.sim.plant import SimPlant, devices_from_scene
     from cell.sim.robot.mjcf import DeviceBody
@@ -122,9 +123,8 @@ def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) 
     bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
                          d.angle_rad) for d in devices]
     robot = RobotTwin(cfg, bodies, live_zone_x_mm=live_zone_x_mm(cfg))
-    d = cfg.robot.drive
-    cpr = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
-    home = np.array([(c - d.zero_offset_counts[k]) / cpr for k, c in enumerate(home_counts(cfg))])
+    home = np.array([sc.to_rad(c) for sc, c in zip(PositionScaling.for_arms(cfg.robot.drive), home_counts(cfg),
+                                                   strict=True)])
     robot.step(0.5, home, 0.0)  # the arm settles where the drives stand before anything else moves
     plant = SimPlant(cfg, models, devices, robot, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
     return plant
@@ -232,7 +232,7 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     link = PlantLink.attach(link_name)
     slaves = LinkedSlaves(link, cfg.ethercat.valve_output_bit)
     ring = LineRingWriter.attach(lines)
-    plant = build_plant(cfg, (slaves.drives, slaves.dio, slaves.encoder), opts, ring.write)
+    plant = build_plant(cfg, slaves, opts, ring.write)
     Path(control).unlink(missing_ok=True)
     ctrl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     ctrl.bind(control)

@@ -1,8 +1,9 @@
 """A kinematic plant for lockstep runs: belt with devices, a scan line that makes jobs, a suction cup.
 
-It is stepped by the fake bus after each exchange (one cycle period at a time), reads where the arm is
-from the drive models (forward kinematics of their positions) and whether the valve is open, and writes
-back what the I/O terminal and the encoder interface report: the belt's encoder counts, and whether an
+It is stepped by the fake bus after each exchange (one cycle period at a time) and meets the slave models
+on their ports (:class:`~cell.io.ethercat.fake.ports.SlavePorts`): it reads where the arm is (forward
+kinematics of the drives' positions) and whether the valve is open, and writes back what the I/O terminal
+and the encoder interface report: the belt's encoder counts, and whether an
 item seals the cup. A device crossing the scan line yields a job with the encoder count of that moment
 (an ideal vision worker, for the controller's tests); the plant keeps the truth of every device.
 """
@@ -16,8 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cell.config.schema import CellConfig
+from cell.io.ethercat.cia402 import PositionScaling
 from cell.io.ethercat.fake.fake_bus import FakeBus
-from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.ethercat.fake.ports import SlavePorts
 from cell.io.links.jobs import FakeJobQueue, Job
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 
@@ -74,13 +76,9 @@ class LockstepPlant:
 
     def __post_init__(self) -> None:
         self.kin = PointKinematics(DeltaGeometry.from_config(self.cfg.robot.geometry))
-        self.drives = [m for m in self.bus.models if isinstance(m, DriveSlave)]
-        self.dio = next(m for m in self.bus.models if isinstance(m, DioSlave))
-        self.encoder = next(m for m in self.bus.models if isinstance(m, EncoderSlave))
-        d = self.cfg.robot.drive
-        self.counts_per_rad = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
-        self.offsets = d.zero_offset_counts
-        self.encoder.speed_mm_s = self.belt_speed_mm_s
+        self.ports = SlavePorts(self.bus.models)
+        self.scalings = PositionScaling.for_arms(self.cfg.robot.drive)
+        self.ports.set_belt_speed(self.belt_speed_mm_s)
         self.held: Device | None = None
         self.cup_mm = np.zeros(3)
         self.bus.after_step.append(self.step)
@@ -88,12 +86,12 @@ class LockstepPlant:
     def set_belt_speed(self, speed_mm_s: float) -> None:
         """Change the belt's speed (the encoder follows)."""
         self.belt_speed_mm_s = speed_mm_s
-        self.encoder.speed_mm_s = speed_mm_s
+        self.ports.set_belt_speed(speed_mm_s)
 
     @property
     def encoder_count(self) -> int:
         """What the encoder interface counts now."""
-        return self.encoder.counter
+        return self.ports.encoder_counter
 
     def cup_in_belt_frame(self) -> tuple[float, float, float]:
         """The cup's centre (platform centre) in the belt frame: x, y, height above the belt."""
@@ -104,9 +102,9 @@ class LockstepPlant:
     def step(self, dt_s: float) -> None:
         """One cycle of the plant, after the slaves ran."""
         self.time_s += dt_s
-        d, off, cpr = self.drives, self.offsets, self.counts_per_rad
-        p = self.kin.forward((d[0].drive.position_actual - off[0]) / cpr, (d[1].drive.position_actual - off[1]) / cpr,
-                             (d[2].drive.position_actual - off[2]) / cpr)
+        ports, sc = self.ports, self.scalings
+        p = self.kin.forward(sc[0].to_rad(ports.actual_counts(0)), sc[1].to_rad(ports.actual_counts(1)),
+                             sc[2].to_rad(ports.actual_counts(2)))
         if p is not None:
             self.cup_mm[:] = p
         travel = self.belt_speed_mm_s * dt_s
@@ -127,22 +125,23 @@ class LockstepPlant:
     def _make_job(self, dev: Device) -> None:
         # The device's centre is on the scan line now: x = dev.x_mm (≈ 0) at this encoder count.
         job = Job(self.next_job_id, dev.device_id, (dev.x_mm, dev.y_mm), (dev.length_mm, dev.width_mm),
-                  dev.angle_rad, self.encoder.counter, int(self.time_s * 1e9), 0)
+                  dev.angle_rad, self.ports.encoder_counter, int(self.time_s * 1e9), 0)
         self.next_job_id += 1
         self.jobs.push(job)
 
     def _suction(self) -> None:
-        valve = bool(self.dio.outputs & (1 << self.dio.wiring.valve_bit))
+        ports = self.ports
+        valve = ports.valve_on
         cx, cy, cz = self.cup_in_belt_frame()
         if self.held is not None:
             dev = self.held
             if valve:
                 ox, oy = dev.grip_offset_mm or (0.0, 0.0)
                 dev.x_mm, dev.y_mm = cx - ox, cy - oy
-                self.dio.wiring.item_sealed = True
+                ports.set_item_sealed(True)
                 return
             self.held = None
-            self.dio.wiring.item_sealed = False
+            ports.set_item_sealed(False)
             drop = np.asarray(self.cfg.layout.bin_robot_mm)
             near_bin = math.hypot(self.cup_mm[0] - drop[0], self.cup_mm[1] - drop[1]) < 60.0
             dev.where = Where.IN_BIN if near_bin else Where.DROPPED
@@ -157,8 +156,8 @@ class LockstepPlant:
                         and dev.contains(cx, cy, self.seal_margin_mm)):
                     sealed = dev
                     break
-        self.dio.wiring.item_sealed = sealed is not None
-        if sealed is not None and self.dio._valve_open_s >= self.dio.wiring.vacuum_delay_s:
+        ports.set_item_sealed(sealed is not None)
+        if sealed is not None and ports.vacuum_delay_elapsed:
             sealed.where = Where.HELD
             sealed.grip_offset_mm = (cx - sealed.x_mm, cy - sealed.y_mm)
             self.held = sealed

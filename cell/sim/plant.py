@@ -1,7 +1,7 @@
 """The plant twin of `cell run --sim`: belt, devices, X-ray line scanner, robot and suction, one step per cycle.
 
 :class:`SimPlant` stands behind the slave models (the same objects the EtherCAT emulator serves and the fake
-bus maps), and after every cycle of the slaves it
+bus maps), on their :class:`~cell.io.ethercat.fake.ports.PlantPorts`, and after every cycle of the slaves it
 
 - moves the belt by the encoder's travel (one integrator: the robot twin's belt surface moves exactly what the
   encoder counted in the step, however long the step was),
@@ -28,7 +28,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.config import CellConfig
-from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
+from cell.io.ethercat.cia402 import PositionScaling
+from cell.io.ethercat.fake.ports import PlantPorts, SlavePorts
+from cell.io.ethercat.fake.slave_models import SlaveModel
 from cell.io.links.lines import Line
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 
@@ -109,30 +111,21 @@ class TrackingLog:
 class SimPlant:
     """The plant of the module docstring."""
 
-    def __init__(self, cfg: CellConfig, slaves: Sequence[Any] | tuple[Sequence[Any], Any, Any],
+    def __init__(self, cfg: CellConfig, slaves: Sequence[SlaveModel] | PlantPorts,
                  devices: Sequence[DeviceTruth], robot: RobotModel, *, lines: Any = None,
                  line_sink: Callable[[Line], None] | None = None, belt_speed_mm_s: float | None = None) -> None:
-        """``slaves``: the slave models (the emulator's or the fake bus's), or (drives, dio, encoder) objects
-        with the same attributes (:class:`cell.sim.plantlink.LinkedSlaves`)."""
+        """``slaves``: the slave models (the emulator's or the fake bus's), or the ports of slaves elsewhere
+        (:class:`cell.sim.plantlink.LinkedSlaves`)."""
         self.cfg = cfg
-        if isinstance(slaves, tuple) and len(slaves) == 3 and not isinstance(slaves[1], DriveSlave):
-            drives, self.dio, self.encoder = slaves
-            self.drives = list(drives)
-        else:
-            models = list(slaves)
-            self.drives = [m for m in models if isinstance(m, DriveSlave)]
-            self.dio = next(m for m in models if isinstance(m, DioSlave))
-            self.encoder = next(m for m in models if isinstance(m, EncoderSlave))
-        d = cfg.robot.drive
-        self.counts_per_rad = d.counts_per_motor_rev * d.reduction / (2 * math.pi)
-        self.offsets = np.asarray(d.zero_offset_counts, dtype=np.float64)
+        self.ports: PlantPorts = SlavePorts(slaves) if isinstance(slaves, Sequence) else slaves
+        self.scalings = PositionScaling.for_arms(cfg.robot.drive)
         self.kin = PointKinematics(DeltaGeometry.from_config(cfg.robot.geometry))
         self.robot = robot
         self.devices = {dev.device_id: dev for dev in devices}
         self.stream = lines
         self.line_sink = line_sink
         self.belt_speed_mm_s = cfg.belt.speed_mm_s if belt_speed_mm_s is None else belt_speed_mm_s
-        self.encoder.speed_mm_s = self.belt_speed_mm_s
+        self.ports.set_belt_speed(self.belt_speed_mm_s)
         self.time_s = 0.0
         self.travel_mm = 0.0
         self.lines_made = 0
@@ -151,27 +144,27 @@ class SimPlant:
         """Run the belt at ``speed_mm_s`` from now on (the encoder follows). The devices on it take the new
         speed at once: the X-ray twin renders them where the belt's travel puts them, so they must not slip."""
         self.belt_speed_mm_s = float(speed_mm_s)
-        self.encoder.speed_mm_s = self.belt_speed_mm_s
+        self.ports.set_belt_speed(self.belt_speed_mm_s)
         carry = getattr(self.robot, "carry_at_belt_speed", None)
         if carry is not None:
             carry(self.belt_speed_mm_s)
 
     def joint_targets_rad(self) -> NDArray[np.float64]:
         """Where the drives' motors are now (the arm's joint targets)."""
-        return np.array([(dr.drive.position_actual - self.offsets[k]) / self.counts_per_rad
-                         for k, dr in enumerate(self.drives)])
+        ports = self.ports
+        return np.array([sc.to_rad(ports.actual_counts(k)) for k, sc in enumerate(self.scalings)])
 
     def setpoints_rad(self) -> NDArray[np.float64]:
         """What the controller commands now (the drives' target positions)."""
-        return np.array([(dr.drive.target - self.offsets[k]) / self.counts_per_rad
-                         for k, dr in enumerate(self.drives)])
+        ports = self.ports
+        return np.array([sc.to_rad(ports.target_counts(k)) for k, sc in enumerate(self.scalings)])
 
     def step(self, dt_s: float, now_ns: int) -> None:
         """One cycle of the plant, after the slaves ran."""
         self.steps += 1
         self.time_s += dt_s
         self.longest_step_s = max(self.longest_step_s, dt_s)
-        travel_now = float(self.encoder.position_counts) / self.cfg.belt.encoder_counts_per_mm
+        travel_now = float(self.ports.belt_counts) / self.cfg.belt.encoder_counts_per_mm
         travel = travel_now - self.travel_mm  # the belt's travel is the encoder's (one integrator)
         self.travel_mm = travel_now
         self._now_ns = now_ns
@@ -184,10 +177,9 @@ class SimPlant:
         # the encoder, the X-ray lines, the jobs and the controller's tracking put them.
         speed = travel / dt_s if dt_s > 0.0 else self.belt_speed_mm_s
         self.robot.step(dt_s, self._targets, speed)
-        valve = bool(self.dio.outputs & (1 << self.dio.wiring.valve_bit))
-        self.robot.set_valve(valve)
+        self.robot.set_valve(self.ports.valve_on)
         held = self.robot.held_device
-        self.dio.wiring.item_sealed = self.robot.vacuum_ok
+        self.ports.set_item_sealed(self.robot.vacuum_ok)
         if held is not None and held != self._held:
             self._on_grip(held)
         self._held = held

@@ -80,76 +80,17 @@ class PlantLink(segments.Segment):
         _PLANT.pack_into(self._buf, _PLANT_AT, int(sealed), belt_speed_mm_s, seq)
 
 
-class _Drive:
-    """A drive as the plant sees it through the link (``.drive.position_actual``, ``.drive.target``)."""
-
-    def __init__(self, link: LinkedSlaves, k: int) -> None:
-        self.drive = self
-        self._link, self._k = link, k
-
-    @property
-    def position_actual(self) -> int:
-        return int(self._link.wires[2 + self._k])
-
-    @property
-    def target(self) -> int:
-        return int(self._link.wires[5 + self._k])
-
-
-class _Wiring:
-    def __init__(self, link: LinkedSlaves, valve_bit: int) -> None:
-        self._link = link
-        self.valve_bit = valve_bit
-
-    @property
-    def item_sealed(self) -> bool:
-        return self._link.sealed
-
-    @item_sealed.setter
-    def item_sealed(self, on: bool) -> None:
-        self._link.sealed = bool(on)
-
-
-class _Dio:
-    def __init__(self, link: LinkedSlaves, valve_bit: int) -> None:
-        self._link = link
-        self.wiring = _Wiring(link, valve_bit)
-
-    @property
-    def outputs(self) -> int:
-        return (1 << self.wiring.valve_bit) if self._link.wires[8] else 0
-
-
-class _Encoder:
-    def __init__(self, link: LinkedSlaves) -> None:
-        self._link = link
-
-    @property
-    def position_counts(self) -> float:
-        return float(self._link.wires[9])
-
-    @property
-    def speed_mm_s(self) -> float:
-        return self._link.belt_speed
-
-    @speed_mm_s.setter
-    def speed_mm_s(self, v: float) -> None:
-        self._link.belt_speed = float(v)
-
-
 class LinkedSlaves:
-    """The plant's view of the slaves at the other end of a :class:`PlantLink`: objects with the attributes
-    :class:`cell.sim.plant.SimPlant` uses of the real slave models. :meth:`refresh` takes the latest wires;
-    :meth:`push` writes the plant's answers back."""
+    """The plant's :class:`~cell.io.ethercat.fake.ports.PlantPorts` on the slaves at the other end of a
+    :class:`PlantLink`. :meth:`refresh` takes the emulator's latest wires (what the reads return until the
+    next refresh); the writes are kept here until :meth:`push` puts them on the link. ``valve_bit`` is not
+    needed (the link carries the valve's output as a flag) and is accepted for the callers that pass it."""
 
-    def __init__(self, link: PlantLink, valve_bit: int) -> None:
+    def __init__(self, link: PlantLink, valve_bit: int = 0) -> None:
         self.link = link
         self.wires: tuple[Any, ...] = link.wires()
         self.sealed = False
         self.belt_speed = 0.0
-        self.drives = [_Drive(self, k) for k in range(3)]
-        self.dio = _Dio(self, valve_bit)
-        self.encoder = _Encoder(self)
         self._seq = 0
 
     def refresh(self) -> tuple[int, int]:
@@ -161,3 +102,30 @@ class LinkedSlaves:
         """Publish the vacuum switch and the belt speed."""
         self._seq += 1
         self.link.set_plant(self.sealed, self.belt_speed, self._seq)
+
+    # --- PlantPorts ---------------------------------------------------------------------------------------
+    def actual_counts(self, axis: int) -> int:
+        """Where drive ``axis``'s motor stood at the last refresh (counts)."""
+        return int(self.wires[2 + axis])
+
+    def target_counts(self, axis: int) -> int:
+        """What the master commanded drive ``axis`` at the last refresh (counts)."""
+        return int(self.wires[5 + axis])
+
+    @property
+    def valve_on(self) -> bool:
+        """Whether the valve's output was on at the last refresh."""
+        return bool(self.wires[8])
+
+    @property
+    def belt_counts(self) -> float:
+        """The belt encoder's unwrapped count at the last refresh."""
+        return float(self.wires[9])
+
+    def set_item_sealed(self, sealed: bool) -> None:
+        """Whether an item seals the cup (sent on the next push)."""
+        self.sealed = bool(sealed)
+
+    def set_belt_speed(self, speed_mm_s: float) -> None:
+        """The belt's speed (sent on the next push)."""
+        self.belt_speed = float(speed_mm_s)

@@ -14,18 +14,18 @@ def test_the_wires_the_emulator_writes_reach_the_plant_and_its_answers_come_back
         slaves = LinkedSlaves(PlantLink.attach(owner.name), valve_bit=2)
         emu.publish(123_000_000, (10, 20, 30), (11, 21, 31), True, 4567.5)
         assert slaves.refresh() == (1, 123_000_000)
-        assert [d.drive.position_actual for d in slaves.drives] == [10, 20, 30]
-        assert [d.drive.target for d in slaves.drives] == [11, 21, 31]
-        assert slaves.dio.outputs == 1 << 2
-        assert slaves.encoder.position_counts == 4567.5
-        slaves.dio.wiring.item_sealed = True
-        slaves.encoder.speed_mm_s = 350.0
+        assert [slaves.actual_counts(k) for k in range(3)] == [10, 20, 30]
+        assert [slaves.target_counts(k) for k in range(3)] == [11, 21, 31]
+        assert slaves.valve_on
+        assert slaves.belt_counts == 4567.5
+        slaves.set_item_sealed(True)
+        slaves.set_belt_speed(350.0)
         slaves.push()
         sealed, speed, seq = emu.plant_inputs()
         assert sealed and speed == 350.0 and seq == 1
         emu.publish(124_000_000, (1, 2, 3), (1, 2, 3), False, 4571.0)
         assert slaves.refresh() == (2, 124_000_000)
-        assert slaves.dio.outputs == 0
+        assert not slaves.valve_on
     finally:
         owner.close()
 

@@ -11,6 +11,10 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from cell.config.schema import DriveConfig
 
 # Controlword commands (bits 0..3 and 7).
 CW_DISABLE_VOLTAGE = 0x0000
@@ -154,6 +158,19 @@ class PositionScaling:
                 raise ValueError(f"drive scaling object {name} = {v} must be positive")
         per_motor_rev = (feed / feed_shaft_revs) * (gear_shaft_revs / gear_motor_revs)
         return cls(per_motor_rev, reduction, zero_offset_counts)
+
+    @classmethod
+    def from_config(cls, drive: DriveConfig, zero_offset_counts: int = 0) -> PositionScaling:
+        """The scaling the configuration gives a drive (``counts_per_motor_rev`` through the ``reduction``),
+        with the arm's zero at ``zero_offset_counts``; what a drive's own objects must agree with."""
+        return cls(float(drive.counts_per_motor_rev), drive.reduction, zero_offset_counts)
+
+    @classmethod
+    def for_arms(cls, drive: DriveConfig) -> tuple[PositionScaling, PositionScaling, PositionScaling]:
+        """The configured scaling of each of the three arms' drives, each with its own zero offset."""
+        z = drive.zero_offset_counts
+        return (cls.from_config(drive, int(z[0])), cls.from_config(drive, int(z[1])),
+                cls.from_config(drive, int(z[2])))
 
     @property
     def counts_per_rad(self) -> float:

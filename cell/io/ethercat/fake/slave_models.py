@@ -282,6 +282,11 @@ class DioSlave(SlaveModel):
         self.stuck_values = 0
         self._valve_open_s = 0.0
 
+    @property
+    def valve_open_s(self) -> float:
+        """How long the valve's output has been on (0 while it is off)."""
+        return self._valve_open_s
+
     def stick(self, bit: int, value: bool | None) -> None:
         """Stick input ``bit`` at ``value`` (None frees it)."""
         mask = 1 << bit
