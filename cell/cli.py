@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from cell.bench import BENCHES
 from cell.config import ConfigError, check_file, load_config, to_toml
 
 if TYPE_CHECKING:
@@ -47,112 +48,10 @@ def _cmd_config_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
-    if args.name == "motion":
-        from cell.bench.motion import format_table, run_motion_bench
+    from cell.bench import BenchOptions, run
 
-        result = run_motion_bench(cfg, points=args.points)
-        print(format_table(result))
-        if args.json:
-            print(json.dumps(result.as_dict()))
-        return 0
-    if args.name == "bus":
-        from cell.bench.bus import format_bus_table, run_bus_bench
-        from cell.sim.ethercat.netns import can_make_networks
-
-        ok, why = can_make_networks()
-        if not ok:
-            print(f"cell bench bus {why}", file=sys.stderr)
-            return 2
-        figures = run_bus_bench(cfg, seconds=args.seconds, config_path=args.config)
-        print(format_bus_table(figures))
-        if args.json:
-            print(json.dumps(figures))
-        return 0
-    if args.name == "cycle":
-        from cell.bench.cycle import format_cycle_table, realtime, update_cost
-        from cell.sim.ethercat.netns import can_make_networks
-
-        cycle_figures: dict[str, object] = dict(update_cost(cfg, seconds=min(args.seconds, 30.0)))
-        ok, why = can_make_networks()
-        if ok:
-            cycle_figures.update(realtime(cfg, seconds=args.seconds, config_path=args.config))
-        else:
-            cycle_figures.update({"late_p50_us": None, "late_p99_us": None, "late_p999_us": None,
-                                  "overruns": None, "rt_skipped": why})
-        print(format_cycle_table(cycle_figures))
-        if args.json:
-            print(json.dumps(cycle_figures))
-        return 0
-    if args.name == "pick":
-        from cell.bench.pick import bench_pick, format_pick_table
-
-        pick = bench_pick(cfg)
-        print(format_pick_table(pick))
-        if args.json:
-            print(json.dumps(pick))
-        return 0
-    if args.name == "vision-models":
-        from cell.vision_worker.models.export import bench_models
-
-        vm = bench_models()
-        print("vision models: detector + segmenter per 876 × 2000 window, 2 threads (median of 10)\n")
-        print(f"torch          {vm['torch_ms']:7.1f} ms")
-        total = vm["onnx_ms"] + vm["verifier_ms"]
-        print(f"ONNX Runtime   {vm['onnx_ms']:7.1f} ms")
-        print(f"verifier       {vm['verifier_ms']:7.1f} ms   ({vm['candidates']:.0f} detections of a window, torch)")
-        print(f"ONNX + verifier{total:7.1f} ms   (target <= 150 ms: {'met' if total <= 150 else 'NOT MET'})")
-        if args.json:
-            print(json.dumps({"torch_ms": vm["torch_ms"], "onnx_ms": vm["onnx_ms"], "verifier_ms": vm["verifier_ms"],
-                              "onnx_with_verifier_ms": total}))
-        return 0
-    if args.name == "vision":
-        from cell.run.vision import bench_vision
-
-        bv = bench_vision(cfg, devices=args.devices, seed=args.seed)
-        print(f"vision worker on the twin's lines ({bv['devices']} devices, {bv['lines']} lines, "
-              f"{bv['backend']} on {bv['threads']} threads)\n")
-        print(f"real-time factor       {bv['realtime_factor']:6.2f}x   (target >= 2, aim 4: "
-              f"{'met' if bv['realtime_factor'] >= 2 else 'NOT MET'})")
-        print(f"models per window      {bv['models_ms_per_window']:6.1f} ms")
-        print(f"latency last line->job p50 {bv['latency_p50_ms']:7.1f} ms   p99 {bv['latency_p99_ms']:7.1f} ms   "
-              f"max {bv['latency_max_ms']:7.1f} ms")
-        print(f"battery devices found  {bv['found']}/{bv['battery_devices']}, false picks {bv['false_picks']}, "
-              f"centre error RMS {bv['centre_rms_mm']:.2f} mm")
-        if args.json:
-            print(json.dumps(bv))
-        return 0
-    if args.name == "e2e":
-        from cell.run.sim import bench_e2e
-
-        e2e = bench_e2e(cfg, devices=args.devices if args.devices != 30 else 20)
-        print("\nend to end, lockstep (removal must stay at 100 %)")
-        for row in e2e["runs"]:
-            print(f"  belt {row['belt_speed_m_s']:.2f} m/s  spacing {row['spacing_mm']:5.0f} mm  removed "
-                  f"{row['removed']}/{row['battery_devices']}  false picks {row['false_picks']}")
-        print(f"largest belt speed at 100 %: {e2e['max_belt_speed_m_s']} m/s; smallest spacing at 0.35 m/s: "
-              f"{e2e['min_spacing_mm']} mm ({e2e['devices']} devices per run)")
-        if args.json:
-            print(json.dumps(e2e))
-        return 0
-    if args.name == "xray":
-        from cell.run.dataset import measure_acquisition
-        from cell.sim.xray.stream import measure_lines_per_s
-
-        twin = measure_lines_per_s()
-        acq = measure_acquisition(cfg)
-        xray = {"twin_realtime_factor": twin["realtime_factor"], "twin_lines_per_s": twin["lines_per_s"],
-                "acquisition_realtime_factor": acq["realtime_factor"], "acquisition_lines_per_s": acq["lines_per_s"]}
-        print("X-ray benchmark (binned mode: 2000 px, 875 lines/s at 0.35 m/s)\n")
-        print(f"twin          {twin['lines_per_s']:8.0f} lines/s  {twin['realtime_factor']:5.2f}x real time "
-              f"(target >= 2: {'met' if twin['realtime_factor'] >= 2 else 'NOT MET'})")
-        print(f"acquisition   {acq['lines_per_s']:8.0f} lines/s  {acq['realtime_factor']:5.2f}x real time "
-              f"(target >= 10: {'met' if acq['realtime_factor'] >= 10 else 'NOT MET'})")
-        if args.json:
-            print(json.dumps(xray))
-        return 0
-    print(f"unknown benchmark {args.name!r}", file=sys.stderr)
-    return 2
+    return run(args.name, load_config(args.config), BenchOptions(points=args.points, seconds=args.seconds,
+               devices=args.devices, seed=args.seed, config_path=args.config), json_line=args.json)
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
@@ -569,12 +468,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_check.set_defaults(func=_cmd_config_check)
 
     p_bench = sub.add_parser("bench", help="run a benchmark and print its table")
-    p_bench.add_argument("name", choices=["motion", "bus", "cycle", "pick", "xray", "vision-models", "vision",
-                                                   "e2e"])
+    p_bench.add_argument("name", choices=list(BENCHES))
     p_bench.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p_bench.add_argument("--points", type=int, default=1_000_000, help="motion: points for the kinematics")
     p_bench.add_argument("--seconds", type=float, default=60.0, help="bus, cycle: how long to run in real time")
-    p_bench.add_argument("--devices", type=int, default=30, help="vision: devices on the twin's belt")
+    p_bench.add_argument("--devices", type=int, default=None, help="vision, e2e: devices on the twin's belt "
+                         "(default 30, e2e 20 a run)")
     p_bench.add_argument("--seed", type=int, default=77, help="vision: the belt's seed")
     p_bench.set_defaults(func=_cmd_bench)
 

@@ -19,13 +19,14 @@ from typing import Any
 
 import numpy as np
 
+from cell.bench import BenchOptions, BenchUnavailableError
 from cell.config.schema import CellConfig
 from cell.cyclic.realtime import reset_realtime, setup_realtime
 from cell.io.cell_io import attach_cell_io
 from cell.io.ethercat.bus import ExchangeResult
 from cell.io.ethercat.cia402 import Goal
 from cell.io.ethercat.soem import soem_bus_for
-from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
+from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork, can_make_networks
 
 
 def run_bus_bench(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = None,
@@ -116,7 +117,16 @@ def run_bus_bench(cfg: CellConfig, seconds: float = 60.0, config_path: str | Non
     }
 
 
-def format_bus_table(f: dict[str, Any]) -> str:
+def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, Any]:
+    """`cell bench bus`: :func:`run_bus_bench` for ``options.seconds`` (:class:`BenchUnavailableError` where no
+    network namespace can be made)."""
+    ok, why = can_make_networks()
+    if not ok:
+        raise BenchUnavailableError(why)
+    return run_bus_bench(cfg, seconds=options.seconds, config_path=options.config_path)
+
+
+def format_table(f: dict[str, Any]) -> str:
     """The figures as a table."""
     rows = [
         ("cycles", f"{f['cycles']} at {f['period_us']:.0f} µs"),

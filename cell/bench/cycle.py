@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from cell.bench import BenchOptions
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import Job
 
@@ -163,7 +164,23 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
             bus.close()
 
 
-def format_cycle_table(f: dict[str, Any]) -> str:
+def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, Any]:
+    """`cell bench cycle`: :func:`update_cost` for ``options.seconds`` (at most 30 s), then :func:`realtime`
+    for ``options.seconds`` where a network namespace can be made (else its figures are None and
+    ``rt_skipped`` says why)."""
+    from cell.sim.ethercat.netns import can_make_networks
+
+    f: dict[str, Any] = dict(update_cost(cfg, seconds=min(options.seconds, 30.0)))
+    ok, why = can_make_networks()
+    if ok:
+        f.update(realtime(cfg, seconds=options.seconds, config_path=options.config_path))
+    else:
+        f.update({"late_p50_us": None, "late_p99_us": None, "late_p999_us": None, "overruns": None,
+                  "rt_skipped": why})
+    return f
+
+
+def format_table(f: dict[str, Any]) -> str:
     """The figures with the issue's targets beside them."""
     def mark(ok: bool) -> str:
         return "met" if ok else "NOT MET"

@@ -10,9 +10,11 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from cell.bench import BenchOptions
 from cell.config.schema import CellConfig
 from cell.motion.kinematics import DeltaGeometry, forward_kinematics, inverse_kinematics
 from cell.motion.pick import MotionSettings, default_pick_target, plan_pi_move, plan_pick
@@ -112,8 +114,14 @@ TARGETS = {
 }
 
 
-def format_table(b: MotionBench) -> str:
-    """The figures as a table with the issue's targets beside them."""
+def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, float | int | bool]:
+    """`cell bench motion`: :func:`run_motion_bench` on ``options.points`` points, as one flat mapping."""
+    return run_motion_bench(cfg, points=options.points).as_dict()
+
+
+def format_table(figures: dict[str, Any]) -> str:
+    """The figures (:meth:`MotionBench.as_dict`) as a table with the issue's targets beside them."""
+    b = MotionBench(**figures)
     rows = [
         ("IK, vectorised", f"{b.ik_points_per_s / 1e6:.2f} M points/s", "ik_points_per_s"),
         ("FK, vectorised", f"{b.fk_points_per_s / 1e6:.2f} M points/s", "fk_points_per_s"),

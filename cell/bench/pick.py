@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from cell.bench import BenchOptions
 from cell.config.schema import CellConfig
 
 PICK_STATES = ("approach", "track", "grip", "lift", "place", "release")
@@ -64,7 +65,12 @@ def bench_pick(cfg: CellConfig, speeds_mm_s: tuple[float, ...] = (350.0, 700.0))
             "runs": runs}
 
 
-def format_pick_table(figures: dict[str, Any]) -> str:
+def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, Any]:
+    """`cell bench pick`: :func:`bench_pick` at its belt speeds (it takes no options)."""
+    return bench_pick(cfg)
+
+
+def format_table(figures: dict[str, Any]) -> str:
     """The table `cell bench pick` prints."""
     lines = ["pick phases on the kinematic lockstep rig (mean ms per pick)", ""]
     head = "belt m/s  picked  " + "  ".join(f"{s:>8s}" for s in PICK_STATES) + "     cycle"

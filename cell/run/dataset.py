@@ -239,25 +239,3 @@ def kind_sheet(cfg: CellConfig, out: str | Path, seed: int = 7) -> Path:
     path = Path(out)
     cv2.imwrite(str(path), sheet[..., ::-1])
     return path
-
-
-def measure_acquisition(cfg: CellConfig, n_lines: int = 4000, seed: int = 2) -> dict[str, float]:
-    """Binned lines per second through the acquisition (check, normalise, repair, window, 8 bits), on lines the
-    twin rendered beforehand; the realtime factor is that over the detector's binned line rate."""
-    import time
-
-    from cell.sim.xray.scene import random_scene
-    from cell.sim.xray.stream import make_stream
-
-    scene = random_scene(seed, 30)
-    stream = make_stream(scene, cfg, seed, binned=True)
-    te, he = stream.render(0, n_lines)
-    acq = Acquisition(calibrate_twin(cfg, seed), binning=1, window_rows=_window_rows(cfg), with_ratio=True,
-                      counts_per_line=round(stream.pitch_mm * cfg.belt.encoder_counts_per_mm))
-    t0 = time.perf_counter()
-    for k in range(n_lines):
-        acq.push(he[k], te[k], k, stream.encoder_count_of(k), 0)
-    dt = time.perf_counter() - t0
-    rate = n_lines / dt
-    line_rate = cfg.belt.speed_mm_s / stream.pitch_mm
-    return {"lines_per_s": rate, "realtime_factor": rate / line_rate, "windows": float(acq.stats.windows)}

@@ -7,7 +7,6 @@
 - :func:`open_source`, :func:`worker_main` — `cell vision`: the worker process on a line ring, a
   recorded file or the twin paced in real time, writing to the job ring, the WebSocket link and/or a
   JSON-lines file.
-- :func:`bench_vision` — `cell bench vision`: real-time factor and device-to-job latency.
 """
 
 from __future__ import annotations
@@ -344,60 +343,3 @@ class SampleWriter:
             cv2.drawMarker(img, (round(c), round(r)), (0, 255, 0), cv2.MARKER_CROSS, 40, 3)
         cv2.imwrite(str(self.out / f"window-{window.index:04d}.png"), img)
         self.written += 1
-
-
-# --- benchmark -------------------------------------------------------------------------------------------
-def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: str | None = None) -> dict[str, Any]:
-    """The whole worker path (acquisition → models → fusion → jobs) on the twin's lines, rendered first so
-    the twin's own cost is not counted: (1) as fast as it goes, the real-time factor = lines per second over
-    the binned line rate; (2) paced at the line rate, the latency from each battery device's last line to
-    its job (wall clock)."""
-    from cell.vision_worker.fusion import belt_position_mm
-    from cell.vision_worker.inference import device_threshold, load_models
-    from cell.vision_worker.pipeline import VisionPipeline
-
-    scene = twin_scene(devices, seed)
-    lines = list(scene_lines(scene, cfg, seed))
-    cal = twin_calibration(cfg, seed)
-    v = cfg.vision
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
-    thr = v.score_threshold or device_threshold()
-    models.run(np.zeros((876, 2000, 3), dtype=np.uint8))  # warm up
-    pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
-    t0 = time.perf_counter()
-    jobs: list[Job] = []
-    for line in lines:
-        jobs += pipe.push(line)
-    jobs += pipe.finish()
-    dt = time.perf_counter() - t0
-    pitch = cfg.detector.binned_pixel_mm
-    line_rate = cfg.belt.speed_mm_s / pitch
-    rtf = len(lines) / dt / line_rate
-    truth = truth_records(scene)
-    score = score_jobs(jobs, truth, cfg.belt.encoder_counts_per_mm)
-    # paced: lines at the line rate on the wall clock, each job's latency after its device's last line
-    pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
-    period = 1.0 / line_rate
-    pushed_at = np.zeros(len(lines))
-    latencies: list[float] = []
-    start = time.perf_counter()
-    for i, line in enumerate(lines):
-        delay = start + i * period - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        pushed_at[i] = time.perf_counter()
-        for job in pipe.push(line):
-            s, y = belt_position_mm(job, cfg.belt.encoder_counts_per_mm)
-            dev = next((d for d in truth if d["box_mm"][0] <= s <= d["box_mm"][2]
-                        and d["box_mm"][1] <= y <= d["box_mm"][3]), None)
-            if dev is None:
-                continue
-            last = min(math.ceil(dev["box_mm"][2] / pitch), i)
-            latencies.append(1e3 * (time.perf_counter() - pushed_at[last]))
-    lat = np.asarray(latencies) if latencies else np.asarray([math.nan])
-    return {"realtime_factor": rtf, "lines": len(lines), "seconds": dt, "lines_per_s": len(lines) / dt,
-            "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
-            "latency_max_ms": float(np.max(lat)), "jobs": len(jobs), "battery_devices": score.battery_devices,
-            "found": score.found, "false_picks": score.false_picks, "centre_rms_mm": score.centre_rms_mm,
-            "models_ms_per_window": 1e3 * pipe.stats.models_s / max(pipe.stats.windows, 1),
-            "backend": backend or v.backend, "threads": v.threads, "devices": devices}

@@ -41,7 +41,7 @@ size and its index, not on how the belt moved or how the lines were read (``rend
 
 **Speed.** Per block: rasterise only the parts that overlap it, evaluate the physics only on the columns
 something covers and only for the materials present (the open belt's counts are precomputed), then draw
-the Poisson counts of the whole block. ``python -m cell.sim.xray.stream`` measures binned lines/s.
+the Poisson counts of the whole block. ``python -m cell.bench.xray`` measures binned lines/s.
 """
 
 from __future__ import annotations
@@ -402,44 +402,3 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
                           seed, start_encoder_count=start_encoder_count, start_ns=start_ns,
                           block_lines=block_lines, supersample=supersample)
 
-
-def measure_lines_per_s(n_devices: int = 60, seconds_of_belt: float = 8.0, seed: int = 1,
-                        dense: bool = False) -> dict[str, float]:
-    """Binned lines per second the twin computes (lines read one by one through ``advance``/``read``) on a
-    default cell and a random scene (``dense``: devices 40–120 mm apart, 30 % touching, 10 % overlapping;
-    otherwise 150–450 mm, 10 % and 5 %); the realtime factor is that over the detector's binned line rate."""
-    from cell.sim.xray.scene import Layout, random_scene
-
-    config = CellConfig()
-    layout = (Layout(pitch_mm=(40.0, 120.0), touching_probability=0.3, overlap_probability=0.1) if dense
-              else Layout(touching_probability=0.1, overlap_probability=0.05))
-    scene = random_scene(seed, n_devices, layout)
-    stream = make_stream(scene, config, seed)
-    speed = config.belt.speed_mm_s
-    n = round(seconds_of_belt * stream.line_rate_hz(speed))
-    start = 100.0  # skip the empty lead-in
-    stream.advance(start, 0)
-    while stream.read() is not None:
-        pass
-    t0 = time.perf_counter()
-    t_ns = 0
-    period_ns = round(1e9 * stream.pitch_mm / speed)
-    got = 0
-    for _ in range(n):
-        t_ns += period_ns
-        stream.advance_at_speed(speed, t_ns)
-        got += stream.read() is not None
-    dt = time.perf_counter() - t0
-    rate = got / dt
-    end = start + n * stream.pitch_mm
-    probes = np.arange(start, end, 5.0)
-    covered = float(np.mean([len(scene.devices_between(p, p + stream.pitch_mm)) > 0 for p in probes]))
-    return {"lines": float(got), "seconds": dt, "lines_per_s": rate,
-            "realtime_factor": rate / stream.line_rate_hz(speed), "fraction_of_lines_with_devices": covered}
-
-
-if __name__ == "__main__":  # pragma: no cover - a measurement, run by hand
-    for dense in (False, True):
-        print("dense scene:" if dense else "default scene:")
-        for key, value in measure_lines_per_s(dense=dense).items():
-            print(f"  {key}: {value:.3f}")

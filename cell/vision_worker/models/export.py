@@ -1,4 +1,5 @@
-"""ONNX export of the detector and the segmenter, ONNX Runtime inference, and their latency benchmark.
+"""ONNX export of the detector and the segmenter, and ONNX Runtime inference (their latency benchmark:
+:mod:`cell.bench.vision_models`).
 
 Both models are exported whole-window (``forward_window``: the reduction to the model's scale is part of the
 graph) with the TorchScript-based exporter (``dynamo=False``), batch 1 and the window's size fixed, so
@@ -7,7 +8,6 @@ ONNX Runtime can plan the graph once. The torch path stays for tests and hosts w
 
 from __future__ import annotations
 
-import time
 import warnings
 from pathlib import Path
 from typing import Any
@@ -16,9 +16,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from cell.vision_worker.models.detector import Detector, DetectorConfig
-from cell.vision_worker.models.unet import UNet, UNetConfig
-from cell.vision_worker.models.verifier import Verifier, VerifierConfig, battery_probabilities
+from cell.vision_worker.models.detector import Detector
+from cell.vision_worker.models.unet import UNet
 
 WINDOW_ROWS = 876
 WINDOW_COLS = 2000
@@ -70,66 +69,3 @@ def onnx_session(path: str | Path, threads: int = 2) -> Any:
 def onnx_run(session: Any, window: np.ndarray[Any, Any]) -> list[np.ndarray[Any, Any]]:
     """Outputs of ``session`` for one window (1, C, H, W) float32 in 0..1."""
     return list(session.run(None, {"window": window.astype(np.float32)}))
-
-
-def bench_models(repeats: int = 10, threads: int = 2, workdir: str | Path | None = None,
-                 detector: Detector | None = None, segmenter: UNet | None = None,
-                 candidates: int = 16) -> dict[str, float]:
-    """Detector + segmenter latency per window (876 × 2000) in torch and ONNX Runtime, and the verifier's on
-    ``candidates`` detections of a window (crops cut from the window and the network, torch), medians of
-    ``repeats``.
-
-    Latency does not depend on the weights, so untrained models stand in when none are given.
-    """
-    import tempfile
-
-    det = detector or Detector(DetectorConfig())
-    seg = segmenter or UNet(UNetConfig())
-    det.eval()
-    seg.eval()
-    x = torch.rand(1, det.config.in_channels, WINDOW_ROWS, WINDOW_COLS)
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        with torch.no_grad():
-            det.forward_window(x)
-            seg.forward_window(x)
-            t = []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                det.forward_window(x)
-                seg.forward_window(x)
-                t.append(time.perf_counter() - t0)
-        torch_ms = float(np.median(t)) * 1e3
-    finally:
-        torch.set_num_threads(before)
-    with tempfile.TemporaryDirectory(dir=workdir) as d:
-        s_det = onnx_session(export_onnx(det, Path(d) / "detector.onnx"), threads)
-        s_seg = onnx_session(export_onnx(seg, Path(d) / "segmenter.onnx"), threads)
-        xn = x.numpy()
-        onnx_run(s_det, xn)
-        onnx_run(s_seg, xn)
-        t = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            onnx_run(s_det, xn)
-            onnx_run(s_seg, xn)
-            t.append(time.perf_counter() - t0)
-        onnx_ms = float(np.median(t)) * 1e3
-    verifier = Verifier(VerifierConfig()).eval()
-    window = (np.random.default_rng(0).random((WINDOW_ROWS, WINDOW_COLS, 3)) * 255).astype(np.uint8)
-    side = np.linspace(20.0, 200.0, candidates)
-    boxes = [(100.0 + 110 * i, 300.0, 100.0 + 110 * i + s_px, 300.0 + 0.6 * s_px) for i, s_px in enumerate(side)]
-    torch.set_num_threads(threads)
-    try:
-        battery_probabilities(verifier, window, boxes)
-        t = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            battery_probabilities(verifier, window, boxes)
-            t.append(time.perf_counter() - t0)
-        verifier_ms = float(np.median(t)) * 1e3
-    finally:
-        torch.set_num_threads(before)
-    return {"torch_ms": torch_ms, "onnx_ms": onnx_ms, "verifier_ms": verifier_ms,
-            "candidates": float(candidates), "threads": float(threads)}
