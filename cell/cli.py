@@ -14,20 +14,27 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 from cell.bench import BENCHES
 from cell.config import ConfigError, check_file, load_config, to_toml
 
 if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
     from cell.run.sim import SimOptions
 
 
-# `cell run --sim` runs on the wall clock from this many CPUs (two hold the paper's experiment: decision 0015)
-REALTIME_MIN_CPUS = 2
+T = TypeVar("T", bound="DataclassInstance")
+
+
+def _options(cls: type[T], args: argparse.Namespace, **overrides: object) -> T:
+    """An options dataclass of a command from its parsed arguments (each field is the option of its name)."""
+    values = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
+    return cls(**{**values, **overrides})
 
 
 def _cmd_config_show(args: argparse.Namespace) -> int:
@@ -55,18 +62,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
+    from cell.run.dataset import kinds_command, make_command
+
     cfg = load_config(args.config)
     if args.dataset_command == "make":
-        from cell.run.dataset import make_dataset
-
-        s = make_dataset(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
-        print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
-              f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
-        return 0
-    from cell.run.dataset import kind_sheet
-
-    print(kind_sheet(cfg, args.out, args.seed))
-    return 0
+        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
+    return kinds_command(cfg, args.out, args.seed)
 
 
 def _device_kinds(text: str) -> list[str]:
@@ -82,113 +83,28 @@ def _device_kinds(text: str) -> list[str]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
+    from cell.run.training import TrainOptions, train_command
 
-    if args.model == "verifier":
-        return _train_verifier(args)
-
-    cfg = TrainConfig(epochs=150 if args.epochs is None else args.epochs, batch=args.batch,
-                      patience=args.patience, seed=args.seed, max_images=args.max_images,
-                      threads=args.threads, lr=2e-3 if args.lr is None else args.lr,
-                      repeat_threshold=args.repeat_threshold, init=args.init, stem=args.stem,
-                      small_box_cells=args.small_box_cells)
-    fn = train_detector if args.model == "detector" else train_segmenter
-    result = fn(args.data[0] if len(args.data) == 1 else args.data, args.out, cfg)
-    print(f"{args.model}: {result.epochs_run} epochs in {result.seconds:.0f} s, best val loss "
-          f"{result.best_val_loss:.4f} at epoch {result.best_epoch} -> {result.out}")
-    return 0
-
-
-def _train_verifier(args: argparse.Namespace) -> int:
-    from cell.vision_worker.models.shipped import shipped_path
-    from cell.vision_worker.models.verifier import VerifierTrainConfig, train_verifier
-
-    detector = args.detector or shipped_path("detector")
-    d = VerifierTrainConfig()
-    cfg = VerifierTrainConfig(epochs=d.epochs if args.epochs is None else args.epochs,
-                              lr=d.lr if args.lr is None else args.lr, seed=args.seed,
-                              threads=args.threads or d.threads)
-    m = train_verifier(args.data, detector, args.out, cfg)
-    t = m.get("device_threshold", {})
-    print(f"verifier: {m['data']['train_candidates']} candidates ({m['data']['train_on_batteries']} on batteries), "
-          f"{cfg.epochs} epochs in {m['seconds']:.0f} s; device threshold {t.get('threshold')} "
-          f"({t.get('missed')} of {t.get('battery_devices')} val battery devices missed, {t.get('flagged_free')} of "
-          f"{t.get('battery_free_devices')} battery-free flagged) -> {args.out}")
-    return 0
+    return train_command(_options(TrainOptions, args))
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from cell.vision_worker.evaluate import evaluate_models, write_json
-    from cell.vision_worker.models.shipped import (
-        device_score_threshold,
-        load_verifier_for,
-        shipped_path,
-        verifier_ships,
-    )
-    from cell.vision_worker.models.train import load_detector, load_segmenter
+    from cell.run.training import EvalOptions, eval_command
 
-    cfg = load_config(args.config)
-    try:
-        det_path = args.detector or shipped_path("detector")
-        seg_path = args.segmenter or shipped_path("segmenter")
-        ver_path = None if args.no_verifier else args.verifier or (
-            shipped_path("verifier") if args.detector is None and verifier_ships() else None)
-        verifier = None if ver_path is None else load_verifier_for(ver_path, det_path)
-    except (FileNotFoundError, ValueError) as exc:
-        print(exc, file=sys.stderr)
-        return 2
-    with tempfile.TemporaryDirectory() as tmp:
-        data = args.data
-        if data is None:
-            from cell.run.dataset import make_dataset
-
-            data = str(Path(tmp) / "heldout")
-            make_dataset(cfg, args.devices, args.seed, data, progress=None)
-        rows: list[dict[str, object]] = []
-        result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=args.png,
-                                 device_threshold=device_score_threshold(ver_path or det_path), device_rows=rows,
-                                 verifier=verifier)
-    print(result.table())
-    if args.json:
-        write_json(result, args.json)
-    if args.device_scores:
-        Path(args.device_scores).write_text("".join(json.dumps(r) + "\n" for r in rows))
-    return 0
+    return eval_command(load_config(args.config), _options(EvalOptions, args))
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from cell.run.vision import record_twin
+    from cell.run.vision import record_command
 
-    cfg = load_config(args.config)
-    r = record_twin(cfg, args.out, args.devices, args.seed, args.battery_share)
-    print(f"{r['lines']} lines of {r['devices']} devices -> {r['out']} (calibration {r['calibration']})")
-    return 0
+    return record_command(load_config(args.config), args.out, args.devices, args.seed, args.battery_share)
 
 
 def _cmd_vision(args: argparse.Namespace) -> int:
-    import logging
+    from cell.run.vision import VisionOptions, vision_process
 
-    from cell.run.vision import worker_main
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    cfg = load_config(args.config)
-    try:
-        out = worker_main(cfg, lines=args.lines, jobs=args.jobs, calibration=args.calibration,
-                          jobs_out=args.jobs_out, link=args.link, backend=args.backend,
-                          until_end=True if args.until_end else None, stats=args.stats, devices=args.devices,
-                          seed=args.seed, create_jobs=args.create_jobs, samples=args.samples)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"cell vision: {exc}", file=sys.stderr)
-        return 2
-    w = out["worker"]
-    print(f"{w['lines']} lines, {out['pipeline']['windows']} windows, {w['jobs_sent']} jobs sent, "
-          f"{w['overflows']} overflows, {w['lost_jobs']} lost")
-    if "score" in out:
-        sc = out["score"]
-        print(f"against the truth: {sc['found']}/{sc['battery_devices']} battery devices with a job, "
-              f"{sc['doubled']} doubled, {sc['false_picks']} battery-free picked, centre RMS "
-              f"{sc['centre_rms_mm']:.2f} mm")
-    return 0
+    return vision_process(load_config(args.config), _options(VisionOptions, args,
+                                                             until_end=True if args.until_end else None))
 
 
 def _sim_options(args: argparse.Namespace) -> SimOptions:
@@ -196,136 +112,51 @@ def _sim_options(args: argparse.Namespace) -> SimOptions:
 
     return SimOptions(devices=args.devices, battery_share=args.battery_share, belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
-                      out=getattr(args, "out", "runs/sim"), backend=getattr(args, "backend", None),
+                      out=getattr(args, "out", None) or "runs/sim", backend=getattr(args, "backend", None),
                       max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False),
                       config_path=args.config)
 
 
-def _cmd_run_plant(args: argparse.Namespace) -> int:
-    import logging
-
-    from cell.run.controller import ControllerOptions, StartError, run_controller
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    logging.getLogger("transitions").setLevel(logging.WARNING)  # one line per callback otherwise
-    cfg = load_config(args.config)
-    opts = ControllerOptions(iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell",
-                             hmi=not args.no_hmi, max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset)
-    try:
-        run_controller(cfg, opts)
-    except StartError as exc:
-        print(f"cell run: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
 def _cmd_run(args: argparse.Namespace) -> int:
-    if not args.sim:
-        if not args.iface:
-            print("cell run: give --iface IF (a plant's EtherCAT network) or --sim (the simulated cell)",
-                  file=sys.stderr)
-            return 2
-        return _cmd_run_plant(args)
-    if args.out is None:
-        args.out = "runs/sim"
-    from cell.run.report import format_report
-    from cell.run.sim import run_sim
+    if args.sim:
+        from cell.run.sim import sim_command
 
-    cfg = load_config(args.config)
-    if not args.lockstep and not args.realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
-        print(f"cell run --sim: {os.cpu_count()} CPU cannot hold the controller's 1 ms cycle beside the emulator, "
-              "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",
-              file=sys.stderr)
-        args.lockstep = True
-    if not args.lockstep and not args.realtime:
-        from cell.sim.ethercat.netns import can_make_networks
-
-        ok, why = (False, "asked for the fake bus") if args.fake_bus else can_make_networks()
-        if not ok:
-            # the in-process fake bus puts the plant's physics into the controller's cycle: measured in
-            # lockstep only (decision 0015), so that is its default
-            print(f"cell run --sim: no emulated network ({why}): running --lockstep (--realtime insists)",
-                  file=sys.stderr)
-            args.lockstep = True
-    opts = _sim_options(args)
-    from cell.sim.ethercat.netns import NetworkInUseError
-
-    try:
-        report = run_sim(cfg, opts)
-    except NetworkInUseError as exc:
-        print(f"cell run --sim: {exc}", file=sys.stderr)
+        return sim_command(load_config(args.config), _sim_options(args), realtime=args.realtime)
+    if not args.iface:
+        print("cell run: give --iface IF (a plant's EtherCAT network) or --sim (the simulated cell)", file=sys.stderr)
         return 2
-    print(format_report(report))
-    print(f"report: {Path(args.out) / 'report.json'}; plots: {', '.join(report.get('plots', {}).values())}")
-    return 0
+    from cell.run.controller import ControllerOptions, controller_process
+
+    return controller_process(load_config(args.config), ControllerOptions(
+        iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell", hmi=not args.no_hmi,
+        max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset))
 
 
 def _cmd_plant_sim(args: argparse.Namespace) -> int:
-    from cell.run.sim import plant_main
+    from cell.run.plant import PlantSimOptions, plant_sim_process
 
-    cfg = load_config(args.config)
-    return plant_main(cfg, args.iface, args.control, args.lines, _sim_options(args), args.cpu)
+    return plant_sim_process(load_config(args.config), PlantSimOptions(
+        iface=args.iface, control=args.control, lines=args.lines, cpu=args.cpu, scene=_sim_options(args)))
 
 
 def _cmd_plant_twin(args: argparse.Namespace) -> int:
-    from contextlib import ExitStack
+    from cell.run.plant import TwinOptions, twin_process
 
-    from cell.run.sim import twin_main
-
-    cfg = load_config(args.config)
-    opts = _sim_options(args)
-    with ExitStack() as owned:
-        if args.create:
-            # started by hand: the twin owns the plant link and the line ring (removed when it ends)
-            from cell.io.links.linering import LineRingWriter
-            from cell.sim.plantlink import PlantLink
-
-            pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
-            try:
-                owned.enter_context(PlantLink.create(args.link))
-                owned.enter_context(LineRingWriter.create(args.lines, pixels, cfg.vision.line_slots))
-            except FileExistsError as exc:
-                print(f"cell plant twin: {exc.filename or exc} exists already (another twin, or a leftover in "
-                      "/dev/shm)", file=sys.stderr)
-                return 2
-        if args.calibration:
-            from cell.run.vision import twin_calibration
-
-            twin_calibration(cfg, opts.seed).save(args.calibration)
-            print(f"plant twin: detector calibration written to {args.calibration}", flush=True)
-        return twin_main(cfg, args.link, args.lines, args.control, opts)
+    return twin_process(load_config(args.config), TwinOptions(
+        link=args.link, lines=args.lines, control=args.control, create=args.create, calibration=args.calibration,
+        scene=_sim_options(args)))
 
 
 def _cmd_plant_belt(args: argparse.Namespace) -> int:
-    from cell.sim.ethercat.netns import EmulatorControl
+    from cell.run.plant import belt_command
 
-    ctl = EmulatorControl(args.control, timeout_s=5.0)
-    try:
-        ctl.send(cmd="belt_speed", speed_mm_s=args.speed * 1000.0)
-    except (OSError, RuntimeError) as exc:
-        print(f"cell plant belt: the plant twin at {args.control} does not answer: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        ctl.close()
-    print(f"belt at {args.speed:g} m/s")
-    return 0
+    return belt_command(args.control, args.speed)
 
 
 def _cmd_plant_report(args: argparse.Namespace) -> int:
-    from cell.sim.ethercat.netns import EmulatorControl
+    from cell.run.plant import report_command
 
-    ctl = EmulatorControl(args.control, timeout_s=30.0)
-    try:
-        progress = ctl.send(cmd="progress")
-        if args.out:
-            ctl.send(cmd="report", path=str(Path(args.out).resolve()))
-    except (OSError, RuntimeError) as exc:
-        print(f"cell plant report: the plant twin at {args.control} does not answer: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        ctl.close()
-    print(json.dumps({k: v for k, v in progress.items() if k != "ok"}))
-    return 0
+    return report_command(args.control, args.out)
 
 
 def _add_scene_args(p: argparse.ArgumentParser) -> None:
@@ -431,25 +262,9 @@ def _cmd_sim_mjcf(args: argparse.Namespace) -> int:
 
 
 def _cmd_plant_ethercat(args: argparse.Namespace) -> int:
-    from cell.sim.ethercat.emulator import build_chain, serve
+    from cell.run.plant import EmulatorOptions, emulator_process
 
-    cfg = load_config(args.config)
-    ticker = None
-    if args.link:
-        from cell.run.assemble import home_counts
-        from cell.run.sim import link_slaves
-        from cell.sim.ethercat.emulator import Ticker
-        from cell.sim.plantlink import PlantLink
-
-        chain = build_chain(cfg, home_counts(cfg), 0.0)
-        link = PlantLink.attach(args.link)
-        ticker = Ticker(chain, on_tick=link_slaves(cfg, [s.model for s in chain.slaves], link))
-    else:
-        chain = build_chain(cfg, belt_speed_mm_s=cfg.belt.speed_mm_s if args.belt_moving else 0.0)
-    print(f"emulating {len(chain.slaves)} slaves on {args.iface}: "
-          + ", ".join(s.spec.name for s in chain.slaves), flush=True)
-    serve(chain, args.iface, args.control, cpu=args.cpu, log=sys.stdout, ticker=ticker)
-    return 0
+    return emulator_process(load_config(args.config), _options(EmulatorOptions, args))
 
 
 def build_parser() -> argparse.ArgumentParser:

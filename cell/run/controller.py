@@ -172,6 +172,19 @@ def run_controller(cfg: CellConfig, opts: ControllerOptions, *, out_log: Any = s
                 print(f"cell run: closing {close} failed: {exc}", file=out_log)
 
 
+def controller_process(cfg: CellConfig, opts: ControllerOptions) -> int:
+    """`cell run --iface`: :func:`run_controller` with the process's logging set up (INFO, one line per
+    record); 0 when it stopped, 2 when it could not start (the reason said on stderr)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.getLogger("transitions").setLevel(logging.WARNING)  # one line per callback otherwise
+    try:
+        run_controller(cfg, opts)
+    except StartError as exc:
+        print(f"cell run: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vision: Any, out: Path,
          out_log: Any, stack: list[Any]) -> dict[str, Any]:
     ncpu = os.cpu_count() or 1

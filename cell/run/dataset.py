@@ -197,6 +197,20 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
     return path
 
 
+def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None) -> int:
+    """`cell dataset make`: :func:`make_dataset`, and one line of its figures."""
+    s = make_dataset(cfg, devices, seed, out, kinds=kinds)
+    print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
+          f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
+    return 0
+
+
+def kinds_command(cfg: CellConfig, out: str, seed: int) -> int:
+    """`cell dataset kinds`: :func:`kind_sheet`, and the path it wrote."""
+    print(kind_sheet(cfg, out, seed))
+    return 0
+
+
 def kind_sheet(cfg: CellConfig, out: str | Path, seed: int = 7) -> Path:
     """One device of every kind through the twin and the acquisition: HE and TE side by side, labelled."""
     from cell.sim.xray.devices import KINDS, generate_device

@@ -47,6 +47,7 @@ FEED_BELT_SPEED_M_S = 0.35
 TWIN_RT_PRIORITY = 20  # SCHED_FIFO of `cell plant twin` (emulator 40, controller 50)
 PRERENDER_LIMIT_BYTES = 3 << 30  # X-ray lines of a belt up to this size are rendered before it starts
 VISION_LAG_LINES = 600  # lockstep: the controller waits while the worker is further behind than this
+REALTIME_MIN_CPUS = 2  # `cell run --sim` on the wall clock from this many CPUs (two hold it: decision 0015)
 
 
 @dataclass(frozen=True)
@@ -354,6 +355,37 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     result["transport"] = "soem+emulator" if ok_net else "fake bus"
     report = _report(cfg, opts, scene, result, out)
     return report
+
+
+def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, log: Any = sys.stderr) -> int:
+    """`cell run --sim`: :func:`run_sim`, then the report's table and where it lies. Without ``realtime`` it
+    runs in lockstep where the wall clock cannot hold (fewer than :data:`REALTIME_MIN_CPUS` CPUs, or no
+    emulated network: said in one line on ``log``); 2 when another run holds the network."""
+    from dataclasses import replace
+
+    from cell.run.report import format_report
+    from cell.sim.ethercat.netns import NetworkInUseError, can_make_networks
+
+    if not opts.lockstep and not realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
+        print(f"cell run --sim: {os.cpu_count()} CPU cannot hold the controller's 1 ms cycle beside the emulator, "
+              "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",
+              file=log)
+        opts = replace(opts, lockstep=True)
+    if not opts.lockstep and not realtime:
+        ok, why = can_make_networks() if opts.network else (False, "asked for the fake bus")
+        if not ok:
+            # the in-process fake bus puts the plant's physics into the controller's cycle: measured in
+            # lockstep only (decision 0015), so that is its default
+            print(f"cell run --sim: no emulated network ({why}): running --lockstep (--realtime insists)", file=log)
+            opts = replace(opts, lockstep=True)
+    try:
+        report = run_sim(cfg, opts)
+    except NetworkInUseError as exc:
+        print(f"cell run --sim: {exc}", file=log)
+        return 2
+    print(format_report(report))
+    print(f"report: {Path(opts.out) / 'report.json'}; plots: {', '.join(report.get('plots', {}).values())}")
+    return 0
 
 
 def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunState, log: Any) -> dict[str, Any]:

@@ -1,10 +1,11 @@
 """Wiring of the vision worker, the CLI layer's part (it may import ``cell.sim``; DESIGN.md §2).
 
-- :func:`record_twin` — `cell record`: the twin's lines of a random belt to a line file, with the
-  detector's calibration beside it and the belt's truth in the file's metadata (for regression runs).
+- :func:`record_twin`, :func:`record_command` — `cell record`: the twin's lines of a random belt to a line
+  file, with the detector's calibration beside it and the belt's truth in the file's metadata (for
+  regression runs).
 - :func:`score_jobs` — jobs against the truth: which battery devices got exactly one job, which
   battery-free devices got one, how far the job centres are from the devices' centres.
-- :func:`open_source`, :func:`worker_main` — `cell vision`: the worker process on a line ring, a
+- :func:`open_source`, :func:`worker_main`, :func:`vision_process` — `cell vision`: the worker process on a line ring, a
   recorded file or the twin paced in real time, writing to the job ring, the WebSocket link and/or a
   JSON-lines file.
 """
@@ -15,10 +16,11 @@ import json
 import logging
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +73,13 @@ def twin_calibration(cfg: CellConfig, seed: int) -> Any:
     from cell.run.dataset import calibrate_twin
 
     return calibrate_twin(cfg, seed)
+
+
+def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float) -> int:
+    """`cell record`: :func:`record_twin`, and one line saying what it wrote."""
+    r = record_twin(cfg, out, devices, seed, battery_share)
+    print(f"{r['lines']} lines of {r['devices']} devices -> {r['out']} (calibration {r['calibration']})")
+    return 0
 
 
 def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
@@ -223,6 +232,45 @@ def _attach_when_made(name: str, wait_s: float, stop: threading.Event | None) ->
                 log.info("models loaded; waiting for the job ring %s (the controller makes it)", name)
                 said = True
             time.sleep(0.1)
+
+
+@dataclass(frozen=True)
+class VisionOptions:
+    """What `cell vision` reads and writes (the keywords of :func:`worker_main`)."""
+
+    lines: str  # shm:NAME, twin or a recorded file
+    jobs: str | None = None
+    calibration: str | None = None
+    jobs_out: str | None = None
+    link: bool = False
+    backend: str | None = None
+    until_end: bool | None = None  # None: the source's own (a file ends, a ring does not)
+    stats: str | None = None
+    devices: int = 30
+    seed: int = 1
+    create_jobs: bool = False
+    samples: str | None = None
+
+
+def vision_process(cfg: CellConfig, opts: VisionOptions) -> int:
+    """`cell vision`: :func:`worker_main` with the process's logging set up, then one line of its figures
+    (and one of its score where the source knows the truth); 2 when the source or the calibration cannot
+    be opened (said on stderr)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        out = worker_main(cfg, **asdict(opts))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"cell vision: {exc}", file=sys.stderr)
+        return 2
+    w = out["worker"]
+    print(f"{w['lines']} lines, {out['pipeline']['windows']} windows, {w['jobs_sent']} jobs sent, "
+          f"{w['overflows']} overflows, {w['lost_jobs']} lost")
+    if "score" in out:
+        sc = out["score"]
+        print(f"against the truth: {sc['found']}/{sc['battery_devices']} battery devices with a job, "
+              f"{sc['doubled']} doubled, {sc['false_picks']} battery-free picked, centre RMS "
+              f"{sc['centre_rms_mm']:.2f} mm")
+    return 0
 
 
 def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: str | None = None,

@@ -1,0 +1,127 @@
+"""`cell train` and `cell eval`: the offline tools that fit the vision models and score them on a held-out
+belt of the X-ray twin (a composition root: it joins training, the models and, for a fresh held-out set,
+:mod:`cell.run.dataset`)."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from cell.config.schema import CellConfig
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """What `cell train MODEL` was asked (None: the model's own default)."""
+
+    model: str  # detector, segmenter or verifier
+    data: list[str]
+    out: str
+    epochs: int | None = None
+    batch: int = 10
+    patience: int = 20
+    lr: float | None = None
+    detector: str | None = None  # verifier: the detector whose candidates it learns
+    seed: int = 0
+    max_images: int | None = None
+    threads: int | None = None
+    repeat_threshold: float | None = None
+    init: str | None = None
+    small_box_cells: float = 0.0
+    stem: str | None = None
+
+
+def train_command(opts: TrainOptions) -> int:
+    """`cell train`: fit the model on the datasets and print one line of how it went."""
+    from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
+
+    if opts.model == "verifier":
+        return _train_verifier(opts)
+    cfg = TrainConfig(epochs=150 if opts.epochs is None else opts.epochs, batch=opts.batch,
+                      patience=opts.patience, seed=opts.seed, max_images=opts.max_images,
+                      threads=opts.threads, lr=2e-3 if opts.lr is None else opts.lr,
+                      repeat_threshold=opts.repeat_threshold, init=opts.init, stem=opts.stem,
+                      small_box_cells=opts.small_box_cells)
+    fn = train_detector if opts.model == "detector" else train_segmenter
+    result = fn(opts.data[0] if len(opts.data) == 1 else opts.data, opts.out, cfg)
+    print(f"{opts.model}: {result.epochs_run} epochs in {result.seconds:.0f} s, best val loss "
+          f"{result.best_val_loss:.4f} at epoch {result.best_epoch} -> {result.out}")
+    return 0
+
+
+def _train_verifier(opts: TrainOptions) -> int:
+    from cell.vision_worker.models.shipped import shipped_path
+    from cell.vision_worker.models.verifier import VerifierTrainConfig, train_verifier
+
+    detector = opts.detector or shipped_path("detector")
+    d = VerifierTrainConfig()
+    cfg = VerifierTrainConfig(epochs=d.epochs if opts.epochs is None else opts.epochs,
+                              lr=d.lr if opts.lr is None else opts.lr, seed=opts.seed,
+                              threads=opts.threads or d.threads)
+    m = train_verifier(opts.data, detector, opts.out, cfg)
+    t = m.get("device_threshold", {})
+    print(f"verifier: {m['data']['train_candidates']} candidates ({m['data']['train_on_batteries']} on batteries), "
+          f"{cfg.epochs} epochs in {m['seconds']:.0f} s; device threshold {t.get('threshold')} "
+          f"({t.get('missed')} of {t.get('battery_devices')} val battery devices missed, {t.get('flagged_free')} of "
+          f"{t.get('battery_free_devices')} battery-free flagged) -> {opts.out}")
+    return 0
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """What `cell eval` was asked (None: the shipped model, or a fresh held-out set)."""
+
+    devices: int = 60
+    seed: int = 9001
+    data: str | None = None
+    detector: str | None = None
+    segmenter: str | None = None
+    verifier: str | None = None
+    no_verifier: bool = False
+    json: str | None = None
+    device_scores: str | None = None
+    png: str = "eval_samples.png"
+
+
+def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
+    """`cell eval`: the models on the held-out set (made from the twin unless ``opts.data`` names one); prints
+    the table, writes the JSON and the device scores where asked; 2 when a checkpoint cannot be loaded
+    (said on stderr)."""
+    from cell.vision_worker.evaluate import evaluate_models, write_json
+    from cell.vision_worker.models.shipped import (
+        device_score_threshold,
+        load_verifier_for,
+        shipped_path,
+        verifier_ships,
+    )
+    from cell.vision_worker.models.train import load_detector, load_segmenter
+
+    try:
+        det_path = opts.detector or shipped_path("detector")
+        seg_path = opts.segmenter or shipped_path("segmenter")
+        ver_path = None if opts.no_verifier else opts.verifier or (
+            shipped_path("verifier") if opts.detector is None and verifier_ships() else None)
+        verifier = None if ver_path is None else load_verifier_for(ver_path, det_path)
+    except (FileNotFoundError, ValueError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory() as tmp:
+        data = opts.data
+        if data is None:
+            from cell.run.dataset import make_dataset
+
+            data = str(Path(tmp) / "heldout")
+            make_dataset(cfg, opts.devices, opts.seed, data, progress=None)
+        rows: list[dict[str, object]] = []
+        result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=opts.png,
+                                 device_threshold=device_score_threshold(ver_path or det_path), device_rows=rows,
+                                 verifier=verifier)
+    print(result.table())
+    if opts.json:
+        write_json(result, opts.json)
+    if opts.device_scores:
+        Path(opts.device_scores).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return 0
