@@ -1,11 +1,18 @@
-"""The ``cell`` command: argparse and dispatch to the composition roots and benchmarks.
+"""The ``cell`` command: argparse and dispatch, one call per command into the module that does its work.
 
-Subcommands: ``config show|check``, ``run --iface IF --jobs NAME | --link URL`` (the controller of a plant,
-:mod:`cell.run.controller`), ``run --sim`` (the simulated cell), ``vision``, ``hmi``, ``plant twin|ethercat|
-sim|belt|report`` (the plant twin's processes), ``sim net up|down``, ``sim mjcf``, ``bus scan``,
-``cycles show``, ``dataset make|kinds``, ``train``, ``eval``, ``record``, ``bench motion|bus|cycle|pick|xray|
-vision-models|vision|e2e``. Each returns an exit status; configuration problems are printed all at once with
-their key paths.
+Subcommands and where their work is:
+
+- ``config show|check`` (:mod:`cell.config`); ``hmi`` (:mod:`hmi_cli.app`);
+- ``run --iface IF --jobs NAME | --link URL``, the controller of a plant (:mod:`cell.run.controller`);
+  ``run --sim``, the simulated cell (:mod:`cell.run.sim`);
+- ``vision``, ``record`` (:mod:`cell.run.vision`); ``dataset make|kinds`` (:mod:`cell.run.dataset`);
+  ``train``, ``eval`` (:mod:`cell.run.training`);
+- ``plant twin|ethercat|sim|belt|report``, the plant twin's processes (:mod:`cell.run.plant`);
+- ``sim net up|down`` (:mod:`cell.sim.ethercat.netns`), ``sim mjcf`` (:mod:`cell.sim.robot.mjcf`),
+  ``bus scan`` (:mod:`cell.io.ethercat.soem`), ``cycles show`` (:mod:`cell.cyclic.cyclelog`);
+- ``bench motion|bus|cycle|pick|xray|vision-models|vision|e2e`` (:mod:`cell.bench`, one module each).
+
+Each returns an exit status; configuration problems are printed all at once with their key paths.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """`cell run --sim` and `cell plant sim`: the whole cell against the digital twin (a composition root; DESIGN.md §2).
 
-In real time the simulated cell is the processes a plant would have, each started with the command the README
-gives a plant engineer (:func:`_run_processes`, decision 0014):
+In real time the simulated cell is the processes a plant would have, each running the function the command
+the README gives a plant engineer runs, started as a function with typed options (:func:`_run_processes`,
+:mod:`cell.run.launch`; decisions 0014, 0017):
 
 - **plant twin** (`cell plant twin --create`): the MuJoCo robot, the belt, the X-ray twin writing lines into the
   shared-memory line ring, the suction (:class:`cell.sim.plant.SimPlant`), behind a plant link;
@@ -30,9 +31,10 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -79,11 +81,6 @@ class SimOptions:
 
 
 # --- the twin's scene and plant ---------------------------------------------------------------------------
-def cell_command(opts: SimOptions) -> list[str]:
-    """The `cell` command line prefix every process of the run starts with (its configuration file too)."""
-    return [sys.executable, "-m", "cell.cli", *(("--config", opts.config_path) if opts.config_path else ())]
-
-
 def make_scene(opts: SimOptions) -> Any:
     """The belt of devices the run uses (the plant and the report build the same one from the options)."""
     from cell.sim.xray.scene import Layout, random_scene
@@ -340,8 +337,8 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     twin_calibration(cfg, opts.seed).save(cal_path)
     with LineRingWriter.create(line_name, pixels, cfg.vision.line_slots) as ring, \
             JobConsumer.create(job_name, cfg.vision.job_slots) as job_ring:
-        state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
-        state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
+        state.vision = _start_vision(cfg, line_name, job_name, cal_path, out, opts)
+        state.restart_vision = lambda: _start_vision(cfg, line_name, job_name, cal_path, out, opts)
         try:
             _wait_vision(state.vision, out / "vision.json", log)
             if ok_net:
@@ -403,19 +400,19 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
 
     from cell.cyclic.realtime import CpuMeter, child_pids, process_cmdline
     from cell.io.links.joblink import job_from_dict
+    from cell.run import launch
+    from cell.run.controller import ControllerOptions, controller_process
+    from cell.run.plant import EmulatorOptions, TwinOptions, emulator_process, twin_process
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
     out = Path(opts.out)
     uid = uuid.uuid4().hex[:8]
     link, line_name, job_name = f"cell-plnk-{uid}", f"cell-lines-{uid}", f"cell-jobs-{uid}"
     cal_path, sock, ctl_out = out / "calibration.npz", str(out.resolve() / "plant.sock"), out / "controller"
-    scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
-                  str(opts.battery_share), "--spacing", str(opts.pitch_mm))
     ncpu = os.cpu_count() or 1
     end = end_travel_mm(cfg, scene)
     speed = opts.belt_speed_m_s * 1000.0
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
-    cell = cell_command(opts)
 
     def on_signal(*_: object) -> None:
         state.stop = state.interrupted = True
@@ -425,29 +422,30 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
     t0 = time.monotonic()
     try:
         with ExitStack() as stack:
-            twin = subprocess.Popen([*cell, "plant", "twin", "--create", "--link", link, "--lines", line_name,
-                                     "--control", sock, "--calibration", str(cal_path), *scene_args],
-                                    stdout=stack.enter_context((out / "plant.log").open("wb")),
-                                    stderr=subprocess.STDOUT, start_new_session=True)
+            twin = launch.start(twin_process, cfg, TwinOptions(link=link, lines=line_name, control=sock, create=True,
+                                                               calibration=str(cal_path), scene=opts),
+                                log=stack.enter_context((out / "plant.log").open("wb")))
             stack.callback(_stop_process, twin)
             ctl = _wait_control(sock, twin, out / "plant.log")
             stack.callback(ctl.close)
             plant_ctl = _Commands(ctl)
-            net = stack.enter_context(EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0,
-                                                      config_path=opts.config_path,
-                                                      cpu=0 if ncpu > 1 else None))
+            emulator_cpu = 0 if ncpu > 1 else None
+
+            def start_emulator(prefix: Sequence[str], iface: str, control: str, log: IO[bytes]) -> Any:
+                return launch.start(emulator_process, cfg, EmulatorOptions(iface=iface, control=control, link=link,
+                                                                           cpu=emulator_cpu), log=log, prefix=prefix)
+
+            net = stack.enter_context(EmulatedNetwork(start=start_emulator, ready_timeout_s=60.0))
             # the vision worker loads its models before the controller starts (it waits for the job ring the
             # controller makes): seconds of CPU on both cores must not meet the controller's first cycles
-            state.vision = _start_vision(line_name, job_name, cal_path, out, opts)
-            state.restart_vision = lambda: _start_vision(line_name, job_name, cal_path, out, opts)
+            state.vision = _start_vision(cfg, line_name, job_name, cal_path, out, opts)
+            state.restart_vision = lambda: _start_vision(cfg, line_name, job_name, cal_path, out, opts)
             stack.callback(lambda: _stop_process(state.vision))
             _wait_log(state.vision, out / "vision.log", "waiting for the job ring", log)
-            run_cmd = [*cell, "run", "--iface", MASTER_IF, "--jobs", job_name, "--out", str(ctl_out),
-                       "--auto-reset", "1" if opts.auto_reset else "1e9", "--cpu", str(ncpu - 1)]
-            if not opts.hmi:
-                run_cmd.append("--no-hmi")
-            controller = subprocess.Popen(run_cmd, stdout=stack.enter_context((out / "controller.log").open("wb")),
-                                          stderr=subprocess.STDOUT, start_new_session=True)
+            controller = launch.start(controller_process, cfg, ControllerOptions(
+                iface=MASTER_IF, jobs=job_name, out=str(ctl_out), hmi=opts.hmi, cpu=ncpu - 1,
+                auto_reset_s=1.0 if opts.auto_reset else None),
+                log=stack.enter_context((out / "controller.log").open("wb")))
             stack.callback(_stop_process, controller)
             deadline = time.monotonic() + 60.0
             while not Path("/dev/shm", job_name).exists():
@@ -501,13 +499,16 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"], "cpu": cpu.shares()}
 
 
-def _start_vision(line_name: str, job_name: str, cal: Path, out: Path, opts: SimOptions) -> subprocess.Popen[bytes]:
-    cmd = [*cell_command(opts), "vision", "--lines", f"shm:{line_name}", "--jobs", job_name,
-           "--calibration", str(cal), "--stats", str(out / "vision.json"), "--samples", str(out / "windows")]
-    if opts.backend:
-        cmd += ["--backend", opts.backend]
+def _start_vision(cfg: CellConfig, line_name: str, job_name: str, cal: Path, out: Path,
+                  opts: SimOptions) -> subprocess.Popen[bytes]:
+    """`cell vision --lines shm:… --jobs …` in a process of its own (:mod:`cell.run.launch`)."""
+    from cell.run import launch
+    from cell.run.vision import VisionOptions, vision_process
+
+    vision = VisionOptions(lines=f"shm:{line_name}", jobs=job_name, calibration=str(cal),
+                           stats=str(out / "vision.json"), samples=str(out / "windows"), backend=opts.backend)
     with (out / "vision.log").open("ab") as logf:  # the child keeps its own descriptor; a restart appends
-        return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
+        return launch.start(vision_process, cfg, vision, log=logf)
 
 
 def _wait_log(proc: subprocess.Popen[bytes], path: Path, text: str, log: Any, timeout_s: float = 180.0) -> None:
@@ -544,16 +545,20 @@ def _run_network(cfg: CellConfig, opts: SimOptions, scene: Any, ring: Any, line_
     from contextlib import ExitStack
 
     from cell.io.ethercat.soem import soem_bus_for
+    from cell.run import launch
+    from cell.run.plant import PlantSimOptions, plant_sim_process
     from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork
 
-    scene_args = ("--devices", str(opts.devices), "--seed", str(opts.seed), "--battery-share",
-                  str(opts.battery_share), "--spacing", str(opts.pitch_mm))
     ncpu = os.cpu_count() or 1
     out = Path(opts.out)
+    plant_cpu = 0 if ncpu > 1 else None
+
+    def start_plant(prefix: Sequence[str], iface: str, control: str, log: IO[bytes]) -> Any:
+        return launch.start(plant_sim_process, cfg, PlantSimOptions(iface=iface, control=control, lines=line_name,
+                                                                    cpu=plant_cpu, scene=opts), log=log, prefix=prefix)
+
     with ExitStack() as stack:
-        net = stack.enter_context(EmulatedNetwork(
-            plant_command=("plant", "sim"), extra_args=("--lines", line_name, *scene_args, "--lockstep"),
-            ready_timeout_s=120.0, cpu=0 if ncpu > 1 else None, config_path=opts.config_path))
+        net = stack.enter_context(EmulatedNetwork(start=start_plant, ready_timeout_s=120.0))
         bus = soem_bus_for(cfg, MASTER_IF)
         bus.configure()
         bus.activate()

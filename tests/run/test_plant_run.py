@@ -31,7 +31,7 @@ from pathlib import Path
 import pytest
 
 from cell.config import CellConfig
-from cell.sim.ethercat.netns import EmulatedNetwork, EmulatorControl, can_make_networks
+from cell.sim.ethercat.netns import MASTER_IF, EmulatedNetwork, EmulatorControl, can_make_networks
 
 _CAN, _WHY = can_make_networks()
 DEVICES, SEED = 5, 3
@@ -80,7 +80,7 @@ def test_cell_run_on_a_hand_started_twin_removes_every_battery_device(tmp_path: 
     try:
         _wait("the twin's control socket", lambda: os.path.exists(control), procs, 120)
         with EmulatedNetwork(extra_args=("--link", link), ready_timeout_s=60.0, claim_wait_s=300.0, cpu=0):
-            controller = _cell("run", "--iface", "cell-m0", "--jobs", jobs, "--out", str(out), "--no-hmi",
+            controller = _cell("run", "--iface", MASTER_IF, "--jobs", jobs, "--out", str(out), "--no-hmi",
                                "--cpu", "1", "--auto-reset", "1", log=tmp_path / "controller.log")
             procs.append(controller)
             _wait("the controller's job ring", lambda: Path("/dev/shm", jobs).exists(), procs, 60)
@@ -108,7 +108,7 @@ def test_cell_run_on_a_hand_started_twin_removes_every_battery_device(tmp_path: 
     log = (tmp_path / "controller.log").read_text()
     assert "cycle summary" not in log or "lateness" in log
     assert result["stopped_by"] == "SIGTERM"
-    assert result["iface"] == "cell-m0" and result["jobs_from"] == jobs
+    assert result["iface"] == MASTER_IF and result["jobs_from"] == jobs
     assert plant["devices"] == DEVICES
     assert plant["battery_devices"] >= 2
     assert plant["removed"] == plant["battery_devices"], (plant["not_removed"], result["ledger"], log[-3000:])

@@ -17,10 +17,11 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import IO, Any
 
 # The defaults; CELL_NET_NAMESPACE, CELL_NET_MASTER_IF and CELL_NET_SLAVE_IF name another cable, so that two
 # emulated cells (two developers' runs, two CI jobs) can share one host.
@@ -154,7 +155,10 @@ class EmulatorControl:
 class EmulatedNetwork:
     """Namespace, veth pair and a running emulator; removed on exit even when the body fails.
 
-    ``config_path`` is passed to the emulator (``--config``); ``extra_args`` go after the command.
+    ``config_path`` is passed to the emulator (``--config``); ``extra_args`` go after the command. ``start``,
+    where given, starts the emulator instead of that command: it is called with the command prefix that
+    enters the namespace, the slave interface, the control socket's path and the log to write to, and
+    returns the process (the simulated cell starts its emulator as a function: decision 0017).
     """
 
     namespace: str = NAMESPACE
@@ -166,6 +170,7 @@ class EmulatedNetwork:
     plant_command: tuple[str, ...] = ("plant", "ethercat")  # `cell plant sim` serves the whole twin
     ready_timeout_s: float = 15.0
     claim_wait_s: float = 0.0  # how long to wait for another run that holds the network of this name
+    start: Callable[[Sequence[str], str, str, IO[bytes]], subprocess.Popen[bytes]] | None = None
 
     def __post_init__(self) -> None:
         self._claim: int | None = None
@@ -179,7 +184,8 @@ class EmulatedNetwork:
         self._claim = _claim(self.namespace, self.claim_wait_s)  # never take down another run's network
         try:
             net_up(self.namespace, self.master_if, self.slave_if)
-            cmd = ["ip", "netns", "exec", self.namespace, sys.executable, "-m", "cell.cli"]
+            prefix = ["ip", "netns", "exec", self.namespace]
+            cmd = [*prefix, sys.executable, "-m", "cell.cli"]
             if self.config_path:
                 cmd += ["--config", self.config_path]
             cmd += [*self.plant_command, "--iface", self.slave_if, "--control", self.control_path,
@@ -188,7 +194,11 @@ class EmulatedNetwork:
                 cmd += ["--cpu", str(self.cpu)]
             with open(self.log_path, "wb") as log:
                 # a session of its own: a Ctrl-C at the terminal stops the caller, which stops the emulator
-                self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+                if self.start is not None:
+                    self.process = self.start(prefix, self.slave_if, self.control_path, log)
+                else:
+                    self.process = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                                    start_new_session=True)
             self._wait_ready()
         except BaseException:
             self.__exit__(None, None, None)
