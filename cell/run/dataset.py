@@ -197,6 +197,20 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
     return path
 
 
+def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None) -> int:
+    """`cell dataset make`: :func:`make_dataset`, and one line of its figures."""
+    s = make_dataset(cfg, devices, seed, out, kinds=kinds)
+    print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
+          f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
+    return 0
+
+
+def kinds_command(cfg: CellConfig, out: str, seed: int) -> int:
+    """`cell dataset kinds`: :func:`kind_sheet`, and the path it wrote."""
+    print(kind_sheet(cfg, out, seed))
+    return 0
+
+
 def kind_sheet(cfg: CellConfig, out: str | Path, seed: int = 7) -> Path:
     """One device of every kind through the twin and the acquisition: HE and TE side by side, labelled."""
     from cell.sim.xray.devices import KINDS, generate_device
@@ -239,25 +253,3 @@ def kind_sheet(cfg: CellConfig, out: str | Path, seed: int = 7) -> Path:
     path = Path(out)
     cv2.imwrite(str(path), sheet[..., ::-1])
     return path
-
-
-def measure_acquisition(cfg: CellConfig, n_lines: int = 4000, seed: int = 2) -> dict[str, float]:
-    """Binned lines per second through the acquisition (check, normalise, repair, window, 8 bits), on lines the
-    twin rendered beforehand; the realtime factor is that over the detector's binned line rate."""
-    import time
-
-    from cell.sim.xray.scene import random_scene
-    from cell.sim.xray.stream import make_stream
-
-    scene = random_scene(seed, 30)
-    stream = make_stream(scene, cfg, seed, binned=True)
-    te, he = stream.render(0, n_lines)
-    acq = Acquisition(calibrate_twin(cfg, seed), binning=1, window_rows=_window_rows(cfg), with_ratio=True,
-                      counts_per_line=round(stream.pitch_mm * cfg.belt.encoder_counts_per_mm))
-    t0 = time.perf_counter()
-    for k in range(n_lines):
-        acq.push(he[k], te[k], k, stream.encoder_count_of(k), 0)
-    dt = time.perf_counter() - t0
-    rate = n_lines / dt
-    line_rate = cfg.belt.speed_mm_s / stream.pitch_mm
-    return {"lines_per_s": rate, "realtime_factor": rate / line_rate, "windows": float(acq.stats.windows)}

@@ -1,13 +1,13 @@
 """Wiring of the vision worker, the CLI layer's part (it may import ``cell.sim``; DESIGN.md §2).
 
-- :func:`record_twin` — `cell record`: the twin's lines of a random belt to a line file, with the
-  detector's calibration beside it and the belt's truth in the file's metadata (for regression runs).
+- :func:`record_twin`, :func:`record_command` — `cell record`: the twin's lines of a random belt to a line
+  file, with the detector's calibration beside it and the belt's truth in the file's metadata (for
+  regression runs).
 - :func:`score_jobs` — jobs against the truth: which battery devices got exactly one job, which
   battery-free devices got one, how far the job centres are from the devices' centres.
-- :func:`open_source`, :func:`worker_main` — `cell vision`: the worker process on a line ring, a
+- :func:`open_source`, :func:`worker_main`, :func:`vision_process` — `cell vision`: the worker process on a line ring, a
   recorded file or the twin paced in real time, writing to the job ring, the WebSocket link and/or a
   JSON-lines file.
-- :func:`bench_vision` — `cell bench vision`: real-time factor and device-to-job latency.
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ import json
 import logging
 import math
 import os
+import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,13 @@ def twin_calibration(cfg: CellConfig, seed: int) -> Any:
     from cell.run.dataset import calibrate_twin
 
     return calibrate_twin(cfg, seed)
+
+
+def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float) -> int:
+    """`cell record`: :func:`record_twin`, and one line saying what it wrote."""
+    r = record_twin(cfg, out, devices, seed, battery_share)
+    print(f"{r['lines']} lines of {r['devices']} devices -> {r['out']} (calibration {r['calibration']})")
+    return 0
 
 
 def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
@@ -226,6 +234,45 @@ def _attach_when_made(name: str, wait_s: float, stop: threading.Event | None) ->
             time.sleep(0.1)
 
 
+@dataclass(frozen=True)
+class VisionOptions:
+    """What `cell vision` reads and writes (the keywords of :func:`worker_main`)."""
+
+    lines: str  # shm:NAME, twin or a recorded file
+    jobs: str | None = None
+    calibration: str | None = None
+    jobs_out: str | None = None
+    link: bool = False
+    backend: str | None = None
+    until_end: bool | None = None  # None: the source's own (a file ends, a ring does not)
+    stats: str | None = None
+    devices: int = 30
+    seed: int = 1
+    create_jobs: bool = False
+    samples: str | None = None
+
+
+def vision_process(cfg: CellConfig, opts: VisionOptions) -> int:
+    """`cell vision`: :func:`worker_main` with the process's logging set up, then one line of its figures
+    (and one of its score where the source knows the truth); 2 when the source or the calibration cannot
+    be opened (said on stderr)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        out = worker_main(cfg, **asdict(opts))
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"cell vision: {exc}", file=sys.stderr)
+        return 2
+    w = out["worker"]
+    print(f"{w['lines']} lines, {out['pipeline']['windows']} windows, {w['jobs_sent']} jobs sent, "
+          f"{w['overflows']} overflows, {w['lost_jobs']} lost")
+    if "score" in out:
+        sc = out["score"]
+        print(f"against the truth: {sc['found']}/{sc['battery_devices']} battery devices with a job, "
+              f"{sc['doubled']} doubled, {sc['false_picks']} battery-free picked, centre RMS "
+              f"{sc['centre_rms_mm']:.2f} mm")
+    return 0
+
+
 def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: str | None = None,
                 jobs_out: str | None = None, link: bool = False, link_token: str | None = None,
                 backend: str | None = None, until_end: bool | None = None, stats: str | None = None,
@@ -344,60 +391,3 @@ class SampleWriter:
             cv2.drawMarker(img, (round(c), round(r)), (0, 255, 0), cv2.MARKER_CROSS, 40, 3)
         cv2.imwrite(str(self.out / f"window-{window.index:04d}.png"), img)
         self.written += 1
-
-
-# --- benchmark -------------------------------------------------------------------------------------------
-def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: str | None = None) -> dict[str, Any]:
-    """The whole worker path (acquisition → models → fusion → jobs) on the twin's lines, rendered first so
-    the twin's own cost is not counted: (1) as fast as it goes, the real-time factor = lines per second over
-    the binned line rate; (2) paced at the line rate, the latency from each battery device's last line to
-    its job (wall clock)."""
-    from cell.vision_worker.fusion import belt_position_mm
-    from cell.vision_worker.inference import device_threshold, load_models
-    from cell.vision_worker.pipeline import VisionPipeline
-
-    scene = twin_scene(devices, seed)
-    lines = list(scene_lines(scene, cfg, seed))
-    cal = twin_calibration(cfg, seed)
-    v = cfg.vision
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
-    thr = v.score_threshold or device_threshold()
-    models.run(np.zeros((876, 2000, 3), dtype=np.uint8))  # warm up
-    pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
-    t0 = time.perf_counter()
-    jobs: list[Job] = []
-    for line in lines:
-        jobs += pipe.push(line)
-    jobs += pipe.finish()
-    dt = time.perf_counter() - t0
-    pitch = cfg.detector.binned_pixel_mm
-    line_rate = cfg.belt.speed_mm_s / pitch
-    rtf = len(lines) / dt / line_rate
-    truth = truth_records(scene)
-    score = score_jobs(jobs, truth, cfg.belt.encoder_counts_per_mm)
-    # paced: lines at the line rate on the wall clock, each job's latency after its device's last line
-    pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
-    period = 1.0 / line_rate
-    pushed_at = np.zeros(len(lines))
-    latencies: list[float] = []
-    start = time.perf_counter()
-    for i, line in enumerate(lines):
-        delay = start + i * period - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        pushed_at[i] = time.perf_counter()
-        for job in pipe.push(line):
-            s, y = belt_position_mm(job, cfg.belt.encoder_counts_per_mm)
-            dev = next((d for d in truth if d["box_mm"][0] <= s <= d["box_mm"][2]
-                        and d["box_mm"][1] <= y <= d["box_mm"][3]), None)
-            if dev is None:
-                continue
-            last = min(math.ceil(dev["box_mm"][2] / pitch), i)
-            latencies.append(1e3 * (time.perf_counter() - pushed_at[last]))
-    lat = np.asarray(latencies) if latencies else np.asarray([math.nan])
-    return {"realtime_factor": rtf, "lines": len(lines), "seconds": dt, "lines_per_s": len(lines) / dt,
-            "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
-            "latency_max_ms": float(np.max(lat)), "jobs": len(jobs), "battery_devices": score.battery_devices,
-            "found": score.found, "false_picks": score.false_picks, "centre_rms_mm": score.centre_rms_mm,
-            "models_ms_per_window": 1e3 * pipe.stats.models_s / max(pipe.stats.windows, 1),
-            "backend": backend or v.backend, "threads": v.threads, "devices": devices}
