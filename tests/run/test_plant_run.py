@@ -38,8 +38,9 @@ DEVICES, SEED = 5, 3
 
 
 def _cell(*args: str, log: Path) -> subprocess.Popen[bytes]:
-    return subprocess.Popen([sys.executable, "-m", "cell.cli", *args], stdout=log.open("wb"),
-                            stderr=subprocess.STDOUT, start_new_session=True)
+    with log.open("wb") as out:  # the child keeps its own descriptor
+        return subprocess.Popen([sys.executable, "-m", "cell.cli", *args], stdout=out,
+                                stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _wait(what: str, done: object, procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
