@@ -1,7 +1,8 @@
 """Planning pick moves: paths timed to the joint limits, sampled at the cycle period and checked.
 
-Every planner here returns a :class:`PlannedMove` with a :class:`PlanStatus`; nothing raises for a
-target the robot cannot serve, so the state machine can record the reason and go on. A move that is
+Every planner here returns a :class:`~cell.motion.result.PlannedMove` with a
+:class:`~cell.motion.result.PlanStatus`, the result type of every planner in :mod:`cell.motion`; nothing raises
+for a target the robot cannot serve, so the state machine can record the reason and go on. A move that is
 ``OK`` has a joint profile whose every sample is reachable, within the joint range, away from
 singularities and within the velocity, acceleration and jerk limits (scaled by the configured margin,
 which leaves headroom for the belt-tracking offset the cycle adds).
@@ -10,7 +11,6 @@ which leaves headroom for the belt-tracking offset the cycle adds).
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 from dataclasses import dataclass
 
@@ -26,7 +26,8 @@ from cell.motion.kinematics import (
     jacobian_condition,
     joint_velocity,
 )
-from cell.motion.profile import JointProfile, ProfileReport, SampleStatus, check_profile, sample_path
+from cell.motion.profile import ProfileReport, SampleStatus, check_profile, sample_path
+from cell.motion.result import PlannedMove, PlanStatus
 from cell.motion.trajectory import (
     FloatArray,
     JointLimits,
@@ -43,17 +44,6 @@ _MIN_STRETCH = 1.002
 _SAFETY = 1.001  # re-timing aims this much past the exact factor, so one round nearly always passes
 _ESTIMATE_SAMPLES = 256  # the first timing estimate samples the path this finely, whatever its duration
 _CONDITION_STRIDE = 10  # check the Jacobian's condition on every tenth sample
-
-
-class PlanStatus(enum.Enum):
-    """Why a move can or cannot be run."""
-
-    OK = "ok"
-    UNREACHABLE = "outside the workspace"
-    JOINT_LIMIT = "beyond a joint's range"
-    NEAR_SINGULARITY = "too close to a singularity"
-    LIMITS = "cannot be timed within the joint limits"
-    RUCKIG_FAILED = "ruckig found no trajectory"
 
 
 @dataclass(frozen=True)
@@ -92,27 +82,6 @@ class MotionSettings:
             nominal_duration_s=t.duration_s,
             knot_exponent=t.knot_time_exponent,
         )
-
-
-@dataclass(frozen=True)
-class PlannedMove:
-    """A planned move: status, the path, its sampled joint profile and the limit check."""
-
-    status: PlanStatus
-    path: SplinePath | RuckigPath | None = None
-    profile: JointProfile | None = None
-    report: ProfileReport | None = None
-    detail: str = ""
-
-    @property
-    def ok(self) -> bool:
-        """True when the move may be run."""
-        return self.status is PlanStatus.OK
-
-    @property
-    def duration_s(self) -> float:
-        """Duration of the sampled profile (0 when there is none)."""
-        return 0.0 if self.profile is None else self.profile.duration_s
 
 
 def _endpoint_status(settings: MotionSettings, points: FloatArray) -> tuple[PlanStatus, str]:

@@ -27,11 +27,11 @@ from cell.io.ethercat.bus import Bus
 from cell.io.ethercat.supervisor import BusSupervisor
 from cell.io.links.endpoint import StatusEndpoint
 from cell.io.links.jobs import JobSource
+from cell.motion import BeltTracker
 from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
 from cell.states.controller import Controller
 from cell.states.machine import PickCycle
 from cell.states.planner import InlinePlanner, Planner
-from cell.states.tracking import BeltTracker
 
 HOME_LIFT_MM = 10.0  # the robot starts this far above its home point
 

@@ -20,9 +20,9 @@ from cell.io.ethercat.bus import BusState, ExchangeResult
 from cell.io.ethercat.cia402 import Goal
 from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
 from cell.io.links.endpoint import StatusEndpoint
+from cell.motion import BeltTracker
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
 from cell.states.machine import Inputs, PickCycle
-from cell.states.tracking import BeltTracker
 
 
 class Controller:

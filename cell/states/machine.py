@@ -25,12 +25,21 @@ from transitions import Machine
 
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import Job, JobSource
-from cell.motion.kinematics import WorkspaceStatus, check_workspace
-from cell.motion.pick import MotionSettings, PlanStatus, plan_line_move, plan_pi_move
-from cell.motion.trajectory import JointLimits
-from cell.states.intercept import MovingProfile, smoothstep, vertical_profile
+from cell.motion import (
+    BeltTracker,
+    Frames,
+    JointLimits,
+    MotionSettings,
+    PlannedMove,
+    PlanStatus,
+    WorkspaceStatus,
+    check_workspace,
+    plan_line_move,
+    plan_pi_move,
+    smoothstep,
+    vertical_profile,
+)
 from cell.states.planner import InlinePlanner, Planner, PlanRequest
-from cell.states.tracking import BeltTracker, Frames
 
 STATES = ("homing", "idle", "approach", "track", "grip", "lift", "place", "release", "paused", "fault", "estop")
 MOVING = ("homing", "approach", "track", "grip", "lift", "place", "release")
@@ -116,7 +125,7 @@ class _Active:
     """The job being picked and its plan."""
 
     job: Job
-    approach: MovingProfile
+    approach: PlannedMove
     predicted_x0_mm: float  # device x (robot frame) at planning time
     planned_count: int  # encoder count at planning time
     speed_mm_s: float
@@ -126,7 +135,7 @@ class _Active:
     wait: int = 0
     empty: bool = False
     empty_reason: MissReason = MissReason.VACUUM_NEVER_SEALED
-    place: MovingProfile | None = None
+    place: PlannedMove | None = None
     place_ticket: int = 0
     place_start: tuple[float, float, float] | None = None
     place_correction: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -152,7 +161,7 @@ class _Planning:
     count: int
     speed_mm_s: float
     requested_ns: int
-    approach: MovingProfile | None = None  # answered; then the place move from the pick's nominal end is asked
+    approach: PlannedMove | None = None  # answered; then the place move from the pick's nominal end is asked
     x_grip_mm: float = 0.0  # where the grip starts, robot frame
     place_ticket: int = 0
 

@@ -21,9 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from cell.config.schema import CellConfig
-from cell.motion.pick import MotionSettings, PlanStatus
-from cell.motion.trajectory import JointLimits
-from cell.states.intercept import MovingProfile, plan_approach, plan_place
+from cell.motion import JointLimits, MotionSettings, PlannedMove, PlanStatus, plan_approach, plan_place
 
 
 @dataclass(frozen=True)
@@ -44,7 +42,7 @@ class Planner(Protocol):
         """Queue a request; returns its ticket (never blocks)."""
         ...
 
-    def poll(self, ticket: int) -> MovingProfile | None:
+    def poll(self, ticket: int) -> PlannedMove | None:
         """The plan for ``ticket`` once it is ready, else None (never blocks)."""
         ...
 
@@ -53,14 +51,14 @@ class Planner(Protocol):
         ...
 
 
-def _plan(settings: MotionSettings, full: JointLimits, min_match_s: float, req: PlanRequest) -> MovingProfile:
+def _plan(settings: MotionSettings, full: JointLimits, min_match_s: float, req: PlanRequest) -> PlannedMove:
     start = np.asarray(req.start_mm, dtype=np.float64)
     target = np.asarray(req.target_mm, dtype=np.float64)
     if req.kind == "approach":
         return plan_approach(settings, full, start, target, req.speed_mm_s, min_match_s)
     if req.kind == "place":
         return plan_place(settings, full, start, target, req.speed_mm_s, min_match_s)
-    return MovingProfile(PlanStatus.UNREACHABLE, np.zeros((0, 3)), settings.period_s, f"unknown move {req.kind!r}")
+    return PlannedMove(PlanStatus.UNREACHABLE, detail=f"unknown move {req.kind!r}")
 
 
 def _limits(cfg: CellConfig) -> JointLimits:
@@ -76,7 +74,7 @@ class InlinePlanner:
         self.full = _limits(cfg)
         self.min_match_s = cfg.pick.speed_match_min_s
         self._next = 1
-        self._done: dict[int, MovingProfile] = {}
+        self._done: dict[int, PlannedMove] = {}
 
     def submit(self, request: PlanRequest) -> int:
         """Plan now."""
@@ -85,7 +83,7 @@ class InlinePlanner:
         self._done[ticket] = _plan(self.settings, self.full, self.min_match_s, request)
         return ticket
 
-    def poll(self, ticket: int) -> MovingProfile | None:
+    def poll(self, ticket: int) -> PlannedMove | None:
         """The plan (once)."""
         return self._done.pop(ticket, None)
 
@@ -118,7 +116,7 @@ class ProcessPlanner:
         self._proc.start()
         child.close()
         self._next = 1
-        self._done: dict[int, MovingProfile] = {}
+        self._done: dict[int, PlannedMove] = {}
 
     def submit(self, request: PlanRequest) -> int:
         """Send the request to the worker."""
@@ -127,7 +125,7 @@ class ProcessPlanner:
         self._conn.send((ticket, request))
         return ticket
 
-    def poll(self, ticket: int) -> MovingProfile | None:
+    def poll(self, ticket: int) -> PlannedMove | None:
         """Collect answers that arrived; the one for ``ticket`` if it is among them."""
         while self._conn.poll():
             t, profile = self._conn.recv()

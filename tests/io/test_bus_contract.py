@@ -24,7 +24,7 @@ from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
 from cell.sim.ethercat.netns import can_make_networks
 from cell.states.controller import Controller
 from cell.states.machine import PickCycle
-from cell.states.tracking import BeltTracker
+from cell.motion.belt import BeltTracker
 from tests.io.bus_harness import Harness, make_harness
 
 _CAN, _WHY = can_make_networks()

@@ -3,6 +3,9 @@
 Positions come from belt travel measured by the encoder since the job's acquisition, never from wall
 time, so a belt that slows or stops is followed exactly. The velocity estimate (for speed matching
 only) is the travel over a short window of past cycles. Allocation-free per update.
+
+:class:`BeltTracker` is the one piece of :mod:`cell.motion` with state (the encoder's recent counts); the
+state machine updates it once a cycle and reads positions and speed from it.
 """
 
 from __future__ import annotations

@@ -4,50 +4,27 @@ An approach must end at rest *relative to the belt*, i.e. moving at the belt's s
 that way. Both are a Pi profile (rest to rest, DESIGN.md §6) plus an offset along the belt whose speed
 ramps smoothly from 0 to v (approach) or from v to 0 (place): offset speed v·σ(t/T) with the quintic
 smoothstep σ, so position, velocity and acceleration stay continuous and the offset's displacement is
-v·T/2. The combined Cartesian samples are checked against the full joint limits before use. All pure.
+v·T/2. The combined Cartesian samples are checked against the full joint limits before use; the result is
+the motion core's one :class:`~cell.motion.result.PlannedMove` (its ``profile`` holds the combined samples,
+its ``path`` is None: no single path has them). All pure.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cell.motion.kinematics import inverse_kinematics
-from cell.motion.pick import MotionSettings, PlanStatus, plan_pi_move
-from cell.motion.profile import JointProfile, check_profile
+from cell.motion.pick import MotionSettings, plan_line_move, plan_pi_move
+from cell.motion.profile import JointProfile, ProfileReport, check_profile
+from cell.motion.result import PlannedMove, PlanStatus
 from cell.motion.trajectory import JointLimits
 
 FloatArray = NDArray[np.float64]
 _MAX_ROUNDS = 6
 _STRETCH = 1.12
-
-
-@dataclass(frozen=True)
-class MovingProfile:
-    """Cartesian samples (robot frame, one per cycle) of a checked move, or why there is none."""
-
-    status: PlanStatus
-    position_mm: FloatArray
-    period_s: float
-    detail: str = ""
-
-    @property
-    def ok(self) -> bool:
-        """True when the move may be run."""
-        return self.status is PlanStatus.OK
-
-    @property
-    def duration_s(self) -> float:
-        """Time from the first sample to the last."""
-        return max(0, len(self.position_mm) - 1) * self.period_s
-
-    @property
-    def samples(self) -> int:
-        """Number of samples."""
-        return len(self.position_mm)
 
 
 def smoothstep_integral(u: FloatArray) -> FloatArray:
@@ -73,24 +50,27 @@ def smoothstep(u: float) -> float:
     return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
 
 
-def _check(settings: MotionSettings, full: JointLimits, p: FloatArray, *, approach: bool) -> tuple[PlanStatus, str]:
+def _check(settings: MotionSettings, full: JointLimits, p: FloatArray, *,
+           approach: bool) -> tuple[PlanStatus, str, JointProfile | None, ProfileReport | None]:
+    """The samples ``p`` against the workspace and the full joint limits: status, why not, profile, report."""
     ik = inverse_kinematics(settings.geometry, p)
     if not np.all(ik.reachable):
-        return PlanStatus.UNREACHABLE, "a sample of the moving path is outside the workspace"
+        return PlanStatus.UNREACHABLE, "a sample of the moving path is outside the workspace", None, None
     profile = JointProfile(settings.period_s, ik.theta_rad, p, (len(p) - 1) * settings.period_s)
     report = check_profile(profile, full, position_limits_rad=settings.position_limits_rad,
                            max_lift_overshoot_mm=None, start_moving=not approach, end_moving=approach)
     if report.ok:
-        return PlanStatus.OK, ""
+        return PlanStatus.OK, "", profile, report
     position = any(v.quantity.value == "position" for v in report.violations)
-    return (PlanStatus.JOINT_LIMIT if position else PlanStatus.LIMITS), "; ".join(str(v) for v in report.violations)
+    status = PlanStatus.JOINT_LIMIT if position else PlanStatus.LIMITS
+    return status, "; ".join(str(v) for v in report.violations), profile, report
 
 
 _REACH = (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT, PlanStatus.NEAR_SINGULARITY)
 
 
 def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_now: FloatArray,
-            speed_mm_s: float, *, approach: bool, min_match_s: float) -> MovingProfile:
+            speed_mm_s: float, *, approach: bool, min_match_s: float) -> PlannedMove:
     """The approach (end moves with the belt) or place (start moves with it) as checked samples."""
     dx = np.array([1.0, 0.0, 0.0])
     # A first duration from a static move; for an approach, to where the device will be after a typical
@@ -102,7 +82,7 @@ def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_
                 break
             move = plan_pi_move(settings, start, end_now + speed_mm_s * t_guess * dx)
     if not move.ok or move.profile is None:
-        return MovingProfile(move.status, np.zeros((0, 3)), settings.period_s, move.detail)
+        return PlannedMove(move.status, detail=move.detail)
     duration = max(move.duration_s, min_match_s)
     last: tuple[PlanStatus, str] = (PlanStatus.LIMITS, "")
     for _ in range(_MAX_ROUNDS):
@@ -118,24 +98,24 @@ def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_
                 last = (move.status, move.detail)
                 duration *= _STRETCH
                 continue
-            return MovingProfile(move.status, np.zeros((0, 3)), settings.period_s, move.detail)
+            return PlannedMove(move.status, detail=move.detail)
         p = move.profile.position_mm.copy()
         p[:, 0] += speed_match_offset(len(p), settings.period_s, speed_mm_s, ramp_up=approach)
-        status, detail = _check(settings, full, p, approach=approach)
+        status, detail, profile, report = _check(settings, full, p, approach=approach)
         if status is PlanStatus.OK:
-            return MovingProfile(PlanStatus.OK, p, settings.period_s)
+            return PlannedMove(PlanStatus.OK, profile=profile, report=report)
         if status is not PlanStatus.LIMITS and not (approach and speed_mm_s > 0.0 and status in _REACH):
-            return MovingProfile(status, p, settings.period_s, detail)
+            return PlannedMove(status, profile=profile, report=report, detail=detail)
         last = (status, detail)
         duration *= _STRETCH
     if last[0] is not PlanStatus.LIMITS:
-        return MovingProfile(last[0], np.zeros((0, 3)), settings.period_s, f"{last[1]} (up to {duration:.2f} s)")
-    return MovingProfile(PlanStatus.LIMITS, np.zeros((0, 3)), settings.period_s,
-                         f"no duration up to {duration:.2f} s meets the limits with the belt's speed")
+        return PlannedMove(last[0], detail=f"{last[1]} (up to {duration:.2f} s)")
+    return PlannedMove(PlanStatus.LIMITS,
+                       detail=f"no duration up to {duration:.2f} s meets the limits with the belt's speed")
 
 
 def plan_approach(settings: MotionSettings, full_limits: JointLimits, start_mm: ArrayLike, hover_now_mm: ArrayLike,
-                  belt_speed_mm_s: float, min_match_s: float = 0.1) -> MovingProfile:
+                  belt_speed_mm_s: float, min_match_s: float = 0.1) -> PlannedMove:
     """From rest at ``start_mm`` to the hover point over the device, arriving at the belt's speed.
 
     ``hover_now_mm`` is the hover point over the device *now* (robot frame); the device moves on at
@@ -148,7 +128,7 @@ def plan_approach(settings: MotionSettings, full_limits: JointLimits, start_mm: 
 
 
 def plan_place(settings: MotionSettings, full_limits: JointLimits, start_mm: ArrayLike, drop_mm: ArrayLike,
-               belt_speed_mm_s: float, min_match_s: float = 0.1) -> MovingProfile:
+               belt_speed_mm_s: float, min_match_s: float = 0.1) -> PlannedMove:
     """From ``start_mm``, moving with the belt, to rest at the bin's drop point."""
     start = np.asarray(start_mm, dtype=np.float64).reshape(3)
     drop = np.asarray(drop_mm, dtype=np.float64).reshape(3)
@@ -158,10 +138,9 @@ def plan_place(settings: MotionSettings, full_limits: JointLimits, start_mm: Arr
 def vertical_profile(settings: MotionSettings, at_mm: ArrayLike, distance_mm: float) -> FloatArray:
     """z offsets (mm) of a rest-to-rest vertical move by ``distance_mm``, timed to the limits at ``at_mm``.
 
-    Used for descend (negative) and lift (positive) while tracking the belt; computed once.
+    Used for descend (negative) and lift (positive) while tracking the belt; computed once, outside the cycle
+    (it raises ``ValueError`` for a move the limits do not allow: a configuration error).
     """
-    from cell.motion.pick import plan_line_move
-
     at = np.asarray(at_mm, dtype=np.float64).reshape(3)
     top = at + np.array([0.0, 0.0, max(0.0, distance_mm)])
     bottom = at + np.array([0.0, 0.0, min(0.0, distance_mm)])
