@@ -19,7 +19,7 @@ from cell.io.links.endpoint import StatusEndpoint
 from cell.io.links.jobs import FakeJobQueue
 from cell.run.assemble import build_controller, home_counts
 from cell.sim.lockstep import Device, LockstepPlant
-from cell.states.machine import Outcome
+from cell.states.ledger import Outcome
 
 
 class LockstepCell:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cell.states.machine import MOVING, STATES, TRANSITIONS, mermaid
+from cell.states.machine import TRANSITIONS, mermaid
+from cell.states.names import MOVING, STATES
 
 
 def _edges() -> dict[str, set[str]]:

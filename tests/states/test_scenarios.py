@@ -11,7 +11,8 @@ from cell.config.schema import CellConfig
 from cell.io.ethercat.fake.drive_model import ERR_OVERCURRENT
 from cell.io.links.jobs import Job
 from cell.sim.lockstep import Device, Where
-from cell.states.machine import STATES, MissReason, Outcome
+from cell.states.ledger import MissReason, Outcome
+from cell.states.names import STATES
 from tests.states.rig import Rig
 
 
