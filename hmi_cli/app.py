@@ -1,7 +1,8 @@
 """The operator's text HMI: a Textual app over the controller's status/command endpoint.
 
-The app reads status snapshots (:class:`cell.io.links.endpoint.StatusClient`, the only part of ``cell`` it uses,
-DESIGN.md §2) and sends operator commands as messages. It fits 80×24 and grows with the terminal:
+The app reads status snapshots (:class:`cell.io.links.endpoint.StatusClient`; besides it, ``cell`` gives it only
+the state names, :mod:`cell.states.names`; DESIGN.md §2) and sends operator commands as messages. It fits 80×24
+and grows with the terminal:
 
 * a state bar (cell state, fault reason, bus, belt speed, valve, vacuum, whether the vision worker is alive);
 * the current job and the queue with each job's time to the pick window (negative: it has reached it);
@@ -33,6 +34,7 @@ from textual.widget import Widget
 from textual.widgets import Footer, Static
 
 from cell.io.links.endpoint import StatusClient
+from cell.states.names import PICKING, State
 
 RETRY_S = 0.5
 """Seconds between reconnection attempts."""
@@ -42,21 +44,20 @@ BELT_MAX_MM_S = 2000.0
 DEFAULT_URL = "ws://127.0.0.1:8765"
 TOKEN_ENV = "CELL_HMI_TOKEN"
 
-MOVING = ("approach", "track", "grip", "lift", "place", "release")
-"""The states of a pick in progress (the cell is running)."""
-
-STATE_STYLE = {"idle": "bold black on green", "paused": "bold black on yellow", "homing": "bold black on cyan",
-               "fault": "bold white on red", "estop": "bold white on red"}
+STATE_STYLE: dict[str, str] = {State.IDLE: "bold black on green", State.PAUSED: "bold black on yellow",
+                               State.HOMING: "bold black on cyan", State.FAULT: "bold white on red",
+                               State.ESTOP: "bold white on red"}
 DRIVE_SHORT = {"NOT_READY_TO_SWITCH_ON": "not ready", "SWITCH_ON_DISABLED": "sw-on dis",
                "READY_TO_SWITCH_ON": "ready", "SWITCHED_ON": "switch on", "OPERATION_ENABLED": "op enabled",
                "QUICK_STOP_ACTIVE": "quick stop", "FAULT_REACTION_ACTIVE": "flt react", "FAULT": "FAULT"}
 
 
 def state_label(state: str) -> str:
-    """What the state bar calls a state: the moving states are 'running (…)'."""
-    if state in MOVING:
+    """What the state bar calls a state: those of a pick in progress (:data:`cell.states.names.PICKING`) are
+    'running (…)'."""
+    if state in PICKING:
         return f"running ({state})"
-    return "E-STOP" if state == "estop" else state
+    return "E-STOP" if state == State.ESTOP else state
 
 
 def _why(exc: BaseException) -> str:
@@ -73,7 +74,7 @@ def _num(value: Any, fmt: str, missing: str = "—") -> str:
 def render_state(s: dict[str, Any]) -> Text:
     """The state bar."""
     state = str(s.get("state", "?"))
-    style = STATE_STYLE.get(state, "bold black on green" if state in MOVING else "bold")
+    style = STATE_STYLE.get(state, "bold black on green" if state in PICKING else "bold")
     t = Text()
     t.append(f" {state_label(state)} ", style=style)
     t.append(f"  bus {s.get('bus', '?')}  belt {_num(s.get('belt_speed_mm_s'), '.0f')} mm/s")
@@ -367,7 +368,7 @@ class HmiApp(App[None]):
         """Show one snapshot."""
         self.status = s
         self.pushes += 1
-        if s.get("state") == "estop":
+        if s.get("state") == State.ESTOP:
             self._estop_sent = False
         self._static("#statebar").update(render_state(s))
         self._static("#queue").update(render_queue(s))
@@ -391,7 +392,7 @@ class HmiApp(App[None]):
 
     def action_reset(self) -> None:
         """Reset faults; leaving e-stop asks first."""
-        if self._estop_sent or (self.status is not None and self.status.get("state") == "estop"):
+        if self._estop_sent or (self.status is not None and self.status.get("state") == State.ESTOP):
             def answered(yes: bool | None) -> None:
                 if yes:
                     self.action_command("reset")

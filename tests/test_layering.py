@@ -17,7 +17,7 @@ ALLOWED = {
     "cell.cyclic": {"cell.config", "cell.states", "cell.io"},
     "cell.vision_worker": {"cell.config", "cell.io"},
     "cell.sim": {"cell.config", "cell.motion", "cell.io"},
-    "hmi_cli": {"cell.io.links.endpoint"},
+    "hmi_cli": {"cell.io.links.endpoint", "cell.states.names"},
 }
 
 

@@ -11,8 +11,6 @@ from textual.pilot import Pilot
 from hmi_cli.app import ConfirmScreen, HmiApp, parse_args
 from tests.hmi.harness import TOKEN, LiveCell, press, screen_text, wait_for, wait_for_text
 
-MOVING = ("idle", "approach", "track", "grip", "lift", "place", "release")
-
 
 @pytest.fixture
 def live() -> Iterator[LiveCell]:
