@@ -1,0 +1,57 @@
+"""Every tick starts from safe outputs: nothing a handler commanded carries over to the next tick but the valve
+(which fault, e-stop and the wait for the bus keep, so a held device stays held)."""
+
+from __future__ import annotations
+
+from cell.sim.lockstep import Device, Where
+from cell.states.machine import Inputs, Outputs
+from cell.states.names import PICKING, STOPPED, State
+from tests.states.rig import Rig
+
+Row = tuple[State, bool, bool, bool, "tuple[float, float, float] | None", bool]
+
+
+def _run(corrupt: bool) -> tuple[list[Row], Rig]:
+    """One pick, an e-stop mid-lift, a reset that takes the held device to the bin; every tick's outputs."""
+    rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
+    m = rig.machine
+    tick = m.tick
+    rows: list[Row] = []
+
+    def traced(inputs: Inputs) -> Outputs:
+        if corrupt:  # what a latched output would leak into the next tick
+            o = m.out
+            o.enable, o.quick_stop, o.fault_reset, o.setpoint_mm = True, True, True, (1.0, 2.0, 3.0)
+        out = tick(inputs)
+        rows.append((m.state, out.enable, out.quick_stop, out.fault_reset, out.setpoint_mm, out.valve))
+        return out
+
+    m.tick = traced  # type: ignore[method-assign]
+    assert rig.run_until(lambda: rig.state == State.LIFT, 12.0)
+    rig.run(0.05)
+    m.request_estop()
+    rig.run(0.3)
+    m.request_reset()
+    assert rig.run_until(lambda: rig.state == State.IDLE, 5.0), (rig.states_seen, m.fault_reason)
+    return rows, rig
+
+
+def test_no_output_but_the_valve_carries_over_between_ticks() -> None:
+    clean, rig = _run(corrupt=False)
+    corrupted, _ = _run(corrupt=True)
+    assert corrupted == clean
+    assert rig.plant.devices[0].where is Where.IN_BIN
+
+
+def test_each_state_commands_what_it_needs() -> None:
+    rows, _ = _run(corrupt=False)
+    held_at_estop = None
+    for state, enable, quick_stop, _fault_reset, setpoint, valve in rows:
+        if state in PICKING or state == State.IDLE:
+            assert enable and not quick_stop and setpoint is not None, state
+        if state in STOPPED:
+            assert quick_stop and not enable and setpoint is None
+            if held_at_estop is None:
+                held_at_estop = valve
+            assert valve == held_at_estop  # the valve as the lift left it: the device stays held
+    assert held_at_estop is True
