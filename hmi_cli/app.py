@@ -1,7 +1,8 @@
 """The operator's text HMI: a Textual app over the controller's status/command endpoint.
 
 The app reads typed status snapshots (:class:`cell.io.links.status.StatusSnapshot`, decoded and checked by
-:class:`cell.io.links.endpoint.StatusClient`, the only part of ``cell`` it uses, DESIGN.md §2) and sends operator
+:class:`cell.io.links.endpoint.StatusClient`; besides it, ``cell`` gives it only the state names,
+:mod:`cell.states.names`; DESIGN.md §2) and sends operator
 commands as messages. Each panel is a pure function of a snapshot (:data:`PANELS`), and every field of the
 snapshot shows in one (tests/hmi/test_render.py). It fits 80×24 and grows with the terminal:
 
@@ -37,6 +38,7 @@ from textual.widget import Widget
 from textual.widgets import Footer, Static
 
 from cell.io.links.endpoint import JobRow, Reply, StatusClient, StatusSnapshot
+from cell.states.names import PICKING, State
 
 RETRY_S = 0.5
 """Seconds between reconnection attempts."""
@@ -46,21 +48,20 @@ BELT_MAX_MM_S = 2000.0
 DEFAULT_URL = "ws://127.0.0.1:8765"
 TOKEN_ENV = "CELL_HMI_TOKEN"
 
-MOVING = ("approach", "track", "grip", "lift", "place", "release")
-"""The states of a pick in progress (the cell is running)."""
-
-STATE_STYLE = {"idle": "bold black on green", "paused": "bold black on yellow", "homing": "bold black on cyan",
-               "fault": "bold white on red", "estop": "bold white on red"}
+STATE_STYLE: dict[str, str] = {State.IDLE: "bold black on green", State.PAUSED: "bold black on yellow",
+                               State.HOMING: "bold black on cyan", State.FAULT: "bold white on red",
+                               State.ESTOP: "bold white on red"}
 DRIVE_SHORT = {"NOT_READY_TO_SWITCH_ON": "not ready", "SWITCH_ON_DISABLED": "sw-on dis",
                "READY_TO_SWITCH_ON": "ready", "SWITCHED_ON": "switch on", "OPERATION_ENABLED": "op enabled",
                "QUICK_STOP_ACTIVE": "quick stop", "FAULT_REACTION_ACTIVE": "flt react", "FAULT": "FAULT"}
 
 
 def state_label(state: str) -> str:
-    """What the state bar calls a state: the moving states are 'running (…)'."""
-    if state in MOVING:
+    """What the state bar calls a state: those of a pick in progress (:data:`cell.states.names.PICKING`) are
+    'running (…)'."""
+    if state in PICKING:
         return f"running ({state})"
-    return "E-STOP" if state == "estop" else state
+    return "E-STOP" if state == State.ESTOP else state
 
 
 def _why(exc: BaseException) -> str:
@@ -76,7 +77,7 @@ def _num(value: float | None, fmt: str, missing: str = "—") -> str:
 
 def render_state(s: StatusSnapshot) -> Text:
     """The state bar: state, bus (and its recovery, while there is one), belt, valve, vacuum, vision; the fault."""
-    style = STATE_STYLE.get(s.state, "bold black on green" if s.state in MOVING else "bold")
+    style = STATE_STYLE.get(s.state, "bold black on green" if s.state in PICKING else "bold")
     t = Text()
     t.append(f" {state_label(s.state)} ", style=style)
     t.append(f"  bus {s.bus}")

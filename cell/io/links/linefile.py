@@ -63,18 +63,29 @@ class LineFileReader:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._fh: BinaryIO = self.path.open("rb")
+        try:
+            self.pixels, self.metadata = self._header()
+        except BaseException:
+            self._fh.close()  # a refused file is not left open
+            raise
+        self._record = _META.size + 4 * self.pixels
+        self.truncated = False
+
+    def _header(self) -> tuple[int, dict[str, Any]]:
         magic = self._fh.read(len(MAGIC))
         if magic != MAGIC:
             raise LineFileError(f"{self.path} is not a recorded line file")
         head = self._fh.read(_HEAD.size)
         if len(head) < _HEAD.size:
             raise LineFileError(f"{self.path} ends inside its header")
-        version, self.pixels, n_meta = _HEAD.unpack(head)
+        version, pixels, n_meta = _HEAD.unpack(head)
         if version != VERSION:
             raise LineFileError(f"{self.path} is version {version}; this code reads version {VERSION}")
-        self.metadata: dict[str, Any] = json.loads(self._fh.read(n_meta) or b"{}")
-        self._record = _META.size + 4 * self.pixels
-        self.truncated = False
+        try:
+            metadata: dict[str, Any] = json.loads(self._fh.read(n_meta) or b"{}")
+        except ValueError as exc:
+            raise LineFileError(f"{self.path} has a corrupt header: {exc}") from None
+        return int(pixels), metadata
 
     def read(self) -> Line | None:
         """The next line, or None at the end of the file (or of its last whole record)."""
