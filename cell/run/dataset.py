@@ -32,8 +32,8 @@ import cv2
 import numpy as np
 
 from cell.config.schema import CellConfig
+from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.acquisition import Acquisition, Window, calibrate
-from cell.vision_worker.classes import CLASSES
 from cell.vision_worker.progress import stderr_progress
 
 
@@ -77,7 +77,7 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
             cy0, cy1 = max(0.0, y0), min(float(rows), y1)
             inside = max(0.0, cx1 - cx0) * max(0.0, cy1 - cy0)
             if area > 0 and inside >= 0.5 * area:
-                out.append((CLASSES.index(b.cls), cx0, cy0, cx1, cy1, dev.device_id))
+                out.append((BATTERY_CLASSES.index(b.cls), cx0, cy0, cx1, cy1, dev.device_id))
     return out
 
 
@@ -104,7 +104,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     rng = np.random.default_rng([seed, 99])
     val_devices = {d.device_id for d in truth if rng.random() < val_fraction}
     coco: dict[str, Any] = {"images": [], "annotations": [],
-                            "categories": [{"id": k, "name": c} for k, c in enumerate(CLASSES)]}
+                            "categories": [{"id": k, "name": c} for k, c in enumerate(BATTERY_CLASSES)]}
     split: dict[str, list[str]] = {"train": [], "val": []}
     block = 512
     windows: list[Window] = []
@@ -176,7 +176,7 @@ def _draw_boxes(img: np.ndarray, boxes: list[tuple[int, float, float, float, flo
     out = img.copy()
     for cls, x0, y0, x1, y1, _ in boxes:
         cv2.rectangle(out, (round(x0), round(y0)), (round(x1), round(y1)), colours[cls], 3)
-        cv2.putText(out, CLASSES[cls], (round(x0), max(12, round(y0) - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
+        cv2.putText(out, BATTERY_CLASSES[cls], (round(x0), max(12, round(y0) - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.8,
                     colours[cls], 2)
     return out
 

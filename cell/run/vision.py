@@ -322,7 +322,7 @@ class SampleWriter:
 
         if not jobs or self.written >= self.limit:
             return
-        from cell.vision_worker.classes import CLASSES
+        from cell.io.links.jobs import BATTERY_CLASSES
 
         img = cv2.cvtColor(np.ascontiguousarray(window.image[..., 0]), cv2.COLOR_GRAY2BGR)
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -330,7 +330,7 @@ class SampleWriter:
         for b in boxes:
             p0, p1 = (round(b.x0), round(b.y0)), (round(b.x1), round(b.y1))
             cv2.rectangle(img, p0, p1, (0, 0, 255), 2)
-            cv2.putText(img, f"{CLASSES[b.cls] if 0 <= b.cls < len(CLASSES) else b.cls} {b.score:.2f}",
+            cv2.putText(img, f"{BATTERY_CLASSES[b.cls] if 0 <= b.cls < len(BATTERY_CLASSES) else b.cls} {b.score:.2f}",
                         (p0[0], max(p0[1] - 4, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 255), 2)
         pitch = self.cfg.detector.binned_pixel_mm
         counts = window.encoder_counts

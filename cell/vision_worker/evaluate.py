@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from cell.vision_worker.classes import CLASSES
+from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMetrics, evaluate
 from cell.vision_worker.models.data import read_window
@@ -90,7 +90,7 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
             score, cls = top.get(k, (0.0, -1))
             device_rows.append({"mask_value": k, "device_id": listed[k].get("device_id"),
                                 "kind": listed[k].get("kind"), "contains_battery": holds[k],
-                                "top_score": round(score, 4), "top_class": CLASSES[cls] if cls >= 0 else None,
+                                "top_score": round(score, 4), "top_class": BATTERY_CLASSES[cls] if cls >= 0 else None,
                                 "flagged": found[k]})
     result = evaluate(gts, preds, [holds[k] for k in keys], [found[k] for k in keys], gt_masks, pred_masks,
                       score_threshold=score_threshold)

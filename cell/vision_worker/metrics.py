@@ -2,7 +2,7 @@
 
 Everything takes plain Python / numpy: per image one :class:`Boxes` of ground truth and one of predictions,
 boxes ``xyxy`` in pixels (``x1 <= x2``, ``y1 <= y2``, continuous coordinates as in COCO: the box
-``[0, 0, 10, 10]`` has area 100), class ids ``0..3`` in the order of :data:`CLASSES` (cylindrical, pouch,
+``[0, 0, 10, 10]`` has area 100), class ids ``0..3`` in the order of :data:`BATTERY_CLASSES` (cylindrical, pouch,
 button, other), and for predictions a score.
 
 Definitions (every figure is a ``float`` in ``[0, 1]`` or ``None`` where it is undefined):
@@ -46,7 +46,7 @@ import numpy as np
 from faster_coco_eval import COCO, COCOeval_faster  # type: ignore[import-untyped]
 from numpy.typing import ArrayLike, NDArray
 
-from cell.vision_worker.classes import CLASSES
+from cell.io.links.jobs import BATTERY_CLASSES
 
 F64 = NDArray[np.float64]
 
@@ -81,8 +81,8 @@ class Boxes:
             raise ValueError(f"{b.shape[0]} boxes but {c.shape[0]} classes")
         if not np.all(np.isfinite(b)) or np.any(b[:, 2] < b[:, 0]) or np.any(b[:, 3] < b[:, 1]):
             raise ValueError("boxes must be finite xyxy with x1 <= x2 and y1 <= y2")
-        if np.any((c < 0) | (c >= len(CLASSES))):
-            raise ValueError(f"class ids must lie in 0..{len(CLASSES) - 1}")
+        if np.any((c < 0) | (c >= len(BATTERY_CLASSES))):
+            raise ValueError(f"class ids must lie in 0..{len(BATTERY_CLASSES) - 1}")
         s: F64 | None = None
         if scores is not None:
             s = np.array(scores, dtype=np.float64).reshape(-1)
@@ -103,7 +103,7 @@ class Boxes:
 
 @dataclass(frozen=True)
 class ClassScores:
-    """One figure over all classes (``all``) and per class (``per_class``, in the order of CLASSES)."""
+    """One figure over all classes (``all``) and per class (``per_class``, in the order of BATTERY_CLASSES)."""
 
     all: float | None
     per_class: tuple[float | None, ...]
@@ -116,11 +116,11 @@ class ClassScores:
 
     def __getitem__(self, name: str) -> float | None:
         """The figure of ``"all"`` or of a class by name."""
-        return self.all if name == "all" else self.per_class[CLASSES.index(name)]
+        return self.all if name == "all" else self.per_class[BATTERY_CLASSES.index(name)]
 
     def to_json(self) -> dict[str, float | None]:
         """``{"all": ..., "cylindrical": ..., "pouch": ..., "button": ..., "other": ...}``."""
-        return {"all": self.all, **dict(zip(CLASSES, self.per_class, strict=True))}
+        return {"all": self.all, **dict(zip(BATTERY_CLASSES, self.per_class, strict=True))}
 
 
 @dataclass(frozen=True)
@@ -183,7 +183,8 @@ class VisionMetrics:
     def table(self) -> str:
         """The layout of the paper's Table I (rows All and one per class; three decimals, ``-`` where
         undefined), then the device-level lines."""
-        widths = [max(len(TABLE_COLUMNS[0]), *(len(c) for c in CLASSES))] + [max(5, len(c)) for c in TABLE_COLUMNS[1:]]
+        widths = ([max(len(TABLE_COLUMNS[0]), *(len(c) for c in BATTERY_CLASSES))]
+                  + [max(5, len(c)) for c in TABLE_COLUMNS[1:]])
         columns = (self.modified_recall, self.recall, self.precision, self.map50_95, self.map50)
 
         def row(cells: Sequence[str]) -> str:
@@ -191,7 +192,7 @@ class VisionMetrics:
             return " | ".join([first, *(c.rjust(w) for c, w in zip(cells[1:], widths[1:], strict=True))])
 
         lines = [row(TABLE_COLUMNS), "-+-".join("-" * w for w in widths)]
-        for name in ("all", *CLASSES):
+        for name in ("all", *BATTERY_CLASSES):
             lines.append(row([name.capitalize(), *(_fmt(col[name]) for col in columns)]))
         d = self.device
         lines.append("")
@@ -220,7 +221,7 @@ def _coco_ground_truth(ground_truth: Sequence[Boxes]) -> Any:
             annotations.append({"id": len(annotations) + 1, "image_id": image_id, "category_id": cls,
                                 "bbox": [x1, y1, x2 - x1, y2 - y1], "area": (x2 - x1) * (y2 - y1), "iscrowd": 0})
     return COCO({"images": [{"id": i} for i in range(1, len(ground_truth) + 1)], "annotations": annotations,
-                 "categories": [{"id": k, "name": c} for k, c in enumerate(CLASSES)]}, print_function=_silent)
+                 "categories": [{"id": k, "name": c} for k, c in enumerate(BATTERY_CLASSES)]}, print_function=_silent)
 
 
 def _coco_eval(coco_gt: Any, predictions: Sequence[Boxes], min_score: float | None,
@@ -252,7 +253,7 @@ def detection_metrics(ground_truth: Sequence[Boxes], predictions: Sequence[Boxes
     class and over all classes, by faster-coco-eval (definitions in the module's docstring). Image ``i`` of
     ``predictions`` belongs to image ``i`` of ``ground_truth``; raises :class:`ValueError` otherwise."""
     _check_pairs(ground_truth, predictions)
-    n_classes = len(CLASSES)
+    n_classes = len(BATTERY_CLASSES)
     n_gt = np.zeros(n_classes, dtype=np.int64)
     n_kept = np.zeros(n_classes, dtype=np.int64)
     most_per_image = 1
@@ -330,7 +331,7 @@ def merge_clusters(xyxy: ArrayLike, merge_gap_px: float = DEFAULT_MERGE_GAP_PX) 
 
 @dataclass(frozen=True)
 class ClusterCounts:
-    """Modified Recall's counts per class (order of CLASSES): clusters found (TP) and clusters in all."""
+    """Modified Recall's counts per class (order of BATTERY_CLASSES): clusters found (TP) and clusters in all."""
 
     found: tuple[int, ...]
     clusters: tuple[int, ...]
@@ -348,8 +349,8 @@ def modified_recall_counts(ground_truth: Sequence[Boxes], predictions: Sequence[
     :func:`merge_clusters`; a cluster is found when the centre of a prediction of its class with score
     ≥ ``score_threshold`` lies inside its box (edges included)."""
     _check_pairs(ground_truth, predictions)
-    found = [0] * len(CLASSES)
-    clusters = [0] * len(CLASSES)
+    found = [0] * len(BATTERY_CLASSES)
+    clusters = [0] * len(BATTERY_CLASSES)
     for gt, pred in zip(ground_truth, predictions, strict=True):
         assert pred.scores is not None
         centres = (pred.xyxy[:, :2] + pred.xyxy[:, 2:]) / 2.0

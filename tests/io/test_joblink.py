@@ -150,12 +150,6 @@ def test_the_server_will_not_publish_what_a_client_would_refuse() -> None:
     assert srv.last_seq == 0
 
 
-def test_the_battery_classes_are_the_vision_workers() -> None:
-    from cell.vision_worker.classes import CLASSES
-
-    assert tuple(CLASSES) == BATTERY_CLASSES
-
-
 @pytest.mark.parametrize(("raw", "kind"), [
     ("{not json", "not JSON"),
     ('{"v": 1, "type": "hello", "token": "x", "resume_after": NaN}', "not JSON"),

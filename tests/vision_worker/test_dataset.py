@@ -9,7 +9,8 @@ import cv2
 import numpy as np
 
 from cell.config import CellConfig
-from cell.run.dataset import CLASSES, make_dataset
+from cell.io.links.jobs import BATTERY_CLASSES
+from cell.run.dataset import make_dataset
 
 
 def test_a_small_dataset_has_consistent_images_labels_masks_and_a_device_disjoint_split(tmp_path: Path) -> None:
@@ -18,7 +19,7 @@ def test_a_small_dataset_has_consistent_images_labels_masks_and_a_device_disjoin
     names = sorted(p.stem for p in (tmp_path / "images").glob("*.png"))
     assert len(names) == summary.windows
     coco = json.loads((tmp_path / "coco.json").read_text())
-    assert [c["name"] for c in coco["categories"]] == list(CLASSES)
+    assert [c["name"] for c in coco["categories"]] == list(BATTERY_CLASSES)
     n_labels = 0
     for name in names:
         img = cv2.imread(str(tmp_path / "images" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
@@ -75,7 +76,7 @@ def test_cell_eval_runs_models_on_a_held_out_set_and_reports_the_table_and_json(
     write_json(result, out)
     figures = json.loads(out.read_text())
     assert set(figures) == {"modified_recall", "recall", "precision", "map50", "map50_95", "device", "mask_iou"}
-    assert set(figures["map50"]) == {"all", *CLASSES}
+    assert set(figures["map50"]) == {"all", *BATTERY_CLASSES}
     battery = sum(d["contains_battery"] for d in devices)
     d = result.device
     assert d.tp + d.fn == battery and d.fp + d.tn == len(devices) - battery

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from cell.vision_worker.classes import CLASSES
+from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.metrics import (
     Boxes,
     VisionMetrics,
@@ -46,7 +46,7 @@ def test_perfect_predictions_score_one_in_every_figure_and_class() -> None:
                  [np.eye(4, dtype=bool)], [np.eye(4, dtype=bool)])
     for name, scores in m.to_json().items():
         if isinstance(scores, dict) and name != "device":
-            assert scores == {"all": 1.0, **dict.fromkeys(CLASSES, 1.0)}, name
+            assert scores == {"all": 1.0, **dict.fromkeys(BATTERY_CLASSES, 1.0)}, name
     assert m.device.tpr == 1.0 and m.device.fpr == 0.0 and m.mask_iou == 1.0
 
 

@@ -17,8 +17,8 @@ from typing import Any
 import pytest
 
 from cell.config import CellConfig
+from cell.io.links.jobs import BATTERY_CLASSES
 from cell.run.dataset import make_dataset
-from cell.vision_worker.classes import CLASSES
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.metrics import VisionMetrics
 from cell.vision_worker.models.detector import Detector
@@ -46,7 +46,7 @@ def acceptance_failures(result: VisionMetrics) -> list[str]:
 
     mr = j["modified_recall"]
     need("Modified Recall (all) >= 0.97", mr["all"], mr["all"] is not None and mr["all"] >= 0.97)
-    for c in CLASSES:
+    for c in BATTERY_CLASSES:
         need(f"Modified Recall ({c}) >= 0.90", mr[c], mr[c] is not None and mr[c] >= 0.90)
     m = j["map50"]["all"]
     need("mAP50 >= 0.93", m, m is not None and m >= 0.93)

@@ -56,9 +56,6 @@ from cell.sim.xray.materials import LIBRARY
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-BATTERY_CLASSES = ("cylindrical", "pouch", "button", "other")
-"""The paper's four battery classes, in its order."""
-
 CELL_CLASS: Mapping[str, str] = {
     "18650": "cylindrical", "21700": "cylindrical", "pouch": "pouch", "CR2032": "button",
     "CR2025": "button", "CR2016": "button", "CR1632": "button", "SR626": "button", "AA": "other",

@@ -26,7 +26,10 @@ import torch.nn.functional as F  # noqa: N812 (torch's convention)
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-N_CLASSES = 4
+from cell.io.links.jobs import BATTERY_CLASSES
+
+N_CLASSES = len(BATTERY_CLASSES)
+"""Heat-map channels, one per battery class of the job format (:data:`cell.io.links.jobs.BATTERY_CLASSES`)."""
 
 PATCH_CHANNELS = 8
 """Channels of the learned patch stem's output (``stem="patch"``): the area average's and five more."""
