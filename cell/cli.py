@@ -183,7 +183,7 @@ def _device_kinds(text: str) -> list[str]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
+    from cell.vision_worker.training.train import TrainConfig, train_detector, train_segmenter
 
     if args.model == "verifier":
         return _train_verifier(args)
@@ -202,7 +202,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _train_verifier(args: argparse.Namespace) -> int:
     from cell.vision_worker.models.shipped import shipped_path
-    from cell.vision_worker.models.verifier import VerifierTrainConfig, train_verifier
+    from cell.vision_worker.training.verifier import VerifierTrainConfig, train_verifier
 
     detector = args.detector or shipped_path("detector")
     d = VerifierTrainConfig()
@@ -220,13 +220,13 @@ def _train_verifier(args: argparse.Namespace) -> int:
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     from cell.vision_worker.evaluate import evaluate_models, write_json
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
     from cell.vision_worker.models.shipped import (
         device_score_threshold,
         load_verifier_for,
         shipped_path,
         verifier_ships,
     )
-    from cell.vision_worker.models.train import load_detector, load_segmenter
 
     cfg = load_config(args.config)
     try:

@@ -115,7 +115,7 @@ class JobScore:
 
 def score_jobs(jobs: Sequence[Job], truth: Sequence[dict[str, Any]], counts_per_mm: float) -> JobScore:
     """Match each job to the device whose box holds its belt position (the nearest centre if several)."""
-    from cell.vision_worker.fusion import belt_position_mm
+    from cell.vision_worker import belt_position_mm
 
     hits: dict[int, int] = {}
     errors: list[float] = []
@@ -173,7 +173,7 @@ def open_source(spec: str, cfg: CellConfig, *, devices: int = 30, seed: int = 1,
                 ) -> tuple[LineSource, Any, dict[str, Any], Any]:
     """The line source ``spec`` names — ``shm:NAME`` (a line ring), ``twin`` or a recorded file — with its
     calibration (or None when it must come from elsewhere), its metadata and the ring reader (or None)."""
-    from cell.vision_worker.acquisition import Calibration
+    from cell.vision_worker import Calibration
 
     if spec.startswith("shm:"):
         from cell.io.links.linering import LineRingReader
@@ -233,10 +233,15 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                 stop: threading.Event | None = None, samples: str | None = None) -> dict[str, Any]:
     """`cell vision`: run the worker (see the module docstring); returns its final figures."""
     from cell.io.links.jobqueue import JobProducer
-    from cell.vision_worker.acquisition import Calibration
-    from cell.vision_worker.inference import device_threshold, load_models
-    from cell.vision_worker.pipeline import VisionPipeline
-    from cell.vision_worker.worker import JobSink, JsonLinesSink, run_worker
+    from cell.vision_worker import (
+        Calibration,
+        JobSink,
+        JsonLinesSink,
+        VisionPipeline,
+        device_threshold,
+        load_models,
+        run_worker,
+    )
 
     source, cal, meta, ring_reader = open_source(lines, cfg, devices=devices, seed=seed)
     if calibration:
@@ -352,9 +357,7 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     the twin's own cost is not counted: (1) as fast as it goes, the real-time factor = lines per second over
     the binned line rate; (2) paced at the line rate, the latency from each battery device's last line to
     its job (wall clock)."""
-    from cell.vision_worker.fusion import belt_position_mm
-    from cell.vision_worker.inference import device_threshold, load_models
-    from cell.vision_worker.pipeline import VisionPipeline
+    from cell.vision_worker import VisionPipeline, belt_position_mm, device_threshold, load_models
 
     scene = twin_scene(devices, seed)
     lines = list(scene_lines(scene, cfg, seed))

@@ -4,7 +4,7 @@ The CLI writes a fresh dataset from the twin (``--devices N --seed S``: a seed n
 devices never seen in training) unless given one; every window goes through the detector and the
 segmenter, and :func:`cell.vision_worker.metrics.evaluate` gives the figures. The device-level decision "contains a
 battery" is taken per ground-truth device: yes when a detection at or above the *device* score threshold
-(the one the detector's manifest holds, chosen on its val split: :mod:`cell.vision_worker.models.threshold`)
+(the one the detector's manifest holds, chosen on its val split: :mod:`cell.vision_worker.training.threshold`)
 has its centre on the device's *predicted* mask, inside the device's ground-truth footprint, within the rows
 of its window the fusion takes detections from (:func:`~cell.vision_worker.fusion.detection_rows`: the inner
 three quarters; a dataset's windows are one stream) — the segmenter finds the device, the detector the
@@ -25,9 +25,9 @@ import cv2
 import numpy as np
 
 from cell.io.links.jobs import BATTERY_CLASSES
+from cell.vision_worker.dataset import read_window
 from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMetrics, evaluate
-from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detector, detect
 from cell.vision_worker.models.unet import UNet, segment
 from cell.vision_worker.models.verifier import Verifier, verify

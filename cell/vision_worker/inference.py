@@ -21,8 +21,8 @@ import torch
 from numpy.typing import NDArray
 
 from cell.vision_worker.fusion import BatteryBox
+from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
 from cell.vision_worker.models.detector import Detector, decode, to_input
-from cell.vision_worker.models.train import load_detector, load_segmenter
 from cell.vision_worker.models.unet import UNet
 from cell.vision_worker.models.verifier import Verifier, verify
 

@@ -16,7 +16,7 @@ from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.models.detector import Detector
 from cell.vision_worker.models.shipped import device_score_threshold, load_shipped, load_shipped_verifier
-from cell.vision_worker.models.threshold import device_scores
+from cell.vision_worker.training.threshold import device_scores
 
 
 def test_each_device_gets_a_row_whose_decision_matches_its_top_score_and_the_tpr(tmp_path: Path) -> None:

@@ -11,19 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from cell.vision_worker.models.data import heat_targets, load_windows
+from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+from cell.vision_worker.models.decision import holds_battery
 from cell.vision_worker.models.detector import Detector, DetectorConfig, box_iou, decode, nms
 from cell.vision_worker.models.shipped import device_holds_battery, device_score_threshold
-from cell.vision_worker.models.threshold import SCORE_CEIL, SCORE_FLOOR, choose_device_threshold, holds_battery
-from cell.vision_worker.models.train import (
-    TrainConfig,
-    load_detector,
-    load_segmenter,
-    repeat_factors,
-    train_detector,
-    train_segmenter,
-)
 from cell.vision_worker.models.unet import UNet, UNetConfig, segment
+from cell.vision_worker.training.data import heat_targets, load_windows
+from cell.vision_worker.training.threshold import SCORE_CEIL, SCORE_FLOOR, choose_device_threshold
+from cell.vision_worker.training.train import TrainConfig, repeat_factors, train_detector, train_segmenter
 
 
 def _logit(p: float) -> float:
@@ -312,8 +307,8 @@ def test_two_dataset_directories_train_together_on_the_union_of_their_splits(tmp
 
 
 def test_the_patch_stem_starts_as_the_area_model_and_its_windows_flip_with_their_patches(tmp_path: Path) -> None:
-    from cell.vision_worker.models.data import Augment, batch, to_patches
     from cell.vision_worker.models.detector import patch_from_area, patches
+    from cell.vision_worker.training.data import Augment, batch, to_patches
 
     area = Detector(DetectorConfig(width=8)).eval()
     patch = patch_from_area(area).eval()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cell.vision_worker.models.checkpoint import file_sha256
 from cell.vision_worker.models.detector import detect
 from cell.vision_worker.models.shipped import (
     SHIPPED,
@@ -15,7 +16,7 @@ from cell.vision_worker.models.shipped import (
     verifier_ships,
 )
 from cell.vision_worker.models.unet import segment
-from cell.vision_worker.models.verifier import battery_probabilities, file_sha256
+from cell.vision_worker.models.verifier import battery_probabilities
 
 
 def test_the_shipped_models_load_are_small_and_come_with_the_manifest_of_their_training() -> None:

@@ -14,6 +14,7 @@ from cell.config import CellConfig
 from cell.run.dataset import make_dataset
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.inference import TorchModels
+from cell.vision_worker.models.checkpoint import file_sha256, load_verifier
 from cell.vision_worker.models.detector import Detection
 from cell.vision_worker.models.shipped import (
     device_score_threshold,
@@ -22,20 +23,20 @@ from cell.vision_worker.models.shipped import (
     shipped_path,
 )
 from cell.vision_worker.models.verifier import (
-    Candidates,
     Verifier,
     VerifierConfig,
-    VerifierTrainConfig,
     battery_probabilities,
-    candidate_label,
     crop_box,
-    file_sha256,
-    fit_verifier,
-    load_verifier,
-    save_verifier,
-    train_verifier,
     verified_score,
     verify,
+)
+from cell.vision_worker.training.verifier import (
+    Candidates,
+    VerifierTrainConfig,
+    candidate_label,
+    fit_verifier,
+    save_verifier,
+    train_verifier,
 )
 
 

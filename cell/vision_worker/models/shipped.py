@@ -4,9 +4,9 @@
 worker and ``cell eval`` load when given nothing else; ``shipped/verifier.pt``, where it ships, gives the
 device decision a second look at full resolution (:mod:`.verifier`). The manifests say how each was made (the
 training config, the dataset's seed and size, the code version) and what it achieved; the detector's holds
-the device score threshold chosen on its validation split (:mod:`.threshold`), and the verifier's the
-threshold of the detector–verifier pair on *verified* scores, with the SHA-256 of the detector it was
-trained with.
+the device score threshold chosen on its validation split (:mod:`cell.vision_worker.training.threshold`),
+and the verifier's the threshold of the detector–verifier pair on *verified* scores, with the SHA-256 of the
+detector it was trained with. Loading them needs nothing of training (:mod:`.checkpoint`, :mod:`.decision`).
 
 The vision worker decides "this device holds a battery" with :func:`device_holds_battery` (detections whose
 centre lies on the device, verified when a verifier ships, and the shipped threshold of
@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD
+from cell.vision_worker.models.checkpoint import file_sha256, load_detector, load_segmenter, load_verifier
+from cell.vision_worker.models.decision import holds_battery, manifest_threshold
 from cell.vision_worker.models.detector import Detection, Detector
-from cell.vision_worker.models.threshold import holds_battery
-from cell.vision_worker.models.train import load_detector, load_segmenter
 from cell.vision_worker.models.unet import UNet
-from cell.vision_worker.models.verifier import Verifier, file_sha256, load_verifier
+from cell.vision_worker.models.verifier import Verifier
 
 SHIPPED = Path(__file__).with_name("shipped")
 
@@ -94,11 +94,7 @@ def device_score_threshold(checkpoint: str | Path | None = None) -> float:
     manifest = _manifest_of(checkpoint)
     if manifest is None:
         return DEFAULT_SCORE_THRESHOLD
-    m = json.loads(manifest.read_text())
-    entry = m.get("device_threshold")
-    if isinstance(entry, dict) and "threshold" in entry:
-        return float(entry["threshold"])
-    return float(m.get("device_score_threshold", DEFAULT_SCORE_THRESHOLD))
+    return manifest_threshold(json.loads(manifest.read_text()))
 
 
 def device_holds_battery(detections: Iterable[Detection | float], threshold: float | None = None) -> bool:

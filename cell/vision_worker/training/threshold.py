@@ -1,13 +1,14 @@
-"""The device-level decision "this device holds a battery", and its score threshold chosen on validation data.
+"""The device score threshold chosen on validation data (the rule: :mod:`cell.vision_worker.models.decision`).
 
 A device holds a battery when one of its detections (centre on the device) scores at least the *device score
-threshold*. :func:`choose_device_threshold` picks that threshold from per-device scores of a validation split
-(the highest detection score on each device, 0 where there is none): the threshold that minimises the
-expected ``miss_cost`` × missed battery devices + flagged battery-free devices, both counted on
-kernel-smoothed score distributions. :func:`device_scores` computes those scores on windows of a dataset from
-the twin (footprints from the dataset's device masks). ``cell train detector`` runs both on its val split
-with the best checkpoint and writes the result into its manifest (``device_threshold``);
-:func:`cell.vision_worker.models.shipped.device_score_threshold` reads it back.
+threshold* (:func:`cell.vision_worker.models.decision.holds_battery`). :func:`choose_device_threshold` picks
+that threshold from per-device scores of a validation split (the highest detection score on each device, 0
+where there is none): the threshold that minimises the expected ``miss_cost`` × missed battery devices +
+flagged battery-free devices, both counted on kernel-smoothed score distributions. :func:`device_scores`
+computes those scores on windows of a dataset from the twin (footprints from the dataset's device masks).
+``cell train detector`` runs both on its val split with the best checkpoint and writes the result into its
+manifest (``device_threshold``); :func:`cell.vision_worker.models.shipped.device_score_threshold` reads it
+back.
 """
 
 from __future__ import annotations
@@ -22,9 +23,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from cell.vision_worker.dataset import read_window
 from cell.vision_worker.fusion import detection_rows
-from cell.vision_worker.models.data import read_window
-from cell.vision_worker.models.detector import Detection, Detector, detect
+from cell.vision_worker.models.detector import Detector, detect
 from cell.vision_worker.models.verifier import Verifier, verify
 
 SCORE_FLOOR = 0.05
@@ -35,11 +36,6 @@ SCORE_CEIL = 0.9
 
 DEFAULT_MISS_COST = 10.0
 """A battery device let through costs this many battery-free devices pulled (the shredder fire risk)."""
-
-
-def holds_battery(detections: Iterable[Detection | float], threshold: float) -> bool:
-    """True when any of ``detections`` (detections on one device, or their scores) scores ≥ ``threshold``."""
-    return any((d.score if isinstance(d, Detection) else float(d)) >= threshold for d in detections)
 
 
 @dataclass(frozen=True)

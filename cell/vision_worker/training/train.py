@@ -5,7 +5,8 @@ device-disjoint train / val split of its ``split.json``, train with AdamW (cosin
 crops with flips and noise on both energy channels, validate on the whole val windows after every epoch,
 stop early after ``patience`` epochs without a better val loss, and write to ``out``:
 
-* ``last.pt``, ``best.pt``: checkpoints (``model``: state dict, ``config``: the model's config, ``epoch``);
+* ``last.pt``, ``best.pt``: checkpoints (``model``: state dict, ``config``: the model's config, ``epoch``), which
+  :mod:`cell.vision_worker.models.checkpoint` loads;
 * ``manifest.json``: the training config, the dataset (directory, seed, windows), the code version
   (``git rev-parse HEAD``, with ``dirty``), torch's version, the per-epoch history and the best val loss.
 
@@ -13,8 +14,9 @@ The paper's recipe is the default (150 epochs, batch 10, patience 20); ``epochs`
 ``max_images`` shrink it. Two options beyond it, off by default: ``repeat_threshold`` samples windows by
 LVIS's repeat-factor rule (:func:`repeat_factors`: windows holding rare kinds of battery — a class, or its
 small boxes — come more often), ``init`` starts from a checkpoint's weights (a fine-tune), and ``stem="patch"``
-gives the detector a learned patchify stem on the full-resolution window (:mod:`.detector`). Given a seed
-the run is deterministic (torch and numpy seeded, torch's deterministic algorithms, one fixed thread count).
+gives the detector a learned patchify stem on the full-resolution window
+(:mod:`cell.vision_worker.models.detector`). Given a seed the run is deterministic (torch and numpy seeded,
+torch's deterministic algorithms, one fixed thread count).
 
 Several dataset directories train together (``dataset`` a list): the union of their train splits trains, the
 union of their val splits validates and chooses the device threshold. Each directory's split is
@@ -34,27 +36,20 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 (torch's convention)
 from torch import Tensor, nn
 
-from cell.vision_worker.models.data import (
-    Augment,
-    Windows,
-    batch,
-    concat_windows,
-    heat_targets,
-    load_windows,
-    read_split,
-)
+from cell.vision_worker.dataset import read_split
+from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
 from cell.vision_worker.models.detector import Detector, DetectorConfig, patch_from_area
 from cell.vision_worker.models.unet import UNet, UNetConfig
 from cell.vision_worker.progress import stderr_progress
-
-M = TypeVar("M", bound=nn.Module)
+from cell.vision_worker.training.data import Augment, Windows, batch, concat_windows, heat_targets, load_windows
+from cell.vision_worker.training.threshold import choose_device_threshold, device_scores
 
 
 @dataclass(frozen=True)
@@ -365,8 +360,6 @@ def write_device_threshold(run: str | Path, dataset: Datasets,
     None per directory): the scores of all their val devices together. Returns that entry; None (and nothing
     written) when a directory lacks ``devices.json`` (the per-device truth) or the windows show none of the
     devices."""
-    from cell.vision_worker.models.threshold import choose_device_threshold, device_scores
-
     run = Path(run)
     dirs = dataset_dirs(dataset)
     per_dir: list[list[str] | None]
@@ -418,22 +411,3 @@ def train_segmenter(dataset: Datasets, out: str | Path, cfg: TrainConfig = Train
             kw = {} if cfg.width is None else {"width": cfg.width}
             model = UNet(UNetConfig(scale=cfg.scale, **kw))
         return _fit("segmenter", model, _seg_step, dataset, out, cfg, progress)
-
-
-def load_checkpoint(path: str | Path, build: Callable[[dict[str, Any]], M]) -> M:
-    """The model ``build`` makes from a checkpoint's ``config`` (``{"config": ..., "model": state}``), with the
-    checkpoint's weights, in eval mode."""
-    ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-    model = build(ckpt["config"])
-    model.load_state_dict(ckpt["model"])
-    return model.eval()
-
-
-def load_detector(path: str | Path) -> Detector:
-    """A :class:`Detector` from a checkpoint, in eval mode."""
-    return load_checkpoint(path, lambda c: Detector(DetectorConfig(**c)))
-
-
-def load_segmenter(path: str | Path) -> UNet:
-    """A :class:`UNet` from a checkpoint, in eval mode."""
-    return load_checkpoint(path, lambda c: UNet(UNetConfig(**c)))

@@ -1,16 +1,15 @@
-"""Windows of a dataset from the twin, reduced for the models, with crops, augmentation and targets.
+"""Training data: windows of a dataset from the twin, reduced for the models, with crops, augmentation, targets.
 
-A :class:`Windows` holds the windows of one split of a dataset directory (``split.json``: device-disjoint
-train / val lists), area-reduced by ``scale`` once at load time (float16, 0..1; boxes in reduced pixels,
-soft device masks as the fraction of each reduced pixel on a device) — or, for a detector with the patch stem
-(``patch=True``), as its ``scale`` × ``scale`` patches at full resolution (uint8, C · scale² channels at the
-reduced size). :func:`batch` draws random crops with flips and noise; :func:`heat_targets` builds the
-detector's targets on its output grid.
+A :class:`Windows` holds the windows of one split of a dataset directory (read with
+:mod:`cell.vision_worker.dataset`; ``split.json``: device-disjoint train / val lists), area-reduced by
+``scale`` once at load time (float16, 0..1; boxes in reduced pixels, soft device masks as the fraction of each
+reduced pixel on a device) — or, for a detector with the patch stem (``patch=True``), as its ``scale`` ×
+``scale`` patches at full resolution (uint8, C · scale² channels at the reduced size). :func:`batch` draws
+random crops with flips and noise; :func:`heat_targets` builds the detector's targets on its output grid.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,8 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+from cell.vision_worker.dataset import read_window
 
 F32 = NDArray[np.float32]
 
@@ -37,30 +38,6 @@ class Windows:
 
     def __len__(self) -> int:
         return len(self.names)
-
-
-def read_split(root: str | Path) -> tuple[list[str], list[str]]:
-    """(train, val) window names of a dataset directory, from its ``split.json``."""
-    split = json.loads((Path(root) / "split.json").read_text())
-    return list(split["train"]), list(split["val"])
-
-
-def read_window(root: str | Path, name: str) -> tuple[NDArray[np.uint8], F32, NDArray[np.uint16]]:
-    """One window at full resolution: RGB image (H, W, 3) uint8 (HE, TE, ratio), boxes (n, 5) = class,
-    x0, y0, x1, y1 in window pixels, and the uint16 device-id mask."""
-    root = Path(root)
-    bgr = cv2.imread(str(root / "images" / f"{name}.png"), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise FileNotFoundError(root / "images" / f"{name}.png")
-    image: NDArray[np.uint8] = np.ascontiguousarray(bgr[..., ::-1], dtype=np.uint8)
-    mask = cv2.imread(str(root / "masks" / f"{name}.png"), cv2.IMREAD_UNCHANGED)
-    rows, cols = image.shape[:2]
-    boxes = []
-    for line in (root / "labels" / f"{name}.txt").read_text().splitlines():
-        if line.strip():
-            c, cx, cy, w, h = (float(v) for v in line.split())
-            boxes.append((c, (cx - w / 2) * cols, (cy - h / 2) * rows, (cx + w / 2) * cols, (cy + h / 2) * rows))
-    return image, np.asarray(boxes, np.float32).reshape(-1, 5), np.asarray(mask, np.uint16)
 
 
 def to_patches(image: NDArray[Any], scale: int) -> NDArray[Any]:
