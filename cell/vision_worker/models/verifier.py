@@ -29,6 +29,7 @@ from cell.vision_worker.models.detector import Detection
 U8 = NDArray[np.uint8]
 F32 = NDArray[np.float32]
 
+
 @dataclass(frozen=True)
 class VerifierConfig:
     """Crop geometry and width of the verifier (stored in its checkpoint)."""
