@@ -36,7 +36,7 @@ class TrainOptions:
 
 def train_command(opts: TrainOptions) -> int:
     """`cell train`: fit the model on the datasets and print one line of how it went."""
-    from cell.vision_worker.models.train import TrainConfig, train_detector, train_segmenter
+    from cell.vision_worker.training.train import TrainConfig, train_detector, train_segmenter
 
     if opts.model == "verifier":
         return _train_verifier(opts)
@@ -54,7 +54,7 @@ def train_command(opts: TrainOptions) -> int:
 
 def _train_verifier(opts: TrainOptions) -> int:
     from cell.vision_worker.models.shipped import shipped_path
-    from cell.vision_worker.models.verifier import VerifierTrainConfig, train_verifier
+    from cell.vision_worker.training.verifier import VerifierTrainConfig, train_verifier
 
     detector = opts.detector or shipped_path("detector")
     d = VerifierTrainConfig()
@@ -97,7 +97,7 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         shipped_path,
         verifier_ships,
     )
-    from cell.vision_worker.models.train import load_detector, load_segmenter
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
 
     try:
         det_path = opts.detector or shipped_path("detector")

@@ -123,7 +123,7 @@ class JobScore:
 
 def score_jobs(jobs: Sequence[Job], truth: Sequence[dict[str, Any]], counts_per_mm: float) -> JobScore:
     """Match each job to the device whose box holds its belt position (the nearest centre if several)."""
-    from cell.vision_worker.fusion import belt_position_mm
+    from cell.vision_worker import belt_position_mm
 
     hits: dict[int, int] = {}
     errors: list[float] = []
@@ -181,7 +181,7 @@ def open_source(spec: str, cfg: CellConfig, *, devices: int = 30, seed: int = 1,
                 ) -> tuple[LineSource, Any, dict[str, Any], Any]:
     """The line source ``spec`` names — ``shm:NAME`` (a line ring), ``twin`` or a recorded file — with its
     calibration (or None when it must come from elsewhere), its metadata and the ring reader (or None)."""
-    from cell.vision_worker.acquisition import Calibration
+    from cell.vision_worker import Calibration
 
     if spec.startswith("shm:"):
         from cell.io.links.linering import LineRingReader
@@ -280,10 +280,15 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                 stop: threading.Event | None = None, samples: str | None = None) -> dict[str, Any]:
     """`cell vision`: run the worker (see the module docstring); returns its final figures."""
     from cell.io.links.jobqueue import JobProducer
-    from cell.vision_worker.acquisition import Calibration
-    from cell.vision_worker.inference import device_threshold, load_models
-    from cell.vision_worker.pipeline import VisionPipeline
-    from cell.vision_worker.worker import JobSink, JsonLinesSink, run_worker
+    from cell.vision_worker import (
+        Calibration,
+        JobSink,
+        JsonLinesSink,
+        VisionPipeline,
+        device_threshold,
+        load_models,
+        run_worker,
+    )
 
     source, cal, meta, ring_reader = open_source(lines, cfg, devices=devices, seed=seed)
     if calibration:
@@ -369,7 +374,7 @@ class SampleWriter:
 
         if not jobs or self.written >= self.limit:
             return
-        from cell.vision_worker.classes import CLASSES
+        from cell.io.links.jobs import BATTERY_CLASSES
 
         img = cv2.cvtColor(np.ascontiguousarray(window.image[..., 0]), cv2.COLOR_GRAY2BGR)
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -377,7 +382,7 @@ class SampleWriter:
         for b in boxes:
             p0, p1 = (round(b.x0), round(b.y0)), (round(b.x1), round(b.y1))
             cv2.rectangle(img, p0, p1, (0, 0, 255), 2)
-            cv2.putText(img, f"{CLASSES[b.cls] if 0 <= b.cls < len(CLASSES) else b.cls} {b.score:.2f}",
+            cv2.putText(img, f"{BATTERY_CLASSES[b.cls] if 0 <= b.cls < len(BATTERY_CLASSES) else b.cls} {b.score:.2f}",
                         (p0[0], max(p0[1] - 4, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 255), 2)
         pitch = self.cfg.detector.binned_pixel_mm
         counts = window.encoder_counts

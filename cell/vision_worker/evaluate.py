@@ -4,7 +4,7 @@ The CLI writes a fresh dataset from the twin (``--devices N --seed S``: a seed n
 devices never seen in training) unless given one; every window goes through the detector and the
 segmenter, and :func:`cell.vision_worker.metrics.evaluate` gives the figures. The device-level decision "contains a
 battery" is taken per ground-truth device: yes when a detection at or above the *device* score threshold
-(the one the detector's manifest holds, chosen on its val split: :mod:`cell.vision_worker.models.threshold`)
+(the one the detector's manifest holds, chosen on its val split: :mod:`cell.vision_worker.training.threshold`)
 has its centre on the device's *predicted* mask, inside the device's ground-truth footprint, within the rows
 of its window the fusion takes detections from (:func:`~cell.vision_worker.fusion.detection_rows`: the inner
 three quarters; a dataset's windows are one stream) — the segmenter finds the device, the detector the
@@ -24,10 +24,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from cell.vision_worker.classes import CLASSES
+from cell.io.links.jobs import BATTERY_CLASSES
+from cell.vision_worker.dataset import read_window
 from cell.vision_worker.fusion import detection_rows
 from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMetrics, evaluate
-from cell.vision_worker.models.data import read_window
 from cell.vision_worker.models.detector import Detector, detect
 from cell.vision_worker.models.unet import UNet, segment
 from cell.vision_worker.models.verifier import Verifier, verify
@@ -90,7 +90,7 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
             score, cls = top.get(k, (0.0, -1))
             device_rows.append({"mask_value": k, "device_id": listed[k].get("device_id"),
                                 "kind": listed[k].get("kind"), "contains_battery": holds[k],
-                                "top_score": round(score, 4), "top_class": CLASSES[cls] if cls >= 0 else None,
+                                "top_score": round(score, 4), "top_class": BATTERY_CLASSES[cls] if cls >= 0 else None,
                                 "flagged": found[k]})
     result = evaluate(gts, preds, [holds[k] for k in keys], [found[k] for k in keys], gt_masks, pred_masks,
                       score_threshold=score_threshold)
