@@ -32,7 +32,7 @@ from cell.config import ConfigError, check_file, load_config, to_toml
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
-    from cell.run.sim import SimOptions
+    from cell.run.twin import SimOptions
 
 
 T = TypeVar("T", bound="DataclassInstance")
@@ -115,7 +115,7 @@ def _cmd_vision(args: argparse.Namespace) -> int:
 
 
 def _sim_options(args: argparse.Namespace) -> SimOptions:
-    from cell.run.sim import SimOptions
+    from cell.run.twin import SimOptions
 
     return SimOptions(devices=args.devices, battery_share=args.battery_share, belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),

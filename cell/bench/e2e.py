@@ -8,7 +8,8 @@ from typing import Any
 
 from cell.bench import BenchOptions
 from cell.config.schema import CellConfig
-from cell.run.sim import SimOptions, run_sim
+from cell.run.sim import run_sim
+from cell.run.twin import SimOptions
 
 DEVICES = 20  # devices per run unless --devices says otherwise
 

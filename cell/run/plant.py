@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cell.config.schema import CellConfig
-from cell.run.sim import SimOptions
+from cell.run.twin import SimOptions
 
 
 @dataclass(frozen=True)
@@ -37,9 +37,9 @@ class TwinOptions:
 
 
 def twin_process(cfg: CellConfig, opts: TwinOptions) -> int:
-    """`cell plant twin`: the twin until SIGTERM (:func:`cell.run.sim.twin_main`), with ``create`` the owner
+    """`cell plant twin`: the twin until SIGTERM (:func:`cell.run.twin.twin_main`), with ``create`` the owner
     of the link and the ring; 2 when they exist already (said on stderr)."""
-    from cell.run.sim import twin_main
+    from cell.run.twin import twin_main
 
     with ExitStack() as owned:
         if opts.create:
@@ -81,7 +81,7 @@ def emulator_process(cfg: CellConfig, opts: EmulatorOptions) -> int:
     ticker = None
     if opts.link:
         from cell.run.assemble import home_counts
-        from cell.run.sim import link_slaves
+        from cell.run.twin import link_slaves
         from cell.sim.plantlink import PlantLink
 
         chain = build_chain(cfg, home_counts(cfg), 0.0)
@@ -107,8 +107,8 @@ class PlantSimOptions:
 
 
 def plant_sim_process(cfg: CellConfig, opts: PlantSimOptions) -> int:
-    """`cell plant sim`: :func:`cell.run.sim.plant_main` until SIGTERM."""
-    from cell.run.sim import plant_main
+    """`cell plant sim`: :func:`cell.run.twin.plant_main` until SIGTERM."""
+    from cell.run.twin import plant_main
 
     return plant_main(cfg, opts.iface, opts.control, opts.lines, opts.scene, opts.cpu)
 

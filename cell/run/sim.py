@@ -23,7 +23,6 @@ run behind the in-process fake bus and the plant runs in this process (said in o
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -32,265 +31,29 @@ import threading
 import time
 import uuid
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-
 from cell.config import CellConfig
-from cell.io.ethercat.cia402 import PositionScaling
 from cell.io.links.jobs import RecordingJobs
 from cell.run.assemble import home_counts, vision_liveness
+from cell.run.twin import (
+    SimOptions,
+    build_plant,
+    end_travel_mm,
+    make_scene,
+    progress_of,
+    write_plant_report,
+)
 
 __all__ = ["home_counts", "vision_liveness"]  # their home is cell.run.assemble
 
-FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
-FEED_BELT_SPEED_M_S = 0.35
-TWIN_RT_PRIORITY = 20  # SCHED_FIFO of `cell plant twin` (emulator 40, controller 50)
-PRERENDER_LIMIT_BYTES = 3 << 30  # X-ray lines of a belt up to this size are rendered before it starts
 VISION_LAG_LINES = 600  # lockstep: the controller waits while the worker is further behind than this
 REALTIME_MIN_CPUS = 2  # `cell run --sim` on the wall clock from this many CPUs (two hold it: decision 0015)
 
 
-@dataclass(frozen=True)
-class SimOptions:
-    """What `cell run --sim` runs (the paper's experiment by default)."""
-
-    devices: int = 120
-    battery_share: float = 0.7
-    belt_speed_m_s: float = 0.35
-    spacing_mm: float | None = None  # mean pitch between device starts (mm); drawn from 0.5–1.5 × this
-    # None: the paper's feed, FEED_PITCH_MM at FEED_BELT_SPEED_M_S, at any belt speed (decision 0012)
-    seed: int = 1
-    lockstep: bool = False
-    out: str = "runs/sim"
-    backend: str | None = None
-    max_belt_s: float | None = None
-    progress: bool = True
-    hmi: bool = True
-    network: bool = True  # False: the fake bus even where a network namespace could be made
-    auto_reset: bool = True  # real time: a simulated operator resets a fault after 1 s (counted in the report)
-    config_path: str | None = None  # the configuration file every process of the run is started with
-
-    @property
-    def pitch_mm(self) -> float:
-        """The mean pitch between device starts: ``spacing_mm``, or the feed's pitch at this belt speed."""
-        if self.spacing_mm is not None:
-            return self.spacing_mm
-        return FEED_PITCH_MM * self.belt_speed_m_s / FEED_BELT_SPEED_M_S
-
-
 # --- the twin's scene and plant ---------------------------------------------------------------------------
-def make_scene(opts: SimOptions) -> Any:
-    """The belt of devices the run uses (the plant and the report build the same one from the options)."""
-    from cell.sim.xray.scene import Layout, random_scene
-
-    lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
-    return random_scene(opts.seed, opts.devices, Layout(pitch_mm=(lo, hi)), battery_fraction=opts.battery_share)
-
-
-def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: float = 300.0) -> tuple[float, float]:
-    """Belt-frame x range in which the plant's devices are MuJoCo bodies: the pick window with margins (the
-    cup touches nothing outside the window; a device rides the belt exactly elsewhere)."""
-    lo, hi = cfg.layout.pick_window_x_mm
-    x = cfg.layout.robot_x_mm
-    return x + lo - upstream_mm, x + hi + downstream_mm
-
-
-def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
-    """The plant twin behind ``models`` (the slave models, or the ports of those at the far end of a plant
-    link), with the MuJoCo robot and the X-ray line stream."""
-    from cell.sim.plant import SimPlant, devices_from_scene
-    from cell.sim.robot.mjcf import DeviceBody
-    from cell.sim.robot.twin import RobotTwin
-    from cell.sim.xray.stream import make_stream
-
-    scene = make_scene(opts)
-    stream = make_stream(scene, cfg, opts.seed)
-    lines = math.ceil(end_travel_mm(cfg, scene) / stream.pitch_mm)
-    if lines * stream.n_pixels * 4 <= PRERENDER_LIMIT_BYTES:
-        # the lines do not depend on the robot: compute them all before the belt starts (before MuJoCo, so
-        # the forked workers copy little), and the running plant only copies them out
-        seconds = stream.prerender(lines, workers=os.cpu_count() or 1)
-        print(f"plant: {lines} X-ray lines rendered ahead in {seconds:.1f} s", flush=True)
-    else:
-        print(f"plant: {lines} X-ray lines are more than {PRERENDER_LIMIT_BYTES >> 20} MiB; rendered as the belt "
-              "runs", flush=True)
-    devices = devices_from_scene(scene)
-    bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
-                         d.angle_rad) for d in devices]
-    robot = RobotTwin(cfg, bodies, live_zone_x_mm=live_zone_x_mm(cfg))
-    home = np.array([sc.to_rad(c) for sc, c in zip(PositionScaling.for_arms(cfg.robot.drive), home_counts(cfg),
-                                                   strict=True)])
-    robot.step(0.5, home, 0.0)  # the arm settles where the drives stand before anything else moves
-    plant = SimPlant(cfg, models, devices, robot, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
-    return plant
-
-
-def plant_commands(plant: Any, msg: dict[str, Any]) -> dict[str, Any] | None:
-    """The plant's control commands (None: not one of them)."""
-    cmd = msg.get("cmd")
-    if cmd == "belt_speed":
-        plant.set_belt_speed(float(msg["speed_mm_s"]))
-        return {"ok": True}
-    if cmd == "progress":
-        return {"ok": True, **progress_of(plant)}
-    if cmd == "report":
-        write_plant_report(plant, msg["path"])
-        return {"ok": True}
-    return None
-
-
-def progress_of(plant: Any) -> dict[str, Any]:
-    """Belt travel, lines and device outcomes so far."""
-    plant.finish()
-    counts: dict[str, int] = {}
-    for d in plant.devices.values():
-        counts[d.outcome] = counts.get(d.outcome, 0) + 1
-    return {"time_s": plant.time_s, "travel_mm": plant.travel_mm, "lines": plant.lines_made, "outcomes": counts}
-
-
-def write_plant_report(plant: Any, path: str | Path) -> None:
-    """The plant's truth (JSON) and its tracking log (``.npz`` beside it)."""
-    path = Path(path)
-    summary = plant.summary()
-    summary["device_list"] = [asdict(d) for d in plant.devices.values()]
-    path.write_text(json.dumps(summary, default=float))
-    t = plant.tracking
-    np.savez_compressed(path.with_suffix(".npz"), t_s=np.asarray(t.t_s), reference_mm=np.asarray(t.reference_mm),
-                        actual_mm=np.asarray(t.actual_mm))
-
-
-def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimOptions, cpu: int | None) -> int:
-    """`cell plant sim`: serve the twin on ``iface`` (see the module docstring)."""
-    from cell.io.links.linering import LineRingWriter
-    from cell.sim.ethercat.emulator import Ticker, build_chain, serve
-
-    chain = build_chain(cfg, home_counts(cfg), 0.0)
-    ring = LineRingWriter.attach(lines)
-    plant = build_plant(cfg, [s.model for s in chain.slaves], opts, ring.write)
-    ticker = Ticker(chain, commands=lambda msg: plant_commands(plant, msg))
-
-    def on_tick(dt_s: float, t_ns: int) -> None:
-        # lockstep: the plant moves only on the controller's ticks; the bring-up before them must not wait
-        # for the physics (SOEM reads the slaves' EEPROMs with short timeouts)
-        if ticker.lockstep or not opts.lockstep:
-            plant.step(dt_s, t_ns)
-
-    ticker.on_tick = on_tick
-    if not opts.lockstep:
-        sys.setswitchinterval(0.0002)  # the frame loop gets the interpreter back quickly from the scanner
-        plant.start_scanner_thread()
-    print(f"plant: {len(chain.slaves)} slaves on {iface}, {len(plant.devices)} devices, lines to {lines}",
-          flush=True)
-    import gc
-
-    gc.collect()
-    gc.freeze()  # the scene and the model are long-lived: keep the collector's pauses short
-    try:
-        serve(chain, iface, control, cpu=cpu, log=sys.stdout, ticker=ticker, rt_priority=None if opts.lockstep else 40)
-    finally:
-        plant.stop_scanner_thread()
-        ring.close()
-    return 0
-
-
-def link_slaves(cfg: CellConfig, models: Any, link: Any) -> Any:
-    """The emulator's side of a plant link: a per-period hook that puts the slaves' wires on the link and
-    takes the plant's answers (vacuum switch, belt speed) back."""
-    from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
-
-    drives = [m for m in models if isinstance(m, DriveSlave)]
-    dio = next(m for m in models if isinstance(m, DioSlave))
-    enc = next(m for m in models if isinstance(m, EncoderSlave))
-    bit = 1 << dio.wiring.valve_bit
-
-    def on_tick(_dt_s: float, t_ns: int) -> None:
-        link.publish(t_ns, (drives[0].drive.position_actual, drives[1].drive.position_actual,
-                            drives[2].drive.position_actual),
-                     (drives[0].drive.target, drives[1].drive.target, drives[2].drive.target),
-                     bool(dio.outputs & bit), enc.position_counts)
-        sealed, speed, _ = link.plant_inputs()
-        dio.wiring.item_sealed = sealed
-        enc.speed_mm_s = speed
-
-    return on_tick
-
-
-def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: SimOptions) -> int:
-    """`cell plant twin`: the plant (robot, belt, X-ray) at the far end of a plant link, following the
-    emulator's clock; commands on ``control`` (see :func:`plant_commands`)."""
-    import select
-    import socket
-
-    from cell.io.links.linering import LineRingWriter
-    from cell.sim.plantlink import LinkedSlaves, PlantLink
-
-    link = PlantLink.attach(link_name)
-    slaves = LinkedSlaves(link, cfg.ethercat.valve_output_bit)
-    ring = LineRingWriter.attach(lines)
-    plant = build_plant(cfg, slaves, opts, ring.write)
-    Path(control).unlink(missing_ok=True)
-    ctrl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-    ctrl.bind(control)
-    ctrl.setblocking(False)
-    running = [True]
-    signal.signal(signal.SIGTERM, lambda *_: running.__setitem__(0, False))
-    signal.signal(signal.SIGINT, lambda *_: running.__setitem__(0, False))
-    sys.setswitchinterval(0.0002)
-    plant.start_scanner_thread()
-    # The plant is the hardware: it keeps time below the emulator (40) and the controller (50) and above the
-    # vision worker, the one process that may fall behind (its line ring buffers seconds).
-    from cell.cyclic.realtime import setup_realtime
-
-    for warning in setup_realtime(priority=TWIN_RT_PRIORITY, cpus=None, lock_memory=False):
-        print(f"plant twin: {warning}; it keeps time less well on a loaded host", flush=True)
-    print(f"plant twin: {len(plant.devices)} devices, link {link_name}, lines to {lines}", flush=True)
-    last_t: int | None = None
-    try:
-        while running[0]:
-            seq, t_ns = slaves.refresh()
-            wait_s = 0.0003  # nothing new yet: look again soon
-            if seq and last_t is None:
-                last_t = t_ns
-            elif seq and last_t is not None and t_ns > last_t:
-                started = time.monotonic()
-                plant.step((t_ns - last_t) * 1e-9, t_ns)  # a late step is a long one: the belt lost nothing
-                slaves.push()
-                last_t = t_ns
-                # the emulator publishes once a period: sleep until about the next one (every wake-up of this
-                # loop is CPU the vision worker needs on a 2-core host)
-                wait_s = max(0.0002, 0.001 - (time.monotonic() - started))
-            ready, _, _ = select.select([ctrl], [], [], wait_s)
-            if ready:
-                _serve_plant_commands(plant, ctrl, running)
-    finally:
-        plant.stop_scanner_thread()
-        ctrl.close()
-        Path(control).unlink(missing_ok=True)
-        ring.close()
-        link.close()
-    return 0
-
-
-def _serve_plant_commands(plant: Any, ctrl: Any, running: list[bool]) -> None:
-    while True:
-        try:
-            data, addr = ctrl.recvfrom(65536)
-        except BlockingIOError:
-            return
-        try:
-            msg = json.loads(data)
-            if msg.get("cmd") == "quit":
-                running[0] = False
-                reply: dict[str, Any] | None = {"ok": True}
-            else:
-                reply = plant_commands(plant, msg) or {"ok": False, "error": f"unknown command {msg.get('cmd')!r}"}
-        except (ValueError, KeyError, TypeError) as exc:
-            reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-        if addr:
-            ctrl.sendto(json.dumps(reply).encode(), addr)
 
 
 # --- the run ----------------------------------------------------------------------------------------------
@@ -306,12 +69,6 @@ class RunState:
     started_wall: float = field(default_factory=time.monotonic)
     last_print: float = 0.0
     progress: dict[str, Any] = field(default_factory=dict)
-
-
-def end_travel_mm(cfg: CellConfig, scene: Any) -> float:
-    """Belt travel after which the last device has passed the robot's reach (and the run can end)."""
-    last = max(d.box_mm[2] for d in scene.devices) if scene.devices else 0.0
-    return float(last + cfg.layout.robot_x_mm + 900.0)
 
 
 def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict[str, Any]:

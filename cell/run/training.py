@@ -91,13 +91,13 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
     the table, writes the JSON and the device scores where asked; 2 when a checkpoint cannot be loaded
     (said on stderr)."""
     from cell.vision_worker.evaluate import evaluate_models, write_json
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
     from cell.vision_worker.models.shipped import (
         device_score_threshold,
         load_verifier_for,
         shipped_path,
         verifier_ships,
     )
-    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
 
     try:
         det_path = opts.detector or shipped_path("detector")

@@ -66,7 +66,7 @@ def _stop(p: subprocess.Popen[bytes]) -> int | None:
 @pytest.mark.skipif(not _CAN, reason=f"needs a network namespace: {_WHY}")
 @pytest.mark.timeout(600)
 def test_cell_run_on_a_hand_started_twin_removes_every_battery_device(tmp_path: Path) -> None:
-    from cell.run.sim import SimOptions, end_travel_mm, make_scene
+    from cell.run.twin import SimOptions, end_travel_mm, make_scene
 
     os.environ.setdefault("CELL_CACHE", str(tmp_path / "onnx-cache"))
     uid = uuid.uuid4().hex[:8]

@@ -14,9 +14,10 @@ import pytest
 from cell.config import CellConfig
 from cell.io.ethercat.fake.chain import build_fake_bus
 from cell.io.ethercat.fake.slave_models import EncoderSlave
+from cell.run.assemble import home_counts
+from cell.run.twin import SimOptions, build_plant
 from cell.sim.ethercat import emulator
 from cell.sim.ethercat.emulator import Ticker, build_chain
-from cell.run.sim import SimOptions, build_plant, home_counts
 
 
 def test_a_plant_step_across_a_50ms_gap_keeps_every_device_where_the_encoder_puts_it() -> None:

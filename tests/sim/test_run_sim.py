@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from cell.config import CellConfig
+from cell.run.sim import run_sim
+from cell.run.twin import SimOptions
 from cell.sim.ethercat.netns import can_make_networks
-from cell.run.sim import SimOptions, run_sim
 
 _CAN, _WHY = can_make_networks()
 
