@@ -30,10 +30,10 @@ LAYERS: dict[str, set[str]] = {
     "cell": set(),  # the package face, cell/__init__.py
     "hmi_cli": {"cell.io.links", "cell.states"},
 }
-# What runs in a plant never loads the twin or the fake bus.
+# What runs in a plant never loads the twin, the fake bus or the training of the models.
 RUNTIME = ("cell.config", "cell.motion", "cell.io", "cell.states", "cell.cyclic", "cell.vision_worker",
            "cell.run.assemble", "cell.run.controller", "hmi_cli")
-RUNTIME_NEVER = ("cell.sim", "cell.io.ethercat.fake")
+RUNTIME_NEVER = ("cell.sim", "cell.io.ethercat.fake", "cell.vision_worker.training")
 
 
 def _modules() -> dict[str, Path]:
@@ -95,10 +95,10 @@ def test_every_module_imports_only_what_its_layer_may() -> None:
     assert problems == []
 
 
-def test_runtime_packages_never_import_the_twin_or_the_fake_bus() -> None:
+def test_runtime_packages_never_import_the_twin_the_fake_bus_or_training() -> None:
     problems = []
     for module, path in _modules().items():
-        if not any(_within(module, r) for r in RUNTIME) or _within(module, "cell.io.ethercat.fake"):
+        if not any(_within(module, r) for r in RUNTIME) or any(_within(module, n) for n in RUNTIME_NEVER):
             continue
         problems += [f"{module} imports {m}" for m in _imports(path) if any(_within(m, n) for n in RUNTIME_NEVER)]
     assert problems == []
