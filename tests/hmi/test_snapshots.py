@@ -22,12 +22,12 @@ from tests.hmi.harness import TOKEN, screen_text
 from tests.hmi.test_render import full_snapshot
 
 SIZE = (100, 32)
-PORT = 47911  # fixed: the HMI shows the endpoint's URL
+PORTS = {"track": 47911, "fault": 47912}  # fixed (the HMI shows the endpoint's URL), one per screen
 
 
-@pytest.fixture(scope="module")
-def endpoint() -> Iterator[StatusEndpoint]:
-    ep = StatusEndpoint(TOKEN, port=PORT)
+@pytest.fixture
+def endpoint(request: pytest.FixtureRequest) -> Iterator[StatusEndpoint]:
+    ep = StatusEndpoint(TOKEN, port=PORTS[request.node.callspec.params["state"]])
     ep.start()
     yield ep
     ep.stop()
@@ -37,14 +37,15 @@ def _shown(ep: StatusEndpoint, state: str) -> Any:
     """A ``run_before`` that publishes the snapshot in ``state`` and waits until the HMI shows it."""
 
     async def run_before(pilot: Pilot[None]) -> None:
-        ep.publish(dataclasses.replace(full_snapshot(), state=state))
+        snapshot = dataclasses.replace(full_snapshot(), state=state)
         app = pilot.app
         assert isinstance(app, HmiApp)
         loop = asyncio.get_running_loop()
         deadline = loop.time() + 10.0
         while app.status is None or app.status.state != state:
             assert loop.time() < deadline, f"the HMI never showed the snapshot; the screen:\n{screen_text(app)}"
-            await pilot.pause(0.02)
+            ep.publish(snapshot)  # as the controller does, every few cycles: the HMI may connect after one
+            await pilot.pause(0.05)
         await pilot.pause()
 
     return run_before

@@ -302,7 +302,12 @@ class StatusClient:
         return await asyncio.wait_for(fut, timeout_s)
 
     async def close(self) -> None:
-        """Close the connection."""
-        if self._conn is not None:
-            await self._conn.close()
-            self._conn = None
+        """Close the connection: the closing handshake, and the socket in any case (also when this task is
+        cancelled or the server does not answer within a second), so nothing is left open."""
+        conn, self._conn = self._conn, None
+        if conn is None:
+            return
+        try:
+            await asyncio.wait_for(conn.close(), timeout=1.0)
+        finally:
+            conn.transport.abort()
