@@ -6,8 +6,8 @@ import json
 import subprocess
 import sys
 
-from cell.config.schema import CellConfig
 from cell.bench.pick import PICK_STATES, pick_phases
+from cell.config.schema import CellConfig
 
 
 def test_the_phases_of_every_pick_add_up_to_its_cycle() -> None:

@@ -61,7 +61,7 @@ def test_check_reports_every_problem_at_once_with_its_key_path(tmp_path: Path) -
         "[conveyor]\n"                # unknown table
         "x = 1\n"
     )
-    cfg, problems = check_file(f)
+    _cfg, problems = check_file(f)
     paths = {p.path: p.message for p in problems}
     assert set(paths) == {
         "belt.speed_m_s", "belt.widht_mm", "detector.binning", "detector.line_rate_hz",

@@ -72,7 +72,7 @@ def test_a_late_cycle_skips_the_missed_periods_and_counts_them(caplog: pytest.Lo
 
 def test_overrun_messages_are_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
     clock = SimClock(0)
-    task = Task(clock, cost_ns={k: 2_500_000 for k in range(0, 200, 2)})
+    task = Task(clock, cost_ns=dict.fromkeys(range(0, 200, 2), 2500000))
     ex = Executive(task, clock, ExecutiveSettings(period_ns=PERIOD, watchdog_overruns=1000))
     with caplog.at_level(logging.WARNING, logger="cell.cyclic"):
         ex.run(200)
@@ -82,7 +82,7 @@ def test_overrun_messages_are_rate_limited(caplog: pytest.LogCaptureFixture) -> 
 
 def test_watchdog_puts_the_task_in_its_safe_state_after_n_slow_cycles() -> None:
     clock = SimClock(0)
-    task = Task(clock, cost_ns={k: 1_200_000 for k in range(20, 40)})
+    task = Task(clock, cost_ns=dict.fromkeys(range(20, 40), 1200000))
     ex = Executive(task, clock, ExecutiveSettings(period_ns=PERIOD, watchdog_overruns=5))
     ex.run(25)
     assert len(task.safe) == 1 and "5 cycles in a row" in task.safe[0]
@@ -95,7 +95,7 @@ def test_watchdog_puts_the_task_in_its_safe_state_after_n_slow_cycles() -> None:
 
 def test_four_slow_cycles_in_a_row_do_not_trip_a_limit_of_five() -> None:
     clock = SimClock(0)
-    cost = {k: 1_200_000 for k in list(range(10, 14)) + list(range(20, 24))}
+    cost = dict.fromkeys(list(range(10, 14)) + list(range(20, 24)), 1200000)
     task = Task(clock, cost_ns=cost)
     ex = Executive(task, clock, ExecutiveSettings(period_ns=PERIOD, watchdog_overruns=5))
     ex.run(40)
@@ -150,7 +150,7 @@ def test_the_ring_keeps_the_newest_cycles_and_saves_them(tmp_path) -> None:  # t
     log = CycleLog(capacity=100, period_ns=PERIOD)
     for k in range(250):
         log.record(k, 2 * k, 1 if k in (240, 241) else 0)
-    late, ex, missed = log.arrays()
+    late, _ex, _missed = log.arrays()
     assert late.tolist() == list(range(150, 250))
     path = tmp_path / "cycles.npz"
     log.save(path)

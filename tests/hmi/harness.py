@@ -12,8 +12,8 @@ from collections.abc import Callable
 from textual.pilot import Pilot
 
 from cell.io.links.endpoint import StatusEndpoint
-from cell.sim.lockstep import Device
 from cell.run.lockstep import LockstepCell
+from cell.sim.lockstep import Device
 from hmi_cli.app import HmiApp
 
 TOKEN = "operator-secret"

@@ -20,10 +20,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from cell.config import CellConfig
-from cell.io.ethercat.bus import Bus, ExchangeResult
 from cell.io.cell_io import CellIo, attach_cell_io
-from cell.io.ethercat.fake.fake_bus import FakeBus
+from cell.io.ethercat.bus import Bus, ExchangeResult
 from cell.io.ethercat.fake.chain import build_fake_bus
+from cell.io.ethercat.fake.fake_bus import FakeBus
 from cell.io.ethercat.fake.slave_models import DioSlave, EncoderSlave
 
 # How long a lockstep cycle waits for its frame: a lost frame (a fault switch) costs this much wall time; a

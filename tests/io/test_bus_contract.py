@@ -12,19 +12,19 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from cell.io.ethercat.bus import Bus, BusState, ExchangeResult, LayoutError
 from cell.io.cell_io import CellIo
+from cell.io.ethercat.bus import Bus, BusState, ExchangeResult, LayoutError
 from cell.io.ethercat.cia402 import DriveState, Goal, decode_statusword
+from cell.io.ethercat.fake.chain import slave_models
 from cell.io.ethercat.fake.drive_model import ERR_OVERCURRENT
 from cell.io.ethercat.fake.fake_bus import FakeBus
-from cell.io.ethercat.fake.chain import slave_models
-from cell.io.links.jobs import FakeJobQueue
 from cell.io.ethercat.slaves import chain_specs
 from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
+from cell.io.links.jobs import FakeJobQueue
+from cell.motion.belt import BeltTracker
 from cell.sim.ethercat.netns import can_make_networks
 from cell.states.controller import Controller
 from cell.states.machine import PickCycle
-from cell.motion.belt import BeltTracker
 from tests.io.bus_harness import Harness, make_harness
 
 _CAN, _WHY = can_make_networks()

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from cell.io.commands import SimulatedOperator
-from cell.sim.lockstep import Device
 from cell.run.lockstep import LockstepCell
+from cell.sim.lockstep import Device
 
 
 def test_the_simulated_operator_resets_a_fault_after_its_wait_once_per_stay() -> None:

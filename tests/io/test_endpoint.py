@@ -10,8 +10,8 @@ import pytest
 from websockets.asyncio.client import connect
 
 from cell.io.links.endpoint import ProtocolError, StatusClient, StatusEndpoint, parse_message
-from cell.sim.lockstep import Device
 from cell.run.lockstep import LockstepCell
+from cell.sim.lockstep import Device
 
 TOKEN = "s3cret"
 

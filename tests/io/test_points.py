@@ -5,11 +5,12 @@ from __future__ import annotations
 import pytest
 
 from cell.config import CellConfig
-from cell.io.ethercat.bus import BusState, SlaveData
 from cell.io.cell_io import attach_cell_io
+from cell.io.ethercat.bus import BusState, SlaveData
 from cell.io.ethercat.cia402 import DriveState, Goal
-from cell.io.ethercat.fake.drive_model import ERR_SYNC_WATCHDOG
 from cell.io.ethercat.fake.chain import build_fake_bus
+from cell.io.ethercat.fake.drive_model import ERR_SYNC_WATCHDOG
+from cell.io.ethercat.slaves import DIO_SPEC, ENCODER_SPEC, el7_spec
 from cell.io.points import (
     EthercatDigitalOutput,
     EthercatEncoder,
@@ -18,7 +19,6 @@ from cell.io.points import (
     FakeEncoder,
     GpiodOutput,
 )
-from cell.io.ethercat.slaves import DIO_SPEC, ENCODER_SPEC, el7_spec
 
 
 def test_encoder_count_unwraps_across_the_32_bit_counter() -> None:

@@ -30,7 +30,7 @@ def _cubic(contain: bool = True) -> object:
 
 def test_pi_waypoints_are_start_lifted_start_lifted_target_target() -> None:
     wp = pi_waypoints(START, TARGET, H, 1.0)
-    assert wp == pytest.approx(np.stack([START, START + [0, 0, H], TARGET + [0, 0, H], TARGET]))
+    assert wp == pytest.approx(np.stack([START, START + [0, 0, H], TARGET + [0, 0, H], TARGET]))  # noqa: RUF005 - numpy addition
 
 
 def test_alpha_pulls_the_intermediate_points_toward_their_median_keeping_their_height() -> None:
@@ -113,7 +113,7 @@ def test_with_duration_runs_the_same_path_in_the_new_time() -> None:
 
 
 def test_line_path_is_straight_and_rests_at_both_ends() -> None:
-    path = line_path(TARGET + [0, 0, 30.0], TARGET, 0.2)
+    path = line_path(TARGET + [0, 0, 30.0], TARGET, 0.2)  # noqa: RUF005 - numpy addition
     t = np.linspace(0.0, 0.2, 201)
     p = path.at(t).position
     assert p[:, :2] == pytest.approx(np.tile(TARGET[:2], (201, 1)), abs=1e-9)

@@ -177,6 +177,8 @@ def test_killing_the_worker_mid_stream_and_restarting_it_loses_and_doubles_no_jo
         time.sleep(0.3)
         worker.send_signal(signal.SIGKILL)
         worker.wait(10)
+        assert worker.stderr is not None
+        worker.stderr.close()  # the killed worker's pipe: nothing more comes, nothing is left open
         killed_at = ring.head
         worker = _start_worker(f"shm:{line_name}", job_name, cal, stats)
         feeder.join(120)

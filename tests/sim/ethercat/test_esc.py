@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from cell.config import CellConfig
-from cell.io.ethercat.fake.drive_model import ERR_SYNC_WATCHDOG
 from cell.io.ethercat.fake.chain import slave_models
+from cell.io.ethercat.fake.drive_model import ERR_SYNC_WATCHDOG
 from cell.io.ethercat.fake.slave_models import DriveSlave
 from cell.io.ethercat.slaves import DIO_SPEC, chain_specs, el7_spec
 from cell.sim.ethercat.emulator import REFERENCE_DUMP, build_chain, handle_command

@@ -11,8 +11,8 @@ import pytest
 
 from cell.config import CellConfig
 from cell.cyclic.realtime import reset_realtime, setup_realtime
-from cell.io.ethercat.bus import BusState, ExchangeResult
 from cell.io.cell_io import attach_cell_io
+from cell.io.ethercat.bus import BusState, ExchangeResult
 from cell.io.ethercat.cia402 import Goal
 from cell.io.ethercat.slaves import chain_specs
 from cell.sim.ethercat.netns import MASTER_IF, NAMESPACE, EmulatedNetwork, can_make_networks, exists
@@ -104,10 +104,9 @@ def test_soem_master_brings_the_whole_emulated_chain_up_and_runs_it() -> None:
 
 
 def test_the_namespace_is_removed_even_when_the_test_body_fails() -> None:
-    with pytest.raises(RuntimeError, match="the body failed"):
-        with EmulatedNetwork():
-            assert exists(NAMESPACE)
-            raise RuntimeError("the body failed")
+    with pytest.raises(RuntimeError, match="the body failed"), EmulatedNetwork():
+        assert exists(NAMESPACE)
+        raise RuntimeError("the body failed")
     assert not exists(NAMESPACE)
 
 
