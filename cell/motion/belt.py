@@ -48,6 +48,12 @@ class BeltTracker:
         self.count = 0
         self.now_ns = 0
 
+    @classmethod
+    def from_config(cls, cfg: CellConfig) -> BeltTracker:
+        """The tracker of the configured encoder, its velocity over ``[pick] belt_velocity_window_ms`` in cycles
+        (at least 2)."""
+        return cls(cfg.belt.encoder_counts_per_mm, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s))
+
     def update(self, count: int, now_ns: int) -> None:
         """This cycle's encoder count."""
         self.count = count

@@ -57,12 +57,6 @@ def home_counts(cfg: CellConfig) -> list[int]:
     return [sc.to_counts(t) for sc, t in zip(PositionScaling.for_arms(cfg.robot.drive), theta, strict=True)]
 
 
-def belt_tracker(cfg: CellConfig) -> BeltTracker:
-    """The belt tracker with the configured velocity window (in cycles)."""
-    window = max(2, round(cfg.pick.belt_velocity_window_ms * 1e-3 / cfg.cycle.period_s))
-    return BeltTracker(cfg.belt.encoder_counts_per_mm, window)
-
-
 def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock,
                      commands: Sequence[CommandSource] = (), endpoint: StatusEndpoint | None = None,
                      cycle_log: CycleLog | None = None, planner: Planner | None = None,
@@ -81,7 +75,7 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
     runs inline in the cycle that asks for it, deterministic for lockstep runs and tests).
     """
     io = attach_cell_io(cfg, bus)
-    tracker = belt_tracker(cfg)
+    tracker = BeltTracker.from_config(cfg)
     planner = planner if planner is not None else InlinePlanner(cfg)
     machine = PickCycle(cfg, jobs, tracker, planner)
     log = cycle_log if cycle_log is not None else CycleLog(capacity=1 << 16, period_ns=cfg.cycle.period_ns)

@@ -301,7 +301,7 @@ class _Cell:
 
     def __init__(self, h: Harness, io: CellIo, supervisor: BusSupervisor) -> None:
         self.h = h
-        self.tracker = BeltTracker(h.cfg.belt.encoder_counts_per_mm, 10)
+        self.tracker = BeltTracker.from_config(h.cfg)
         self.machine = PickCycle(h.cfg, FakeJobQueue(8), self.tracker)
         self.controller = Controller(h.cfg, io, self.machine, self.tracker, supervisor=supervisor)
         self.period_ns = h.cfg.cycle.period_ns
