@@ -46,6 +46,20 @@ class DetectorConfig:
     window_length_mm: float = setting(350.0, 10.0, 5000.0, "belt travel per analysis window "
                                       "(1 s at 0.35 m/s)")
     window_overlap: float = setting(0.5, 0.0, 0.9, "fraction of a window shared with the next one")
+    open_beam_counts_te: float = setting(2000.0, 1.0, 60000.0, "twin: TE counts per native pixel per line, "
+                                         "open beam, no belt, while exposure_counts is off (a free level)")
+    exposure_counts: bool = setting(False, doc="twin: counts follow the exposure (tube current, line period "
+                                    "= pitch / belt speed, distance, pixel area, flux_scale) instead of "
+                                    "open_beam_counts_te")
+    source_detector_mm: float = setting(1000.0, 100.0, 5000.0, "twin: focal spot to detector distance")
+    flux_scale: float = setting(88.2337, 0.001, 1.0e6, "twin: free factor on the geometric exposure (TDI "
+                                "rows, a brighter tube); 88.2337 gives open_beam_counts_te's 2000 at "
+                                "200 W, 160 kV, 350 mm/s, 1 m", lo_open=True)
+    dead_time_ns: float = setting(0.0, 0.0, 10000.0, "twin: dead time of a pixel's counter (0: none)")
+    dead_time_model: str = setting("paralyzable", doc="twin: counter dead-time model",
+                                   choices=("paralyzable", "non_paralyzable"))
+    charge_cloud_um: float = setting(0.0, 0.0, 200.0, "twin: charge-cloud radius that shares a photon "
+                                     "near a pixel border with the neighbour (0: no sharing)")
 
     @property
     def native_pixels(self) -> int:

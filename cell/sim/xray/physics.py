@@ -139,6 +139,25 @@ def photons_per_pixel_line(spectrum: TubeSpectrum, tube_power_w: float = 200.0,
     return fluence_cm2 * current_ma * line_period_s * inverse_square * pixel_area_mm2 / 100.0
 
 
+def line_exposure_mas_cm2(current_ma: float, line_period_s: float, source_detector_mm: float = 1000.0,
+                          pixel_area_mm2: float = 0.01, flux_scale: float = 1.0) -> float:
+    """One pixel's exposure in one line, in the spectrum's units (mA·s × cm² at 1 m from the focal spot).
+
+    ``current_ma × line_period_s`` is the charge through the tube while the line integrates,
+    ``(1000 / source_detector_mm)²`` the inverse square from the spectrum's 1 m to the detector,
+    ``pixel_area_mm2 / 100`` the pixel's area in cm². Times the spectrum's fluence per bin
+    (photons / (mA·s·cm²) at 1 m) it gives the photons per bin reaching the pixel in one line.
+    ``flux_scale`` multiplies the whole: a free factor (see :class:`DetectorSettings`).
+    Raises ValueError unless every argument is > 0.
+    """
+    args = {"current_ma": current_ma, "line_period_s": line_period_s, "source_detector_mm": source_detector_mm,
+            "pixel_area_mm2": pixel_area_mm2, "flux_scale": flux_scale}
+    bad = [f"{k} {v} must be > 0" for k, v in args.items() if not v > 0.0]
+    if bad:
+        raise ValueError("; ".join(bad))
+    return current_ma * line_period_s * (1000.0 / source_detector_mm) ** 2 * pixel_area_mm2 / 100.0 * flux_scale
+
+
 # --- attenuation ---------------------------------------------------------------------------------------
 
 def attenuation_per_mm(material: Material, energy_kev: ArrayLike) -> FloatArray:
@@ -188,6 +207,18 @@ class DetectorSettings:
     noisy_sigma_fraction: float = 0.1
     open_beam_counts_te: float = 2000.0
     sensor_cdte_mm: float = 0.75
+    exposure_mas_cm2: float = 0.0
+    line_period_s: float = 1.0 / 3500.0
+    dead_time_ns: float = 0.0
+    paralyzable: bool = True
+    pixel_pitch_mm: float = 0.1
+    charge_cloud_um: float = 0.0
+
+    @property
+    def sharing_fraction(self) -> float:
+        """Share of photons absorbed within ``charge_cloud_um`` of a pixel border: 1 − (1 − 2r/p)² ≈ 4r/p."""
+        edge = 2.0 * self.charge_cloud_um / 1000.0 / self.pixel_pitch_mm
+        return float(1.0 - (1.0 - min(edge, 1.0)) ** 2)
 
     def __post_init__(self) -> None:
         problems = []
@@ -206,6 +237,15 @@ class DetectorSettings:
                             f"{self.n_pixels} pixels")
         if not self.open_beam_counts_te > 0.0:
             problems.append(f"open_beam_counts_te {self.open_beam_counts_te} must be > 0")
+        for name in ("exposure_mas_cm2", "dead_time_ns", "charge_cloud_um"):
+            if getattr(self, name) < 0.0:
+                problems.append(f"{name} {getattr(self, name)} < 0")
+        for name in ("line_period_s", "pixel_pitch_mm"):
+            if not getattr(self, name) > 0.0:
+                problems.append(f"{name} {getattr(self, name)} must be > 0")
+        if self.pixel_pitch_mm > 0.0 and not 2.0 * self.charge_cloud_um / 1000.0 < self.pixel_pitch_mm:
+            problems.append(f"charge_cloud_um {self.charge_cloud_um} must be < half the pixel pitch "
+                            f"({self.pixel_pitch_mm} mm)")
         if problems:
             raise ValueError("detector settings: " + "; ".join(problems))
 
@@ -260,7 +300,10 @@ class BeamResponse:
 
     ``mu_per_mm[m, k]`` is material m's attenuation in coarse bin k, ``weight_te[p, k]`` and
     ``weight_he[p, k]`` the expected counts of pixel p from bin k through the belt alone; ``bin_edges_kev``
-    the coarse bins' edges (n_bins + 1).
+    the coarse bins' edges (n_bins + 1). Pile-up (:func:`pile_up`): ``dead_time_lines`` is the dead time
+    over the line period (0: none), ``pair_spill`` the share of pairs of photons both between the two
+    thresholds whose summed energy exceeds the HE threshold (open beam), ``native_per_pixel`` how many
+    native pixel-lines a pixel's counts sum (binning: f²).
     """
 
     materials: tuple[Material, ...]
@@ -272,6 +315,10 @@ class BeamResponse:
     noisy: BoolArray
     noisy_sigma_fraction: float
     belt: BeltLayer
+    dead_time_lines: float = 0.0
+    paralyzable: bool = True
+    pair_spill: float = 0.0
+    native_per_pixel: int = 1
 
     @property
     def n_pixels(self) -> int:
@@ -297,6 +344,58 @@ def _above_fraction(threshold_kev: FloatArray, edges_kev: FloatArray) -> FloatAr
     hi = edges_kev[1:][None, :]
     frac: FloatArray = np.clip((hi - threshold_kev[:, None]) / (hi - lo), 0.0, 1.0)
     return frac
+
+
+def _counted_fraction(threshold_kev: FloatArray, edges_kev: FloatArray, energy_kev: FloatArray,
+                      share: float) -> FloatArray:
+    """(pixels, fine bins): expected counts above each pixel's threshold per photon absorbed in the pixel.
+
+    Without charge sharing (``share`` 0) it is :func:`_above_fraction`. A shared photon of energy E leaves
+    u·E here and (1 − u)·E in the neighbour, u ~ U(0, 1): each part exceeds the threshold T with
+    probability (1 − T/E)⁺, so the photon counts 2·(1 − T/E)⁺ times in all; in a uniform beam the
+    neighbours give a pixel as many parts as it gives them, so that is its expected count per photon.
+    """
+    whole = _above_fraction(threshold_kev, edges_kev)
+    if share <= 0.0:
+        return whole
+    split = 2.0 * np.clip(1.0 - threshold_kev[:, None] / energy_kev[None, :], 0.0, None)
+    counted: FloatArray = (1.0 - share) * whole + share * split
+    return counted
+
+
+def _pair_spill(energy_kev: FloatArray, detected: FloatArray, settings: DetectorSettings) -> float:
+    """Share of pairs of photons both between the nominal thresholds whose summed energy exceeds HE."""
+    low = (energy_kev > settings.te_threshold_kev) & (energy_kev <= settings.he_threshold_kev)
+    e = energy_kev[low]
+    p = detected[low] / max(float(detected[low].sum()), 1e-300)
+    over = (e[:, None] + e[None, :]) > settings.he_threshold_kev
+    return float(p @ over @ p)
+
+
+def pile_up(response: BeamResponse, expected_te: ArrayLike,
+            expected_he: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Expected recorded TE and HE counts of a counter with dead time: the true ones if it has none.
+
+    Per native pixel and line the true count above TE is λ = λ_TE / ``native_per_pixel`` and
+    x = n·τ = λ·``dead_time_lines``. Recorded: λ_TE·e^(−x) (paralyzable) or λ_TE/(1 + x) (non-
+    paralyzable) — Knoll, *Radiation Detection and Measurement*, ch. 4. A recorded event that held a
+    second photon within τ (share 1 − e^(−x), to first order: three or more are counted as two) counts at
+    the pair's summed energy: above HE if either photon was (1 − p_L²), or if both were between the
+    thresholds and their sum exceeds HE (p_L²·``pair_spill``), p_L = 1 − λ_HE/λ_TE.
+    """
+    lam_te = np.asarray(expected_te, dtype=np.float64)
+    lam_he = np.asarray(expected_he, dtype=np.float64)
+    if response.dead_time_lines <= 0.0:
+        return lam_te, lam_he
+    x = lam_te / response.native_per_pixel * response.dead_time_lines
+    kept = np.exp(-x) if response.paralyzable else 1.0 / (1.0 + x)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p_low = np.where(lam_te > 0.0, np.clip(1.0 - lam_he / lam_te, 0.0, 1.0), 0.0)
+    pair = 1.0 - np.exp(-x)
+    pair_high = 1.0 - p_low ** 2 * (1.0 - response.pair_spill)
+    te = lam_te * kept
+    he: FloatArray = te * ((1.0 - pair) * (1.0 - p_low) + pair * pair_high)
+    return te, np.minimum(he, te)
 
 
 def _group_starts(log_mu: FloatArray, max_spread: float, forced: frozenset[int]) -> list[int]:
@@ -377,7 +476,10 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
         efficiency = 1.0 - np.exp(-attenuation_per_mm(CDTE, energy) * settings.sensor_cdte_mm)
     detected = fluence * efficiency  # photons per bin that the sensor absorbs, open beam
     nominal_te = _above_fraction(np.array([settings.te_threshold_kev]), edges)[0]
-    scale = settings.open_beam_counts_te / float(np.sum(detected * nominal_te))
+    if settings.exposure_mas_cm2 > 0.0:
+        scale = settings.exposure_mas_cm2
+    else:
+        scale = settings.open_beam_counts_te / float(np.sum(detected * nominal_te))
     belt_transmission = np.exp(-attenuation_per_mm(belt.material, energy) * belt.thickness_mm)
     through_belt = detected * belt_transmission
 
@@ -397,8 +499,11 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
     mu_coarse = np.where(w_sum[None, :] > 0.0, -mu_mean * np.log(np.maximum(kept, 1e-300)), mu_mean)
 
     per_pixel = scale * pixels.gain * ~pixels.dead  # (pixels,)
-    weight_te = np.add.reduceat(_above_fraction(pixels.te_threshold_kev, edges) * through_belt, idx, axis=1)
-    weight_he = np.add.reduceat(_above_fraction(pixels.he_threshold_kev, edges) * through_belt, idx, axis=1)
+    share = settings.sharing_fraction
+    weight_te = np.add.reduceat(_counted_fraction(pixels.te_threshold_kev, edges, energy, share) * through_belt,
+                                idx, axis=1)
+    weight_he = np.add.reduceat(_counted_fraction(pixels.he_threshold_kev, edges, energy, share) * through_belt,
+                                idx, axis=1)
     weight_te = weight_te * per_pixel[:, None]
     weight_he = weight_he * per_pixel[:, None]
     weight_te[weight_te < _MIN_WEIGHT] = 0.0
@@ -414,6 +519,9 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
         noisy=pixels.noisy.copy(),
         noisy_sigma_fraction=settings.noisy_sigma_fraction,
         belt=belt,
+        dead_time_lines=settings.dead_time_ns * 1e-9 / settings.line_period_s,
+        paralyzable=settings.paralyzable,
+        pair_spill=_pair_spill(energy, through_belt, settings) if settings.dead_time_ns > 0.0 else 0.0,
     )
 
 
@@ -478,10 +586,10 @@ def sample_counts(response: BeamResponse, expected_te: ArrayLike, expected_he: A
     thresholds), so TE ≥ HE in every sample. A noisy pixel's two counts are scaled together by a factor
     ``1 + noisy_sigma_fraction·z`` drawn per line (z standard normal, the factor clipped at 0): a gain that
     flickers, mean-preserving, which adds variance (σ·λ)² and keeps TE ≥ HE. Dead pixels read 0; counts are
-    clipped to 0 … 65535. Shapes as the expected counts (..., n_pixels).
+    clipped to 0 … 65535. Shapes as the expected counts (..., n_pixels). A response with dead time first
+    turns the true expected counts into recorded ones (:func:`pile_up`).
     """
-    lam_te = np.asarray(expected_te, dtype=np.float64)
-    lam_he = np.asarray(expected_he, dtype=np.float64)
+    lam_te, lam_he = pile_up(response, expected_te, expected_he)
     he = rng.poisson(lam_he).astype(np.float64)
     between = rng.poisson(np.maximum(lam_te - lam_he, 0.0)).astype(np.float64)
     if np.any(response.noisy):

@@ -69,6 +69,7 @@ from cell.sim.xray.physics import (
     build_response,
     draw_pixel_map,
     expected_counts,
+    line_exposure_mas_cm2,
     open_counts,
     sample_counts,
     tube_spectrum,
@@ -107,7 +108,8 @@ def bin_response(native: BeamResponse, factor: int) -> BeamResponse:
     noisy: NDArray[np.bool_] = np.asarray(native.noisy.reshape(n, factor).any(axis=1))
     binned = replace(native, weight_te=grouped(native.weight_te), weight_he=grouped(native.weight_he),
                      dead=dead, noisy=noisy,
-                     noisy_sigma_fraction=native.noisy_sigma_fraction / factor ** 1.5)
+                     noisy_sigma_fraction=native.noisy_sigma_fraction / factor ** 1.5,
+                     native_per_pixel=native.native_per_pixel * factor * factor)
     brightest = float(open_counts(binned)[0].max())
     if brightest > BINNED_OPEN_BEAM_LIMIT:
         raise ValueError(f"binned open beam {brightest:.0f} counts > {BINNED_OPEN_BEAM_LIMIT:.0f}: lower "
@@ -381,6 +383,29 @@ def paced_lines(stream: XrayLineStream, clock: PacingClock, speed_mm_s: float, n
             yield line
 
 
+def detector_settings(config: CellConfig) -> DetectorSettings:
+    """The twin's detector for a configured cell: pixels, thresholds, count level and the optional effects.
+
+    Encoder-triggered, a native line integrates for one pitch of travel: line period = native pitch / belt
+    speed (0.1 mm at 350 mm/s: 1/3500 s). With ``exposure_counts`` on, the count level follows the
+    exposure (:func:`cell.sim.xray.physics.line_exposure_mas_cm2`): tube current = power / voltage
+    (W / kV = mA), that period, the source–detector distance, the native pixel's area and
+    ``flux_scale``; off, it is the fixed ``open_beam_counts_te``. Dead time and charge sharing as
+    configured (0: none).
+    """
+    det = config.detector
+    line_period_s = det.native_pixel_mm / config.belt.speed_mm_s
+    exposure = 0.0
+    if det.exposure_counts:
+        exposure = line_exposure_mas_cm2(det.tube_power_w / det.tube_voltage_kv, line_period_s,
+                                         det.source_detector_mm, det.native_pixel_mm ** 2, det.flux_scale)
+    return DetectorSettings(n_pixels=det.native_pixels, te_threshold_kev=det.te_threshold_kev,
+                            he_threshold_kev=det.he_threshold_kev, open_beam_counts_te=det.open_beam_counts_te,
+                            exposure_mas_cm2=exposure, line_period_s=line_period_s,
+                            dead_time_ns=det.dead_time_ns, paralyzable=det.dead_time_model == "paralyzable",
+                            pixel_pitch_mm=det.native_pixel_mm, charge_cloud_um=det.charge_cloud_um)
+
+
 def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = True,
                 spectrum: TubeSpectrum | None = None, detector: DetectorSettings | None = None,
                 belt: BeltLayer = DEFAULT_BELT, start_encoder_count: int = 0, start_ns: int = 0,
@@ -388,10 +413,9 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     """The twin's stream for a configured cell: tube voltage, thresholds, pixel count, pitch, binning and
     encoder resolution from ``config``; one detector drawn from ``seed`` (its pixel map from
     ``default_rng([seed, 1])``; line noise from ``seed``). ``spectrum`` (spekpy, ≈ 1 s) may be passed in to
-    share one between streams."""
+    share one between streams. The count level, dead time and charge sharing: :func:`detector_settings`."""
     det = config.detector
-    settings = detector or DetectorSettings(n_pixels=det.native_pixels, te_threshold_kev=det.te_threshold_kev,
-                                            he_threshold_kev=det.he_threshold_kev)
+    settings = detector or detector_settings(config)
     spec = spectrum or tube_spectrum(det.tube_voltage_kv)
     pixels = draw_pixel_map(settings, np.random.default_rng([seed, 1]))
     response = build_response(spec, settings, pixels, tuple(LIBRARY.values()), belt)
