@@ -180,6 +180,8 @@ def _cross_checks(cfg: CellConfig, problems: list[ConfigProblem]) -> None:
     if d.he_threshold_kev >= d.tube_voltage_kv:
         problems.append(ConfigProblem("detector.he_threshold_kev",
                                       "must be below the tube voltage (no photon reaches it)"))
+    if 2.0 * d.charge_cloud_um / 1000.0 >= d.native_pixel_mm:
+        problems.append(ConfigProblem("detector.charge_cloud_um", "must be below half detector.native_pixel_mm"))
     lim = cfg.robot.limits
     if lim.position_min_rad >= lim.position_max_rad:
         problems.append(ConfigProblem("robot.limits.position_min_rad", "must be below position_max_rad"))

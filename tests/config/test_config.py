@@ -80,11 +80,11 @@ def test_check_reports_every_problem_at_once_with_its_key_path(tmp_path: Path) -
 
 
 def test_settings_that_contradict_each_other_are_reported() -> None:
-    _, problems = check_mapping({"detector": {"he_threshold_kev": 5.0},
+    _, problems = check_mapping({"detector": {"he_threshold_kev": 5.0, "charge_cloud_um": 60.0},
                                  "robot": {"limits": {"position_min_rad": 2.0},
                                            "geometry": {"forearm_length_mm": 300.0}}})
     paths = {p.path for p in problems}
-    assert paths == {"detector.he_threshold_kev", "robot.limits.position_min_rad",
+    assert paths == {"detector.he_threshold_kev", "detector.charge_cloud_um", "robot.limits.position_min_rad",
                      "robot.geometry.forearm_length_mm"}
 
 
