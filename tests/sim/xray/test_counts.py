@@ -16,6 +16,7 @@ import xraydb  # type: ignore[import-untyped]
 from cell.config import BeltConfig, CellConfig, DetectorConfig
 from cell.sim.xray import materials as mt
 from cell.sim.xray import physics as ph
+from cell.sim.xray import scene as sc
 from cell.sim.xray import stream as st
 
 WIDTH_MM = 20.0  # 200 native pixels
@@ -219,3 +220,20 @@ def test_charge_sharing_matches_a_simulated_pixel(spectrum: ph.TubeSpectrum) -> 
 def test_charge_sharing_keeps_he_below_te(spectrum: ph.TubeSpectrum) -> None:
     te, he = _open(spectrum, _one(charge_cloud_um=25.0), ph.DEFAULT_BELT)
     assert 0.0 < he < te
+
+
+# --- through the stream --------------------------------------------------------------------------------
+
+def test_a_stream_with_every_key_on_renders_the_expected_levels(spectrum: ph.TubeSpectrum) -> None:
+    empty = sc.device_scene([], WIDTH_MM)
+    means = {}
+    for speed in (350.0, 700.0):
+        cfg = _config(speed, exposure_counts=True, dead_time_ns=20.0, charge_cloud_um=5.0)
+        stream = st.make_stream(empty, cfg, 3, spectrum=spectrum)
+        te, he = stream.render(0, 256)
+        lam_te, lam_he = ph.pile_up(stream.response, *ph.open_counts(stream.response))
+        live = ~stream.response.dead
+        assert float(te[:, live].mean()) == pytest.approx(float(lam_te[live].mean()), rel=2e-3)
+        assert float(he[:, live].mean()) == pytest.approx(float(lam_he[live].mean()), rel=3e-3)
+        means[speed] = float(te[:, live].mean())
+    assert means[700.0] == pytest.approx(means[350.0] / 2.0, rel=5e-3)  # same rate, half the time
