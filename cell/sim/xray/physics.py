@@ -40,6 +40,13 @@ inside uint16. The geometry alone — 200 W at 160 kV (1.25 mA), 1 m from the fo
 pixel, 1/3500 s per line — gives only ≈ 26 photons (:func:`photons_per_pixel_line`); a time-delay-
 integration detector (the paper's DC-TDI800, as its name says) sums several pixel rows into each line,
 which is one reason the configured level is higher; it is a setting, not a derived figure.
+
+**Exposure, dead time, charge sharing** (decision 0021; each off by default, so the images stay as they
+were). ``DetectorSettings.exposure_mas_cm2`` > 0 derives the level instead: fluence × exposure
+(:func:`line_exposure_mas_cm2`) × sensor efficiency, so it follows the tube current and the line period
+(a free ``flux_scale`` in the exposure stands for what the geometry lacks; 88.2337 reproduces 2000 at
+0.35 m/s). ``dead_time_ns`` turns true into recorded counts before the Poisson draw (:func:`pile_up`);
+``charge_cloud_um`` splits photons near pixel borders in the weights (:func:`build_response`).
 """
 
 from __future__ import annotations
