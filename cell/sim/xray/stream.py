@@ -113,7 +113,8 @@ def bin_response(native: BeamResponse, factor: int) -> BeamResponse:
     brightest = float(open_counts(binned)[0].max())
     if brightest > BINNED_OPEN_BEAM_LIMIT:
         raise ValueError(f"binned open beam {brightest:.0f} counts > {BINNED_OPEN_BEAM_LIMIT:.0f}: lower "
-                         f"open_beam_counts_te (summing {factor}×{factor} pixels)")
+                         f"open_beam_counts_te, or with exposure_counts the tube power or flux_scale, or "
+                         f"raise the belt speed (summing {factor}×{factor} pixels)")
     return binned
 
 
