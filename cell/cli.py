@@ -390,6 +390,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="write one JSON line per device: kind, battery or not, top detection score and "
                              "class on it, flagged or not (which devices a threshold separates)")
     p_eval.add_argument("--png", default="eval_samples.png", help="sample windows with boxes and masks")
+    p_eval.add_argument("--blind", action="store_true", help="the shipped models on the reserved blind sets, "
+                        "once per set of weights, recorded in docs/blind-evaluations.json (decision 0019)")
+    p_eval.add_argument("--force-again", action="store_true", help="--blind: evaluate weights the record holds "
+                        "already (recorded as a second look: no longer blind)")
     p_eval.set_defaults(func=_cmd_eval)
 
     p_hmi = sub.add_parser("hmi", help="the operator's text HMI (connects to the controller's endpoint)")

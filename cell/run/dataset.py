@@ -23,6 +23,7 @@ acquisition, and writes for every window:
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +35,7 @@ import numpy as np
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.acquisition import Acquisition, Window, calibrate
+from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
 from cell.vision_worker.progress import stderr_progress
 
 
@@ -83,13 +85,20 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
                  kinds: Sequence[str] | None = None,
-                 progress: Callable[[int, int, str], None] | None = stderr_progress) -> DatasetSummary:
+                 progress: Callable[[int, int, str], None] | None = stderr_progress,
+                 blind: bool = False) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
-    both sorts); None draws from all kinds, as before, and the manifest then has no ``kinds`` entry."""
+    both sorts); None draws from all kinds, as before, and the manifest then has no ``kinds`` entry.
+
+    A seed reserved for the blind evaluation (:mod:`cell.vision_worker.blind`, decision 0019) raises
+    :class:`~cell.vision_worker.blind.ReservedSeedError` before anything is written, unless ``blind`` (only
+    ``cell eval --blind`` passes it)."""
     from cell.sim.xray.scene import random_scene
     from cell.sim.xray.stream import make_stream
 
+    if not blind:
+        refuse_reserved(seed, "a development dataset")
     out = Path(out)
     for sub in ("raw", "images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
@@ -198,8 +207,13 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None) -> int:
-    """`cell dataset make`: :func:`make_dataset`, and one line of its figures."""
-    s = make_dataset(cfg, devices, seed, out, kinds=kinds)
+    """`cell dataset make`: :func:`make_dataset`, and one line of its figures; 2 for a reserved seed (said on
+    stderr)."""
+    try:
+        s = make_dataset(cfg, devices, seed, out, kinds=kinds)
+    except ReservedSeedError as exc:
+        print(f"cell dataset make: {exc}", file=sys.stderr)
+        return 2
     print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
           f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
     return 0

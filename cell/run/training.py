@@ -38,6 +38,9 @@ def train_command(opts: TrainOptions) -> int:
     """`cell train`: fit the model on the datasets and print one line of how it went."""
     from cell.vision_worker.training.train import TrainConfig, train_detector, train_segmenter
 
+    refused = _refuse_reserved_data(opts.data, f"cell train {opts.model}")
+    if refused:
+        return refused
     if opts.model == "verifier":
         return _train_verifier(opts)
     cfg = TrainConfig(epochs=150 if opts.epochs is None else opts.epochs, batch=opts.batch,
@@ -84,12 +87,31 @@ class EvalOptions:
     json: str | None = None
     device_scores: str | None = None
     png: str = "eval_samples.png"
+    blind: bool = False  # the shipped models on the reserved sets, once (decision 0019)
+    force_again: bool = False  # --blind: a second look at the same weights, recorded as such
+
+
+def _refuse_reserved_data(dirs: list[str], what: str) -> int:
+    """2 (said on stderr) when a dataset directory's manifest names a seed reserved for the blind evaluation
+    (decision 0019); else 0."""
+    from cell.vision_worker.blind import ReservedSeedError, refuse_reserved_data
+
+    for d in dirs:
+        manifest = Path(d) / "manifest.json"
+        try:
+            if manifest.exists():
+                refuse_reserved_data(json.loads(manifest.read_text()), what)
+        except ReservedSeedError as exc:
+            print(f"{what}: {d}: {exc}", file=sys.stderr)
+            return 2
+    return 0
 
 
 def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
     """`cell eval`: the models on the held-out set (made from the twin unless ``opts.data`` names one); prints
-    the table, writes the JSON and the device scores where asked; 2 when a checkpoint cannot be loaded
-    (said on stderr)."""
+    the table, writes the JSON and the device scores where asked; 2 when a checkpoint cannot be loaded or the
+    seed or dataset is reserved for the blind evaluation (said on stderr). ``opts.blind``: :func:`blind_command`."""
+    from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
     from cell.vision_worker.evaluate import evaluate_models, write_json
     from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
     from cell.vision_worker.models.shipped import (
@@ -99,6 +121,19 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         verifier_ships,
     )
 
+    if opts.blind:
+        return blind_command(cfg, opts)
+    if opts.force_again:
+        print("cell eval: --force-again goes with --blind", file=sys.stderr)
+        return 2
+    try:
+        if opts.data is None:
+            refuse_reserved(opts.seed, "cell eval --seed")
+    except ReservedSeedError as exc:
+        print(f"cell eval: {exc}", file=sys.stderr)
+        return 2
+    if opts.data is not None and _refuse_reserved_data([opts.data], "cell eval --data"):
+        return 2
     try:
         det_path = opts.detector or shipped_path("detector")
         seg_path = opts.segmenter or shipped_path("segmenter")
@@ -125,3 +160,70 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
     if opts.device_scores:
         Path(opts.device_scores).write_text("".join(json.dumps(r) + "\n" for r in rows))
     return 0
+
+
+def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | None = None) -> int:
+    """`cell eval --blind`: the shipped models on every reserved set of :mod:`cell.vision_worker.blind`
+    (decision 0019), each rendered from the twin as `cell dataset make` would; prints one table per set and
+    appends the figures to the record under the SHA-256 of the weight files. 2 (said on stderr) when other
+    models or data are named, or when the record holds these weights already and ``opts.force_again`` is not
+    set."""
+    from cell.run.dataset import make_dataset
+    from cell.vision_worker import blind
+    from cell.vision_worker.evaluate import evaluate_models
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+    from cell.vision_worker.models.shipped import (
+        device_score_threshold,
+        load_shipped_verifier,
+        shipped_path,
+        verifier_ships,
+    )
+
+    if opts.data or opts.detector or opts.segmenter or opts.verifier or opts.no_verifier:
+        print("cell eval --blind evaluates the shipped models on the reserved sets: it takes no --data, "
+              "--detector, --segmenter, --verifier or --no-verifier", file=sys.stderr)
+        return 2
+    kinds = ["detector", "segmenter"] + (["verifier"] if verifier_ships() else [])
+    try:
+        paths = {k: shipped_path(k) for k in kinds}
+        verifier = load_shipped_verifier()
+    except (FileNotFoundError, ValueError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    hashes = blind.weight_hashes(paths)
+    threshold = device_score_threshold()
+    detector, segmenter = load_detector(paths["detector"]), load_segmenter(paths["segmenter"])
+
+    def evaluate(s: blind.ReservedSet) -> dict[str, object]:
+        with tempfile.TemporaryDirectory() as tmp:
+            data = Path(tmp) / s.name
+            make_dataset(cfg, s.devices, s.seed, data, kinds=s.kinds, progress=None, blind=True)
+            rows: list[dict[str, object]] = []
+            result = evaluate_models(detector, segmenter, data, device_threshold=threshold, device_rows=rows,
+                                     verifier=verifier, sample_png=None)
+        print(f"{s.name} ({s.devices} devices{'' if s.kinds is None else ', ' + ','.join(s.kinds)}):")
+        print(result.table())
+        d = result.device
+        battery = [r for r in rows if r["contains_battery"]]
+        free = [r for r in rows if not r["contains_battery"]]
+        return {"metrics": result.to_json(), "device_threshold": threshold,
+                "device_counts": {"tp": d.tp, "fn": d.fn, "fp": d.fp, "tn": d.tn},
+                "weakest_battery_device": min(battery, key=_top_score, default=None),
+                "strongest_battery_free_device": max(free, key=_top_score, default=None)}
+
+    command = "cell eval --blind" + (" --force-again" if opts.force_again else "")
+    try:
+        entry = blind.run_blind(evaluate, hashes, command=command, force_again=opts.force_again,
+                                record_path=blind.RECORD if record is None else record)
+    except blind.AlreadyEvaluatedError as exc:
+        print(f"cell eval --blind: {exc}", file=sys.stderr)
+        return 2
+    print(f"blind evaluation {entry['look']} of these weights recorded in "
+          f"{blind.RECORD if record is None else record}")
+    return 0
+
+
+def _top_score(row: dict[str, object]) -> float:
+    score = row["top_score"]
+    assert isinstance(score, float | int)
+    return float(score)

@@ -1,0 +1,124 @@
+"""The blind protocol (decision 0019): the twin's belts reserved for the final evaluation, and the record of it.
+
+The sets in :data:`RESERVED` are read by one step only, ``cell eval --blind``, which evaluates the shipped
+models on every one of them and appends the figures to :data:`RECORD` under the SHA-256 of the models'
+weight files. No development step reads them: every other entry point that draws a belt from a seed refuses
+a reserved one (:func:`refuse_reserved`), and a second blind evaluation of the same weights is refused unless
+asked for, when the record says it was a second look (:func:`run_blind`).
+
+This module holds the only copy of the reserved seeds in ``cell/`` and ``tests/`` (a test checks it); it
+imports nothing of the twin, the models or training.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+NOTE = "docs/decisions/0019-blind-protocol.md"
+"""The decision note that states the protocol (named in every refusal)."""
+
+RECORD = Path(__file__).resolve().parents[2] / "docs" / "blind-evaluations.json"
+"""The record of blind evaluations, kept in the repository."""
+
+
+@dataclass(frozen=True)
+class ReservedSet:
+    """A blind set: the belt ``cell dataset make --devices DEVICES --seed SEED [--kinds ...]`` would draw."""
+
+    name: str
+    seed: int
+    devices: int
+    kinds: tuple[str, ...] | None = None  # None: every kind of the twin
+
+
+HARD_KINDS = ("watch", "key_fob", "charger", "bracket", "cable", "pcb_gadget")
+"""The kinds the development sets found hardest (small coin cells; dense battery-free metal)."""
+
+RESERVED: tuple[ReservedSet, ...] = (
+    ReservedSet("blind-a", 58213, 200),
+    ReservedSet("blind-b", 73049, 200),
+    ReservedSet("blind-hard", 86477, 200, HARD_KINDS),
+)
+"""The reserved sets (decision 0019 keeps their history: a set used for a decision is replaced)."""
+
+RESERVED_SEEDS: frozenset[int] = frozenset(s.seed for s in RESERVED)
+
+
+class ReservedSeedError(ValueError):
+    """A development step asked for a belt of a reserved seed."""
+
+
+class AlreadyEvaluatedError(RuntimeError):
+    """The record already holds a blind evaluation of these weights."""
+
+
+def refuse_reserved(seed: int, what: str = "this command") -> None:
+    """ReservedSeedError when ``seed`` is a reserved blind seed: only ``cell eval --blind`` reads those."""
+    if int(seed) in RESERVED_SEEDS:
+        raise ReservedSeedError(f"seed {seed} is reserved for the blind evaluation ({NOTE}); {what} may not use "
+                                f"it: choose another seed (only `cell eval --blind` reads the reserved sets)")
+
+
+def refuse_reserved_data(manifest: Mapping[str, Any], what: str = "this command") -> None:
+    """:func:`refuse_reserved` on every seed a dataset's or a run's manifest names (``seed``, ``seeds``)."""
+    seeds = [manifest["seed"]] if isinstance(manifest.get("seed"), int) else []
+    seeds += [s for s in manifest.get("seeds", []) if isinstance(s, int)]
+    for seed in seeds:
+        refuse_reserved(seed, what)
+
+
+def weight_hashes(paths: Mapping[str, str | Path]) -> dict[str, str]:
+    """SHA-256 (hex) of each weight file, by model name: what identifies the models in the record."""
+    return {name: hashlib.sha256(Path(p).read_bytes()).hexdigest() for name, p in sorted(paths.items())}
+
+
+def read_record(path: str | Path = RECORD) -> dict[str, Any]:
+    """The record (``{"protocol": NOTE, "evaluations": [...]}``); an empty one where the file is missing."""
+    p = Path(path)
+    if not p.exists():
+        return {"protocol": NOTE, "evaluations": []}
+    record: dict[str, Any] = json.loads(p.read_text())
+    record.setdefault("evaluations", [])
+    return record
+
+
+def earlier_evaluations(record: Mapping[str, Any], hashes: Mapping[str, str]) -> list[dict[str, Any]]:
+    """The record's evaluations of exactly these weights."""
+    return [e for e in record.get("evaluations", []) if e.get("models") == dict(hashes)]
+
+
+def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping[str, str], *, command: str,
+              record_path: str | Path = RECORD, force_again: bool = False, sets: Sequence[ReservedSet] = RESERVED,
+              today: str | None = None) -> dict[str, Any]:
+    """Evaluate the models named by ``hashes`` on every reserved set (``evaluate(set)`` gives the set's
+    figures) and append the entry to the record; returns it. AlreadyEvaluatedError, before anything is
+    evaluated, when the record holds these weights already, unless ``force_again``: the entry then says it
+    is a second look (``look`` 2, 3, ...) and its figures are no longer blind (decision 0019)."""
+    record = read_record(record_path)
+    earlier = earlier_evaluations(record, hashes)
+    if earlier and not force_again:
+        raise AlreadyEvaluatedError(
+            f"these weights were evaluated blind on {earlier[0].get('date')} ({record_path}); a second look "
+            f"spends the blind sets ({NOTE}): pass --force-again to take it anyway, and it is recorded as such")
+    figures = {s.name: {"seed": s.seed, "devices": s.devices, "kinds": None if s.kinds is None else list(s.kinds),
+                        **evaluate(s)} for s in sets}
+    entry: dict[str, Any] = {"date": today or date.today().isoformat(), "command": command, "models": dict(hashes),
+                             "look": len(earlier) + 1, "second_look": bool(earlier), "figures": figures}
+    record["evaluations"].append(entry)
+    record.setdefault("protocol", NOTE)
+    Path(record_path).write_text(json.dumps(record, indent=1) + "\n")
+    return entry
+
+
+def reserved_in(texts: Iterable[tuple[str, str]]) -> list[str]:
+    """Names of the (name, text) pairs whose text holds a reserved seed as a whole number."""
+    import re
+
+    pattern = re.compile(r"(?<![0-9])(" + "|".join(str(s) for s in sorted(RESERVED_SEEDS)) + r")(?![0-9])")
+    return [name for name, text in texts if pattern.search(text)]
