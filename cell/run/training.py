@@ -178,6 +178,7 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
         shipped_path,
         verifier_ships,
     )
+    from cell.vision_worker.training.train import code_version
 
     if opts.data or opts.detector or opts.segmenter or opts.verifier or opts.no_verifier:
         print("cell eval --blind evaluates the shipped models on the reserved sets: it takes no --data, "
@@ -214,7 +215,8 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
     command = "cell eval --blind" + (" --force-again" if opts.force_again else "")
     try:
         entry = blind.run_blind(evaluate, hashes, command=command, force_again=opts.force_again,
-                                record_path=blind.RECORD if record is None else record)
+                                record_path=blind.RECORD if record is None else record,
+                                code_version=code_version())
     except blind.AlreadyEvaluatedError as exc:
         print(f"cell eval --blind: {exc}", file=sys.stderr)
         return 2

@@ -95,11 +95,12 @@ def earlier_evaluations(record: Mapping[str, Any], hashes: Mapping[str, str]) ->
 
 def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping[str, str], *, command: str,
               record_path: str | Path = RECORD, force_again: bool = False, sets: Sequence[ReservedSet] = RESERVED,
-              today: str | None = None) -> dict[str, Any]:
+              today: str | None = None, code_version: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Evaluate the models named by ``hashes`` on every reserved set (``evaluate(set)`` gives the set's
     figures) and append the entry to the record; returns it. AlreadyEvaluatedError, before anything is
     evaluated, when the record holds these weights already, unless ``force_again``: the entry then says it
-    is a second look (``look`` 2, 3, ...) and its figures are no longer blind (decision 0019)."""
+    is a second look (``look`` 2, 3, ...) and its figures are no longer blind (decision 0019).
+    ``code_version`` (the commit the twin and the evaluation ran at) is stored with the entry."""
     record = read_record(record_path)
     earlier = earlier_evaluations(record, hashes)
     if earlier and not force_again:
@@ -109,7 +110,8 @@ def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping
     figures = {s.name: {"seed": s.seed, "devices": s.devices, "kinds": None if s.kinds is None else list(s.kinds),
                         **evaluate(s)} for s in sets}
     entry: dict[str, Any] = {"date": today or date.today().isoformat(), "command": command, "models": dict(hashes),
-                             "look": len(earlier) + 1, "second_look": bool(earlier), "figures": figures}
+                             "look": len(earlier) + 1, "second_look": bool(earlier),
+                             "code_version": dict(code_version or {}), "figures": figures}
     record["evaluations"].append(entry)
     record.setdefault("protocol", NOTE)
     Path(record_path).write_text(json.dumps(record, indent=1) + "\n")
