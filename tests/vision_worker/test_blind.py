@@ -1,0 +1,150 @@
+"""The blind protocol (decision 0019): reserved seeds are refused wherever a development step asks for a belt,
+the record refuses a second look at the same weights, and no other file of cell/ or tests/ names a reserved seed.
+
+No test here renders a reserved set or runs a model on one: the evaluation is a fake."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cell.cli import main
+from cell.config import CellConfig
+from cell.run.dataset import make_dataset
+from cell.run.training import EvalOptions, blind_command
+from cell.vision_worker import blind
+
+ROOT = Path(__file__).resolve().parents[2]
+SEEDS = sorted(blind.RESERVED_SEEDS)
+
+
+def test_the_reserved_sets_are_distinct_and_the_note_names_each() -> None:
+    assert len(SEEDS) == len(blind.RESERVED) >= 3
+    assert len({s.name for s in blind.RESERVED}) == len(blind.RESERVED)
+    note = (ROOT / blind.NOTE).read_text()
+    for s in blind.RESERVED:
+        assert str(s.seed) in note and s.name in note
+    record = json.loads(blind.RECORD.read_text())
+    assert record["protocol"] == blind.NOTE and isinstance(record["evaluations"], list)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_make_dataset_refuses_a_reserved_seed_before_writing_anything(tmp_path: Path, seed: int) -> None:
+    out = tmp_path / "ds"
+    with pytest.raises(blind.ReservedSeedError, match="0019-blind-protocol"):
+        make_dataset(CellConfig(), 3, seed, out, progress=None)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_dataset_make_and_eval_refuse_a_reserved_seed_with_exit_2(tmp_path: Path, seed: int,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dataset", "make", "--devices", "3", "--seed", str(seed), "--out", str(tmp_path / "ds")]) == 2
+    assert "0019-blind-protocol.md" in capsys.readouterr().err
+    assert not (tmp_path / "ds").exists()
+    assert main(["eval", "--devices", "3", "--seed", str(seed), "--png", str(tmp_path / "s.png")]) == 2
+    assert "0019-blind-protocol.md" in capsys.readouterr().err
+
+
+def test_train_and_eval_refuse_a_dataset_whose_manifest_names_a_reserved_seed(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "manifest.json").write_text(json.dumps({"seed": SEEDS[0], "devices": 3}))
+    assert main(["train", "detector", "--data", str(ds), "--out", str(tmp_path / "run")]) == 2
+    assert "0019-blind-protocol.md" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+    assert main(["eval", "--data", str(ds), "--png", str(tmp_path / "s.png")]) == 2
+    assert "0019-blind-protocol.md" in capsys.readouterr().err
+
+
+def test_a_seed_of_no_reserved_set_passes() -> None:
+    blind.refuse_reserved(SEEDS[0] + 1)
+    blind.refuse_reserved_data({"seed": 1, "seeds": [1, 2]})
+    with pytest.raises(blind.ReservedSeedError):
+        blind.refuse_reserved_data({"seed": 1, "seeds": [1, SEEDS[-1]]})
+
+
+def _fake(calls: list[str]) -> Any:
+    def evaluate(s: blind.ReservedSet) -> dict[str, Any]:
+        calls.append(s.name)
+        return {"metrics": {"device": {"tpr": 1.0, "fpr": 0.0}}}
+    return evaluate
+
+
+def test_the_record_takes_one_blind_look_per_weights_and_a_forced_second_is_marked(tmp_path: Path) -> None:
+    record = tmp_path / "blind.json"
+    hashes = {"detector": "a" * 64, "segmenter": "b" * 64}
+    calls: list[str] = []
+    entry = blind.run_blind(_fake(calls), hashes, command="cell eval --blind", record_path=record, today="2026-12-18")
+    assert calls == [s.name for s in blind.RESERVED]
+    assert entry["look"] == 1 and entry["second_look"] is False and entry["models"] == hashes
+    assert set(entry["figures"]) == {s.name for s in blind.RESERVED}
+    for s in blind.RESERVED:
+        f = entry["figures"][s.name]
+        assert (f["seed"], f["devices"]) == (s.seed, s.devices)
+        assert f["metrics"]["device"]["tpr"] == 1.0
+    stored = json.loads(record.read_text())
+    assert stored["protocol"] == blind.NOTE and stored["evaluations"] == [entry]
+
+    calls.clear()
+    with pytest.raises(blind.AlreadyEvaluatedError, match="2026-12-18"):
+        blind.run_blind(_fake(calls), dict(hashes), command="cell eval --blind", record_path=record)
+    assert calls == []  # refused before anything was evaluated
+    assert len(json.loads(record.read_text())["evaluations"]) == 1
+
+    again = blind.run_blind(_fake(calls), hashes, command="cell eval --blind --force-again", record_path=record,
+                            force_again=True)
+    assert again["look"] == 2 and again["second_look"] is True
+    other = blind.run_blind(_fake(calls), {**hashes, "detector": "c" * 64}, command="cell eval --blind",
+                            record_path=record)
+    assert other["look"] == 1 and other["second_look"] is False
+    assert len(json.loads(record.read_text())["evaluations"]) == 3
+
+
+def test_weights_are_named_by_the_sha256_of_their_files(tmp_path: Path) -> None:
+    (tmp_path / "d.pt").write_bytes(b"detector")
+    (tmp_path / "s.pt").write_bytes(b"segmenter")
+    h = blind.weight_hashes({"segmenter": tmp_path / "s.pt", "detector": tmp_path / "d.pt"})
+    assert list(h) == ["detector", "segmenter"]
+    assert h["detector"] == hashlib.sha256(b"detector").hexdigest()
+    assert h["detector"] != h["segmenter"]
+
+
+def test_cell_eval_blind_refuses_weights_already_recorded_without_rendering(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from cell.vision_worker.models.shipped import shipped_path, verifier_ships
+
+    def no_render(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a reserved set was rendered")
+
+    monkeypatch.setattr("cell.run.dataset.make_dataset", no_render)
+    kinds = ["detector", "segmenter"] + (["verifier"] if verifier_ships() else [])
+    hashes = blind.weight_hashes({k: shipped_path(k) for k in kinds})
+    record = tmp_path / "blind.json"
+    record.write_text(json.dumps({"protocol": blind.NOTE, "evaluations": [
+        {"date": "2026-12-18", "command": "cell eval --blind", "models": hashes, "look": 1, "figures": {}}]}))
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record) == 2
+    assert "--force-again" in capsys.readouterr().err
+    assert blind_command(CellConfig(), EvalOptions(blind=True, data=str(tmp_path)), record=record) == 2
+    assert "takes no --data" in capsys.readouterr().err
+    assert len(json.loads(record.read_text())["evaluations"]) == 1
+
+
+def test_no_file_of_cell_or_tests_but_the_protocols_own_names_a_reserved_seed() -> None:
+    own = {ROOT / "cell" / "vision_worker" / "blind.py", Path(__file__).resolve()}
+    texts = []
+    for top in ("cell", "tests"):
+        for path in sorted((ROOT / top).rglob("*")):
+            if not path.is_file() or path in own or "__pycache__" in path.parts:
+                continue
+            try:
+                texts.append((path.relative_to(ROOT).as_posix(), path.read_text()))
+            except UnicodeDecodeError:  # weights and images: no text to hold a seed
+                continue
+    assert blind.reserved_in(texts) == []
+    assert blind.reserved_in([("x", f"--seed {SEEDS[0]} "), ("y", f"{SEEDS[0]}0")]) == ["x"]
