@@ -48,7 +48,7 @@ def _run_offline(devices: int, seed: int) -> tuple[list[Job], list[dict[str, obj
 
 
 def test_every_battery_device_on_twin_lines_gets_exactly_one_job_with_its_centre(onnx_cache: Path) -> None:
-    jobs, truth, pipe = _run_offline(40, 5151)  # a belt seed used by no training set
+    jobs, truth, pipe = _run_offline(40, 4646)  # a belt seed no training set, threshold or model choice used
     score = score_jobs(jobs, truth, CPM)
     assert score.battery_devices >= 20
     assert score.found == score.battery_devices, f"battery devices without a job: {score.missed_ids}"
