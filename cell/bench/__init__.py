@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any, TextIO
 
 from cell.config.schema import CellConfig
+from cell.vision_worker.blind import ReservedSeedError
 
 __all__ = ["BENCHES", "BenchOptions", "BenchUnavailableError", "Benchmark", "run"]
 
@@ -68,8 +69,8 @@ BENCHES: dict[str, Benchmark] = {
 def run(name: str, cfg: CellConfig, options: BenchOptions, *, json_line: bool = False,
         out: TextIO | None = None, err: TextIO | None = None) -> int:
     """`cell bench NAME`: run the benchmark, print its table to ``out`` (stdout) and, with ``json_line``,
-    its figures as one JSON object on the last line; returns the exit status (2: no such benchmark, or
-    it cannot run here, said on ``err``)."""
+    its figures as one JSON object on the last line; returns the exit status (2: no such benchmark, it
+    cannot run here, or its belt's seed is reserved for the blind evaluation, said on ``err``)."""
     out = out or sys.stdout
     err = err or sys.stderr
     bench = BENCHES.get(name)
@@ -81,6 +82,9 @@ def run(name: str, cfg: CellConfig, options: BenchOptions, *, json_line: bool = 
         figures = figures_of(cfg, options)
     except BenchUnavailableError as why:
         print(f"cell bench {name} {why}", file=err)
+        return 2
+    except ReservedSeedError as why:  # a belt of a seed reserved for the blind evaluation (decision 0019)
+        print(f"cell bench {name}: {why}", file=err)
         return 2
     print(format_table(figures), file=out)
     if json_line:

@@ -114,12 +114,18 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
 def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, log: Any = sys.stderr) -> int:
     """`cell run --sim`: :func:`run_sim`, then the report's table and where it lies. Without ``realtime`` it
     runs in lockstep where the wall clock cannot hold (fewer than :data:`REALTIME_MIN_CPUS` CPUs, or no
-    emulated network: said in one line on ``log``); 2 when another run holds the network."""
+    emulated network: said in one line on ``log``); 2 when another run holds the network or the seed is
+    reserved for the blind evaluation (decision 0019)."""
     from dataclasses import replace
 
     from cell.run.report import format_report
     from cell.sim.ethercat.netns import NetworkInUseError, can_make_networks
+    from cell.vision_worker.blind import refusal
 
+    why = refusal(opts.seed, "cell run --sim")
+    if why:
+        print(why, file=sys.stderr)
+        return 2
     if not opts.lockstep and not realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
         print(f"cell run --sim: {os.cpu_count()} CPU cannot hold the controller's 1 ms cycle beside the emulator, "
               "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",

@@ -58,8 +58,12 @@ class SimOptions:
 
 
 def make_scene(opts: SimOptions) -> Any:
-    """The belt of devices the run uses (the plant and the report build the same one from the options)."""
+    """The belt of devices the run uses (the plant and the report build the same one from the options);
+    ReservedSeedError for a seed reserved for the blind evaluation (decision 0019)."""
     from cell.sim.xray.scene import Layout, random_scene
+    from cell.vision_worker.blind import refuse_reserved
+
+    refuse_reserved(opts.seed, "a twin belt")
 
     lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
     return random_scene(opts.seed, opts.devices, Layout(pitch_mm=(lo, hi)), battery_fraction=opts.battery_share)

@@ -40,9 +40,12 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # --- the twin's lines ------------------------------------------------------------------------------------
 def twin_scene(devices: int, seed: int, battery_share: float = 0.7, pitch_mm: tuple[float, float] = (150.0, 450.0)
                ) -> Any:
-    """A random belt of ``devices`` devices (the X-ray twin's scene)."""
+    """A random belt of ``devices`` devices (the X-ray twin's scene); ReservedSeedError (a ValueError) for a
+    seed reserved for the blind evaluation (decision 0019)."""
     from cell.sim.xray.scene import Layout, random_scene
+    from cell.vision_worker.blind import refuse_reserved
 
+    refuse_reserved(seed, "a twin belt")
     return random_scene(seed, devices, Layout(pitch_mm=pitch_mm), battery_fraction=battery_share)
 
 
@@ -76,7 +79,14 @@ def twin_calibration(cfg: CellConfig, seed: int) -> Any:
 
 
 def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float) -> int:
-    """`cell record`: :func:`record_twin`, and one line saying what it wrote."""
+    """`cell record`: :func:`record_twin`, and one line saying what it wrote; 2 for a seed reserved for the
+    blind evaluation (said on stderr)."""
+    from cell.vision_worker.blind import refusal
+
+    why = refusal(seed, "cell record")
+    if why:
+        print(why, file=sys.stderr)
+        return 2
     r = record_twin(cfg, out, devices, seed, battery_share)
     print(f"{r['lines']} lines of {r['devices']} devices -> {r['out']} (calibration {r['calibration']})")
     return 0

@@ -65,6 +65,16 @@ def refuse_reserved(seed: int, what: str = "this command") -> None:
                                 f"it: choose another seed (only `cell eval --blind` reads the reserved sets)")
 
 
+def refusal(seed: int, what: str) -> str | None:
+    """The message of :func:`refuse_reserved` for ``seed`` (None where it is free): for a command that says
+    it on stderr and exits 2."""
+    try:
+        refuse_reserved(seed, what)
+    except ReservedSeedError as exc:
+        return f"{what}: {exc}"
+    return None
+
+
 def refuse_reserved_data(manifest: Mapping[str, Any], what: str = "this command") -> None:
     """:func:`refuse_reserved` on every seed a dataset's or a run's manifest names (``seed``, ``seeds``)."""
     seeds = [manifest["seed"]] if isinstance(manifest.get("seed"), int) else []

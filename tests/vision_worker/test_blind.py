@@ -148,3 +148,26 @@ def test_no_file_of_cell_or_tests_but_the_protocols_own_names_a_reserved_seed() 
                 continue
     assert blind.reserved_in(texts) == []
     assert blind.reserved_in([("x", f"--seed {SEEDS[0]} "), ("y", f"{SEEDS[0]}0")]) == ["x"]
+
+
+def test_the_twin_belts_of_run_record_and_plant_refuse_a_reserved_seed(tmp_path: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from cell.run.twin import SimOptions, make_scene
+    from cell.run.vision import twin_scene
+
+    seed = str(SEEDS[0])
+    assert main(["run", "--sim", "--lockstep", "--devices", "3", "--seed", seed, "--out", str(tmp_path / "r")]) == 2
+    assert main(["record", "--out", str(tmp_path / "belt.lines"), "--devices", "3", "--seed", seed]) == 2
+    assert main(["plant", "twin", "--devices", "3", "--seed", seed, "--control", str(tmp_path / "c.sock")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("0019-blind-protocol.md") == 3
+    assert not list(tmp_path.iterdir())
+    with pytest.raises(blind.ReservedSeedError):
+        twin_scene(3, SEEDS[1])  # `cell vision --lines twin`, `cell bench vision`: said as a ValueError
+    with pytest.raises(blind.ReservedSeedError):
+        make_scene(SimOptions(devices=3, seed=SEEDS[2]))
+
+
+def test_the_vision_bench_refuses_a_reserved_seed(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "vision", "--devices", "3", "--seed", str(SEEDS[0])]) == 2
+    assert "0019-blind-protocol.md" in capsys.readouterr().err
