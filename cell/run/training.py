@@ -7,10 +7,15 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from cell.config.schema import CellConfig
+
+if TYPE_CHECKING:
+    from cell.vision_worker.blind import ReservedSet
 
 
 @dataclass(frozen=True)
@@ -162,12 +167,13 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
     return 0
 
 
-def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | None = None) -> int:
+def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | None = None,
+                  sets: Sequence[ReservedSet] | None = None) -> int:
     """`cell eval --blind`: the shipped models on every reserved set of :mod:`cell.vision_worker.blind`
     (decision 0019), each rendered from the twin as `cell dataset make` would; prints one table per set and
     appends the figures to the record under the SHA-256 of the weight files. 2 (said on stderr) when other
     models or data are named, or when the record holds these weights already and ``opts.force_again`` is not
-    set."""
+    set. ``record`` and ``sets`` replace the repository's record and the reserved sets (for tests)."""
     from cell.run.dataset import make_dataset
     from cell.vision_worker import blind
     from cell.vision_worker.evaluate import evaluate_models
@@ -216,7 +222,7 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
     try:
         entry = blind.run_blind(evaluate, hashes, command=command, force_again=opts.force_again,
                                 record_path=blind.RECORD if record is None else record,
-                                code_version=code_version())
+                                code_version=code_version(), sets=blind.RESERVED if sets is None else sets)
     except blind.AlreadyEvaluatedError as exc:
         print(f"cell eval --blind: {exc}", file=sys.stderr)
         return 2

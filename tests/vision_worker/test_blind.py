@@ -171,3 +171,22 @@ def test_the_twin_belts_of_run_record_and_plant_refuse_a_reserved_seed(tmp_path:
 def test_the_vision_bench_refuses_a_reserved_seed(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "vision", "--devices", "3", "--seed", str(SEEDS[0])]) == 2
     assert "0019-blind-protocol.md" in capsys.readouterr().err
+
+
+def test_cell_eval_blind_runs_the_shipped_models_and_records_them(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """The real evaluation's plumbing, on a tiny set that is not reserved (the reserved ones are never read
+    here)."""
+    tiny = blind.ReservedSet("tiny", 11, 3)
+    assert tiny.seed not in blind.RESERVED_SEEDS
+    record = tmp_path / "blind.json"
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny]) == 0
+    (entry,) = json.loads(record.read_text())["evaluations"]
+    assert entry["look"] == 1 and set(entry["models"]) >= {"detector", "segmenter"}
+    assert entry["code_version"]["commit"]
+    f = entry["figures"]["tiny"]
+    counts = f["device_counts"]
+    assert (f["seed"], f["devices"]) == (11, 3) and sum(counts.values()) == 3
+    assert set(f["metrics"]["precision"]) == {"all", "cylindrical", "pouch", "button", "other"}
+    assert "tiny (3 devices)" in capsys.readouterr().out
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny]) == 2
