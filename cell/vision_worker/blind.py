@@ -110,22 +110,33 @@ def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping
     figures) and append the entry to the record; returns it. AlreadyEvaluatedError, before anything is
     evaluated, when the record holds these weights already, unless ``force_again``: the entry then says it
     is a second look (``look`` 2, 3, ...) and its figures are no longer blind (decision 0019).
-    ``code_version`` (the commit the twin and the evaluation ran at) is stored with the entry."""
+    ``code_version`` (the commit the twin and the evaluation ran at) is stored with the entry. The entry is
+    written before the first set is evaluated and after each (``complete`` once all are): an evaluation
+    that stops half-way still counts as a look."""
     record = read_record(record_path)
     earlier = earlier_evaluations(record, hashes)
     if earlier and not force_again:
         raise AlreadyEvaluatedError(
             f"these weights were evaluated blind on {earlier[0].get('date')} ({record_path}); a second look "
             f"spends the blind sets ({NOTE}): pass --force-again to take it anyway, and it is recorded as such")
-    figures = {s.name: {"seed": s.seed, "devices": s.devices, "kinds": None if s.kinds is None else list(s.kinds),
-                        **evaluate(s)} for s in sets}
     entry: dict[str, Any] = {"date": today or date.today().isoformat(), "command": command, "models": dict(hashes),
                              "look": len(earlier) + 1, "second_look": bool(earlier),
-                             "code_version": dict(code_version or {}), "figures": figures}
+                             "code_version": dict(code_version or {}), "complete": False, "figures": {}}
     record["evaluations"].append(entry)
     record.setdefault("protocol", NOTE)
-    Path(record_path).write_text(json.dumps(record, indent=1) + "\n")
+    # Recorded before the first set is read and after each: a look that fails half-way is still a look.
+    _write(record_path, record)
+    for s in sets:
+        entry["figures"][s.name] = {"seed": s.seed, "devices": s.devices,
+                                    "kinds": None if s.kinds is None else list(s.kinds), **evaluate(s)}
+        _write(record_path, record)
+    entry["complete"] = True
+    _write(record_path, record)
     return entry
+
+
+def _write(path: str | Path, record: Mapping[str, Any]) -> None:
+    Path(path).write_text(json.dumps(record, indent=1) + "\n")
 
 
 def reserved_in(texts: Iterable[tuple[str, str]]) -> list[str]:

@@ -83,6 +83,7 @@ def test_the_record_takes_one_blind_look_per_weights_and_a_forced_second_is_mark
     entry = blind.run_blind(_fake(calls), hashes, command="cell eval --blind", record_path=record, today="2026-12-18")
     assert calls == [s.name for s in blind.RESERVED]
     assert entry["look"] == 1 and entry["second_look"] is False and entry["models"] == hashes
+    assert entry["complete"] is True
     assert set(entry["figures"]) == {s.name for s in blind.RESERVED}
     for s in blind.RESERVED:
         f = entry["figures"][s.name]
@@ -104,6 +105,23 @@ def test_the_record_takes_one_blind_look_per_weights_and_a_forced_second_is_mark
                             record_path=record)
     assert other["look"] == 1 and other["second_look"] is False
     assert len(json.loads(record.read_text())["evaluations"]) == 3
+
+
+def test_a_look_that_fails_half_way_is_recorded_and_counts(tmp_path: Path) -> None:
+    record = tmp_path / "blind.json"
+    hashes = {"detector": "d" * 64}
+
+    def fails_on_the_second(s: blind.ReservedSet) -> dict[str, Any]:
+        if s is blind.RESERVED[1]:
+            raise RuntimeError("out of memory")
+        return {"metrics": {}}
+
+    with pytest.raises(RuntimeError):
+        blind.run_blind(fails_on_the_second, hashes, command="cell eval --blind", record_path=record)
+    (entry,) = json.loads(record.read_text())["evaluations"]
+    assert entry["complete"] is False and list(entry["figures"]) == [blind.RESERVED[0].name]
+    with pytest.raises(blind.AlreadyEvaluatedError):
+        blind.run_blind(_fake([]), hashes, command="cell eval --blind", record_path=record)
 
 
 def test_weights_are_named_by_the_sha256_of_their_files(tmp_path: Path) -> None:
