@@ -5,7 +5,7 @@ Subcommands and where their work is:
 - ``config show|check`` (:mod:`cell.config`); ``hmi`` (:mod:`hmi_cli.app`);
 - ``run --iface IF --jobs NAME | --link URL``, the controller of a plant (:mod:`cell.run.controller`);
   ``run --sim``, the simulated cell (:mod:`cell.run.sim`);
-- ``vision``, ``record`` (:mod:`cell.run.vision`); ``dataset make|kinds`` (:mod:`cell.run.dataset`);
+- ``vision``, ``record`` (:mod:`cell.run.vision`); ``dataset make|export|kinds`` (:mod:`cell.run.dataset`);
   ``train``, ``eval`` (:mod:`cell.run.training`);
 - ``plant twin|ethercat|sim|belt|report``, the plant twin's processes (:mod:`cell.run.plant`);
 - ``sim net up|down`` (:mod:`cell.sim.ethercat.netns`), ``sim mjcf`` (:mod:`cell.sim.robot.mjcf`),
@@ -69,8 +69,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
-    from cell.run.dataset import kinds_command, make_command
+    from cell.run.dataset import export_command, kinds_command, make_command
 
+    if args.dataset_command == "export":
+        return export_command(args.data, args.format, args.out)
     cfg = load_config(args.config)
     if args.dataset_command == "make":
         return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
@@ -350,9 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_train = sub.add_parser("train", help="train the battery detector, the device segmenter or the battery "
                                            "verifier on a dataset")
     p_train.add_argument("model", choices=["detector", "segmenter", "verifier"])
-    p_train.add_argument("--data", required=True, nargs="+", metavar="DIR",
-                         help="a directory written by `cell dataset make`, or several to train on together "
-                              "(the union of their device-disjoint train and val splits)")
+    p_train.add_argument("--data", required=True, nargs="+", metavar="PATH",
+                         help="a directory written by `cell dataset make`, a COCO set (annotations JSON per "
+                              "split) or a YOLO set (data.yaml), or several to train on together (the union of "
+                              "their train and val splits)")
     p_train.add_argument("--out", required=True, help="where checkpoints and the manifest go")
     p_train.add_argument("--epochs", type=int, default=None, help="default: 150 (detector, segmenter), 15 "
                                                                   "(verifier)")
@@ -379,7 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval = sub.add_parser("eval", help="the models on a held-out set from the twin (Table I and device level)")
     p_eval.add_argument("--devices", type=int, default=60)
     p_eval.add_argument("--seed", type=int, default=9001, help="a seed not used for training")
-    p_eval.add_argument("--data", help="evaluate on this dataset directory instead of a fresh one")
+    p_eval.add_argument("--data", metavar="PATH", help="evaluate on this dataset directory, COCO set or YOLO set "
+                                                       "(data.yaml) instead of a fresh one")
     p_eval.add_argument("--detector", help="detector checkpoint (default: the shipped one)")
     p_eval.add_argument("--segmenter", help="segmenter checkpoint (default: the shipped one)")
     p_eval.add_argument("--verifier", help="verifier checkpoint for the device decision (default: the shipped "
@@ -407,6 +411,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="draw only these device kinds (still ~70%% battery devices when the list holds both "
                              "sorts; default: all kinds, as before)")
     p_make.set_defaults(func=_cmd_dataset)
+    p_export = ds_sub.add_parser("export", help="write a dataset directory as COCO or YOLO, for a labelling tool "
+                                                "(decision 0020)")
+    p_export.add_argument("--data", required=True, metavar="DIR", help="a directory written by `cell dataset make`")
+    p_export.add_argument("--format", required=True, choices=["coco", "yolo"])
+    p_export.add_argument("--out", required=True)
+    p_export.set_defaults(func=_cmd_dataset)
     p_kinds = ds_sub.add_parser("kinds", help="a PNG of one device of every kind, HE and TE")
     p_kinds.add_argument("--seed", type=int, default=7)
     p_kinds.add_argument("--out", required=True)

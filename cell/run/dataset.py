@@ -18,11 +18,15 @@ acquisition, and writes for every window:
   showing any validation device is a validation window, so no training window shows one (as the paper
   does); ``devices.json``: every device's kind and whether it holds a battery (mask value = id + 1);
   ``manifest.json`` with the figures of the run; ``contact_sheet.png`` to look at.
+
+``cell dataset export --data DIR --format coco|yolo --out OUT`` writes such a directory for a labelling tool
+(:mod:`cell.vision_worker.formats`, decision 0020).
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -202,6 +206,19 @@ def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequ
     s = make_dataset(cfg, devices, seed, out, kinds=kinds)
     print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "
           f"{s.batteries_labelled} battery boxes); train {s.train_windows}, val {s.val_windows} -> {s.out}")
+    return 0
+
+
+def export_command(data: str, fmt: str, out: str) -> int:
+    """`cell dataset export`: :func:`cell.vision_worker.formats.export_dataset`, and the path it wrote; 2 when
+    ``data`` is not a dataset directory (said on stderr)."""
+    from cell.vision_worker.formats import FormatError, export_dataset
+
+    try:
+        print(f"{fmt} -> {export_dataset(data, fmt, out)}")
+    except FormatError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     return 0
 
 

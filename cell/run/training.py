@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 import sys
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,8 +36,43 @@ class TrainOptions:
     stem: str | None = None
 
 
+@contextmanager
+def native_data(paths: list[str], *, need_masks: bool = False) -> Iterator[list[str]]:
+    """The dataset directories ``paths`` name: each a dataset directory as it is, or a COCO / YOLO set
+    (:mod:`cell.vision_worker.formats`) converted into a temporary one for as long as the block runs.
+    ``need_masks``: a set without device masks is a :class:`FormatError` (the segmenter learns them)."""
+    from cell.vision_worker.formats import FormatError, data_format, to_native
+
+    with tempfile.TemporaryDirectory(prefix="cell-data-") as tmp:
+        out = []
+        for k, p in enumerate(paths):
+            if data_format(p) == "native":
+                out.append(p)
+                continue
+            imported = to_native(p, Path(tmp) / f"{k}")
+            if need_masks and not imported.has_masks:
+                raise FormatError(f"{p}: no device masks (COCO: a 'device' category with segmentations; "
+                                  "YOLO: masks/<split>/*.png): the segmenter cannot learn from it")
+            print(f"{p}: {imported.fmt}, {imported.windows} images, {imported.boxes} battery boxes, "
+                  f"{imported.devices} devices", file=sys.stderr)
+            out.append(imported.out)
+        yield out
+
+
 def train_command(opts: TrainOptions) -> int:
-    """`cell train`: fit the model on the datasets and print one line of how it went."""
+    """`cell train`: fit the model on the datasets (dataset directories, COCO or YOLO sets) and print one
+    line of how it went; 2 when a set cannot be read (said on stderr)."""
+    from cell.vision_worker.formats import FormatError
+
+    try:
+        with native_data(opts.data, need_masks=opts.model == "segmenter") as data:
+            return _train(TrainOptions(**{**opts.__dict__, "data": data}))
+    except FormatError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+
+
+def _train(opts: TrainOptions) -> int:
     from cell.vision_worker.training.train import TrainConfig, train_detector, train_segmenter
 
     if opts.model == "verifier":
@@ -108,17 +145,23 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(exc, file=sys.stderr)
         return 2
-    with tempfile.TemporaryDirectory() as tmp:
-        data = opts.data
-        if data is None:
-            from cell.run.dataset import make_dataset
+    from cell.vision_worker.formats import FormatError
 
-            data = str(Path(tmp) / "heldout")
-            make_dataset(cfg, opts.devices, opts.seed, data, progress=None)
-        rows: list[dict[str, object]] = []
-        result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=opts.png,
-                                 device_threshold=device_score_threshold(ver_path or det_path), device_rows=rows,
-                                 verifier=verifier)
+    try:
+        with tempfile.TemporaryDirectory() as tmp, native_data([] if opts.data is None else [opts.data]) as given:
+            data = given[0] if given else None
+            if data is None:
+                from cell.run.dataset import make_dataset
+
+                data = str(Path(tmp) / "heldout")
+                make_dataset(cfg, opts.devices, opts.seed, data, progress=None)
+            rows: list[dict[str, object]] = []
+            result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=opts.png,
+                                     device_threshold=device_score_threshold(ver_path or det_path),
+                                     device_rows=rows, verifier=verifier)
+    except FormatError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     print(result.table())
     if opts.json:
         write_json(result, opts.json)
