@@ -325,15 +325,25 @@ def _read_coco(src: Path) -> tuple[list[_Window], dict[int, _Device]]:
             attrs = a.get("attributes") or {}
             dev_id = attrs.get("device_id")
             if dev_id is None:
-                dev_id = 1_000_000 + next_device  # one device per unlabelled annotation
                 next_device += 1
+                dev_id = -next_device  # one device per unlabelled annotation, numbered below
             dev_id = int(dev_id)
+            if not -next_device <= dev_id < 65535:
+                raise FormatError(f"{ann}: {entry}: device_id {dev_id} is not in 0 .. 65534 (16-bit masks)")
             has = attrs.get("contains_battery")
             if dev_id not in devices:
                 val = attrs.get("val_device")
                 devices[dev_id] = _Device(dev_id, None if has is None else bool(has), attrs.get("kind"),
                                           None if val is None else bool(val))
             w.masks.append((dev_id, on))
+    if next_device:
+        first = max((d for d in devices if d >= 0), default=-1) + 1
+        if first + next_device > 65535:
+            raise FormatError(f"{src}: more than 65535 devices (16-bit masks)")
+        for w in windows:
+            w.masks = [(first - 1 - d if d < 0 else d, on) for d, on in w.masks]
+        devices = {first - 1 - k if k < 0 else k: _Device(first - 1 - k if k < 0 else k, d.contains_battery,
+                                                         d.kind, d.val_device) for k, d in devices.items()}
     return windows, devices
 
 
