@@ -209,3 +209,15 @@ def test_cell_train_reads_a_coco_set(twin: Path, tmp_path: Path) -> None:
     assert main(["train", "detector", "--data", str(tmp_path / "coco"), "--out", str(out), "--epochs", "1",
                  "--max-images", "2", "--threads", "1"]) == 0
     assert (out / "best.pt").exists() and json.loads((out / "manifest.json").read_text())["epochs_run"] == 1
+
+
+def test_cell_eval_reads_a_yolo_set_and_the_segmenter_refuses_one_without_masks(twin: Path, tmp_path: Path) -> None:
+    from cell.cli import main
+
+    export_dataset(twin, "yolo", tmp_path / "yolo")
+    r = _cli("eval", "--data", str(tmp_path / "yolo" / "data.yaml"), "--png", str(tmp_path / "s.png"))
+    assert r.returncode == 0, r.stderr
+    assert "Device TPR" in r.stdout and "yolo, " in r.stderr
+    shutil.rmtree(tmp_path / "yolo" / "masks")
+    assert main(["train", "segmenter", "--data", str(tmp_path / "yolo"), "--out", str(tmp_path / "seg")]) == 2
+    assert not (tmp_path / "seg").exists()
