@@ -277,65 +277,72 @@ def _read_coco(src: Path) -> tuple[list[_Window], dict[int, _Device]]:
             coco = json.loads(ann.read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise FormatError(f"{ann}: not a COCO JSON: {exc}") from exc
-        for key in ("images", "annotations", "categories"):
-            if not isinstance(coco.get(key), list):
-                raise FormatError(f"{ann}: no {key!r} list")
-        classes: dict[int, int] = {}  # category id → class index, or -1 for the device category
-        for cat in coco["categories"]:
-            name = str(cat.get("name", "")).strip().lower()
-            if name == DEVICE_CATEGORY:
-                classes[int(cat["id"])] = -1
-            elif name in BATTERY_CLASSES:
-                classes[int(cat["id"])] = BATTERY_CLASSES.index(name)
-            else:
-                raise FormatError(f"{ann}: category {cat.get('id')} {cat.get('name')!r} is neither a battery class "
-                                  f"({', '.join(BATTERY_CLASSES)}) nor {DEVICE_CATEGORY!r}")
-        by_id: dict[int, tuple[_Window, int, int]] = {}
-        for im in coco["images"]:
-            entry = f"image {im.get('id')}"
-            if "file_name" not in im or "id" not in im:
-                raise FormatError(f"{ann}: {entry}: no 'id' or 'file_name'")
-            w = _Window(split, Path(str(im["file_name"])).stem, _find_image(str(im["file_name"]), ann, split))
-            img = _read_image(w, ann, f"{entry} ({im['file_name']})")
-            rows, cols = img.shape[:2]
-            if (im.get("width", cols), im.get("height", rows)) != (cols, rows):
-                raise FormatError(f"{ann}: {entry}: says {im.get('width')} × {im.get('height')} px, the file is "
-                                  f"{cols} × {rows}")
-            by_id[int(im["id"])] = (w, cols, rows)
-            windows.append(w)
-        for a in coco["annotations"]:
-            entry = f"annotation {a.get('id')}"
-            cid = a.get("category_id")
-            if cid not in classes:
-                raise FormatError(f"{ann}: {entry}: category_id {cid} is not in its categories "
-                                  f"({', '.join(str(k) for k in sorted(classes))})")
-            if a.get("image_id") not in by_id:
-                raise FormatError(f"{ann}: {entry}: image_id {a.get('image_id')} is not in its images")
-            w, cols, rows = by_id[a["image_id"]]
-            try:
-                bx, by, bw, bh = (float(v) for v in a["bbox"])
-            except (KeyError, TypeError, ValueError) as exc:
-                raise FormatError(f"{ann}: {entry}: bbox is not [x, y, w, h]") from exc
-            _check_box((bx, by, bx + bw, by + bh), cols, rows, ann, entry)
-            if classes[cid] >= 0:
-                w.boxes.append((classes[cid], max(0.0, bx), max(0.0, by), min(float(cols), bx + bw),
-                                min(float(rows), by + bh)))
-                continue
-            on = _coco_mask(a.get("segmentation"), rows, cols, ann, entry)
-            attrs = a.get("attributes") or {}
-            dev_id = attrs.get("device_id")
-            if dev_id is None:
-                next_device += 1
-                dev_id = -next_device  # one device per unlabelled annotation, numbered below
-            dev_id = int(dev_id)
-            if not -next_device <= dev_id < 65535:
-                raise FormatError(f"{ann}: {entry}: device_id {dev_id} is not in 0 .. 65534 (16-bit masks)")
-            has = attrs.get("contains_battery")
-            if dev_id not in devices:
-                val = attrs.get("val_device")
-                devices[dev_id] = _Device(dev_id, None if has is None else bool(has), attrs.get("kind"),
-                                          None if val is None else bool(val))
-            w.masks.append((dev_id, on))
+        entry = "the file"
+        try:
+            for key in ("images", "annotations", "categories"):
+                if not isinstance(coco.get(key), list):
+                    raise FormatError(f"{ann}: no {key!r} list")
+            classes: dict[int, int] = {}  # category id → class index, or -1 for the device category
+            for cat in coco["categories"]:
+                entry = _entry("category", cat)
+                name = str(cat.get("name", "")).strip().lower()
+                if name == DEVICE_CATEGORY:
+                    classes[int(cat["id"])] = -1
+                elif name in BATTERY_CLASSES:
+                    classes[int(cat["id"])] = BATTERY_CLASSES.index(name)
+                else:
+                    raise FormatError(f"{ann}: category {cat.get('id')} {cat.get('name')!r} is neither a battery class "
+                                      f"({', '.join(BATTERY_CLASSES)}) nor {DEVICE_CATEGORY!r}")
+            by_id: dict[int, tuple[_Window, int, int]] = {}
+            for im in coco["images"]:
+                entry = _entry("image", im)
+                if "file_name" not in im or "id" not in im:
+                    raise FormatError(f"{ann}: {entry}: no 'id' or 'file_name'")
+                w = _Window(split, Path(str(im["file_name"])).stem, _find_image(str(im["file_name"]), ann, split))
+                img = _read_image(w, ann, f"{entry} ({im['file_name']})")
+                rows, cols = img.shape[:2]
+                if (im.get("width", cols), im.get("height", rows)) != (cols, rows):
+                    raise FormatError(f"{ann}: {entry}: says {im.get('width')} × {im.get('height')} px, the file is "
+                                      f"{cols} × {rows}")
+                by_id[int(im["id"])] = (w, cols, rows)
+                windows.append(w)
+            for a in coco["annotations"]:
+                entry = _entry("annotation", a)
+                cid = a.get("category_id")
+                if cid not in classes:
+                    raise FormatError(f"{ann}: {entry}: category_id {cid} is not in its categories "
+                                      f"({', '.join(str(k) for k in sorted(classes))})")
+                if a.get("image_id") not in by_id:
+                    raise FormatError(f"{ann}: {entry}: image_id {a.get('image_id')} is not in its images")
+                w, cols, rows = by_id[a["image_id"]]
+                try:
+                    bx, by, bw, bh = (float(v) for v in a["bbox"])
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise FormatError(f"{ann}: {entry}: bbox is not [x, y, w, h]") from exc
+                _check_box((bx, by, bx + bw, by + bh), cols, rows, ann, entry)
+                if classes[cid] >= 0:
+                    w.boxes.append((classes[cid], max(0.0, bx), max(0.0, by), min(float(cols), bx + bw),
+                                    min(float(rows), by + bh)))
+                    continue
+                on = _coco_mask(a.get("segmentation"), rows, cols, ann, entry)
+                attrs = a.get("attributes") or {}
+                if attrs.get("device_id") is None:
+                    next_device += 1
+                    dev_id = -next_device  # one device per unlabelled annotation, numbered below
+                else:
+                    dev_id = int(attrs["device_id"])
+                    if not 0 <= dev_id < 65535:
+                        raise FormatError(f"{ann}: {entry}: device_id {dev_id} is not in 0 .. 65534 (16-bit masks)")
+                has = attrs.get("contains_battery")
+                if dev_id not in devices:
+                    val = attrs.get("val_device")
+                    devices[dev_id] = _Device(dev_id, None if has is None else bool(has), attrs.get("kind"),
+                                              None if val is None else bool(val))
+                w.masks.append((dev_id, on))
+        except FormatError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise FormatError(f"{ann}: {entry}: cannot read it ({type(exc).__name__}: {exc})") from exc
     if next_device:
         first = max((d for d in devices if d >= 0), default=-1) + 1
         if first + next_device > 65535:
@@ -345,6 +352,11 @@ def _read_coco(src: Path) -> tuple[list[_Window], dict[int, _Device]]:
         devices = {first - 1 - k if k < 0 else k: _Device(first - 1 - k if k < 0 else k, d.contains_battery,
                                                          d.kind, d.val_device) for k, d in devices.items()}
     return windows, devices
+
+
+def _entry(what: str, obj: Any) -> str:
+    """How a message names a COCO entry: by its id."""
+    return f"{what} {obj.get('id')}" if isinstance(obj, dict) else f"{what} {str(obj)[:40]!r}"
 
 
 def _coco_mask(seg: Any, rows: int, cols: int, ann: Path, entry: str) -> NDArray[np.bool_]:
@@ -456,9 +468,12 @@ def _read_yolo(src: Path) -> tuple[list[_Window], dict[int, _Device]]:
     devices: dict[int, _Device] = {}
     listed = base / "devices.json"
     if listed.exists():
-        for d in json.loads(listed.read_text()):
-            devices[int(d["device_id"])] = _Device(int(d["device_id"]), d.get("contains_battery"), d.get("kind"),
-                                                   d.get("val_device"))
+        try:
+            for d in json.loads(listed.read_text()):
+                devices[int(d["device_id"])] = _Device(int(d["device_id"]), d.get("contains_battery"),
+                                                       d.get("kind"), d.get("val_device"))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise FormatError(f"{listed}: not a list of devices ({type(exc).__name__}: {exc})") from exc
     return windows, devices
 
 
@@ -490,7 +505,10 @@ def _write_native(fmt: str, windows: list[_Window], devices: dict[int, _Device],
         cv2.imwrite(str(out / "images" / f"{name}.png"), img)
         rows, cols = img.shape[:2]
         if w.mask_file is not None:
-            mask = np.asarray(cv2.imread(str(w.mask_file), cv2.IMREAD_UNCHANGED), np.uint16)
+            read = cv2.imread(str(w.mask_file), cv2.IMREAD_UNCHANGED)
+            if read is None or read.ndim != 2:
+                raise FormatError(f"{w.mask_file}: not a one-channel device-id mask")
+            mask = np.asarray(read, np.uint16)
             if mask.shape != (rows, cols):
                 raise FormatError(f"{w.mask_file}: {mask.shape[1]} × {mask.shape[0]} px, the image is "
                                   f"{cols} × {rows}")

@@ -221,3 +221,15 @@ def test_cell_eval_reads_a_yolo_set_and_the_segmenter_refuses_one_without_masks(
     shutil.rmtree(tmp_path / "yolo" / "masks")
     assert main(["train", "segmenter", "--data", str(tmp_path / "yolo"), "--out", str(tmp_path / "seg")]) == 2
     assert not (tmp_path / "seg").exists()
+
+
+def test_coco_entries_that_are_not_what_coco_says_are_refused_not_a_traceback(twin: Path, tmp_path: Path) -> None:
+    root, ann = _broken_coco(twin, tmp_path, "")
+    coco = json.loads(ann.read_text())
+    del coco["categories"][0]["id"]
+    ann.write_text(json.dumps(coco))
+    with pytest.raises(FormatError, match="category None: cannot read it"):
+        to_native(root, tmp_path / "back")
+    ann.write_text("[]")
+    with pytest.raises(FormatError, match="the file: cannot read it"):
+        to_native(root, tmp_path / "back2")
