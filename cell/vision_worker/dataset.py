@@ -4,7 +4,8 @@ The directory holds ``images/<name>.png`` (RGB: HE, TE, dual-energy ratio, 8 bit
 (YOLO boxes: class, centre and size as fractions of the window), ``masks/<name>.png`` (uint16 device ids:
 mask value = device id + 1), ``devices.json`` (per device its mask value and whether it holds a battery) and
 ``split.json`` (device-disjoint train / val window lists). Training (:mod:`cell.vision_worker.training`) and
-``cell eval`` (:mod:`cell.vision_worker.evaluate`) read it; the worker never does.
+``cell eval`` (:mod:`cell.vision_worker.evaluate`) read it; the worker never does. COCO and YOLO sets (a
+labelling tool's) are converted to such a directory by :mod:`cell.vision_worker.formats` (decision 0020).
 """
 
 from __future__ import annotations

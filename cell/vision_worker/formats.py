@@ -100,8 +100,10 @@ def _split_of(stem: str, source: Path, default: str | None = None) -> str:
     s = stem.lower()
     if "train" in s:
         return "train"
-    if "val" in s or "test" in s:
+    if "val" in s:
         return "val"
+    if "test" in s:
+        return "test"
     if default is not None:
         return default
     raise FormatError(f"{source}: which split? the name says neither train nor val (nor valid, test)")
@@ -271,8 +273,12 @@ def _read_coco(src: Path) -> tuple[list[_Window], dict[int, _Device]]:
     windows: list[_Window] = []
     devices: dict[int, _Device] = {}
     next_device = 0
-    for ann in files:
-        split = _split_of(ann.stem, ann, default="train" if src.is_file() else None)
+    splits = [_split_of(f.stem, f, default="train" if src.is_file() else None) for f in files]
+    for ann, split in zip(files, splits, strict=True):
+        if split == "test":  # a test split is read as val where the set has none; else it stays out (blind)
+            if "val" in splits:
+                continue
+            split = "val"
         try:
             coco = json.loads(ann.read_text())
         except (OSError, json.JSONDecodeError) as exc:
@@ -430,9 +436,10 @@ def _read_yolo(src: Path) -> tuple[list[_Window], dict[int, _Device]]:
     base = yml.parent / str(spec.get("path", "."))
     windows: list[_Window] = []
     for split in SPLITS:
-        if split not in spec:
+        key = "test" if split == "val" and "val" not in spec else split  # test as val where there is no val
+        if key not in spec:
             continue
-        d = base / str(spec[split])
+        d = base / str(spec[key])
         if not d.is_dir():
             raise FormatError(f"{yml}: {split}: {d} is not a directory")
         label_dir = _labels_dir(d)

@@ -233,3 +233,20 @@ def test_coco_entries_that_are_not_what_coco_says_are_refused_not_a_traceback(tw
     ann.write_text("[]")
     with pytest.raises(FormatError, match="the file: cannot read it"):
         to_native(root, tmp_path / "back2")
+
+
+def test_a_test_split_is_read_as_val_only_where_the_set_has_no_val(twin: Path, tmp_path: Path) -> None:
+    train, val = read_split(twin)
+    export_dataset(twin, "coco", tmp_path / "coco")
+    ann = tmp_path / "coco" / "annotations"
+    shutil.copyfile(ann / "val.json", ann / "test.json")
+    to_native(tmp_path / "coco", tmp_path / "both")
+    assert read_split(tmp_path / "both") == (train, val)  # the test file stays out
+    (ann / "val.json").unlink()
+    to_native(tmp_path / "coco", tmp_path / "test_only")
+    assert read_split(tmp_path / "test_only") == (train, val)
+    export_dataset(twin, "yolo", tmp_path / "yolo")
+    yml = tmp_path / "yolo" / "data.yaml"
+    yml.write_text(yml.read_text().replace("val: images/val", "test: images/val"))
+    to_native(yml, tmp_path / "yolo_test")
+    assert read_split(tmp_path / "yolo_test") == (train, val)
