@@ -18,6 +18,7 @@ count only detections at or above ``score_threshold``.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +95,8 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
                                 "flagged": found[k]})
     result = evaluate(gts, preds, [holds[k] for k in keys], [found[k] for k in keys], gt_masks, pred_masks,
                       score_threshold=score_threshold)
+    if not any(m.any() for m in gt_masks):  # a set without device masks (a labelling tool's boxes only)
+        result = replace(result, mask_iou=None)
     if sample_png is not None and samples:
         rows = [np.hstack(samples[i:i + 2]) for i in range(0, len(samples) - len(samples) % 2 or 1, 2)]
         cv2.imwrite(str(sample_png), np.vstack(rows)[..., ::-1])

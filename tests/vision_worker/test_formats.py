@@ -219,6 +219,9 @@ def test_cell_eval_reads_a_yolo_set_and_the_segmenter_refuses_one_without_masks(
     assert r.returncode == 0, r.stderr
     assert "Device TPR" in r.stdout and "yolo, " in r.stderr
     shutil.rmtree(tmp_path / "yolo" / "masks")
+    r = _cli("eval", "--data", str(tmp_path / "yolo"), "--png", str(tmp_path / "s.png"))
+    assert r.returncode == 0, r.stderr
+    assert "Device mask IoU:                           -" in r.stdout  # no masks: undefined, not 0
     assert main(["train", "segmenter", "--data", str(tmp_path / "yolo"), "--out", str(tmp_path / "seg")]) == 2
     assert not (tmp_path / "seg").exists()
 
