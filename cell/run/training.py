@@ -66,10 +66,27 @@ def train_command(opts: TrainOptions) -> int:
 
     try:
         with native_data(opts.data, need_masks=opts.model == "segmenter") as data:
-            return _train(TrainOptions(**{**opts.__dict__, "data": data}))
+            rc = _train(TrainOptions(**{**opts.__dict__, "data": data}))
+            _name_sources(Path(opts.out) / "manifest.json", dict(zip(data, opts.data, strict=True)))
+            return rc
     except FormatError as exc:
         print(exc, file=sys.stderr)
         return 2
+
+
+def _name_sources(manifest: Path, sources: dict[str, str]) -> None:
+    """The manifest names the sets as given, not the temporary directories they were converted into."""
+    if not manifest.exists() or all(k == v for k, v in sources.items()):
+        return
+
+    def swap(v: object) -> object:
+        if isinstance(v, dict):
+            return {k: swap(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [swap(x) for x in v]
+        return sources.get(v, v) if isinstance(v, str) else v
+
+    manifest.write_text(json.dumps(swap(json.loads(manifest.read_text())), indent=1))
 
 
 def _train(opts: TrainOptions) -> int:

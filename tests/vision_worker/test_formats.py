@@ -208,7 +208,9 @@ def test_cell_train_reads_a_coco_set(twin: Path, tmp_path: Path) -> None:
     out = tmp_path / "det"
     assert main(["train", "detector", "--data", str(tmp_path / "coco"), "--out", str(out), "--epochs", "1",
                  "--max-images", "2", "--threads", "1"]) == 0
-    assert (out / "best.pt").exists() and json.loads((out / "manifest.json").read_text())["epochs_run"] == 1
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert (out / "best.pt").exists() and manifest["epochs_run"] == 1
+    assert str(tmp_path / "coco") in json.dumps(manifest["data"]) and "cell-data-" not in json.dumps(manifest)
 
 
 def test_cell_eval_reads_a_yolo_set_and_the_segmenter_refuses_one_without_masks(twin: Path, tmp_path: Path) -> None:
