@@ -381,7 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_eval = sub.add_parser("eval", help="the models on a held-out set from the twin (Table I and device level)")
     p_eval.add_argument("--devices", type=int, default=60)
-    p_eval.add_argument("--seed", type=int, default=9001, help="a seed not used for training")
+    p_eval.add_argument("--seed", type=int, default=9001,
+                        help="the held-out belt's seed (9001: used by no training set, a development seed all the "
+                             "same: decision 0019)")
     p_eval.add_argument("--data", metavar="PATH", help="evaluate on this dataset directory, COCO set or YOLO set "
                                                        "(data.yaml) instead of a fresh one")
     p_eval.add_argument("--detector", help="detector checkpoint (default: the shipped one)")

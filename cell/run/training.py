@@ -245,9 +245,11 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
     )
     from cell.vision_worker.training.train import code_version
 
-    if opts.data or opts.detector or opts.segmenter or opts.verifier or opts.no_verifier:
+    d = EvalOptions()
+    if (opts.data or opts.detector or opts.segmenter or opts.verifier or opts.no_verifier
+            or opts.seed != d.seed or opts.devices != d.devices):
         print("cell eval --blind evaluates the shipped models on the reserved sets: it takes no --data, "
-              "--detector, --segmenter, --verifier or --no-verifier", file=sys.stderr)
+              "--detector, --segmenter, --verifier, --no-verifier, --seed or --devices", file=sys.stderr)
         return 2
     kinds = ["detector", "segmenter"] + (["verifier"] if verifier_ships() else [])
     try:

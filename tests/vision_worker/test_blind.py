@@ -150,6 +150,9 @@ def test_cell_eval_blind_refuses_weights_already_recorded_without_rendering(
     assert "--force-again" in capsys.readouterr().err
     assert blind_command(CellConfig(), EvalOptions(blind=True, data=str(tmp_path)), record=record) == 2
     assert "takes no --data" in capsys.readouterr().err
+    for asked in (EvalOptions(blind=True, seed=12), EvalOptions(blind=True, devices=5)):
+        assert blind_command(CellConfig(), asked, record=record) == 2  # not silently ignored
+        assert "--seed or --devices" in capsys.readouterr().err
     assert len(json.loads(record.read_text())["evaluations"]) == 1
 
 
