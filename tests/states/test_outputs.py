@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 from cell.sim.lockstep import Device, Where
-from cell.states.machine import Inputs, Outputs
 from cell.states.names import PICKING, STOPPED, State
 from tests.states.rig import Rig
 
@@ -15,18 +14,18 @@ def _run(corrupt: bool) -> tuple[list[Row], Rig]:
     """One pick, an e-stop mid-lift, a reset that takes the held device to the bin; every tick's outputs."""
     rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
     m = rig.machine
-    tick = m.tick
     rows: list[Row] = []
 
-    def traced(inputs: Inputs) -> Outputs:
-        if corrupt:  # what a latched output would leak into the next tick
-            o = m.out
+    def between_ticks(_deadline_ns: int) -> None:
+        """A clock hook: the outputs the last tick left, then (``corrupt``) what a latched output would leak."""
+        if rig.executive.stats.cycles == 0:
+            return
+        o = m.out
+        rows.append((m.state, o.enable, o.quick_stop, o.fault_reset, o.setpoint_mm, o.valve))
+        if corrupt:
             o.enable, o.quick_stop, o.fault_reset, o.setpoint_mm = True, True, True, (1.0, 2.0, 3.0)
-        out = tick(inputs)
-        rows.append((m.state, out.enable, out.quick_stop, out.fault_reset, out.setpoint_mm, out.valve))
-        return out
 
-    m.tick = traced  # type: ignore[method-assign]
+    rig.clock.add_hook(between_ticks)
     assert rig.run_until(lambda: rig.state == State.LIFT, 12.0)
     rig.run(0.05)
     m.request_estop()
