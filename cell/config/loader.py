@@ -182,6 +182,9 @@ def _cross_checks(cfg: CellConfig, problems: list[ConfigProblem]) -> None:
                                       "must be below the tube voltage (no photon reaches it)"))
     if 2.0 * d.charge_cloud_um / 1000.0 >= d.native_pixel_mm:
         problems.append(ConfigProblem("detector.charge_cloud_um", "must be below half detector.native_pixel_mm"))
+    if d.fan_beam and d.source_height_mm >= d.source_detector_mm:
+        problems.append(ConfigProblem("detector.source_height_mm",
+                                      "must be below detector.source_detector_mm (the detector is under the belt)"))
     lim = cfg.robot.limits
     if lim.position_min_rad >= lim.position_max_rad:
         problems.append(ConfigProblem("robot.limits.position_min_rad", "must be below position_max_rad"))

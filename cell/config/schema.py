@@ -60,6 +60,13 @@ class DetectorConfig:
                                    choices=("paralyzable", "non_paralyzable"))
     charge_cloud_um: float = setting(0.0, 0.0, 200.0, "twin: charge-cloud radius that shares a photon "
                                      "near a pixel border with the neighbour (0: no sharing)")
+    fan_beam: bool = setting(False, doc="the source is a point over the belt: the twin renders oblique rays "
+                             "(magnification and parallax across the belt) and the vision worker corrects "
+                             "each job's grip point for them; off: vertical rays, the twin's ideal scanner")
+    source_height_mm: float = setting(950.0, 100.0, 5000.0, "focal spot above the belt's top surface "
+                                      "(fan beam)")
+    beam_centre_mm: float = setting(400.0, -5000.0, 5000.0, "where the central ray meets the belt, across "
+                                    "from pixel 0 (fan beam)")
 
     @property
     def native_pixels(self) -> int:
@@ -274,6 +281,9 @@ class VisionConfig:
                                        "device (overlapping windows, a restarted worker)")
     max_device_length_mm: float = setting(700.0, 50.0, 5000.0, "a mask blob still open after this much belt is "
                                           "closed and reported")
+    parallax_height_mm: float = setting(8.0, 0.0, 200.0, "with a fan-beam scanner, a job's grip point is "
+                                        "corrected for the parallax of a point this high above the belt "
+                                        "(about half a device's height)")
     job_slots: int = setting(256, 4, 65536, "slots of the shared-memory job ring")
     line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
                               "(8192 = 9.4 s at 875 lines/s)")

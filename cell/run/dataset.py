@@ -74,7 +74,7 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
     out = []
     for dev in truth:
         for b in dev.batteries:
-            bs0, by0, bs1, by1 = b.box_mm
+            bs0, by0, bs1, by1 = b.image_box_mm
             x0, x1 = by0 / pitch_mm, by1 / pitch_mm
             y0, y1 = (bs0 - s0) / pitch_mm, (bs1 - s0) / pitch_mm
             area = max(0.0, x1 - x0) * max(0.0, y1 - y0)
@@ -112,7 +112,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     cal = calibrate_twin(cfg, seed)
     acq = Acquisition(cal, binning=1, window_rows=_window_rows(cfg), with_ratio=True,
                       counts_per_line=round(pitch * cfg.belt.encoder_counts_per_mm))
-    truth = scene.truth()
+    truth = scene.truth(stream.fan)
     rng = np.random.default_rng([seed, 99])
     val_devices = {d.device_id for d in truth if rng.random() < val_fraction}
     coco: dict[str, Any] = {"images": [], "annotations": [],
@@ -143,7 +143,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
         cv2.imwrite(str(out / "raw" / f"{name}_te.png"), te16)
         bgr = np.ascontiguousarray(w.image[..., ::-1])  # OpenCV writes BGR: R = HE, G = TE, B = ratio
         cv2.imwrite(str(out / "images" / f"{name}.png"), bgr)
-        masks = scene.masks(w.first_row, w.t_he.shape[0], pitch, width)
+        masks = scene.masks(w.first_row, w.t_he.shape[0], pitch, width, stream.fan)
         mask = np.zeros(w.t_he.shape, dtype=np.uint16)
         for dev_id, m in masks.items():
             mask[m] = dev_id + 1

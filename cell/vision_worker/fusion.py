@@ -22,9 +22,10 @@ device and is not sent again.
 **Position** (DESIGN.md §3): a line is triggered by belt travel; when row k's line completed, the strip's
 boundary k + 1 was on the scan line. A job carries the encoder count c_k of the row k under the device's
 centre, and its centre's belt-frame x at that count, (k + 1 − u)·pitch for the centre's row coordinate u;
-y is the column coordinate × pitch. The controller adds the belt travel since c_k, so a belt that slowed
-or stopped in between is followed. The belt position s = c_k / counts_per_mm − x identifies a device on
-the belt (used for the merge).
+y is the column coordinate × pitch — with a fan-beam scanner, where that column's ray is at
+``parallax_height_mm`` above the belt (the parallax correction, decision 0022). The controller adds the
+belt travel since c_k, so a belt that slowed or stopped in between is followed. The belt position
+s = c_k / counts_per_mm − x identifies a device on the belt (used for the merge).
 
 The fusion never reads the clock, raises nothing for odd input (an empty mask, a detection outside the
 window) and keeps its buffers between windows.
@@ -41,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.io.links.jobs import BATTERY_CLASSES, Battery, Job
+from cell.io.links.scanner import FanBeam
 
 
 def detection_rows(rows: int, *, first: bool = False, last: bool = False) -> tuple[int, int]:
@@ -63,6 +65,8 @@ class FusionSettings:
     merge_distance_mm: float = 15.0
     max_device_length_mm: float = 700.0
     remember_jobs: int = 512
+    fan: FanBeam | None = None  # the scanner's fan beam (None: vertical rays)
+    parallax_height_mm: float = 0.0  # the height whose parallax a job's grip point is corrected for
 
 
 @dataclass(frozen=True)
@@ -324,10 +328,10 @@ class Fusion:
         count = int(self._counts[k - self._start])
         x = (k + 1 - row) * pitch
         bats = tuple(Battery(BATTERY_CLASSES[p.box.cls] if 0 <= p.box.cls < len(BATTERY_CLASSES) else "other",
-                             ((k + 1 - p.row) * pitch, p.col * pitch),
+                             ((k + 1 - p.row) * pitch, self._belt_y(p.col)),
                              ((p.box.y1 - p.box.y0) * pitch, (p.box.x1 - p.box.x0) * pitch), float(p.box.score))
                      for p in batteries)
-        job = Job(self.next_job_id, self.next_job_id, (x, col * pitch), size, angle, count,
+        job = Job(self.next_job_id, self.next_job_id, (x, self._belt_y(col)), size, angle, count,
                   int(self._times[k - self._start]), window_id, bats)
         key = self._belt_position(job)
         d = self.settings.merge_distance_mm
@@ -346,7 +350,7 @@ class Fusion:
         k = min(max(math.floor(p.row), self._start), self._end - 1)
         pitch = self.settings.pitch_mm
         s_b = self._counts[k - self._start] / self.settings.counts_per_mm - (k + 1 - p.row) * pitch
-        y_b = p.col * pitch
+        y_b = self._belt_y(p.col)
         tol = self.settings.battery_tolerance_mm
         for s, y, length, width, angle in self._footprints:
             # belt x grows opposite to s: a footprint's axis at angle a has direction (−cos a, sin a) in (s, y)
@@ -356,6 +360,14 @@ class Fusion:
             if abs(u) <= length / 2 + tol and abs(v) <= width / 2 + tol:
                 return True
         return False
+
+    def _belt_y(self, col: float) -> float:
+        """Across the belt (mm) under image column ``col``: with a fan beam, where that column's ray is at
+        ``parallax_height_mm`` above the belt (a device's image is magnified about the central ray and
+        pushed away from it by its height: :class:`cell.io.links.scanner.FanBeam`)."""
+        y = col * self.settings.pitch_mm
+        fan = self.settings.fan
+        return y if fan is None else fan.ray_y(y, self.settings.parallax_height_mm)
 
     def _belt_position(self, job: Job) -> tuple[float, float]:
         return job.encoder_count / self.settings.counts_per_mm - job.centre_mm[0], job.centre_mm[1]

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from cell.config import CellConfig
 from cell.io.links.jobs import Job
 from cell.io.links.lines import Line
+from cell.io.links.scanner import FanBeam
 from cell.vision_worker.acquisition import Acquisition, Calibration, Window
 from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels
@@ -69,7 +70,8 @@ class VisionPipeline:
         v = cfg.vision
         self.fusion = Fusion(FusionSettings(pitch, cfg.belt.encoder_counts_per_mm, score_threshold,
                                             v.min_device_area_mm2, v.battery_tolerance_mm, v.merge_distance_mm,
-                                            v.max_device_length_mm), binned_pixels)
+                                            v.max_device_length_mm, fan=FanBeam.from_config(det),
+                                            parallax_height_mm=v.parallax_height_mm), binned_pixels)
         for job in history:
             self.fusion.remember(job)
         self.models = models

@@ -195,3 +195,23 @@ def test_odd_input_gives_no_job_and_no_error() -> None:
     jobs += fusion.flush(1, 0, empty, [], np.arange(H, dtype=np.int64), np.zeros(H, dtype=np.int64))
     assert all(isinstance(j, Job) for j in jobs)
     assert all(b.cls in ("cylindrical", "pouch", "button", "other") for j in jobs for b in j.batteries)
+
+
+def test_with_a_fan_beam_the_grip_point_is_corrected_for_the_parallax_of_half_the_device_height() -> None:
+    """A box 60 mm wide and 20 mm tall whose centre is 120 mm off the central ray: its shadow runs from its
+    bottom near edge to its top far edge (similar triangles from the focal spot), so the shadow's centre
+    lies 0.98 mm further out than the box's. The job puts it back to within the 2nd-order rest."""
+    from cell.io.links.scanner import FanBeam
+
+    fan = FanBeam(950.0, 0.0)  # the central ray at pixel 0: the belt below lies to one side
+    y_mid, half, h = 120.0, 30.0, 20.0
+    near, far = fan.image_y(y_mid - half, 0.0), fan.image_y(y_mid + half, h)
+    belt = Belt(5000)
+    belt.rect(1500.0, (near + far) / 2 / PITCH - 0.5, 200.0, (far - near) / PITCH)
+    belt.battery(1500.0, (near + far) / 2 / PITCH)
+    plain = belt.run(Fusion(_settings(), W))
+    corrected = belt.run(Fusion(FusionSettings(PITCH, CPM, 0.3, fan=fan, parallax_height_mm=h / 2), W))
+    (_, y_plain), (_, y_fixed) = (belt_position_mm(j[0], CPM) for j in (plain, corrected))
+    assert y_plain - y_mid == pytest.approx((y_mid + half) * (fan.magnification(h) - 1.0) / 2, abs=0.3)
+    assert abs(y_fixed - y_mid) < 0.3 < 0.9 < y_plain - y_mid
+    assert corrected[0].batteries[0].centre_mm[1] == pytest.approx(fan.ray_y(y_plain, h / 2), abs=0.3)

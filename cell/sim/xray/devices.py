@@ -242,10 +242,13 @@ def _from_local(points: FloatArray, centre: tuple[float, float], angle_rad: floa
 class Part:
     """One part: a shape placed at ``centre_mm`` turned by ``angle_rad`` in the device frame, of one material.
 
-    ``thickness_mm`` is the part's height above what it lies on; for a flat shape it is the path of every
-    vertical ray through the part; for a :class:`Cylinder` the path is the chord (its diameter is the
-    height). ``fill_fraction`` scales the path: the share of the volume that is this material (a coil's
-    copper, a stranded conductor). ``name`` says what the part is (housing, frame, screw_head, …).
+    ``thickness_mm`` is the part's height; for a flat shape it is the path of every vertical ray through
+    the part; for a :class:`Cylinder` the path is the chord (its diameter is the height). ``z_mm`` is
+    how high above the device's underside the part begins (0: it lies on the belt; a housing's top face
+    and side walls are the parts that do not): only an oblique ray (fan-beam geometry,
+    :mod:`cell.sim.xray.geometry`) sees it. ``fill_fraction`` scales the path: the share of the volume that
+    is this material (a coil's copper, a stranded conductor). ``name`` says what the part is (housing,
+    frame, screw_head, …).
     """
 
     name: str
@@ -255,13 +258,14 @@ class Part:
     centre_mm: tuple[float, float] = (0.0, 0.0)
     angle_rad: float = 0.0
     fill_fraction: float = 1.0
+    z_mm: float = 0.0
 
     def __post_init__(self) -> None:
         if self.material not in LIBRARY:
             raise ValueError(f"part {self.name!r}: unknown material {self.material!r}")
-        if not self.thickness_mm > 0.0 or not 0.0 < self.fill_fraction <= 1.0:
+        if not self.thickness_mm > 0.0 or not 0.0 < self.fill_fraction <= 1.0 or not self.z_mm >= 0.0:
             raise ValueError(f"part {self.name!r}: thickness {self.thickness_mm} mm, fill "
-                             f"{self.fill_fraction}")
+                             f"{self.fill_fraction}, z {self.z_mm} mm")
 
     def path_mm(self, x: FloatArray, y: FloatArray) -> FloatArray:
         """Path length (mm) through the part of a vertical ray at each device-frame point."""
@@ -283,13 +287,15 @@ class Part:
 
 @dataclass(frozen=True)
 class Battery:
-    """A battery's label: class, cell type and footprint (a shape placed in the device frame)."""
+    """A battery's label: class, cell type, footprint (a shape placed in the device frame) and height (the
+    cell stands on the device's underside from 0 to ``height_mm``: what a fan beam's label box needs)."""
 
     cls: str
     cell: str
     shape: Shape
     centre_mm: tuple[float, float]
     angle_rad: float = 0.0
+    height_mm: float = 0.0
 
     def boundary_mm(self) -> FloatArray:
         """Points on the battery's outline in the device frame."""
@@ -318,6 +324,11 @@ class Device:
     def materials(self) -> frozenset[str]:
         """The materials its parts are made of."""
         return frozenset(p.material for p in self.parts)
+
+    @property
+    def height_mm(self) -> float:
+        """The top of its tallest part above its underside."""
+        return max(p.z_mm + p.thickness_mm for p in self.parts)
 
     def boundary_mm(self) -> FloatArray:
         """Points on every part's outline (the device's footprint lies inside their convex hull)."""
@@ -357,12 +368,14 @@ class _Build:
         return int(self.rng.integers(lo, hi + 1))
 
     def add(self, name: str, material: str, shape: Shape, t: float, at: tuple[float, float] = (0.0, 0.0),
-            angle: float = 0.0, fill: float = 1.0) -> None:
-        self.parts.append(Part(name, material, shape, t, (float(at[0]), float(at[1])), float(angle), fill))
+            angle: float = 0.0, fill: float = 1.0, z: float = 0.0) -> None:
+        self.parts.append(Part(name, material, shape, t, (float(at[0]), float(at[1])), float(angle), fill,
+                               float(z)))
 
     def rect(self, name: str, material: str, t: float, at: tuple[float, float], length: float, width: float,
-             angle: float = 0.0, radius: float = 0.0, wall: float = 0.0, fill: float = 1.0) -> None:
-        self.add(name, material, Rect(length, width, radius, wall), t, at, angle, fill)
+             angle: float = 0.0, radius: float = 0.0, wall: float = 0.0, fill: float = 1.0,
+             z: float = 0.0) -> None:
+        self.add(name, material, Rect(length, width, radius, wall), t, at, angle, fill, z)
 
     def circle(self, name: str, material: str, t: float, at: tuple[float, float], radius: float,
                inner: float = 0.0) -> None:
@@ -374,10 +387,12 @@ class _Build:
 
     def shell(self, material: str, at: tuple[float, float], length: float, width: float, height: float,
               wall: float, radius: float, angle: float = 0.0) -> None:
-        """A closed box housing: top and bottom (2 walls in every ray) and the upright side walls."""
-        self.rect("housing", material, 2 * wall, at, length, width, angle, radius)
-        self.rect("housing_side", material, max(height - 2 * wall, 0.5), at, length, width, angle, radius,
-                  wall=wall)
+        """A closed box housing ``height`` tall: bottom and top faces (one wall each) and the upright side
+        walls between them."""
+        side = max(height - 2 * wall, 0.5)
+        self.rect("housing", material, wall, at, length, width, angle, radius)
+        self.rect("housing_top", material, wall, at, length, width, angle, radius, z=wall + side)
+        self.rect("housing_side", material, side, at, length, width, angle, radius, wall=wall, z=wall)
 
     def screw(self, at: tuple[float, float]) -> None:
         """A steel screw standing upright: head disc and shank (M1.4–M3)."""
@@ -385,9 +400,10 @@ class _Build:
         self.circle("screw_head", "steel", self.u(0.6, 1.2), at, head)
         self.circle("screw_shank", "steel", self.u(2.0, 5.0), at, self.u(0.5, 0.6) * head)
 
-    def battery(self, cell: str, shape: Shape, at: tuple[float, float], angle: float = 0.0) -> None:
+    def battery(self, cell: str, shape: Shape, at: tuple[float, float], angle: float = 0.0,
+                height: float = 0.0) -> None:
         self.batteries.append(Battery(CELL_CLASS[cell], cell, shape, (float(at[0]), float(at[1])),
-                                      float(angle)))
+                                      float(angle), float(height)))
 
     def device(self, kind: str) -> Device:
         return Device(kind, tuple(self.parts), tuple(self.batteries))
@@ -419,7 +435,7 @@ def _pouch(b: _Build, at: tuple[float, float], length: float, width: float, stac
     for side in (-1, 1):  # nickel tabs (steel stands in for nickel)
         b.rect("pouch_tab", "steel", 0.1, _at(at, angle, (length / 2 - pcm - 1.0, side * width / 5)),
                5.0, 3.5, angle)
-    b.battery("pouch", Rect(length, width), at, angle)
+    b.battery("pouch", Rect(length, width), at, angle, stack_mm + 0.08)
 
 
 def _cylindrical(b: _Build, at: tuple[float, float], angle: float, cell: str = "18650") -> None:
@@ -434,7 +450,7 @@ def _cylindrical(b: _Build, at: tuple[float, float], angle: float, cell: str = "
     b.cyl("top_assembly", "steel", _at(at, angle, (length / 2 - 1.8, 0.0)), 1.5, radius - 0.5, angle,
           fill=0.4)  # vent, PTC and CID: a porous stack of steel and aluminium discs
     b.cyl("wrap", "belt_pvc", at, length, radius + 0.1, angle, inner=radius)  # PVC sleeve
-    b.battery(cell, Rect(length, 2 * radius + 0.2), at, angle)
+    b.battery(cell, Rect(length, 2 * radius + 0.2), at, angle, 2 * radius + 0.2)
 
 
 def _alkaline(b: _Build, at: tuple[float, float], angle: float, cell: str) -> None:
@@ -448,7 +464,7 @@ def _alkaline(b: _Build, at: tuple[float, float], angle: float, cell: str) -> No
     for side in (-1, 1):
         b.cyl("end_cap", "steel", _at(at, angle, (side * (length / 2 - 0.5), 0.0)), 0.4, radius, angle)
     b.cyl("terminal", "steel", _at(at, angle, (length / 2 - 0.75, 0.0)), 1.5, 0.38 * radius, angle)
-    b.battery(cell, Rect(length, 2 * radius), at, angle)
+    b.battery(cell, Rect(length, 2 * radius), at, angle, 2 * radius)
 
 
 _COINS = {"CR2032": (10.0, 3.2), "CR2025": (10.0, 2.5), "CR2016": (10.0, 1.6), "CR1632": (8.0, 3.2),
@@ -472,7 +488,7 @@ def _coin(b: _Build, at: tuple[float, float], cell: str) -> None:
     else:
         b.circle("cathode", "mno2_cathode", 0.55 * inner, at, core)
         b.circle("anode", "lithium", 0.3 * inner, at, core)
-    b.battery(cell, Circle(radius), at)
+    b.battery(cell, Circle(radius), at, height=height)
 
 
 def _prismatic(b: _Build, at: tuple[float, float], length: float, width: float, height: float,
@@ -489,7 +505,7 @@ def _prismatic(b: _Build, at: tuple[float, float], length: float, width: float, 
     pcm_c = _at(at, angle, (length / 2 - pcm / 2, 0.0))
     b.rect("pcm_board", "fr4", 0.8, pcm_c, pcm - 0.5, width - 4.0, angle)
     b.rect("pcm_copper", "copper", 0.07, pcm_c, pcm - 0.5, width - 4.0, angle)
-    b.battery("prismatic", Rect(length, width), at, angle)
+    b.battery("prismatic", Rect(length, width), at, angle, height)
 
 
 # --- electronics -----------------------------------------------------------------------------------------

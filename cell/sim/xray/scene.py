@@ -39,6 +39,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import NDArray
 
+from cell.io.links.scanner import Box, FanBeam
 from cell.sim.xray.devices import (
     Cylinder,
     Device,
@@ -46,13 +47,11 @@ from cell.sim.xray.devices import (
     generate_device,
     random_kind,
 )
+from cell.sim.xray.geometry import part_path_mm
 
 FloatArray = NDArray[np.float64]
 Float32Array = NDArray[np.float32]
 BoolArray = NDArray[np.bool_]
-
-Box = tuple[float, float, float, float]
-"""An axis-aligned box in the scene frame: (s0, y0, s1, y1), mm."""
 
 _PLACEMENT_GRID_MM = 0.5
 
@@ -88,11 +87,14 @@ def _hull(points: FloatArray) -> FloatArray:
 
 @dataclass(frozen=True)
 class BatteryTruth:
-    """A battery's label: the paper's class, the cell type, its axis-aligned box (s0, y0, s1, y1) in mm."""
+    """A battery's label: the paper's class, the cell type, its axis-aligned box (s0, y0, s1, y1) in mm on
+    the belt, and the box it casts in the image (the same box with vertical rays; magnified across the belt
+    by a fan beam, :mod:`cell.sim.xray.geometry`)."""
 
     cls: str
     cell: str
     box_mm: Box
+    image_box_mm: Box
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,7 @@ class DeviceTruth:
     centre_mm: tuple[float, float]
     angle_rad: float
     batteries: tuple[BatteryTruth, ...]
+    image_box_mm: Box  # the box its image covers (box_mm with vertical rays)
 
 
 @dataclass(frozen=True)
@@ -174,17 +177,39 @@ class PlacedDevice:
             out[r0:r1, c0:c1] |= pp.part.shape.inside(pp.cos * ds + pp.sin * dy, -pp.sin * ds + pp.cos * dy)
         return out
 
-    def truth(self) -> DeviceTruth:
-        """The device's ground truth."""
+    def image_mask(self, s_mm: FloatArray, y_mm: FloatArray, fan: FanBeam, step_mm: float) -> BoolArray:
+        """The device's image through a fan beam on the grid ``s_mm`` × image columns ``y_mm``: whether each
+        pixel's ray crosses some part (its shadow)."""
+        out = np.zeros((len(s_mm), len(y_mm)), dtype=np.bool_)
+        for pp in self.placed_parts:
+            box = fan.image_box(pp.box, pp.part.z_mm, pp.part.z_mm + pp.part.thickness_mm)
+            r0, r1 = np.searchsorted(s_mm, box[0], "left"), np.searchsorted(s_mm, box[2], "right")
+            c0, c1 = np.searchsorted(y_mm, box[1], "left"), np.searchsorted(y_mm, box[3], "right")
+            if r0 >= r1 or c0 >= c1:
+                continue
+            t = part_path_mm(pp.part, pp.centre, pp.cos, pp.sin, 0.0, s_mm[r0:r1, None], y_mm[None, c0:c1], fan,
+                             step_mm)
+            out[r0:r1, c0:c1] |= t > 0.0
+        return out
+
+    def truth(self, fan: FanBeam | None = None) -> DeviceTruth:
+        """The device's ground truth; its image boxes as ``fan`` casts them (None: vertical rays)."""
         batteries = []
         for b in self.device.batteries:
             pts = self.to_scene(b.boundary_mm())
             lo, hi = pts.min(axis=0), pts.max(axis=0)
-            batteries.append(BatteryTruth(b.cls, b.cell, (float(lo[0]), float(lo[1]), float(hi[0]),
-                                                          float(hi[1]))))
+            box = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+            batteries.append(BatteryTruth(b.cls, b.cell, box,
+                                          box if fan is None else fan.image_box(box, 0.0, b.height_mm)))
+        image_box = self.box_mm
+        if fan is not None:
+            boxes = np.asarray([fan.image_box(pp.box, pp.part.z_mm, pp.part.z_mm + pp.part.thickness_mm)
+                                for pp in self.placed_parts])
+            image_box = (float(boxes[:, 0].min()), float(boxes[:, 1].min()), float(boxes[:, 2].max()),
+                         float(boxes[:, 3].max()))
         return DeviceTruth(self.device_id, self.device.kind, self.device.contains_battery, self.box_mm,
                            _hull(self.to_scene(self.device.boundary_mm())), self.centre_mm, self.angle_rad,
-                           tuple(batteries))
+                           tuple(batteries), image_box)
 
 
 @dataclass(frozen=True)
@@ -261,9 +286,10 @@ class Scene:
         """Every material in the scene."""
         return frozenset(m for d in self.devices for m in d.device.materials)
 
-    def truth(self) -> tuple[DeviceTruth, ...]:
-        """Ground truth of every device, in scene order."""
-        return tuple(d.truth() for d in self.devices)
+    def truth(self, fan: FanBeam | None = None) -> tuple[DeviceTruth, ...]:
+        """Ground truth of every device, in scene order; image boxes as ``fan`` casts them (None: vertical
+        rays)."""
+        return tuple(d.truth(fan) for d in self.devices)
 
     def devices_between(self, s0_mm: float, s1_mm: float) -> tuple[PlacedDevice, ...]:
         """The devices whose boxes overlap s0 ≤ s ≤ s1."""
@@ -271,10 +297,11 @@ class Scene:
         return tuple(self.devices[i] for i in hit)
 
     def rasterise(self, first_row: int, n_rows: int, pitch_mm: float, n_cols: int,
-                  supersample: int = 1) -> Raster:
+                  supersample: int = 1, fan: FanBeam | None = None) -> Raster:
         """Path lengths per material of rows ``first_row`` … ``first_row + n_rows − 1`` at ``pitch_mm``,
-        over ``n_cols`` columns: the sum over every part of the part's path at each pixel centre (or the
-        mean over ``supersample``² points inside the pixel)."""
+        over ``n_cols`` columns: the sum over every part of the path of the ray of each pixel centre (or
+        the mean over ``supersample``² points inside the pixel) — vertical rays, or ``fan``'s
+        (:func:`cell.sim.xray.geometry.part_path_mm`, its heights ``pitch_mm / supersample`` apart)."""
         ss = max(int(supersample), 1)
         s_lo, s_hi = first_row * pitch_mm, (first_row + n_rows) * pitch_mm
         paths: dict[str, Float32Array] = {}
@@ -282,13 +309,18 @@ class Scene:
         pad = 1 if ss > 1 else 0
         for dev in self.devices_between(s_lo, s_hi):
             for pp in dev.placed_parts:
-                r0, r1 = _index_range(pp.box[0], pp.box[2], pitch_mm, first_row, n_rows, pad)
-                c0, c1 = _index_range(pp.box[1], pp.box[3], pitch_mm, 0, n_cols, pad)
+                box = pp.box if fan is None else fan.image_box(pp.box, pp.part.z_mm,
+                                                              pp.part.z_mm + pp.part.thickness_mm)
+                r0, r1 = _index_range(box[0], box[2], pitch_mm, first_row, n_rows, pad)
+                c0, c1 = _index_range(box[1], box[3], pitch_mm, 0, n_cols, pad)
                 if r0 >= r1 or c0 >= c1:
                     continue
                 s = _centres(first_row, r0, r1, pitch_mm, ss)[:, None]
                 y = _centres(0, c0, c1, pitch_mm, ss)[None, :]
-                t = _part_path(pp, s, y)
+                if fan is None:
+                    t = _part_path(pp, s, y)
+                else:
+                    t = part_path_mm(pp.part, pp.centre, pp.cos, pp.sin, 0.0, s, y, fan, pitch_mm / ss)
                 if ss > 1:
                     t = t.reshape(r1 - r0, ss, c1 - c0, ss).mean(axis=(1, 3))
                 img = paths.get(pp.material)
@@ -298,12 +330,13 @@ class Scene:
                 touched[c0:c1] = True
         return Raster(first_row, n_rows, n_cols, paths, touched)
 
-    def masks(self, first_row: int, n_rows: int, pitch_mm: float, n_cols: int) -> dict[int, BoolArray]:
-        """Exact device masks (union of each device's parts, at pixel centres) of the devices in these
-        rows, by device id: (n_rows, n_cols) each."""
+    def masks(self, first_row: int, n_rows: int, pitch_mm: float, n_cols: int,
+              fan: FanBeam | None = None) -> dict[int, BoolArray]:
+        """Exact device masks (union of each device's parts, at pixel centres; with ``fan``, the pixels
+        whose ray crosses a part) of the devices in these rows, by device id: (n_rows, n_cols) each."""
         s = _centres(first_row, 0, n_rows, pitch_mm, 1)
         y = _centres(0, 0, n_cols, pitch_mm, 1)
-        return {dev.device_id: dev.mask(s, y)
+        return {dev.device_id: dev.mask(s, y) if fan is None else dev.image_mask(s, y, fan, pitch_mm)
                 for dev in self.devices_between(first_row * pitch_mm, (first_row + n_rows) * pitch_mm)}
 
 

@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 
 from cell.config import CellConfig
 from cell.io.links.lines import Line
+from cell.io.links.scanner import FanBeam
 from cell.sim.xray.materials import LIBRARY
 from cell.sim.xray.physics import (
     COUNT_MAX,
@@ -160,12 +161,13 @@ class XrayLineStream:
 
     ``response`` is at the output resolution (native, or :func:`bin_response` of it) and must hold every
     material of the scene; ``pitch_mm`` is its pixel pitch, also the line pitch along travel (square
-    pixels). Raises ValueError on a scene material missing from the response or a bad setting.
+    pixels); ``fan`` the scanner's fan beam (None: vertical rays). Raises ValueError on a scene material
+    missing from the response or a bad setting.
     """
 
     def __init__(self, scene: Scene, response: BeamResponse, pitch_mm: float, counts_per_mm: float, seed: int,
                  *, start_encoder_count: int = 0, start_ns: int = 0, block_lines: int = 64,
-                 supersample: int = 1) -> None:
+                 supersample: int = 1, fan: FanBeam | None = None) -> None:
         problems = []
         names = [m.name for m in response.materials]
         missing = sorted(scene.materials - set(names))
@@ -185,6 +187,7 @@ class XrayLineStream:
         self.start_encoder_count = int(start_encoder_count)
         self.block_lines = int(block_lines)
         self.supersample = int(supersample)
+        self.fan = fan
         self._names = names
         self._open_te, self._open_he = open_counts(response)
         self._travel_mm = 0.0
@@ -276,7 +279,8 @@ class XrayLineStream:
 
     def expected(self, first_line: int, n_lines: int) -> tuple[Float32Array, Float32Array]:
         """Noise-free expected TE and HE counts (n_lines, n_pixels) of lines ``first_line`` …."""
-        raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample)
+        raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample,
+                                     self.fan)
         te = np.repeat(self._open_te[None, :], n_lines, axis=0)
         he = np.repeat(self._open_he[None, :], n_lines, axis=0)
         cols = np.flatnonzero(raster.touched_cols)
@@ -296,7 +300,8 @@ class XrayLineStream:
 
     def path_mm(self, first_line: int, n_lines: int) -> Float32Array:
         """Path lengths (n_lines, n_pixels, materials in ``response.materials`` order) of these lines."""
-        raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample)
+        raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample,
+                                     self.fan)
         return raster.stacked(self._names)
 
     # --- ahead of the belt ------------------------------------------------------------------------------
@@ -414,7 +419,8 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     """The twin's stream for a configured cell: tube voltage, thresholds, pixel count, pitch, binning and
     encoder resolution from ``config``; one detector drawn from ``seed`` (its pixel map from
     ``default_rng([seed, 1])``; line noise from ``seed``). ``spectrum`` (spekpy, ≈ 1 s) may be passed in to
-    share one between streams. The count level, dead time and charge sharing: :func:`detector_settings`."""
+    share one between streams. The count level, dead time and charge sharing: :func:`detector_settings`;
+    the rays: the configured fan beam (:meth:`FanBeam.from_config`)."""
     det = config.detector
     settings = detector or detector_settings(config)
     spec = spectrum or tube_spectrum(det.tube_voltage_kv)
@@ -425,5 +431,5 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
         response = bin_response(response, factor)
     return XrayLineStream(scene, response, det.native_pixel_mm * factor, config.belt.encoder_counts_per_mm,
                           seed, start_encoder_count=start_encoder_count, start_ns=start_ns,
-                          block_lines=block_lines, supersample=supersample)
+                          block_lines=block_lines, supersample=supersample, fan=FanBeam.from_config(det))
 
