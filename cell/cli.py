@@ -119,7 +119,8 @@ def _cmd_vision(args: argparse.Namespace) -> int:
 def _sim_options(args: argparse.Namespace) -> SimOptions:
     from cell.run.twin import SimOptions
 
-    return SimOptions(devices=args.devices, battery_share=args.battery_share, belt_speed_m_s=args.belt_speed,
+    return SimOptions(devices=args.devices, battery_share=args.battery_share, touching_share=args.touching,
+                      belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
                       out=getattr(args, "out", None) or "runs/sim", backend=getattr(args, "backend", None),
                       max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False),
@@ -175,6 +176,8 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spacing", type=float, default=None,
                    help="mean pitch between devices, mm (drawn from 0.5 to 1.5 times this); default: the feed of "
                         "70 devices a minute, 300 mm at 0.35 m/s and in proportion at other belt speeds")
+    p.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
+                   help="share of devices laid against the previous one, touching it (0)")
     p.add_argument("--seed", type=int, default=1, help="the belt's seed")
 
 

@@ -114,8 +114,8 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
 def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, log: Any = sys.stderr) -> int:
     """`cell run --sim`: :func:`run_sim`, then the report's table and where it lies. Without ``realtime`` it
     runs in lockstep where the wall clock cannot hold (fewer than :data:`REALTIME_MIN_CPUS` CPUs, or no
-    emulated network: said in one line on ``log``); 2 when another run holds the network or the seed is
-    reserved for the blind evaluation (decision 0019)."""
+    emulated network: said in one line on ``log``); 2 when another run holds the network, the seed is
+    reserved for the blind evaluation (decision 0019) or the touching share is not one."""
     from dataclasses import replace
 
     from cell.run.report import format_report
@@ -123,6 +123,8 @@ def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, lo
     from cell.vision_worker.blind import refusal
 
     why = refusal(opts.seed, "cell run --sim")
+    if not 0.0 <= opts.touching_share <= 1.0:
+        why = f"cell run --sim: --touching {opts.touching_share} is not a share between 0 and 1"
     if why:
         print(why, file=sys.stderr)
         return 2

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -963,9 +963,8 @@ def _cable(b: _Build) -> Device:
     # recentre on the bounding box's centre so the device frame's origin is its middle
     pts = np.concatenate([p.boundary_mm() for p in b.parts])
     centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-    b.parts = [Part(p.name, p.material, p.shape, p.thickness_mm,
-                    (p.centre_mm[0] - float(centre[0]), p.centre_mm[1] - float(centre[1])), p.angle_rad,
-                    p.fill_fraction) for p in b.parts]
+    b.parts = [replace(p, centre_mm=(p.centre_mm[0] - float(centre[0]), p.centre_mm[1] - float(centre[1])))
+               for p in b.parts]
     return b.device("cable")
 
 
