@@ -60,6 +60,11 @@ class DetectorConfig:
                                    choices=("paralyzable", "non_paralyzable"))
     charge_cloud_um: float = setting(0.0, 0.0, 200.0, "twin: charge-cloud radius that shares a photon "
                                      "near a pixel border with the neighbour (0: no sharing)")
+    gain_drift_per_h: float = setting(0.0, 0.0, 1.0, "twin: how fast each pixel's gain leaves its flat field, "
+                                      "relative per hour (standard deviation over pixels; 0: no drift)")
+    threshold_drift_kev_per_h: float = setting(0.0, 0.0, 20.0, "twin: how fast each pixel's thresholds leave "
+                                               "their flat-field values, keV per hour (standard deviation)")
+    flat_field_age_h: float = setting(0.0, 0.0, 1000.0, "twin: hours from the flat field to the first line")
     fan_beam: bool = setting(False, doc="the source is a point over the belt: the twin renders oblique rays "
                              "(magnification and parallax across the belt) and the vision worker corrects "
                              "each job's grip point for them; off: vertical rays, the twin's ideal scanner")

@@ -56,11 +56,16 @@ class DatasetSummary:
 
 
 def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
-    """Dark and flat of the twin's detector drawn from ``seed``: no photons, then an empty belt."""
+    """Dark and flat of the twin's detector drawn from ``seed``: no photons, then an empty belt, at the
+    moment of the flat field (``flat_field_age_h`` before the scene's first line: the pixels have not
+    drifted yet)."""
+    from dataclasses import replace
+
     from cell.sim.xray.scene import Scene
     from cell.sim.xray.stream import make_stream
 
-    empty = make_stream(Scene((), cfg.belt.width_mm), cfg, seed, binned=True)
+    at_flat = replace(cfg, detector=replace(cfg.detector, flat_field_age_h=0.0))
+    empty = make_stream(Scene((), cfg.belt.width_mm), at_flat, seed, binned=True)
     flat_te, flat_he = empty.render(0, lines)
     dark = np.zeros_like(flat_te)
     return calibrate(f"twin-{seed}", dark, dark, flat_he, flat_te)

@@ -197,7 +197,10 @@ class DetectorSettings:
     """A photon-counting line detector: its pixels' thresholds, their spreads, defects and count scale.
 
     ``gain_sigma`` is the relative standard deviation of the pixels' sensitivity, ``threshold_sigma_kev``
-    that of each of a pixel's two thresholds (drawn independently). A noisy pixel's counts are scaled by
+    that of each of a pixel's two thresholds (drawn independently). ``gain_drift_per_h`` and
+    ``threshold_drift_kev_per_h`` are the standard deviations over pixels of how fast each pixel's gain
+    (relative) and each of its thresholds (keV) move away from what they were at the flat field, which
+    was taken ``flat_field_age_h`` before the first line (:class:`DriftMap`). A noisy pixel's counts are scaled by
     a factor drawn per line with standard deviation ``noisy_sigma_fraction``. ``open_beam_counts_te`` is the mean TE
     count per line of a pixel of unit gain and nominal threshold with nothing, not even the belt, in the
     beam. ``sensor_cdte_mm`` is the sensor's thickness (0: every photon that reaches it is absorbed).
@@ -220,6 +223,14 @@ class DetectorSettings:
     paralyzable: bool = True
     pixel_pitch_mm: float = 0.1
     charge_cloud_um: float = 0.0
+    gain_drift_per_h: float = 0.0
+    threshold_drift_kev_per_h: float = 0.0
+    flat_field_age_h: float = 0.0
+
+    @property
+    def drifts(self) -> bool:
+        """Whether the pixels drift away from their flat field (:class:`DriftMap`)."""
+        return self.gain_drift_per_h > 0.0 or self.threshold_drift_kev_per_h > 0.0
 
     @property
     def sharing_fraction(self) -> float:
@@ -244,7 +255,8 @@ class DetectorSettings:
                             f"{self.n_pixels} pixels")
         if not self.open_beam_counts_te > 0.0:
             problems.append(f"open_beam_counts_te {self.open_beam_counts_te} must be > 0")
-        for name in ("exposure_mas_cm2", "dead_time_ns", "charge_cloud_um"):
+        for name in ("exposure_mas_cm2", "dead_time_ns", "charge_cloud_um", "gain_drift_per_h",
+                     "threshold_drift_kev_per_h", "flat_field_age_h"):
             if getattr(self, name) < 0.0:
                 problems.append(f"{name} {getattr(self, name)} < 0")
         for name in ("line_period_s", "pixel_pitch_mm"):
@@ -299,6 +311,58 @@ def ideal_pixel_map(settings: DetectorSettings) -> PixelMap:
                     none.copy())
 
 
+@dataclass(frozen=True)
+class DriftMap:
+    """How each pixel moves away from its flat field with time: relative gain and TE and HE thresholds
+    (keV), each per hour, linear — the first-order model of the slow drift between two flat fields (CdTe
+    polarisation changes a pixel's sensitivity; the comparators' thresholds move with the electronics'
+    temperature). ``age_h`` is how long before line 0 the flat field was taken; a line's time is its index
+    times ``line_period_s`` (the belt at its nominal speed: the twin's lines count travel, not time)."""
+
+    gain_per_h: FloatArray
+    te_kev_per_h: FloatArray
+    he_kev_per_h: FloatArray
+    age_h: float
+    line_period_s: float
+
+    def hours(self, first_line: int, n_lines: int) -> FloatArray:
+        """Time since the flat field (h) at the middle of each of these lines."""
+        lines = first_line + np.arange(n_lines, dtype=np.float64) + 0.5
+        out: FloatArray = self.age_h + lines * (self.line_period_s / 3600.0)
+        return out
+
+    def apply(self, first_line: int, te: FloatArray, he: FloatArray, slope_te: FloatArray | None,
+              slope_he: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+        """Drifted expected counts of lines ``first_line`` … (rows of ``te``/``he``): gain times the counts
+        with each threshold moved by its rate × time, to first order (the slopes, per keV; None: no
+        threshold drift). HE stays ≤ TE and both ≥ 0."""
+        t = self.hours(first_line, te.shape[0])[:, None]
+        gain = np.maximum(1.0 + self.gain_per_h[None, :] * t, 0.0)
+        if slope_te is not None and slope_he is not None:
+            te = te + (self.te_kev_per_h[None, :] * t) * slope_te
+            he = he + (self.he_kev_per_h[None, :] * t) * slope_he
+        te_d = np.maximum(gain * te, 0.0)
+        return te_d, np.clip(gain * he, 0.0, te_d)
+
+
+def draw_drift(settings: DetectorSettings, rng: np.random.Generator, factor: int = 1) -> DriftMap | None:
+    """The drift rates of one detector (None if it does not drift): each native pixel's rates Gaussian with
+    the settings' standard deviations, independent; a pixel binned from ``factor`` native pixels across
+    drifts at their mean rate."""
+    if not settings.drifts:
+        return None
+    n = settings.n_pixels
+
+    def rates(sigma: float) -> FloatArray:
+        native = sigma * rng.standard_normal(n)
+        out: FloatArray = native.reshape(n // factor, factor).mean(axis=1)
+        return out
+
+    return DriftMap(rates(settings.gain_drift_per_h), rates(settings.threshold_drift_kev_per_h),
+                    rates(settings.threshold_drift_kev_per_h), settings.flat_field_age_h,
+                    settings.line_period_s * factor)
+
+
 # --- precomputed response ------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -310,7 +374,8 @@ class BeamResponse:
     the coarse bins' edges (n_bins + 1). Pile-up (:func:`pile_up`): ``dead_time_lines`` is the dead time
     over the line period (0: none), ``pair_spill`` the share of pairs of photons both between the two
     thresholds whose summed energy exceeds the HE threshold (open beam), ``native_per_pixel`` how many
-    native pixel-lines a pixel's counts sum (binning: f²).
+    native pixel-lines a pixel's counts sum (binning: f²). ``slope_te`` and ``slope_he`` (only for a
+    detector whose thresholds drift) are the weights' derivatives by the pixel's threshold, per keV.
     """
 
     materials: tuple[Material, ...]
@@ -326,6 +391,8 @@ class BeamResponse:
     paralyzable: bool = True
     pair_spill: float = 0.0
     native_per_pixel: int = 1
+    slope_te: Float32Array | None = None
+    slope_he: Float32Array | None = None
 
     @property
     def n_pixels(self) -> int:
@@ -473,7 +540,8 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
     if n_bins is not None and n_bins < 1:
         raise ValueError(f"n_bins {n_bins} < 1")
     edges = spectrum.edges_kev
-    first = max(int(np.searchsorted(edges, float(pixels.te_threshold_kev.min()), side="right")) - 1, 0)
+    lowest = float(pixels.te_threshold_kev.min()) - (1.0 if settings.threshold_drift_kev_per_h > 0.0 else 0.0)
+    first = max(int(np.searchsorted(edges, lowest, side="right")) - 1, 0)  # (room for the slopes' −0.5 keV)
     edges = edges[first:]
     energy = spectrum.energy_kev[first:]
     fluence = spectrum.fluence_per_mas_cm2[first:]
@@ -507,14 +575,20 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
 
     per_pixel = scale * pixels.gain * ~pixels.dead  # (pixels,)
     share = settings.sharing_fraction
-    weight_te = np.add.reduceat(_counted_fraction(pixels.te_threshold_kev, edges, energy, share) * through_belt,
-                                idx, axis=1)
-    weight_he = np.add.reduceat(_counted_fraction(pixels.he_threshold_kev, edges, energy, share) * through_belt,
-                                idx, axis=1)
-    weight_te = weight_te * per_pixel[:, None]
-    weight_he = weight_he * per_pixel[:, None]
+
+    def weights(threshold_kev: FloatArray) -> FloatArray:
+        w: FloatArray = np.add.reduceat(_counted_fraction(threshold_kev, edges, energy, share) * through_belt,
+                                        idx, axis=1) * per_pixel[:, None]
+        return w
+
+    weight_te = weights(pixels.te_threshold_kev)
+    weight_he = weights(pixels.he_threshold_kev)
     weight_te[weight_te < _MIN_WEIGHT] = 0.0
     weight_he[weight_he < _MIN_WEIGHT] = 0.0
+    slopes: tuple[Float32Array | None, Float32Array | None] = (None, None)
+    if settings.threshold_drift_kev_per_h > 0.0:  # central differences over ±0.5 keV, per keV
+        slopes = tuple(np.ascontiguousarray(weights(t + 0.5) - weights(t - 0.5), dtype=np.float32)  # type: ignore[assignment]
+                       for t in (pixels.te_threshold_kev, pixels.he_threshold_kev))
     coarse_edges = np.append(edges[idx], edges[-1])
     return BeamResponse(
         materials=tuple(materials),
@@ -529,6 +603,8 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
         dead_time_lines=settings.dead_time_ns * 1e-9 / settings.line_period_s,
         paralyzable=settings.paralyzable,
         pair_spill=_pair_spill(energy, through_belt, settings) if settings.dead_time_ns > 0.0 else 0.0,
+        slope_te=slopes[0],
+        slope_he=slopes[1],
     )
 
 
@@ -539,9 +615,28 @@ def expected_counts(response: BeamResponse, path_mm: ArrayLike) -> tuple[Float32
 
     ``path_mm`` has shape (..., n_pixels, n_materials): the length (mm) of each pixel's ray in each of the
     response's materials, columns in ``response.materials`` order, the belt not included (it is always
-    there). Returns two arrays of shape (..., n_pixels). Expected HE ≤ expected TE, and more path length
-    in any material never raises either. Raises ValueError on a shape mismatch or a negative length.
+    there; a negative length of the belt's own material, down to minus its thickness, is belt that is
+    missing: a groove). Returns two arrays of shape (..., n_pixels). Expected HE ≤ expected TE, and more
+    path length in any material never raises either. Raises ValueError on a shape mismatch or a negative
+    length.
     """
+    te, he = _transmitted_sums(response, path_mm, (response.weight_te, response.weight_he))
+    return te, he
+
+
+def threshold_slopes(response: BeamResponse, path_mm: ArrayLike) -> tuple[Float32Array, Float32Array]:
+    """How the expected TE and HE counts of :func:`expected_counts` change per keV of each pixel's
+    threshold (negative: a higher threshold counts fewer photons). ValueError for a response without
+    slopes (its detector's thresholds do not drift)."""
+    if response.slope_te is None or response.slope_he is None:
+        raise ValueError("this response has no threshold slopes (threshold_drift_kev_per_h is 0)")
+    te, he = _transmitted_sums(response, path_mm, (response.slope_te, response.slope_he))
+    return te, he
+
+
+def _transmitted_sums(response: BeamResponse, path_mm: ArrayLike, weights: tuple[Float32Array, ...]
+                      ) -> tuple[Float32Array, ...]:
+    """Σ_k T_k(path) · w[p, k] for each of ``weights``: the transmissions computed once, in cache-sized steps."""
     t = np.asarray(path_mm, dtype=np.float32)
     n_pix, n_mat = response.n_pixels, len(response.materials)
     if t.ndim < 2 or t.shape[-2:] != (n_pix, n_mat):
@@ -549,10 +644,13 @@ def expected_counts(response: BeamResponse, path_mm: ArrayLike) -> tuple[Float32
     lead = t.shape[:-2]
     flat = np.ascontiguousarray(t.reshape(-1, n_pix, n_mat))
     if flat.size and float(flat.min()) < 0.0:
-        raise ValueError("negative path length")
+        belt = [k for k, m in enumerate(response.materials) if m.name == response.belt.material.name]
+        others = np.delete(flat, belt, axis=2)
+        if (others.size and float(others.min()) < 0.0) or (
+                belt and float(flat[..., belt[0]].min()) < -response.belt.thickness_mm - 1e-6):
+            raise ValueError("negative path length (below the belt's thickness in the belt's material)")
     n_rows = flat.shape[0]
-    te = np.empty((n_rows, n_pix), dtype=np.float32)
-    he = np.empty((n_rows, n_pix), dtype=np.float32)
+    out = tuple(np.empty((n_rows, n_pix), dtype=np.float32) for _ in weights)
     step = max(1, _CHUNK_ELEMENTS // (n_pix * response.n_bins))
     neg_mu = -response.mu_per_mm
     for r in range(0, n_rows, step):
@@ -561,9 +659,9 @@ def expected_counts(response: BeamResponse, path_mm: ArrayLike) -> tuple[Float32
         transmitted = (block.reshape(rows * n_pix, n_mat) @ neg_mu).reshape(rows, n_pix, response.n_bins)
         np.maximum(transmitted, _MIN_EXPONENT, out=transmitted)
         np.exp(transmitted, out=transmitted)
-        np.einsum("lpk,pk->lp", transmitted, response.weight_te, out=te[r:r + rows])
-        np.einsum("lpk,pk->lp", transmitted, response.weight_he, out=he[r:r + rows])
-    return te.reshape((*lead, n_pix)), he.reshape((*lead, n_pix))
+        for w, o in zip(weights, out, strict=True):
+            np.einsum("lpk,pk->lp", transmitted, w, out=o[r:r + rows])
+    return tuple(o.reshape((*lead, n_pix)) for o in out)
 
 
 def open_counts(response: BeamResponse) -> tuple[Float32Array, Float32Array]:

@@ -66,13 +66,16 @@ from cell.sim.xray.physics import (
     BeamResponse,
     BeltLayer,
     DetectorSettings,
+    DriftMap,
     TubeSpectrum,
     build_response,
+    draw_drift,
     draw_pixel_map,
     expected_counts,
     line_exposure_mas_cm2,
     open_counts,
     sample_counts,
+    threshold_slopes,
     tube_spectrum,
 )
 from cell.sim.xray.scene import Scene
@@ -109,6 +112,8 @@ def bin_response(native: BeamResponse, factor: int) -> BeamResponse:
     noisy: NDArray[np.bool_] = np.asarray(native.noisy.reshape(n, factor).any(axis=1))
     binned = replace(native, weight_te=grouped(native.weight_te), weight_he=grouped(native.weight_he),
                      dead=dead, noisy=noisy,
+                     slope_te=None if native.slope_te is None else grouped(native.slope_te),
+                     slope_he=None if native.slope_he is None else grouped(native.slope_he),
                      noisy_sigma_fraction=native.noisy_sigma_fraction / factor ** 1.5,
                      native_per_pixel=native.native_per_pixel * factor * factor)
     brightest = float(open_counts(binned)[0].max())
@@ -161,13 +166,14 @@ class XrayLineStream:
 
     ``response`` is at the output resolution (native, or :func:`bin_response` of it) and must hold every
     material of the scene; ``pitch_mm`` is its pixel pitch, also the line pitch along travel (square
-    pixels); ``fan`` the scanner's fan beam (None: vertical rays). Raises ValueError on a scene material
-    missing from the response or a bad setting.
+    pixels); ``fan`` the scanner's fan beam (None: vertical rays); ``drift`` how its pixels move away
+    from the flat field (None: they do not; the response must carry threshold slopes for a threshold
+    drift). Raises ValueError on a scene material missing from the response or a bad setting.
     """
 
     def __init__(self, scene: Scene, response: BeamResponse, pitch_mm: float, counts_per_mm: float, seed: int,
                  *, start_encoder_count: int = 0, start_ns: int = 0, block_lines: int = 64,
-                 supersample: int = 1, fan: FanBeam | None = None) -> None:
+                 supersample: int = 1, fan: FanBeam | None = None, drift: DriftMap | None = None) -> None:
         problems = []
         names = [m.name for m in response.materials]
         missing = sorted(scene.materials - set(names))
@@ -188,6 +194,10 @@ class XrayLineStream:
         self.block_lines = int(block_lines)
         self.supersample = int(supersample)
         self.fan = fan
+        self.drift = drift
+        slopes = response.slope_te is not None and response.slope_he is not None
+        self._open_slopes = ((response.slope_te.sum(axis=1), response.slope_he.sum(axis=1))  # type: ignore[union-attr]
+                             if drift is not None and slopes else None)
         self._names = names
         self._open_te, self._open_he = open_counts(response)
         self._travel_mm = 0.0
@@ -280,23 +290,35 @@ class XrayLineStream:
     def expected(self, first_line: int, n_lines: int) -> tuple[Float32Array, Float32Array]:
         """Noise-free expected TE and HE counts (n_lines, n_pixels) of lines ``first_line`` …."""
         raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample,
-                                     self.fan)
+                                      self.fan)
         te = np.repeat(self._open_te[None, :], n_lines, axis=0)
         he = np.repeat(self._open_he[None, :], n_lines, axis=0)
+        slopes = None
+        if self._open_slopes is not None:
+            slopes = (np.repeat(self._open_slopes[0][None, :], n_lines, axis=0),
+                      np.repeat(self._open_slopes[1][None, :], n_lines, axis=0))
         cols = np.flatnonzero(raster.touched_cols)
-        if len(cols) == 0:
+        if len(cols):
+            mats = [k for k, name in enumerate(self._names) if name in raster.path_mm]
+            r = self.response
+
+            def sub_cols(a: Float32Array | None) -> Float32Array | None:
+                return None if a is None else np.ascontiguousarray(a[cols])
+
+            sub = replace(r, materials=tuple(r.materials[k] for k in mats),
+                          mu_per_mm=np.ascontiguousarray(r.mu_per_mm[mats]),
+                          weight_te=np.ascontiguousarray(r.weight_te[cols]),
+                          weight_he=np.ascontiguousarray(r.weight_he[cols]), dead=r.dead[cols],
+                          noisy=r.noisy[cols], slope_te=sub_cols(r.slope_te), slope_he=sub_cols(r.slope_he))
+            path = raster.stacked([self._names[k] for k in mats], cols)
+            te[:, cols], he[:, cols] = expected_counts(sub, path)
+            if slopes is not None:
+                slopes[0][:, cols], slopes[1][:, cols] = threshold_slopes(sub, path)
+        if self.drift is None:
             return te, he
-        mats = [k for k, name in enumerate(self._names) if name in raster.path_mm]
-        r = self.response
-        sub = replace(r, materials=tuple(r.materials[k] for k in mats),
-                      mu_per_mm=np.ascontiguousarray(r.mu_per_mm[mats]),
-                      weight_te=np.ascontiguousarray(r.weight_te[cols]),
-                      weight_he=np.ascontiguousarray(r.weight_he[cols]), dead=r.dead[cols], noisy=r.noisy[cols])
-        path = raster.stacked([self._names[k] for k in mats], cols)
-        te_sub, he_sub = expected_counts(sub, path)
-        te[:, cols] = te_sub
-        he[:, cols] = he_sub
-        return te, he
+        d_te, d_he = self.drift.apply(first_line, te.astype(np.float64), he.astype(np.float64),
+                                      *(slopes if slopes is not None else (None, None)))
+        return d_te.astype(np.float32), d_he.astype(np.float32)
 
     def path_mm(self, first_line: int, n_lines: int) -> Float32Array:
         """Path lengths (n_lines, n_pixels, materials in ``response.materials`` order) of these lines."""
@@ -397,7 +419,7 @@ def detector_settings(config: CellConfig) -> DetectorSettings:
     exposure (:func:`cell.sim.xray.physics.line_exposure_mas_cm2`): tube current = power / voltage
     (W / kV = mA), that period, the source–detector distance, the native pixel's area and
     ``flux_scale``; off, it is the fixed ``open_beam_counts_te``. Dead time and charge sharing as
-    configured (0: none).
+    configured (0: none); the pixels' drift from the flat field as configured (0: none).
     """
     det = config.detector
     line_period_s = det.native_pixel_mm / config.belt.speed_mm_s
@@ -409,7 +431,10 @@ def detector_settings(config: CellConfig) -> DetectorSettings:
                             he_threshold_kev=det.he_threshold_kev, open_beam_counts_te=det.open_beam_counts_te,
                             exposure_mas_cm2=exposure, line_period_s=line_period_s,
                             dead_time_ns=det.dead_time_ns, paralyzable=det.dead_time_model == "paralyzable",
-                            pixel_pitch_mm=det.native_pixel_mm, charge_cloud_um=det.charge_cloud_um)
+                            pixel_pitch_mm=det.native_pixel_mm, charge_cloud_um=det.charge_cloud_um,
+                            gain_drift_per_h=det.gain_drift_per_h,
+                            threshold_drift_kev_per_h=det.threshold_drift_kev_per_h,
+                            flat_field_age_h=det.flat_field_age_h)
 
 
 def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = True,
@@ -419,8 +444,9 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     """The twin's stream for a configured cell: tube voltage, thresholds, pixel count, pitch, binning and
     encoder resolution from ``config``; one detector drawn from ``seed`` (its pixel map from
     ``default_rng([seed, 1])``; line noise from ``seed``). ``spectrum`` (spekpy, ≈ 1 s) may be passed in to
-    share one between streams. The count level, dead time and charge sharing: :func:`detector_settings`;
-    the rays: the configured fan beam (:meth:`FanBeam.from_config`)."""
+    share one between streams. The count level, dead time, charge sharing and drift:
+    :func:`detector_settings` (the drift rates from ``default_rng([seed, 3])``); the rays: the configured
+    fan beam (:meth:`FanBeam.from_config`)."""
     det = config.detector
     settings = detector or detector_settings(config)
     spec = spectrum or tube_spectrum(det.tube_voltage_kv)
@@ -431,5 +457,6 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
         response = bin_response(response, factor)
     return XrayLineStream(scene, response, det.native_pixel_mm * factor, config.belt.encoder_counts_per_mm,
                           seed, start_encoder_count=start_encoder_count, start_ns=start_ns,
-                          block_lines=block_lines, supersample=supersample, fan=FanBeam.from_config(det))
+                          block_lines=block_lines, supersample=supersample, fan=FanBeam.from_config(det),
+                          drift=draw_drift(settings, np.random.default_rng([seed, 3]), factor))
 
