@@ -29,6 +29,9 @@ class BeltConfig:
     length_mm: float = setting(4000.0, 500.0, 50000.0, "belt length from the scan line to the belt's end")
     encoder_counts_per_mm: float = setting(10.0, 0.01, 10000.0, "belt encoder counts per mm of travel",
                                            lo_open=True)
+    dirt_per_m2: float = setting(0.0, 0.0, 100000.0, "twin: dust, metal fragments and tape residue on the belt, "
+                                 "marks per square metre (0: a clean belt)")
+    scratches_per_m2: float = setting(0.0, 0.0, 10000.0, "twin: grooves scraped into the belt, per square metre")
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 from cell.config import CellConfig
 from cell.io.links.lines import Line
 from cell.io.links.scanner import FanBeam
+from cell.sim.xray.belt import BeltWear, merged
 from cell.sim.xray.materials import LIBRARY
 from cell.sim.xray.physics import (
     COUNT_MAX,
@@ -78,7 +79,7 @@ from cell.sim.xray.physics import (
     threshold_slopes,
     tube_spectrum,
 )
-from cell.sim.xray.scene import Scene
+from cell.sim.xray.scene import Raster, Scene
 
 Float32Array = NDArray[np.float32]
 UInt16Array = NDArray[np.uint16]
@@ -168,12 +169,14 @@ class XrayLineStream:
     material of the scene; ``pitch_mm`` is its pixel pitch, also the line pitch along travel (square
     pixels); ``fan`` the scanner's fan beam (None: vertical rays); ``drift`` how its pixels move away
     from the flat field (None: they do not; the response must carry threshold slopes for a threshold
-    drift). Raises ValueError on a scene material missing from the response or a bad setting.
+    drift); ``wear`` the dirt and scratches on the belt (None: a clean belt). Raises ValueError on a scene
+    material missing from the response or a bad setting.
     """
 
     def __init__(self, scene: Scene, response: BeamResponse, pitch_mm: float, counts_per_mm: float, seed: int,
                  *, start_encoder_count: int = 0, start_ns: int = 0, block_lines: int = 64,
-                 supersample: int = 1, fan: FanBeam | None = None, drift: DriftMap | None = None) -> None:
+                 supersample: int = 1, fan: FanBeam | None = None, drift: DriftMap | None = None,
+                 wear: BeltWear | None = None) -> None:
         problems = []
         names = [m.name for m in response.materials]
         missing = sorted(scene.materials - set(names))
@@ -195,6 +198,7 @@ class XrayLineStream:
         self.supersample = int(supersample)
         self.fan = fan
         self.drift = drift
+        self.wear = wear
         slopes = response.slope_te is not None and response.slope_he is not None
         self._open_slopes = ((response.slope_te.sum(axis=1), response.slope_he.sum(axis=1))  # type: ignore[union-attr]
                              if drift is not None and slopes else None)
@@ -289,8 +293,7 @@ class XrayLineStream:
 
     def expected(self, first_line: int, n_lines: int) -> tuple[Float32Array, Float32Array]:
         """Noise-free expected TE and HE counts (n_lines, n_pixels) of lines ``first_line`` …."""
-        raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample,
-                                      self.fan)
+        raster = self._raster(first_line, n_lines)
         te = np.repeat(self._open_te[None, :], n_lines, axis=0)
         he = np.repeat(self._open_he[None, :], n_lines, axis=0)
         slopes = None
@@ -321,10 +324,17 @@ class XrayLineStream:
         return d_te.astype(np.float32), d_he.astype(np.float32)
 
     def path_mm(self, first_line: int, n_lines: int) -> Float32Array:
-        """Path lengths (n_lines, n_pixels, materials in ``response.materials`` order) of these lines."""
+        """Path lengths (n_lines, n_pixels, materials in ``response.materials`` order) of these lines (a
+        groove's negative in the belt's material)."""
+        return self._raster(first_line, n_lines).stacked(self._names)
+
+    def _raster(self, first_line: int, n_lines: int) -> Raster:
         raster = self.scene.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels, self.supersample,
-                                     self.fan)
-        return raster.stacked(self._names)
+                                      self.fan)
+        if self.wear is not None:
+            raster = merged(raster, self.wear.rasterise(first_line, n_lines, self.pitch_mm, self.n_pixels,
+                                                        self.supersample))
+        return raster
 
     # --- ahead of the belt ------------------------------------------------------------------------------
     def prerender(self, n_lines: int, workers: int = 1) -> float:
@@ -446,7 +456,8 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     ``default_rng([seed, 1])``; line noise from ``seed``). ``spectrum`` (spekpy, ≈ 1 s) may be passed in to
     share one between streams. The count level, dead time, charge sharing and drift:
     :func:`detector_settings` (the drift rates from ``default_rng([seed, 3])``); the rays: the configured
-    fan beam (:meth:`FanBeam.from_config`)."""
+    fan beam (:meth:`FanBeam.from_config`); the belt's dirt and scratches at the configured densities
+    (:meth:`BeltWear.draw` from ``default_rng([seed, 4])``, a loop twice the belt's length)."""
     det = config.detector
     settings = detector or detector_settings(config)
     spec = spectrum or tube_spectrum(det.tube_voltage_kv)
@@ -458,5 +469,16 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     return XrayLineStream(scene, response, det.native_pixel_mm * factor, config.belt.encoder_counts_per_mm,
                           seed, start_encoder_count=start_encoder_count, start_ns=start_ns,
                           block_lines=block_lines, supersample=supersample, fan=FanBeam.from_config(det),
-                          drift=draw_drift(settings, np.random.default_rng([seed, 3]), factor))
+                          drift=draw_drift(settings, np.random.default_rng([seed, 3]), factor),
+                          wear=belt_wear(config, seed, belt))
+
+
+def belt_wear(config: CellConfig, seed: int, belt: BeltLayer = DEFAULT_BELT) -> BeltWear | None:
+    """The configured belt's dirt and scratches (None for a clean belt), drawn from ``default_rng([seed, 4])``
+    over a loop twice the belt's length."""
+    b = config.belt
+    if b.dirt_per_m2 <= 0.0 and b.scratches_per_m2 <= 0.0:
+        return None
+    return BeltWear.draw(np.random.default_rng([seed, 4]), b.width_mm, 2.0 * b.length_mm, b.dirt_per_m2,
+                         b.scratches_per_m2, belt.thickness_mm)
 
