@@ -75,7 +75,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         return export_command(args.data, args.format, args.out)
     cfg = load_config(args.config)
     if args.dataset_command == "make":
-        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
+        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching)
     return kinds_command(cfg, args.out, args.seed)
 
 
@@ -419,6 +419,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_make.add_argument("--kinds", type=_device_kinds, default=None, metavar="KIND,KIND,...",
                         help="draw only these device kinds (still ~70%% battery devices when the list holds both "
                              "sorts; default: all kinds, as before)")
+    p_make.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
+                        help="share of devices laid against the previous one, touching it (0)")
     p_make.set_defaults(func=_cmd_dataset)
     p_export = ds_sub.add_parser("export", help="write a dataset directory as COCO or YOLO, for a labelling tool "
                                                 "(decision 0020)")

@@ -94,15 +94,18 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
                  kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress,
-                 blind: bool = False) -> DatasetSummary:
+                 blind: bool = False, touching: float = 0.0) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
     both sorts); None draws from all kinds, as before, and the manifest then has no ``kinds`` entry.
+    ``touching`` is the share of devices laid against the previous one (:class:`Layout`). The manifest
+    records the twin's detector and belt configuration (its physical effects).
 
     A seed reserved for the blind evaluation (:mod:`cell.vision_worker.blind`, decision 0019) raises
     :class:`~cell.vision_worker.blind.ReservedSeedError` before anything is written, unless ``blind`` (only
     ``cell eval --blind`` passes it)."""
-    from cell.sim.xray.scene import random_scene
+    from cell.config.loader import to_mapping
+    from cell.sim.xray.scene import Layout, random_scene
     from cell.sim.xray.stream import make_stream
 
     if not blind:
@@ -110,7 +113,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     out = Path(out)
     for sub in ("raw", "images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    scene = random_scene(seed, n_devices, kinds=kinds)
+    scene = random_scene(seed, n_devices, Layout(touching_probability=touching), kinds=kinds)
     stream = make_stream(scene, cfg, seed, binned=True)
     pitch = stream.pitch_mm
     n_lines = int(np.ceil((scene.end_mm + 200.0) / pitch))
@@ -177,8 +180,12 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     summary = DatasetSummary(len(windows), len(truth), sum(d.contains_battery for d in truth), labelled,
                              len(split["train"]), len(split["val"]), str(out))
     extra: dict[str, Any] = {} if kinds is None else {"kinds": list(kinds)}
+    if touching:
+        extra["touching"] = touching
     (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **extra, **summary.__dict__,
-                                                   "acquisition": acq.stats.__dict__}))
+                                                   "acquisition": acq.stats.__dict__,
+                                                   "twin": {"detector": to_mapping(cfg.detector),
+                                                            "belt": to_mapping(cfg.belt)}}))
     contact_sheet(out, windows[:12], truth, pitch, width)
     return summary
 
@@ -214,12 +221,13 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
     return path
 
 
-def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None) -> int:
-    """`cell dataset make`: :func:`make_dataset`, and one line of its figures; 2 for a reserved seed (said on
-    stderr)."""
+def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
+                 touching: float = 0.0) -> int:
+    """`cell dataset make`: :func:`make_dataset`, and one line of its figures; 2 for a reserved seed or a
+    touching share outside 0 … 1 (said on stderr)."""
     try:
-        s = make_dataset(cfg, devices, seed, out, kinds=kinds)
-    except ReservedSeedError as exc:
+        s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching)
+    except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
         return 2
     print(f"{s.windows} windows of {s.devices} devices ({s.battery_devices} with batteries, "

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from cell.vision_worker.fusion import BatteryBox
 from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
 from cell.vision_worker.models.detector import Detector, decode, to_input
-from cell.vision_worker.models.unet import UNet
+from cell.vision_worker.models.unet import UNet, device_mask
 from cell.vision_worker.models.verifier import Verifier, verify
 
 
@@ -64,7 +64,7 @@ class TorchModels:
         heat, reg = self.detector.forward_window(x)
         logits = self.segmenter.forward_window(x)
         return (_boxes(heat, reg, self.detector.config.stride, image, self.threshold, self.verifier),
-                np.asarray(logits[0, 0].numpy() > 0.0))
+                device_mask(logits[0].numpy()))
 
 
 class OnnxModels:
@@ -99,7 +99,7 @@ class OnnxModels:
         heat, reg = self._det.run(None, {"window": x})
         (logits,) = self._seg.run(None, {"window": x})
         return (_boxes(torch.from_numpy(heat), torch.from_numpy(reg), self.stride, image, self.threshold,
-                       self.verifier), np.asarray(logits[0, 0] > 0.0))
+                       self.verifier), device_mask(logits[0]))
 
 
 def onnx_cache_dir() -> Path:

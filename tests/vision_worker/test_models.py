@@ -176,8 +176,8 @@ def test_a_short_training_is_deterministic_lowers_the_loss_and_writes_checkpoint
 def test_reduced_windows_keep_boxes_and_masks_in_register(tmp_path: Path) -> None:
     data = _tiny_dataset(tmp_path / "ds", n=2)
     w = load_windows(data, ["00000"], 4)
-    img, boxes, mask = w.images[0], w.boxes[0], w.masks[0]
-    assert img.shape == (3, 48, 96) and mask.shape == (48, 96)
+    img, boxes, (mask, contact) = w.images[0], w.boxes[0], w.masks[0]
+    assert img.shape == (3, 48, 96) and mask.shape == contact.shape == (48, 96)
     _, x0, y0, x1, y1 = boxes[0]
     # The battery's reduced box is where the reduced image is darkest in HE, inside the device's mask.
     assert float(img[0, int(y0) + 1:int(y1) - 1, int(x0) + 1:int(x1) - 1].max()) < 0.3
@@ -334,3 +334,39 @@ def test_the_patch_stem_starts_as_the_area_model_and_its_windows_flip_with_their
                            TrainConfig(**{**cfg.__dict__, "init": str(tmp_path / "area" / "best.pt"),
                                           "stem": "patch"}), None)
     assert tuned.epochs_run == 1 and load_detector(tmp_path / "patch" / "best.pt").config.stem == "patch"
+
+
+def test_contact_is_where_two_devices_meet_and_carving_it_splits_them() -> None:
+    from scipy import ndimage  # type: ignore[import-untyped]
+
+    from cell.vision_worker.models.unet import contact_target, device_mask
+
+    ids = np.zeros((40, 60), dtype=np.uint16)
+    ids[5:35, 5:30] = 1       # two devices touching along column 29 | 30
+    ids[8:30, 30:55] = 2
+    contact = contact_target(ids, reach_px=2)
+    cols = np.flatnonzero(contact.any(axis=0))
+    assert cols.tolist() == [28, 29, 30, 31]                    # two pixels into each device
+    rows = np.flatnonzero(contact.any(axis=1))
+    assert rows.min() == 6 and rows.max() == 31                 # only where both are (rows 8–29) ± 2
+    assert not contact[ids == 0].any()                          # never on the belt, never at a belt edge
+    logits = np.stack([np.where(ids > 0, 5.0, -5.0), np.where(contact, 3.0, -3.0)]).astype(np.float32)
+    assert ndimage.label(logits[0] > 0)[1] == 1
+    assert ndimage.label(device_mask(logits))[1] == 2
+    assert device_mask(logits[:1]).sum() == (ids > 0).sum()     # a device-only model: the plain mask
+
+
+def test_a_device_only_segmenter_gains_a_contact_output_without_changing_its_mask() -> None:
+    from cell.vision_worker.models.unet import UNet, UNetConfig
+    from cell.vision_worker.training.train import with_contact
+
+    torch.manual_seed(0)
+    old = UNet(UNetConfig(width=4)).eval()
+    new = with_contact(old).eval()
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        a, b = old(x), new(x)
+    assert b.shape[1] == 2 and new.config.outputs == 2
+    torch.testing.assert_close(b[:, :1], a)
+    assert float(torch.sigmoid(b[:, 1]).max()) < 0.03
+    assert with_contact(new) is new

@@ -1,9 +1,15 @@
 """A small U-Net for device masks (device vs belt) at a reduced resolution, upsampled to the window.
 
 The window is area-reduced by ``scale`` (4: 1.6 mm pixels); four levels (widths ``w, 2w, 4w, 8w``) with
-max-pool down, bilinear up and skip concatenation; one logit per reduced pixel. :meth:`UNet.forward_window`
-reduces a full window, runs the net, and upsamples the logits bilinearly to the window's size, so that the
-mask's edges fall between the reduced pixels.
+max-pool down, bilinear up and skip concatenation; one logit per reduced pixel and output.
+:meth:`UNet.forward_window` reduces a full window, runs the net, and upsamples the logits bilinearly to the
+window's size, so that the mask's edges fall between the reduced pixels.
+
+**Touching devices** (decision 0023). A mask alone joins two devices that touch into one blob, and the
+fusion would grip the pair between them. With ``outputs = 2`` the second logit marks *contact*: device
+pixels within :data:`CONTACT_PX` full-resolution pixels of another device
+(:func:`contact_target`); :func:`device_mask` carves the contact out of the mask, so each device becomes
+its own blob. A checkpoint with one output (the first segmenter) gives the plain mask.
 """
 
 from __future__ import annotations
@@ -26,6 +32,11 @@ class UNetConfig:
     in_channels: int = 3
     scale: int = 4
     width: int = 8
+    outputs: int = 1  # 1: the device mask; 2: the mask and the contact between touching devices
+
+
+CONTACT_PX = 2
+"""How far (full-resolution pixels, 0.8 mm at 0.4 mm) into a device its contact with another one reaches."""
 
 
 def _double(c_in: int, c_out: int) -> nn.Sequential:
@@ -33,7 +44,7 @@ def _double(c_in: int, c_out: int) -> nn.Sequential:
 
 
 class UNet(nn.Module):
-    """Binary segmenter: reduced input (B, C, h, w) → logits (B, 1, h, w)."""
+    """Segmenter: reduced input (B, C, h, w) → logits (B, outputs, h, w): device, then contact."""
 
     def __init__(self, config: UNetConfig = UNetConfig()) -> None:
         super().__init__()
@@ -46,7 +57,7 @@ class UNet(nn.Module):
         self.u2 = _double(8 * w + 4 * w, 4 * w)
         self.u1 = _double(4 * w + 2 * w, 2 * w)
         self.u0 = _double(2 * w + w, w)
-        self.out = nn.Conv2d(w, 1, 1)
+        self.out = nn.Conv2d(w, config.outputs, 1)
 
     def forward(self, x: Tensor) -> Tensor:
         h, w = x.shape[-2:]
@@ -63,16 +74,41 @@ class UNet(nn.Module):
         return logits
 
     def forward_window(self, x: Tensor) -> Tensor:
-        """A full window (B, C, H, W) in 0..1 → logits (B, 1, H, W): reduce, segment, upsample."""
+        """A full window (B, C, H, W) in 0..1 → logits (B, outputs, H, W): reduce, segment, upsample."""
         s = self.config.scale
         size = (int(x.shape[-2]), int(x.shape[-1]))
         logits = self.forward(F.avg_pool2d(x, s, s, ceil_mode=True) if s > 1 else x)
         return F.interpolate(logits, size=size, mode="bilinear", align_corners=False) if s > 1 else logits
 
 
+def device_mask(logits: NDArray[np.float32], threshold: float = 0.0) -> NDArray[np.bool_]:
+    """The device mask (H, W) of one window's logits (K, H, W): device logit > ``threshold`` (0:
+    probability 0.5), less the contact between touching devices where there is a contact output."""
+    mask: NDArray[np.bool_] = logits[0] > threshold
+    if logits.shape[0] > 1:
+        mask &= logits[1] <= 0.0
+    return mask
+
+
+def contact_target(ids: NDArray[np.integer], reach_px: int = CONTACT_PX) -> NDArray[np.bool_]:
+    """The contact a segmenter learns from a device-id mask (0: belt): the pixels of a device within
+    ``reach_px`` (Chebyshev) of a pixel of another device."""
+    ids = np.asarray(ids)
+    out = np.zeros(ids.shape, dtype=np.bool_)
+    h, w = ids.shape
+    for dy in range(-reach_px, reach_px + 1):
+        for dx in range(-reach_px, reach_px + 1):
+            if dy == 0 and dx == 0:
+                continue
+            a = ids[max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)]
+            b = ids[max(-dy, 0):h + min(-dy, 0), max(-dx, 0):w + min(-dx, 0)]
+            out[max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)] |= (a > 0) & (b > 0) & (a != b)
+    return out
+
+
 @torch.no_grad()
 def segment(model: UNet, image: NDArray[np.uint8], threshold: float = 0.0) -> NDArray[np.bool_]:
-    """Device mask (H, W) of one RGB window (H, W, 3) uint8: logit > ``threshold`` (0: probability 0.5)."""
+    """Device mask (H, W) of one RGB window (H, W, 3) uint8 (:func:`device_mask`)."""
     model.eval()
     logits = model.forward_window(to_input(image))
-    return np.asarray(logits[0, 0].numpy() > threshold)
+    return device_mask(logits[0].numpy(), threshold)

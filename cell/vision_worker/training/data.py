@@ -2,10 +2,11 @@
 
 A :class:`Windows` holds the windows of one split of a dataset directory (read with
 :mod:`cell.vision_worker.dataset`; ``split.json``: device-disjoint train / val lists), area-reduced by
-``scale`` once at load time (float16, 0..1; boxes in reduced pixels, soft device masks as the fraction of each
-reduced pixel on a device) — or, for a detector with the patch stem (``patch=True``), as its ``scale`` ×
-``scale`` patches at full resolution (uint8, C · scale² channels at the reduced size). :func:`batch` draws
-random crops with flips and noise; :func:`heat_targets` builds the detector's targets on its output grid.
+``scale`` once at load time (float16, 0..1; boxes in reduced pixels; soft device and contact masks as the
+fraction of each reduced pixel on a device, and on its contact with another) — or, for a detector with the
+patch stem (``patch=True``), as its ``scale`` × ``scale`` patches at full resolution (uint8, C · scale²
+channels at the reduced size). :func:`batch` draws random crops with flips and noise; :func:`heat_targets`
+builds the detector's targets on its output grid.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.vision_worker.dataset import read_window
+from cell.vision_worker.models.unet import contact_target
 
 F32 = NDArray[np.float32]
 
@@ -27,7 +29,7 @@ F32 = NDArray[np.float32]
 class Windows:
     """Reduced windows: images (C, h, w) float16 (patch: (C · scale², h, w) uint8, channel c · s² + dy · s + dx
     the full-resolution pixel (s · y + dy, s · x + dx) of channel c), boxes (n, 5) = class, x0, y0, x1, y1
-    (reduced px), masks."""
+    (reduced px), masks (2, h, w): device and contact."""
 
     names: list[str]
     images: list[NDArray[Any]]
@@ -60,8 +62,8 @@ def load_windows(root: str | Path, names: list[str], scale: int, channels: int =
         image, boxes, mask = read_window(root, name)
         rows, cols = image.shape[:2]
         size = (-(-cols // scale), -(-rows // scale))
-        m = (mask > 0).astype(np.float32)
-        red_m = cv2.resize(m, size, interpolation=cv2.INTER_AREA) if scale > 1 else m
+        m = np.stack([(mask > 0), contact_target(mask)]).astype(np.float32)  # device, contact
+        red_m = np.stack([cv2.resize(c, size, interpolation=cv2.INTER_AREA) for c in m]) if scale > 1 else m
         out.names.append(name)
         if patch:
             out.images.append(to_patches(image[..., :channels], scale))
@@ -126,7 +128,8 @@ def _crop_boxes(boxes: F32, y0: int, x0: int, h: int, w: int) -> F32:
 
 def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Generator,
           ) -> tuple[F32, list[F32], F32]:
-    """Images (B, C, h, w), boxes per image (reduced pixels of the crop), soft masks (B, 1, h, w)."""
+    """Images (B, C, h, w), boxes per image (reduced pixels of the crop), soft masks (B, 2, h, w): the
+    device and the contact between touching devices (:func:`~cell.vision_worker.models.unet.contact_target`)."""
     imgs, boxes, masks = [], [], []
     group = data.scale * data.scale if data.patch else 1  # channels per image channel
     for i in idx:
@@ -139,7 +142,7 @@ def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Gen
         if aug is not None and aug.crop is not None:
             ch, cw = min(aug.crop[0], H), min(aug.crop[1], W)
             y0, x0 = int(rng.integers(0, H - ch + 1)), int(rng.integers(0, W - cw + 1))
-            img, m = img[:, y0:y0 + ch, x0:x0 + cw], m[y0:y0 + ch, x0:x0 + cw]
+            img, m = img[:, y0:y0 + ch, x0:x0 + cw], m[..., y0:y0 + ch, x0:x0 + cw]
             b = _crop_boxes(b, y0, x0, ch, cw)
         b = b.copy()
         if aug is not None:
@@ -147,11 +150,11 @@ def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Gen
             s = data.scale if data.patch else 1
             if aug.flips and rng.random() < 0.5:
                 img = img.reshape(-1, s, s, h, w)[:, :, ::-1, :, ::-1].reshape(-1, h, w)  # patches flip too
-                m = m[:, ::-1]
+                m = m[..., ::-1]
                 b[:, [1, 3]] = w - b[:, [3, 1]]
             if aug.flips and rng.random() < 0.5:
                 img = img.reshape(-1, s, s, h, w)[:, ::-1, :, ::-1, :].reshape(-1, h, w)
-                m = m[::-1, :]
+                m = m[..., ::-1, :]
                 b[:, [2, 4]] = h - b[:, [4, 2]]
             img = img.copy()
             n_e = min(2, img.shape[0] // group) * group  # HE and TE
@@ -165,7 +168,7 @@ def batch(data: Windows, idx: list[int], aug: Augment | None, rng: np.random.Gen
             img = img.clip(0.0, 1.0)
         imgs.append(np.ascontiguousarray(img))
         boxes.append(b)
-        masks.append(np.ascontiguousarray(m)[None])
+        masks.append(np.ascontiguousarray(m))
     return np.stack(imgs).astype(np.float32), boxes, np.stack(masks).astype(np.float32)
 
 

@@ -34,7 +34,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -320,7 +320,12 @@ def _det_step(small_box_cells: float) -> Callable[[nn.Module, Tensor, list[Any],
 
 
 def _seg_step(model: nn.Module, imgs: Tensor, _boxes: list[Any], masks: Tensor) -> Tensor:
-    return dice_bce(model(imgs), masks)
+    """Dice + BCE on the device mask, and on the contact where the model has that output."""
+    logits = model(imgs)
+    loss = dice_bce(logits[:, :1], masks[:, :1])
+    if logits.shape[1] > 1:
+        loss = loss + dice_bce(logits[:, 1:2], masks[:, 1:2])
+    return loss
 
 
 def train_detector(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainConfig(),
@@ -399,15 +404,37 @@ def write_device_threshold(run: str | Path, dataset: Datasets,
     return entry
 
 
+def with_contact(model: UNet) -> UNet:
+    """``model`` with the contact output beside its device output: the same device logits, a contact
+    logit that starts at about −4 (probability 0.02) everywhere. A model that has it is returned as is."""
+    if model.config.outputs >= 2:
+        return model
+    grown = UNet(replace(model.config, outputs=2))
+    state = model.state_dict()
+    own = grown.state_dict()
+    for k, v in state.items():
+        if k == "out.weight":
+            own[k][:1] = v
+            own[k][1:] = 0.0
+        elif k == "out.bias":
+            own[k][:1] = v
+            own[k][1:] = -4.0
+        else:
+            own[k] = v
+    grown.load_state_dict(own)
+    return grown
+
+
 def train_segmenter(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainConfig(),
                     progress: Progress | None = stderr_progress) -> TrainResult:
-    """Train a :class:`UNet` on ``dataset``; checkpoints and manifest into ``out``."""
+    """Train a :class:`UNet` with the device and contact outputs on ``dataset`` (an ``init`` with the device
+    output alone gains the contact output: :func:`with_contact`); checkpoints and manifest into ``out``."""
     with _deterministic(cfg.seed, cfg.threads):
         if cfg.init is not None:
-            model = load_segmenter(cfg.init).train()
+            model = with_contact(load_segmenter(cfg.init)).train()
             if model.config.scale != cfg.scale:
                 raise ValueError(f"{cfg.init}: scale {model.config.scale}, not the configured {cfg.scale}")
         else:
             kw = {} if cfg.width is None else {"width": cfg.width}
-            model = UNet(UNetConfig(scale=cfg.scale, **kw))
+            model = UNet(UNetConfig(scale=cfg.scale, outputs=2, **kw))
         return _fit("segmenter", model, _seg_step, dataset, out, cfg, progress)
