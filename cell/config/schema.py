@@ -68,6 +68,8 @@ class DetectorConfig:
     threshold_drift_kev_per_h: float = setting(0.0, 0.0, 20.0, "twin: how fast each pixel's thresholds leave "
                                                "their flat-field values, keV per hour (standard deviation)")
     flat_field_age_h: float = setting(0.0, 0.0, 1000.0, "twin: hours from the flat field to the first line")
+    blur_mm: float = setting(0.0, 0.0, 10.0, "twin: standard deviation of the image's blur across the line "
+                             "(the focal spot's penumbra, charge spread between pixels; 0: none)")
     fan_beam: bool = setting(False, doc="the source is a point over the belt: the twin renders oblique rays "
                              "(magnification and parallax across the belt) and the vision worker corrects "
                              "each job's grip point for them; off: vertical rays, the twin's ideal scanner")

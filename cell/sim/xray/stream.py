@@ -169,14 +169,15 @@ class XrayLineStream:
     material of the scene; ``pitch_mm`` is its pixel pitch, also the line pitch along travel (square
     pixels); ``fan`` the scanner's fan beam (None: vertical rays); ``drift`` how its pixels move away
     from the flat field (None: they do not; the response must carry threshold slopes for a threshold
-    drift); ``wear`` the dirt and scratches on the belt (None: a clean belt). Raises ValueError on a scene
-    material missing from the response or a bad setting.
+    drift); ``wear`` the dirt and scratches on the belt (None: a clean belt); ``blur_mm`` the standard
+    deviation of the image's blur across the line (0: none). Raises ValueError on a scene material missing
+    from the response or a bad setting.
     """
 
     def __init__(self, scene: Scene, response: BeamResponse, pitch_mm: float, counts_per_mm: float, seed: int,
                  *, start_encoder_count: int = 0, start_ns: int = 0, block_lines: int = 64,
                  supersample: int = 1, fan: FanBeam | None = None, drift: DriftMap | None = None,
-                 wear: BeltWear | None = None) -> None:
+                 wear: BeltWear | None = None, blur_mm: float = 0.0) -> None:
         problems = []
         names = [m.name for m in response.materials]
         missing = sorted(scene.materials - set(names))
@@ -184,6 +185,8 @@ class XrayLineStream:
             problems.append(f"response lacks materials {missing}")
         if not pitch_mm > 0.0 or not counts_per_mm > 0.0:
             problems.append(f"pitch_mm {pitch_mm} and counts_per_mm {counts_per_mm} must be > 0")
+        if not 0.0 <= blur_mm < 100.0:
+            problems.append(f"blur_mm {blur_mm} must be in [0, 100)")
         if block_lines < 1 or supersample < 1:
             problems.append(f"block_lines {block_lines} and supersample {supersample} must be >= 1")
         if problems:
@@ -199,6 +202,7 @@ class XrayLineStream:
         self.fan = fan
         self.drift = drift
         self.wear = wear
+        self.blur_mm = float(blur_mm)
         slopes = response.slope_te is not None and response.slope_he is not None
         self._open_slopes = ((response.slope_te.sum(axis=1), response.slope_he.sum(axis=1))  # type: ignore[union-attr]
                              if drift is not None and slopes else None)
@@ -317,11 +321,25 @@ class XrayLineStream:
             te[:, cols], he[:, cols] = expected_counts(sub, path)
             if slopes is not None:
                 slopes[0][:, cols], slopes[1][:, cols] = threshold_slopes(sub, path)
+        if self.blur_mm > 0.0:
+            te, he = self._blurred(te, self._open_te), self._blurred(he, self._open_he)
         if self.drift is None:
             return te, he
         d_te, d_he = self.drift.apply(first_line, te.astype(np.float64), he.astype(np.float64),
                                       *(slopes if slopes is not None else (None, None)))
         return d_te.astype(np.float32), d_he.astype(np.float32)
+
+    def _blurred(self, counts: Float32Array, open_counts: Float32Array) -> Float32Array:
+        """The counts with the object's image blurred across the line: each pixel's transmission (counts
+        over its open-beam counts) smoothed with a Gaussian of ``blur_mm``, times its own open-beam counts
+        (so a dead pixel stays dead, and the blur acts on the image, not on the pixels' gains)."""
+        from scipy.ndimage import gaussian_filter1d
+
+        live = open_counts > 0.0
+        t = np.where(live, counts / np.where(live, open_counts, 1.0), 1.0)
+        t = gaussian_filter1d(t, self.blur_mm / self.pitch_mm, axis=1, mode="nearest")
+        out: Float32Array = (t * open_counts).astype(np.float32)
+        return out
 
     def path_mm(self, first_line: int, n_lines: int) -> Float32Array:
         """Path lengths (n_lines, n_pixels, materials in ``response.materials`` order) of these lines (a
@@ -457,7 +475,8 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     share one between streams. The count level, dead time, charge sharing and drift:
     :func:`detector_settings` (the drift rates from ``default_rng([seed, 3])``); the rays: the configured
     fan beam (:meth:`FanBeam.from_config`); the belt's dirt and scratches at the configured densities
-    (:meth:`BeltWear.draw` from ``default_rng([seed, 4])``, a loop twice the belt's length)."""
+    (:meth:`BeltWear.draw` from ``default_rng([seed, 4])``, a loop twice the belt's length); the image's
+    blur across the line, ``blur_mm``."""
     det = config.detector
     settings = detector or detector_settings(config)
     spec = spectrum or tube_spectrum(det.tube_voltage_kv)
@@ -470,7 +489,7 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
                           seed, start_encoder_count=start_encoder_count, start_ns=start_ns,
                           block_lines=block_lines, supersample=supersample, fan=FanBeam.from_config(det),
                           drift=draw_drift(settings, np.random.default_rng([seed, 3]), factor),
-                          wear=belt_wear(config, seed, belt))
+                          wear=belt_wear(config, seed, belt), blur_mm=det.blur_mm)
 
 
 def belt_wear(config: CellConfig, seed: int, belt: BeltLayer = DEFAULT_BELT) -> BeltWear | None:

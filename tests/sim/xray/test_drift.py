@@ -120,3 +120,30 @@ def test_a_stale_flat_field_leaves_streaks_as_large_as_the_drift() -> None:
                                                    * s.response.slope_te.sum(axis=1) / s._open_te)  # type: ignore[union-attr]
     assert float(np.std(ratio)) > 0.02
     assert np.corrcoef(ratio, predicted)[0, 1] > 0.95
+
+
+def test_the_blur_spreads_an_edge_as_a_gaussian_of_its_width_and_keeps_the_open_beam() -> None:
+    """A steel plate's edge, blurred by 0.8 mm: the transmission across it is the error function of the
+    distance to the edge over σ√2 (by hand), and the open belt beside it is untouched."""
+    import math
+
+    from cell.sim.xray.devices import Device, Part, Rect
+
+    plate = Device("bracket", (Part("plate", "steel", Rect(60.0, 20.0), 1.0),), ())
+    scene = sc.device_scene([(plate, (40.0, 30.0), 0.0)], WIDTH_MM)   # its edges at y = 20 and 40 mm
+    cfg = CellConfig(detector=DetectorConfig(active_width_mm=WIDTH_MM, blur_mm=0.8))
+    sharp = st.make_stream(scene, CellConfig(detector=DetectorConfig(active_width_mm=WIDTH_MM)), 2)
+    soft = st.make_stream(scene, cfg, 2)
+    row = int(40.0 / soft.pitch_mm)
+    t_sharp = sharp.expected(row, 1)[0][0] / sharp._open_te
+    t_soft = soft.expected(row, 1)[0][0] / soft._open_te
+    y = (np.arange(soft.n_pixels) + 0.5) * soft.pitch_mm
+    inside, outside = float(np.median(t_sharp[(y > 25) & (y < 35)])), 1.0
+    # the Gaussian-blurred step of a pixel grid: the mean of erf over the pixel's width
+    want = np.array([outside + (inside - outside) * 0.5 * (math.erf((v - 20.0) / (0.8 * math.sqrt(2)))
+                                                          - math.erf((v - 40.0) / (0.8 * math.sqrt(2))))
+                     for v in y])
+    near = (np.abs(y - 20.0) < 3.0)
+    assert np.max(np.abs(t_soft[near] - want[near])) < 0.03
+    assert np.max(np.abs(t_sharp[near] - want[near])) > 0.2
+    np.testing.assert_allclose(t_soft[y < 15], 1.0, rtol=1e-6)
