@@ -75,7 +75,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         return export_command(args.data, args.format, args.out)
     cfg = load_config(args.config)
     if args.dataset_command == "make":
-        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching)
+        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching,
+                            random_scanner_draw=args.random_scanner)
     return kinds_command(cfg, args.out, args.seed)
 
 
@@ -421,6 +422,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "sorts; default: all kinds, as before)")
     p_make.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
                         help="share of devices laid against the previous one, touching it (0)")
+    p_make.add_argument("--random-scanner", action="store_true",
+                        help="a scanner and belt drawn from the seed for training for transfer: tube voltage, "
+                             "thresholds, flux, drift, blur, dead time, charge sharing, fan beam, belt wear "
+                             "(decision 0024; the manifest records the draw)")
     p_make.set_defaults(func=_cmd_dataset)
     p_export = ds_sub.add_parser("export", help="write a dataset directory as COCO or YOLO, for a labelling tool "
                                                 "(decision 0020)")

@@ -55,6 +55,44 @@ class DatasetSummary:
     out: str
 
 
+SCANNER_RANGES: dict[str, tuple[float, float]] = {
+    "tube_voltage_kv": (130.0, 190.0),       # the paper's 160 kV ± 30
+    "he_threshold_kev": (50.0, 70.0),        # 60 keV ± 10
+    "te_threshold_kev": (8.0, 14.0),
+    "open_beam_counts_te": (1000.0, 3000.0),  # the flux: half to one and a half times today's
+    "gain_drift_per_h": (0.0, 0.02),
+    "threshold_drift_kev_per_h": (0.0, 0.5),
+    "flat_field_age_h": (0.0, 4.0),
+    "blur_mm": (0.0, 0.4),
+    "charge_cloud_um": (0.0, 10.0),
+    "dead_time_ns": (0.0, 20.0),
+    "source_height_mm": (700.0, 1200.0),
+    "beam_centre_mm": (300.0, 500.0),
+}
+"""The ranges :func:`random_scanner` draws a training scanner's detector settings from (uniform)."""
+
+BELT_RANGES: dict[str, tuple[float, float]] = {"dirt_per_m2": (0.0, 200.0), "scratches_per_m2": (0.0, 20.0)}
+"""The ranges :func:`random_scanner` draws a training belt's wear from (uniform)."""
+
+FAN_BEAM_SHARE = 0.8
+"""Share of the training scanners with a fan beam (the rest: vertical rays)."""
+
+
+def random_scanner(cfg: CellConfig, rng: np.random.Generator) -> CellConfig:
+    """``cfg`` with a scanner and belt drawn for training for transfer (decision 0024): every setting of
+    :data:`SCANNER_RANGES` and :data:`BELT_RANGES` uniform in its range, a fan beam with probability
+    :data:`FAN_BEAM_SHARE`. The source stays below the detector (``source_detector_mm`` is raised above
+    the source where it has to be)."""
+    from dataclasses import replace
+
+    det: dict[str, Any] = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in SCANNER_RANGES.items()}
+    belt: dict[str, Any] = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in BELT_RANGES.items()}
+    fan = bool(rng.random() < FAN_BEAM_SHARE)
+    detector = replace(cfg.detector, **det, fan_beam=fan,
+                       source_detector_mm=max(cfg.detector.source_detector_mm, det["source_height_mm"] + 50.0))
+    return replace(cfg, detector=detector, belt=replace(cfg.belt, **belt))
+
+
 def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
     """Dark and flat of the twin's detector drawn from ``seed``: no photons, then an empty belt, at the
     moment of the flat field (``flat_field_age_h`` before the scene's first line: the pixels have not
@@ -222,10 +260,13 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
-                 touching: float = 0.0) -> int:
+                 touching: float = 0.0, random_scanner_draw: bool = False) -> int:
     """`cell dataset make`: :func:`make_dataset`, and one line of its figures; 2 for a reserved seed or a
-    touching share outside 0 … 1 (said on stderr)."""
+    touching share outside 0 … 1 (said on stderr). ``random_scanner_draw``: the scanner and belt drawn by
+    :func:`random_scanner` from ``default_rng([seed, 7])`` (the manifest's ``twin`` says which)."""
     try:
+        if random_scanner_draw:
+            cfg = random_scanner(cfg, np.random.default_rng([seed, 7]))
         s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching)
     except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
