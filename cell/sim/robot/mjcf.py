@@ -13,8 +13,10 @@ belt from detector pixel 0, z up from the belt surface. The model holds
 * the devices as free boxes, each with an inactive ``weld`` to the platform that the valve switches on;
 * the bin: an open box beside the belt, its rim at belt height, below the layout's drop point.
 
-Robot geoms are visual only (they collide with nothing); devices collide with the belt, the bin, the floor
-and each other.
+Robot geoms are visual only (they collide with nothing); devices collide with the belt, the bin and the
+floor, not with each other: a device is a box around its outline, and two devices whose outlines touch on
+the belt (the X-ray scene lays them so) have boxes that overlap where the real devices do not, which
+MuJoCo would answer by pushing them apart.
 """
 
 from __future__ import annotations
@@ -77,7 +79,8 @@ def grip_weld(device_id: int) -> str:
 
 SIDES = ("a", "b")
 
-# Contact bits: devices collide with everything that can carry them; belt, bin and floor not with each other.
+# Contact bits: devices collide with what can carry them (belt, bin, floor), not with each other (their boxes
+# overlap where touching outlines do not); belt, bin and floor not with each other.
 _DEVICE_TYPE, _ENV_TYPE, _BELT_TYPE = 1, 2, 4
 
 
@@ -393,7 +396,7 @@ def build_mjcf(cfg: CellConfig, devices: Sequence[DeviceBody] = (), params: Twin
     _sub(_sub(default, "default", class_="visual"), "geom", contype="0", conaffinity="0", group="1", mass="0")
     _sub(_sub(default, "default", class_="env"), "geom", contype=str(_ENV_TYPE), conaffinity="0")
     _sub(_sub(default, "default", class_="device"), "geom", contype=str(_DEVICE_TYPE),
-         conaffinity=str(_DEVICE_TYPE | _ENV_TYPE | _BELT_TYPE), friction="0.8 0.005 0.0001", condim="3",
+         conaffinity=str(_ENV_TYPE | _BELT_TYPE), friction="0.8 0.005 0.0001", condim="3",
          rgba="0.3 0.5 0.8 1")
     closure = _sub(default, "default", class_="closure")
     tc = max(p.constraint_timeconst_s, 2.0 * p.timestep_s)
