@@ -57,32 +57,86 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 CELL_CLASS: Mapping[str, str] = {
-    "18650": "cylindrical", "21700": "cylindrical", "pouch": "pouch", "CR2032": "button",
-    "CR2025": "button", "CR2016": "button", "CR1632": "button", "SR626": "button", "AA": "other",
-    "AAA": "other", "prismatic": "other",
+    "18650": "cylindrical", "21700": "cylindrical", "14500": "cylindrical", "13350": "cylindrical",
+    "pouch": "pouch", "CR2032": "button", "CR2025": "button", "CR2016": "button", "CR1632": "button",
+    "SR626": "button", "LIR1054": "button", "AA": "other", "AAA": "other", "prismatic": "other",
 }
 """The class of every cell type the generator makes."""
 
-BATTERY_LABELS: Mapping[str, tuple[str, int, int]] = {
-    "phone": ("pouch", 1, 1),
-    "tablet": ("pouch", 1, 3),
-    "power_bank_pouch": ("pouch", 1, 2),
-    "power_bank_18650": ("cylindrical", 1, 4),
-    "laptop_pack": ("cylindrical", 3, 8),
-    "remote": ("other", 2, 2),
-    "toy": ("other", 1, 4),
-    "watch": ("button", 1, 1),
-    "key_fob": ("button", 1, 1),
-    "pcb_gadget": ("", 0, 0),
-    "charger": ("", 0, 0),
-    "bracket": ("", 0, 0),
-    "cable": ("", 0, 0),
-}
-"""kind → (battery class, fewest, most batteries) a generated device of that kind has."""
+_ALL_CLASSES: tuple[str, ...] = tuple(dict.fromkeys(CELL_CLASS.values()))
 
-KINDS: tuple[str, ...] = tuple(BATTERY_LABELS)
-BATTERY_KINDS: tuple[str, ...] = tuple(k for k, (_, _, most) in BATTERY_LABELS.items() if most > 0)
+
+@dataclass(frozen=True)
+class KindLabel:
+    """What a device of a kind holds: the classes of its batteries, how many today's layout holds
+    (``fewest`` … ``most``), and how many its layout variants hold (``varied``; None: as many).
+
+    A battery kind drawn empty (:attr:`Variety.empty_share`) holds none whatever the table says."""
+
+    classes: tuple[str, ...]
+    fewest: int
+    most: int
+    varied: tuple[int, int] | None = None
+
+    @property
+    def holds_battery(self) -> bool:
+        """Whether a device of the kind (not drawn empty) holds batteries."""
+        return self.most > 0
+
+    def counts(self, variants: bool) -> tuple[int, int]:
+        """(fewest, most) batteries, with or without the layout variants."""
+        return self.varied if variants and self.varied is not None else (self.fewest, self.most)
+
+
+_NONE = KindLabel((), 0, 0)
+
+LABELS: Mapping[str, KindLabel] = {
+    "phone": KindLabel(("pouch",), 1, 1),
+    "tablet": KindLabel(("pouch",), 1, 3),
+    "power_bank_pouch": KindLabel(("pouch",), 1, 2),
+    "power_bank_18650": KindLabel(("cylindrical",), 1, 4, (1, 6)),
+    "laptop_pack": KindLabel(("cylindrical",), 3, 8, (3, 12)),
+    "remote": KindLabel(("other",), 2, 2, (2, 4)),
+    "toy": KindLabel(("other",), 1, 4),
+    "watch": KindLabel(("button",), 1, 1),
+    "key_fob": KindLabel(("button",), 1, 1, (1, 2)),
+    "pcb_gadget": _NONE,
+    "charger": _NONE,
+    "bracket": _NONE,
+    "cable": _NONE,
+    # the further families (Variety.new_kinds; generators in cell.sim.xray.families)
+    "dc_motor": _NONE,
+    "hard_disk": _NONE,
+    "transformer": _NONE,
+    "loudspeaker": _NONE,
+    "relay_board": _NONE,
+    "vape": KindLabel(("cylindrical", "pouch"), 1, 1),
+    "earbuds_case": KindLabel(("pouch", "button"), 1, 3),
+    "smartwatch": KindLabel(("pouch",), 1, 1),
+    "toothbrush": KindLabel(("cylindrical",), 1, 1),
+    # a cell lying on the belt by itself (Variety.loose_cell_share)
+    "loose_cell": KindLabel(_ALL_CLASSES, 1, 1),
+}
+"""Every kind the generator makes → what its devices hold: the one table of the twin's labels."""
+
+EXTRA_KINDS: tuple[str, ...] = ("dc_motor", "hard_disk", "transformer", "loudspeaker", "relay_board", "vape",
+                                "earbuds_case", "smartwatch", "toothbrush")
+"""The further families of WEEE, outside the default pools (:attr:`Variety.new_kinds` adds them)."""
+LOOSE_CELL = "loose_cell"
+"""The kind of a cell lying on the belt by itself (:attr:`Variety.loose_cell_share`)."""
+
+KINDS: tuple[str, ...] = tuple(k for k in LABELS if k not in EXTRA_KINDS and k != LOOSE_CELL)
+"""The default pool: the kinds today's models were trained on."""
+ALL_KINDS: tuple[str, ...] = tuple(LABELS)
+
+BATTERY_LABELS: Mapping[str, tuple[str, int, int]] = {
+    k: (LABELS[k].classes[0] if LABELS[k].classes else "", LABELS[k].fewest, LABELS[k].most) for k in KINDS}
+"""kind → (battery class, fewest, most batteries) a device of a default kind has with today's layouts."""
+
+BATTERY_KINDS: tuple[str, ...] = tuple(k for k in KINDS if LABELS[k].holds_battery)
 BATTERY_FREE_KINDS: tuple[str, ...] = tuple(k for k in KINDS if k not in BATTERY_KINDS)
+EXTRA_BATTERY_KINDS: tuple[str, ...] = tuple(k for k in EXTRA_KINDS if LABELS[k].holds_battery)
+EXTRA_BATTERY_FREE_KINDS: tuple[str, ...] = tuple(k for k in EXTRA_KINDS if k not in EXTRA_BATTERY_KINDS)
 
 _ARC_POINTS = 16  # boundary points per quarter circle
 
@@ -287,8 +341,10 @@ class Part:
 
 @dataclass(frozen=True)
 class Battery:
-    """A battery's label: class, cell type, footprint (a shape placed in the device frame) and height (the
-    cell stands on the device's underside from 0 to ``height_mm``: what a fan beam's label box needs)."""
+    """A battery's label: class, cell type, footprint (a shape placed in the device frame) and the heights it
+    spans: from ``z_mm`` above the device's underside to ``z_mm + height_mm`` (what a fan beam's label box
+    needs). Today's layouts put every cell on the underside (``z_mm`` 0); a cell stacked over another, or
+    one in a device turned over (:func:`upside_down`), begins higher."""
 
     cls: str
     cell: str
@@ -296,6 +352,7 @@ class Battery:
     centre_mm: tuple[float, float]
     angle_rad: float = 0.0
     height_mm: float = 0.0
+    z_mm: float = 0.0
 
     def boundary_mm(self) -> FloatArray:
         """Points on the battery's outline in the device frame."""
@@ -357,8 +414,10 @@ class _Build:
     """Parts and batteries collected in the device frame; ``frame`` places sub-assemblies."""
 
     rng: np.random.Generator
+    vary: np.random.Generator | None = None  # the layout variants' draws (None: today's layouts)
     parts: list[Part] = field(default_factory=list)
     batteries: list[Battery] = field(default_factory=list)
+    cell_parts: list[tuple[int, int]] = field(default_factory=list)  # each battery's parts: [first, last)
 
     def u(self, lo: float, hi: float) -> float:
         return float(self.rng.uniform(lo, hi))
@@ -378,12 +437,12 @@ class _Build:
         self.add(name, material, Rect(length, width, radius, wall), t, at, angle, fill, z)
 
     def circle(self, name: str, material: str, t: float, at: tuple[float, float], radius: float,
-               inner: float = 0.0) -> None:
-        self.add(name, material, Circle(radius, inner), t, at)
+               inner: float = 0.0, fill: float = 1.0, z: float = 0.0) -> None:
+        self.add(name, material, Circle(radius, inner), t, at, fill=fill, z=z)
 
     def cyl(self, name: str, material: str, at: tuple[float, float], length: float, radius: float,
-            angle: float = 0.0, inner: float = 0.0, fill: float = 1.0) -> None:
-        self.add(name, material, Cylinder(length, radius, inner), 2.0 * radius, at, angle, fill)
+            angle: float = 0.0, inner: float = 0.0, fill: float = 1.0, z: float = 0.0) -> None:
+        self.add(name, material, Cylinder(length, radius, inner), 2.0 * radius, at, angle, fill, z)
 
     def shell(self, material: str, at: tuple[float, float], length: float, width: float, height: float,
               wall: float, radius: float, angle: float = 0.0) -> None:
@@ -401,9 +460,20 @@ class _Build:
         self.circle("screw_shank", "steel", self.u(2.0, 5.0), at, self.u(0.5, 0.6) * head)
 
     def battery(self, cell: str, shape: Shape, at: tuple[float, float], angle: float = 0.0,
-                height: float = 0.0) -> None:
+                height: float = 0.0, first_part: int | None = None, z: float = 0.0) -> None:
+        """The label of the cell whose parts are those from ``first_part`` on (what an emptied device loses)."""
         self.batteries.append(Battery(CELL_CLASS[cell], cell, shape, (float(at[0]), float(at[1])),
-                                      float(angle), float(height)))
+                                      float(angle), float(height), float(z)))
+        self.cell_parts.append((len(self.parts) if first_part is None else first_part, len(self.parts)))
+
+    def variant(self, options: Sequence[str], default: str) -> str:
+        """One of the layout variants (uniformly), or ``default`` when they are off (no draw)."""
+        return default if self.vary is None else str(self.vary.choice(list(options)))
+
+    def vu(self, lo: float, hi: float) -> float:
+        """A layout variant's uniform draw (from the variants' generator; call only when they are on)."""
+        assert self.vary is not None
+        return float(self.vary.uniform(lo, hi))
 
     def device(self, kind: str) -> Device:
         return Device(kind, tuple(self.parts), tuple(self.batteries))
@@ -418,44 +488,54 @@ def _at(origin: tuple[float, float], angle: float, local: tuple[float, float]) -
 # --- batteries ------------------------------------------------------------------------------------------
 
 def _pouch(b: _Build, at: tuple[float, float], length: float, width: float, stack_mm: float,
-           angle: float = 0.0) -> None:
+           angle: float = 0.0, z: float = 0.0) -> None:
     """A Li-ion pouch cell (DESIGN.md §8: stack ≈ 2.5 g/cm³) with its Al-laminate foil, side seals folded
-    (1.5 mm), and the protection board (PCM) at one end, all inside the labelled footprint."""
+    (1.5 mm), and the protection board (PCM) at one end, all inside the labelled footprint; ``z`` above
+    the underside."""
+    first = len(b.parts)
     pcm = b.u(4.0, 6.0)
     body = length - pcm
     body_c = _at(at, angle, (-pcm / 2, 0.0))
-    b.rect("pouch_stack", "li_ion_pouch", stack_mm, body_c, body - 1.0, width - 3.0, angle, 1.0)
-    b.rect("pouch_foil", "aluminium", 0.08, body_c, body, width, angle, 1.0)  # 2 × 40 µm Al laminate
+    b.rect("pouch_stack", "li_ion_pouch", stack_mm, body_c, body - 1.0, width - 3.0, angle, 1.0, z=z)
+    b.rect("pouch_foil", "aluminium", 0.08, body_c, body, width, angle, 1.0, z=z)  # 2 × 40 µm Al laminate
     pcm_c = _at(at, angle, (length / 2 - pcm / 2, 0.0))
-    b.rect("pcm_board", "fr4", 0.8, pcm_c, pcm - 0.5, width - 6.0, angle)
-    b.rect("pcm_copper", "copper", 0.07, pcm_c, pcm - 0.5, width - 6.0, angle)
+    b.rect("pcm_board", "fr4", 0.8, pcm_c, pcm - 0.5, width - 6.0, angle, z=z)
+    b.rect("pcm_copper", "copper", 0.07, pcm_c, pcm - 0.5, width - 6.0, angle, z=z)
     for k in range(b.i(2, 4)):
         y = (k + 0.5) / 4.0 * (width - 10.0) - (width - 10.0) / 2
-        b.rect("pcm_ic", "fr4", 0.9, _at(pcm_c, angle, (0.0, y)), 2.5, 3.0, angle)
+        b.rect("pcm_ic", "fr4", 0.9, _at(pcm_c, angle, (0.0, y)), 2.5, 3.0, angle, z=z)
     for side in (-1, 1):  # nickel tabs (steel stands in for nickel)
         b.rect("pouch_tab", "steel", 0.1, _at(at, angle, (length / 2 - pcm - 1.0, side * width / 5)),
-               5.0, 3.5, angle)
-    b.battery("pouch", Rect(length, width), at, angle, stack_mm + 0.08)
+               5.0, 3.5, angle, z=z)
+    b.battery("pouch", Rect(length, width), at, angle, stack_mm + 0.08, first, z)
 
 
-def _cylindrical(b: _Build, at: tuple[float, float], angle: float, cell: str = "18650") -> None:
-    """An 18650 (Ø18 × 65 mm) or 21700 (Ø21 × 70 mm) Li-ion cell lying flat, axis along ``angle``:
-    steel can 0.25 mm, jelly roll ≈ 2.6 g/cm³ round a 1 mm mandrel hole, steel end caps, PVC wrap."""
-    radius, length = (9.0, 65.0) if cell == "18650" else (10.5, 70.0)
+_CYLINDERS = {"18650": (9.0, 65.0), "21700": (10.5, 70.0), "14500": (7.0, 50.0), "13350": (6.5, 35.0)}
+"""Cylindrical Li-ion cell types: (radius, length) mm, as the type's name says (Ø·10, length in mm)."""
+
+
+def _cylindrical(b: _Build, at: tuple[float, float], angle: float, cell: str = "18650",
+                z: float = 0.0) -> None:
+    """An 18650 (Ø18 × 65 mm), 21700 (Ø21 × 70 mm), 14500 (Ø14 × 50 mm) or 13350 (Ø13 × 35 mm) Li-ion cell
+    lying flat, axis along ``angle``: steel can 0.25 mm, jelly roll ≈ 2.6 g/cm³ round a 1 mm mandrel hole,
+    steel end caps, PVC wrap; ``z`` above the underside."""
+    first = len(b.parts)
+    radius, length = _CYLINDERS[cell]
     can = b.u(0.2, 0.3)
-    b.cyl("can", "steel", at, length - 1.0, radius, angle, inner=radius - can)
-    b.cyl("jelly_roll", "jelly_roll_18650", at, length - 3.0, radius - can - 0.05, angle, inner=1.0)
+    b.cyl("can", "steel", at, length - 1.0, radius, angle, inner=radius - can, z=z)
+    b.cyl("jelly_roll", "jelly_roll_18650", at, length - 3.0, radius - can - 0.05, angle, inner=1.0, z=z)
     for side in (-1, 1):
-        b.cyl("end_cap", "steel", _at(at, angle, (side * (length / 2 - 0.75), 0.0)), 0.5, radius, angle)
+        b.cyl("end_cap", "steel", _at(at, angle, (side * (length / 2 - 0.75), 0.0)), 0.5, radius, angle, z=z)
     b.cyl("top_assembly", "steel", _at(at, angle, (length / 2 - 1.8, 0.0)), 1.5, radius - 0.5, angle,
-          fill=0.4)  # vent, PTC and CID: a porous stack of steel and aluminium discs
-    b.cyl("wrap", "belt_pvc", at, length, radius + 0.1, angle, inner=radius)  # PVC sleeve
-    b.battery(cell, Rect(length, 2 * radius + 0.2), at, angle, 2 * radius + 0.2)
+          fill=0.4, z=z)  # vent, PTC and CID: a porous stack of steel and aluminium discs
+    b.cyl("wrap", "belt_pvc", at, length, radius + 0.1, angle, inner=radius, z=z)  # PVC sleeve
+    b.battery(cell, Rect(length, 2 * radius + 0.2), at, angle, 2 * radius + 0.2, first, z)
 
 
 def _alkaline(b: _Build, at: tuple[float, float], angle: float, cell: str) -> None:
     """An alkaline AA (Ø14.5 × 50.5 mm) or AAA (Ø10.5 × 44.5 mm) cell: steel can, MnO2 cathode ring,
     zinc gel anode core round a brass nail (copper stands in for brass), steel end caps."""
+    first = len(b.parts)
     radius, length = (7.25, 50.5) if cell == "AA" else (5.25, 44.5)
     b.cyl("can", "steel", at, length - 1.0, radius, angle, inner=radius - 0.25)
     b.cyl("cathode", "alkaline_cathode", at, length - 4.0, radius - 0.25, angle, inner=0.6 * radius)
@@ -464,37 +544,42 @@ def _alkaline(b: _Build, at: tuple[float, float], angle: float, cell: str) -> No
     for side in (-1, 1):
         b.cyl("end_cap", "steel", _at(at, angle, (side * (length / 2 - 0.5), 0.0)), 0.4, radius, angle)
     b.cyl("terminal", "steel", _at(at, angle, (length / 2 - 0.75, 0.0)), 1.5, 0.38 * radius, angle)
-    b.battery(cell, Rect(length, 2 * radius), at, angle, 2 * radius)
+    b.battery(cell, Rect(length, 2 * radius), at, angle, 2 * radius, first)
 
 
 _COINS = {"CR2032": (10.0, 3.2), "CR2025": (10.0, 2.5), "CR2016": (10.0, 1.6), "CR1632": (8.0, 3.2),
-          "SR626": (3.4, 2.6)}
+          "SR626": (3.4, 2.6), "LIR1054": (5.0, 5.4)}
 
 
-def _coin(b: _Build, at: tuple[float, float], cell: str) -> None:
+def _coin(b: _Build, at: tuple[float, float], cell: str, z: float = 0.0) -> None:
     """A button cell (DESIGN.md §8: CR2032 Ø20 × 3.2 mm): steel can and cap (two 0.25 mm faces), the
     upright side wall, polymer gasket, and the cell's chemistry: a lithium cell (CR) an MnO2 cathode pellet
     and a lithium anode, a silver-oxide cell (SR626) an Ag2O pellet and a gelled zinc anode of about equal
-    height."""
+    height; a rechargeable Li-ion coin (LIR1054, Ø10 × 5.4 mm, the earbuds' cell) a small jelly roll. ``z``
+    above the underside."""
+    first = len(b.parts)
     radius, height = _COINS[cell]
     inner = height - 0.5
-    b.circle("can", "steel", 0.5, at, radius)
-    b.circle("can_wall", "steel", inner, at, radius, radius - 0.3)
-    b.circle("gasket", "abs_pc", inner, at, radius - 0.3, max(radius - 1.0, 0.5))
+    b.circle("can", "steel", 0.5, at, radius, z=z)
+    b.circle("can_wall", "steel", inner, at, radius, radius - 0.3, z=z)
+    b.circle("gasket", "abs_pc", inner, at, radius - 0.3, max(radius - 1.0, 0.5), z=z)
     core = max(radius - 1.2, 1.0)
     if cell.startswith("SR"):
-        b.circle("cathode", "silver_oxide_cathode", 0.45 * inner, at, core)
-        b.circle("anode", "alkaline_anode", 0.45 * inner, at, core)
+        b.circle("cathode", "silver_oxide_cathode", 0.45 * inner, at, core, z=z)
+        b.circle("anode", "alkaline_anode", 0.45 * inner, at, core, z=z)
+    elif cell.startswith("LIR"):
+        b.circle("jelly_roll", "jelly_roll_18650", 0.9 * inner, at, core, z=z)
     else:
-        b.circle("cathode", "mno2_cathode", 0.55 * inner, at, core)
-        b.circle("anode", "lithium", 0.3 * inner, at, core)
-    b.battery(cell, Circle(radius), at, height=height)
+        b.circle("cathode", "mno2_cathode", 0.55 * inner, at, core, z=z)
+        b.circle("anode", "lithium", 0.3 * inner, at, core, z=z)
+    b.battery(cell, Circle(radius), at, height=height, first_part=first, z=z)
 
 
 def _prismatic(b: _Build, at: tuple[float, float], length: float, width: float, height: float,
                angle: float = 0.0) -> None:
     """A prismatic Li-ion cell: aluminium can (0.3 mm faces and side walls), flattened jelly roll, steel
     top cap, with its protection board at the cap end; class ``other``."""
+    first = len(b.parts)
     pcm = 5.0
     body_c = _at(at, angle, (-pcm / 2, 0.0))
     body = length - pcm
@@ -505,17 +590,19 @@ def _prismatic(b: _Build, at: tuple[float, float], length: float, width: float, 
     pcm_c = _at(at, angle, (length / 2 - pcm / 2, 0.0))
     b.rect("pcm_board", "fr4", 0.8, pcm_c, pcm - 0.5, width - 4.0, angle)
     b.rect("pcm_copper", "copper", 0.07, pcm_c, pcm - 0.5, width - 4.0, angle)
-    b.battery("prismatic", Rect(length, width), at, angle, height)
+    b.battery("prismatic", Rect(length, width), at, angle, height, first)
 
 
 # --- electronics -----------------------------------------------------------------------------------------
 
 def _pcb(b: _Build, at: tuple[float, float], length: float, width: float, angle: float = 0.0,
          thickness: tuple[float, float] = (0.8, 1.6), n_ics: tuple[int, int] = (2, 6),
-         n_passives: tuple[int, int] = (6, 20), shields: int = 0, connectors: int = 0) -> None:
+         n_passives: tuple[int, int] = (6, 20), shields: int = 0, connectors: int = 0, z: float = 0.0) -> None:
     """An FR-4 board (DESIGN.md §8: 1.9 g/cm³, 0.8–1.6 mm) with 2–8 copper layers of 35 µm at 40–70 %
     cover, and components on it: ICs (mould compound, FR-4 standing in, with a copper lead frame),
-    passives (copper terminations), steel shield cans and connectors with steel shells."""
+    passives (copper terminations), steel shield cans and connectors with steel shells; ``z`` above the
+    device's underside (every part of the board there: the fan beam sees a board over a cell as it is)."""
+    first = len(b.parts)
     b.rect("pcb", "fr4", b.u(*thickness), at, length, width, angle, 0.5)
     layers = b.i(1, 4) * 2
     b.rect("pcb_copper", "copper", layers * 0.035 * b.u(0.4, 0.7), at, length, width, angle, 0.5)
@@ -544,6 +631,8 @@ def _pcb(b: _Build, at: tuple[float, float], length: float, width: float, angle:
         c = spot(sx, sy)
         b.rect("connector_shell", "steel", 0.4, c, sx, sy, angle, 0.5)
         b.rect("connector_pins", "copper", 0.3, c, 0.8 * sx, 0.5 * sy, angle, fill=0.5)
+    if z > 0.0:
+        b.parts[first:] = [replace(p, z_mm=p.z_mm + float(z)) for p in b.parts[first:]]
 
 
 def _magnet(b: _Build, at: tuple[float, float], length: float, width: float, angle: float = 0.0) -> None:
@@ -578,7 +667,11 @@ def _camera(b: _Build, at: tuple[float, float], size: float) -> None:
 def _phone(b: _Build) -> Device:
     """A smartphone: 138–166 × 66–78 × 7–9.5 mm; back of glass, plastic or aluminium; aluminium (or plastic)
     frame ring; aluminium mid-plate; cover glass and display; one pouch cell (3–5.5 mm); logic board with
-    shields at the top, cameras, speakers, vibration motor, USB-C, screws, often a charging coil."""
+    shields at the top, cameras, speakers, vibration motor, USB-C, screws, often a charging coil.
+
+    Layout variants: the battery centred with the board at the top (today's layout); off-centre across
+    (narrower, 70–90 %) and turned by up to ±3°; narrower (55–68 % of the width) with a second board
+    strip beside it; or the board reaching 8–20 mm over the battery's top end, above it."""
     L, W, T = b.u(138, 166), b.u(66, 78), b.u(7.0, 9.5)
     r = b.u(6.0, 11.0)
     back = str(b.rng.choice(["cover_glass", "abs_pc", "aluminium"]))
@@ -592,11 +685,26 @@ def _phone(b: _Build) -> Device:
     # layout along x: bottom zone (speaker, USB-C), battery, logic board at the top
     x0 = -L / 2 + 17.0
     Lb, Wb = b.u(0.45, 0.55) * L, W - b.u(10.0, 16.0)
-    _pouch(b, (x0 + Lb / 2, 0.0), Lb, Wb, b.u(3.0, min(5.5, T - 2.5)), b.i(0, 1) * math.pi)
+    layout = b.variant(("centred", "off_centre", "beside", "over"), "centred")
+    yb, turn, board_z, side = 0.0, 0.0, 0.0, 1.0
+    if layout == "off_centre":
+        Wb *= b.vu(0.7, 0.9)
+        yb, turn = b.vu(-1.0, 1.0) * (W - 10.0 - Wb) / 2, b.vu(-0.05, 0.05)
+    elif layout == "beside":
+        Lb, Wb, side = b.vu(0.55, 0.7) * L, b.vu(0.55, 0.68) * W, 1.0 if b.vu(0.0, 1.0) < 0.5 else -1.0
+        yb = side * (W / 2 - 5.0 - Wb / 2)
+    stack = b.u(3.0, min(5.5, T - 2.5))
+    _pouch(b, (x0 + Lb / 2, yb), Lb, Wb, stack, b.i(0, 1) * math.pi + turn)
     top0 = x0 + Lb + 2.0
+    if layout == "over":
+        top0, board_z = top0 - 2.0 - b.vu(8.0, 20.0), stack + 0.3
     board_len = L / 2 - 3.0 - top0
     _pcb(b, (top0 + board_len / 2, 0.0), board_len, W - 10.0, 0, (0.8, 1.0), (2, 5), (10, 25),
-         shields=b.i(1, 3), connectors=b.i(1, 3))
+         shields=b.i(1, 3), connectors=b.i(1, 3), z=board_z)
+    if layout == "beside":
+        strip_w = W - 12.0 - Wb
+        _pcb(b, (x0 + Lb / 2, -side * (W / 2 - 5.0 - strip_w / 2)), Lb - 4.0, strip_w, 0, (0.8, 1.0), (1, 3),
+             (4, 12))
     cam = b.u(8.0, 12.0)
     for k in range(b.i(1, 3)):
         _camera(b, (L / 2 - 6.0 - cam / 2, W / 2 - 6.0 - cam / 2 - k * (cam + 1.5)), cam)
@@ -667,13 +775,24 @@ def _box_with_board(b: _Build, L: float, W: float, T: float, board_len: float) -
 
 def _power_bank_pouch(b: _Build) -> Device:
     """A pouch power bank: plastic box 90–150 × 60–82 × 10–22 mm, 1–2 pouch cells of 5–10 mm (DESIGN.md §8)
-    side by side along its length, a charging board with USB shells and an inductor, 0–4 screws."""
+    side by side along its length, a charging board with USB shells and an inductor, 0–4 screws.
+
+    Layout variants: two thinner cells (3–6 mm) stacked one over the other, a 0.2 mm tape between."""
     L, W = b.u(90, 150), b.u(60, 82)
     stack = b.u(5.0, 10.0)
-    T = stack + b.u(5.0, 10.0)
+    stacked = b.variant(("beside", "stacked"), "beside") == "stacked"
+    if stacked:
+        stack = b.vu(3.0, 6.0)
+    T = (2 * stack + 0.2 if stacked else stack) + b.u(5.0, 10.0)
     x0, x1 = _box_with_board(b, L, W, T, b.u(14.0, 22.0))
     n = 1 if b.rng.random() < 0.7 or x1 - x0 < 90.0 else 2
-    Lb = (x1 - x0 - (n - 1) * 2.0) / n
+    if stacked:
+        Lb = x1 - x0
+        for k in range(2):
+            _pouch(b, (x0 + Lb / 2, 0.0), Lb, W - 10.0, stack, b.i(0, 1) * math.pi, z=k * (stack + 0.3))
+        n = 0
+    else:
+        Lb = (x1 - x0 - (n - 1) * 2.0) / n
     for k in range(n):
         _pouch(b, (x0 + Lb / 2 + k * (Lb + 2.0), 0.0), Lb, W - 10.0, stack, b.i(0, 1) * math.pi)
     for k in range(b.i(0, 4)):
@@ -683,7 +802,11 @@ def _power_bank_pouch(b: _Build) -> Device:
 
 def _power_bank_18650(b: _Build) -> Device:
     """An 18650 power bank: plastic box holding 1–4 cells side by side, axes along its length, in a plastic
-    holder, joined by nickel strips (steel stands in), with a charging board at one end."""
+    holder, joined by nickel strips (steel stands in), with a charging board at one end.
+
+    Layout variants: side by side (today's); 2–3 in a line end to end; or 2 × 1–3 (rows end to end)."""
+    if b.vary is not None:
+        return _power_bank_18650_varied(b)
     n = b.i(1, 4)
     W = n * 18.5 + b.u(8.0, 14.0)
     board = b.u(14.0, 20.0)
@@ -698,12 +821,37 @@ def _power_bank_18650(b: _Build) -> Device:
     return b.device("power_bank_18650")
 
 
+def _power_bank_18650_varied(b: _Build) -> Device:
+    """:func:`_power_bank_18650` with its layout variants drawn (see there)."""
+    layout = b.variant(("side", "line", "grid"), "side")
+    along, across = {"side": (1, b.i(1, 4)), "line": (b.i(2, 3), 1), "grid": (2, b.i(1, 3))}[layout]
+    W = across * 18.5 + b.u(8.0, 14.0)
+    board = b.u(14.0, 20.0)
+    L = along * 67.0 - 2.0 + board + b.u(10.0, 16.0)
+    x0, x1 = _box_with_board(b, L, W, 18.0 + b.u(5.0, 8.0), board)
+    xc = (x0 + x1) / 2
+    for i in range(along):
+        cx = xc + (i - (along - 1) / 2) * 67.0
+        for k in range(across):
+            _cylindrical(b, (cx, (k - (across - 1) / 2) * 18.5), b.i(0, 1) * math.pi)
+        b.rect("cell_holder", "abs_pc", 3.0, (cx, 0.0), 67.0, across * 18.5, 0, 1.0, wall=1.0)
+        for side in (-1, 1):
+            b.rect("nickel_strip", "steel", 0.15, (cx + side * 33.3, 0.0), 0.6, across * 18.5 - 4.0)
+    return b.device("power_bank_18650")
+
+
 def _laptop_pack(b: _Build) -> Device:
     """A laptop battery pack: plastic housing round 3–8 18650 (or 21700) cells, either in one row side by
     side (axes across the pack) or in two rows end to end (axes along it), nickel strips over the cell
-    ends, a battery-management board along one side, a steel-shelled connector."""
+    ends, a battery-management board along one side, a steel-shelled connector.
+
+    Layout variants: today's two; one row staggered (every other cell shifted 3–8 mm along its axis); or
+    a 2 × n block (two rows side by side, axes across the pack, 4–12 cells); nickel tabs on each cell's
+    ends in the new ones."""
     cell = "18650" if b.rng.random() < 0.8 else "21700"
     d, cl = (18.2, 65.0) if cell == "18650" else (21.2, 70.0)
+    if b.vary is not None:
+        return _laptop_pack_varied(b, cell, d, cl)
     n = b.i(3, 8)
     two_rows = n % 2 == 0 and b.rng.random() < 0.5
     board_w = b.u(10.0, 16.0)
@@ -736,12 +884,52 @@ def _laptop_pack(b: _Build) -> Device:
     return b.device("laptop_pack")
 
 
+def _laptop_pack_varied(b: _Build, cell: str, d: float, cl: float) -> Device:
+    """:func:`_laptop_pack` with its layout variants drawn (see there)."""
+    layout = b.variant(("row", "two_rows", "stagger", "block"), "row")
+    board_w = b.u(10.0, 16.0)
+    shift = b.vu(3.0, 8.0) if layout == "stagger" else 0.0
+    if layout in ("two_rows", "block"):
+        per_row = int(b.vary.integers(2, 7)) if b.vary is not None else 2
+        n = 2 * per_row
+    else:
+        n = b.i(3, 8)
+        per_row = n
+    if layout == "two_rows":
+        L, W = per_row * (cl + 1.5) + 12.0, 2 * d + board_w + 10.0
+        centres = [(-L / 2 + 6.0 + (cl + 1.5) * (k + 0.5), -W / 2 + 4.0 + d / 2 + row * d)
+                   for row in range(2) for k in range(per_row)]
+        angles = [0.0] * n
+    else:
+        rows = 2 if layout == "block" else 1
+        L, W = per_row * (d + 0.5) + 14.0, rows * (cl + 1.5) + 2 * shift + board_w + 10.0
+        centres = [(-L / 2 + 7.0 + (d + 0.5) * (k + 0.5),
+                    -W / 2 + 4.0 + shift + cl / 2 + row * (cl + 1.5) + (shift if k % 2 else -shift))
+                   for row in range(rows) for k in range(per_row)]
+        angles = [math.pi / 2] * n
+    wall = b.u(1.5, 2.2)
+    b.shell("abs_pc", (0.0, 0.0), L, W, d + 5.0, wall, b.u(2.0, 5.0))
+    for c, a in zip(centres, angles, strict=True):
+        _cylindrical(b, c, a + b.i(0, 1) * math.pi, cell)
+        for s in (-1, 1):  # a nickel tab on each end
+            b.rect("nickel_strip", "steel", 0.15, _at(c, a, (s * (cl / 2 - 0.3), 0.0)), 0.6, d - 2.0, a)
+    _pcb(b, (0.0, W / 2 - wall - 1.0 - board_w / 2), L - 2 * wall - 6.0, board_w, 0, (1.0, 1.6), (2, 5),
+         (8, 20), connectors=1)
+    b.rect("wires", "copper", 0.5, (0.0, W / 2 - wall - board_w - 2.0), L - 20.0, 1.5, fill=0.5)
+    return b.device("laptop_pack")
+
+
 def _remote(b: _Build) -> Device:
     """A remote control: plastic box 140–210 × 38–56 × 15–25 mm, silicone keypad (ABS/PC stands in), a long
     board with an IR LED, two AA or AAA alkaline cells side by side, anti-parallel, in a compartment at one
-    end with steel springs and contacts."""
+    end with steel springs and contacts.
+
+    Layout variants: 2–4 cells, side by side with their axes along the remote or across it (then in a row
+    along it), in a compartment at the far end (today's) or at the IR LED's end."""
     cell = "AA" if b.rng.random() < 0.5 else "AAA"
     d, cl = (14.5, 50.5) if cell == "AA" else (10.5, 44.5)
+    if b.vary is not None:
+        return _remote_varied(b, cell, d, cl)
     L, W, T = b.u(140, 210), max(b.u(38, 56), 2 * d + 8.0), b.u(15.0, 25.0)
     wall = b.u(1.5, 2.0)
     b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, b.u(5.0, 15.0))
@@ -762,13 +950,52 @@ def _remote(b: _Build) -> Device:
     return b.device("remote")
 
 
+def _remote_varied(b: _Build, cell: str, d: float, cl: float) -> Device:
+    """:func:`_remote` with its layout variants drawn (see there)."""
+    n = int(b.vary.integers(2, 5)) if b.vary is not None else 2
+    across = b.vu(0.0, 1.0) < 0.35
+    at_led = b.vu(0.0, 1.0) < 0.3
+    span_x, span_y = (n * (d + 1.0), cl) if across else (cl, n * (d + 1.0))  # the cells' block
+    L, W, T = max(b.u(140, 210), span_x + 80.0), max(b.u(38, 56), span_y + 8.0), b.u(15.0, 25.0)
+    wall = b.u(1.5, 2.0)
+    b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, b.u(5.0, 15.0))
+    end = 1.0 if at_led else -1.0  # the IR LED is at +x
+    comp_x = end * (L / 2 - wall - (8.0 if at_led else 4.0) - span_x / 2)
+    for k in range(n):
+        if across:
+            _alkaline(b, (comp_x + (k - (n - 1) / 2) * (d + 1.0), 0.0), math.pi / 2 + k * math.pi, cell)
+        else:
+            _alkaline(b, (comp_x, (k - (n - 1) / 2) * (d + 1.0)), k * math.pi, cell)
+    for side in (-1, 1):
+        if across:
+            b.rect("spring", "steel", 0.5, (comp_x, side * (cl / 2 + 1.5)), span_x - 2.0, 3.0, fill=0.6)
+        else:
+            b.rect("spring", "steel", 0.5, (comp_x + side * (cl / 2 + 1.5), 0.0), 3.0, span_y - 2.0, fill=0.6)
+    # the board fills the rest of the length
+    lo, hi = (-L / 2 + wall + 2.0, comp_x - span_x / 2 - 4.0) if at_led else (comp_x + span_x / 2 + 4.0,
+                                                                              L / 2 - wall - 2.0)
+    board_len = hi - lo
+    _pcb(b, ((lo + hi) / 2, 0.0), board_len, W - 2 * wall - 3.0, 0, (0.8, 1.2), (1, 2), (4, 12))
+    b.rect("keypad", "abs_pc", b.u(1.0, 2.5), ((lo + hi) / 2, 0.0), board_len - 4.0, W - 10.0, 0, 3.0)
+    for k in range(b.i(6, 20)):
+        kx = lo + 4.0 + (k % 10) * (board_len - 8.0) / 10.0
+        b.circle("key", "abs_pc", 2.0, (kx, ((k // 10) - 0.5) * W / 3), 3.0)
+    b.rect("ir_led", "copper", 0.3, (L / 2 - wall - 2.0, 0.0), 3.0, 2.0)
+    return b.device("remote")
+
+
 def _toy(b: _Build) -> Device:
     """A flat toy (handheld game, small car): plastic body, a DC motor (steel can, NdFeB ring magnet,
     copper winding) with plastic gears, a speaker, a small board; 2–4 AA/AAA cells or one prismatic
-    Li-ion cell (class ``other``)."""
+    Li-ion cell (class ``other``).
+
+    Layout variants: the cells' axes along the toy (today's) or across it, the pack at one end (today's)
+    or in the middle with the motor on one side and the board on the other, and off-centre across."""
     L, W, T = b.u(110, 190), b.u(60, 120), b.u(18.0, 30.0)
     wall = b.u(1.5, 2.5)
     b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, b.u(8.0, 25.0))
+    if b.vary is not None:
+        return _toy_varied(b, L, W, wall)
     if b.rng.random() < 0.7:
         cell = "AA" if b.rng.random() < 0.5 else "AAA"
         d, cl = (14.5, 50.5) if cell == "AA" else (10.5, 44.5)
@@ -792,6 +1019,50 @@ def _toy(b: _Build) -> Device:
         b.circle("gear", "abs_pc", 3.0, (mx + ml / 2 + 4.0 + 5.0 * k, W / 4 - 4.0 * k), b.u(3.0, 7.0))
     _pcb(b, (rest0 + rest / 2, -W / 5), rest * 0.6, W * 0.35, 0, (1.0, 1.6), (1, 3), (3, 10))
     _speaker(b, (rest0 + rest * 0.8, -W / 5), 12.0, 12.0)
+    return b.device("toy")
+
+
+def _toy_varied(b: _Build, L: float, W: float, wall: float) -> Device:
+    """:func:`_toy`'s inside with its layout variants drawn (see there)."""
+    inner_l, inner_w = L - 2 * wall - 6.0, W - 2 * wall - 6.0
+    middle = b.vu(0.0, 1.0) < 0.5
+    if b.rng.random() < 0.7:
+        cell = "AA" if b.rng.random() < 0.5 else "AAA"
+        d, cl = (14.5, 50.5) if cell == "AA" else (10.5, 44.5)
+        across = b.vu(0.0, 1.0) < 0.5 and cl <= inner_w
+        room = (inner_l * 0.45 if across else inner_w) // (d + 1.0)
+        n = max(1, min(b.i(2, 4), int(room)))
+        px, py = (n * (d + 1.0), cl) if across else (cl, n * (d + 1.0))
+    else:
+        cell, across = "prismatic", False
+        px, py = b.u(35.0, 55.0), min(b.u(25.0, 40.0), inner_w)
+        n, d, cl = 1, 0.0, 0.0
+    pcx = b.vu(-0.1, 0.1) * L if middle else -inner_l / 2 + px / 2
+    pcy = b.vu(-1.0, 1.0) * max(0.0, (inner_w - py) / 2)
+    if cell == "prismatic":
+        _prismatic(b, (pcx, pcy), px, py, b.u(5.0, 8.0), b.i(0, 1) * math.pi)
+    else:
+        for k in range(n):
+            off = (k - (n - 1) / 2) * (d + 1.0)
+            if across:
+                _alkaline(b, (pcx + off, pcy), math.pi / 2 + (k % 2) * math.pi, cell)
+            else:
+                _alkaline(b, (pcx, pcy + off), (k % 2) * math.pi, cell)
+    # the motor beyond the pack's +x side, the board and speaker in what is left (before it, or after the motor)
+    mr, ml = b.u(6.0, 10.0), b.u(15.0, 25.0)
+    after = pcx + px / 2 + 3.0
+    mx = min(after + ml / 2, inner_l / 2 - ml / 2)
+    my = W / 4 if pcy <= 0.0 else -W / 4
+    b.cyl("motor_can", "steel", (mx, my), ml, mr, 0.0, inner=mr - 0.5)
+    b.cyl("motor_magnet", "ndfeb", (mx, my), ml - 4.0, mr - 0.5, 0.0, inner=mr - 2.0)
+    b.cyl("motor_winding", "copper", (mx, my), ml - 6.0, mr - 2.5, 0.0, fill=0.5)
+    for k in range(b.i(2, 4)):
+        b.circle("gear", "abs_pc", 3.0, (mx - ml / 2 - 4.0 - 5.0 * k, my - 4.0 * k), b.u(3.0, 7.0))
+    lo, hi = (-inner_l / 2, pcx - px / 2 - 2.0) if middle else (after, inner_l / 2)
+    if hi - lo < 15.0:
+        lo, hi = after, inner_l / 2
+    _pcb(b, ((lo + hi) / 2, -my * 0.8), (hi - lo) * 0.8, W * 0.3, 0, (1.0, 1.6), (1, 3), (3, 10))
+    _speaker(b, (lo + (hi - lo) * 0.85, -my * 0.8), 12.0, 12.0)
     return b.device("toy")
 
 
@@ -832,14 +1103,21 @@ def _watch(b: _Build) -> Device:
 
 def _key_fob(b: _Build) -> Device:
     """A car-key fob: plastic shell 52–75 × 28–40 × 10–14 mm, a small board with buttons and a transponder
-    coil, one coin cell, often a steel flip-key blade folded along it and a key-ring loop."""
+    coil, one coin cell, often a steel flip-key blade folded along it and a key-ring loop.
+
+    Layout variant: two CR2016 stacked (a 6 V fob), in a quarter of them."""
     L, W, T = b.u(52, 75), b.u(28, 40), b.u(10.0, 14.0)
     wall = b.u(1.5, 2.0)
     b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, b.u(8.0, W / 2 - 1.0))
     cell = str(b.rng.choice(["CR2032", "CR2025", "CR2016"]))
+    two = b.variant(("one", "one", "one", "two"), "one") == "two"
+    if two:
+        cell = "CR2016"
     radius = _COINS[cell][0]
     cx = -L / 2 + wall + 2.0 + radius
     _coin(b, (cx, 0.0), cell)
+    if two:
+        _coin(b, (cx, 0.0), cell, z=_COINS[cell][1])
     b.rect("cell_contact", "steel", 0.3, (cx, 0.0), 4.0, 2 * radius + 2.0)
     bx0 = cx + radius + 2.0
     blen = L / 2 - wall - 1.5 - bx0
@@ -976,24 +1254,177 @@ _GENERATORS: Mapping[str, Callable[[_Build], Device]] = {
 }
 
 
-def generate_device(kind: str, rng: np.random.Generator) -> Device:
+def _generator(kind: str) -> Callable[[_Build], Device]:
+    if kind in _GENERATORS:
+        return _GENERATORS[kind]
+    from cell.sim.xray.families import GENERATORS  # the further families build on this module's parts
+
+    if kind not in GENERATORS:
+        raise KeyError(f"unknown device kind {kind!r}; kinds: {', '.join(ALL_KINDS)}")
+    return GENERATORS[kind]
+
+
+def generate_device(kind: str, rng: np.random.Generator, *, variants: np.random.Generator | None = None,
+                    empty: np.random.Generator | None = None) -> Device:
     """One device of the kind, drawn from ``rng`` (the same generator state gives the same device).
 
-    Its batteries are as :data:`BATTERY_LABELS` says for the kind. Raises KeyError for an unknown kind.
+    ``variants`` draws the kind's layout variants (each generator's docstring says which; None: today's
+    layout, and ``rng`` draws exactly what it always did). ``empty`` draws the device without its batteries
+    (:func:`emptied`; None: with them). Its batteries are as :data:`LABELS` says for the kind. Raises
+    KeyError for an unknown kind.
     """
-    if kind not in _GENERATORS:
-        raise KeyError(f"unknown device kind {kind!r}; kinds: {', '.join(KINDS)}")
-    return _GENERATORS[kind](_Build(rng))
+    b = _Build(rng, variants)
+    device = _generator(kind)(b)
+    return device if empty is None else emptied(device, b.cell_parts, empty)
+
+
+def emptied(device: Device, cell_parts: Sequence[tuple[int, int]], rng: np.random.Generator) -> Device:
+    """The device with its batteries taken out: the parts of each cell (``cell_parts``: [first, last) part
+    indices per battery; a pouch's protection board and tabs go with it) are gone, its labels too, and
+    what held each cell stays or is left behind (drawn from ``rng``): a pouch's or a prismatic cell's
+    stretch-release adhesive strips (0.1–0.2 mm, ABS/PC standing in for the acrylic), a cylindrical or
+    alkaline cell's steel end contacts (0.3 mm tabs standing 0.7 of the cell's diameter), a button cell's
+    holder (an upright plastic ring and a steel spring clip). Holders the layout builds anyway (a remote's
+    springs, a power bank's cell holder and nickel strips, a key fob's contact) are not cell parts and stay.
+    """
+    gone = {i for first, last in cell_parts for i in range(first, last)}
+    parts = [p for i, p in enumerate(device.parts) if i not in gone]
+    add = _Build(rng)
+    for bat in device.batteries:
+        at, ang, z = bat.centre_mm, bat.angle_rad, bat.z_mm
+        if isinstance(bat.shape, Rect) and bat.cls in ("pouch", "other") and bat.cell not in ("AA", "AAA"):
+            n = add.i(2, 3)
+            for k in range(n):
+                y = (k - (n - 1) / 2) * bat.shape.width_mm / (n + 0.5)
+                add.rect("adhesive", "abs_pc", add.u(0.1, 0.2), _at(at, ang, (0.0, y)), 0.8 * bat.shape.length_mm,
+                         add.u(4.0, 8.0), ang, z=z)
+        elif isinstance(bat.shape, Rect):  # a cell lying flat: its contacts at both ends
+            length, dia = bat.shape.length_mm, bat.shape.width_mm
+            for side in (-1, 1):
+                add.rect("cell_contact", "steel", 0.7 * dia, _at(at, ang, (side * (length / 2 + 0.2), 0.0)), 0.3,
+                         0.6 * dia, ang, z=z)
+        elif isinstance(bat.shape, Circle):
+            r = bat.shape.radius_mm
+            add.circle("coin_holder", "abs_pc", bat.height_mm, at, r + 1.3, r + 0.3, z=z)
+            add.rect("coin_clip", "steel", 0.3, at, 1.4 * r, 3.0, add.u(0.0, math.pi), z=z + bat.height_mm)
+    return Device(device.kind, (*parts, *add.parts), ())
+
+
+def _mirrored(shape: Shape) -> Shape:
+    """The shape mirrored in its own x axis (y → −y); rectangles, circles and cylinders are their mirrors."""
+    if isinstance(shape, Polygon):
+        return Polygon(tuple(tuple((x, -y) for x, y in ring) for ring in shape.rings))
+    return shape
+
+
+def upside_down(device: Device) -> Device:
+    """The device turned over about its x axis: mirrored in the belt plane (device-frame y → −y: every
+    centre's y and every angle change sign, polygons are mirrored) and its heights reversed, a part from
+    ``z`` to ``z + t`` going to ``H − z − t`` … ``H − z`` (H = :attr:`Device.height_mm`). Its batteries'
+    labels turn with it: their z range is reversed the same way (:attr:`Battery.z_mm`), so a cell that lay
+    on the underside now lies under the top. Turning it over twice gives the device back (to rounding)."""
+    H = device.height_mm
+
+    def flip(z: float, t: float) -> float:
+        return max(H - (z + t), 0.0)
+
+    parts = tuple(replace(p, shape=_mirrored(p.shape), centre_mm=(p.centre_mm[0], -p.centre_mm[1]),
+                          angle_rad=-p.angle_rad, z_mm=flip(p.z_mm, p.thickness_mm)) for p in device.parts)
+    batteries = tuple(replace(b, shape=_mirrored(b.shape), centre_mm=(b.centre_mm[0], -b.centre_mm[1]),
+                              angle_rad=-b.angle_rad, z_mm=flip(b.z_mm, b.height_mm)) for b in device.batteries)
+    return Device(device.kind, parts, batteries)
+
+
+def holds_battery(kind: str) -> bool:
+    """Whether a device of the kind holds batteries (when not drawn empty)."""
+    return LABELS[kind].holds_battery
 
 
 def random_kind(rng: np.random.Generator, battery_fraction: float = 0.7,
                 kinds: Sequence[str] | None = None) -> str:
     """A kind drawn so that about ``battery_fraction`` of devices hold batteries (the paper's experiment:
-    70 %), uniformly among the battery kinds and among the battery-free kinds in ``kinds`` (default all)."""
+    70 %), uniformly among the battery kinds and among the battery-free kinds in ``kinds`` (default the
+    default pool, :data:`KINDS`; ``kinds`` may name any of :data:`ALL_KINDS`)."""
     pool = tuple(kinds) if kinds is not None else KINDS
-    with_b = [k for k in pool if k in BATTERY_KINDS]
-    without = [k for k in pool if k not in BATTERY_KINDS]
+    with_b = [k for k in pool if holds_battery(k)]
+    without = [k for k in pool if not holds_battery(k)]
     if not with_b or not without:
         return str(rng.choice(with_b or without))
     group = with_b if rng.random() < battery_fraction else without
     return str(rng.choice(group))
+
+
+# --- variety: the harder twin, opt in ---------------------------------------------------------------
+
+_STREAMS = {"new_kinds": 2, "loose_cell": 3, "layout_variants": 4, "empty": 5, "upside_down": 6}
+"""Device ``i`` of a belt drawn from ``seed`` takes each option's draws from ``default_rng([seed, stream,
+i])``, one stream per option, so that turning one on reshuffles nothing the others draw (the device's own
+generator is ``default_rng([seed, 0, i])``, the placement's ``default_rng([seed, 1])``)."""
+
+
+@dataclass(frozen=True)
+class Variety:
+    """How much harder than today's the twin's belt is. ``Variety()`` (everything off) draws exactly
+    today's devices; :meth:`harder` turns everything on.
+
+    * ``new_kinds``: the further families (:data:`EXTRA_KINDS`) join the default pool, drawn uniformly with
+      the kinds of their group (battery or battery-free) when no ``kinds`` are named;
+    * ``layout_variants``: the battery kinds' layouts vary within the kind (each generator says how);
+    * ``empty_share``: that share of the battery-free draws is instead a battery kind drawn without its
+      batteries (a remote without its cells, a phone with its battery removed; :func:`emptied`): the
+      share of devices holding batteries stays as asked;
+    * ``upside_down_share``: that share of devices lies turned over (:func:`upside_down`);
+    * ``loose_cell_share``: that share of the battery draws is instead a cell lying on the belt by itself
+      (kind :data:`LOOSE_CELL`).
+    """
+
+    new_kinds: bool = False
+    layout_variants: bool = False
+    empty_share: float = 0.0
+    upside_down_share: float = 0.0
+    loose_cell_share: float = 0.0
+
+    def __post_init__(self) -> None:
+        bad = [f"{name} {v}" for name, v in (("empty_share", self.empty_share),
+                                            ("upside_down_share", self.upside_down_share),
+                                            ("loose_cell_share", self.loose_cell_share)) if not 0.0 <= v <= 1.0]
+        if bad:
+            raise ValueError("variety: shares must lie in [0, 1]: " + ", ".join(bad))
+
+    @classmethod
+    def harder(cls) -> Variety:
+        """Everything on: new kinds, layout variants, a quarter of the battery-free draws an emptied battery
+        device, half the devices upside down (a device lands either way up), a tenth of the battery draws
+        a loose cell."""
+        return cls(new_kinds=True, layout_variants=True, empty_share=0.25, upside_down_share=0.5,
+                   loose_cell_share=0.1)
+
+    def device(self, kind: str, rng: np.random.Generator, seed: int, index: int,
+               kinds: Sequence[str] | None = None) -> Device:
+        """Device ``index`` of a belt drawn from ``seed``, whose kind :func:`random_kind` drew from ``rng``
+        (from ``kinds``): the kind the options make of it, generated from ``rng`` with the options' own
+        draws (:data:`_STREAMS`). With everything off this is ``generate_device(kind, rng)``."""
+        def stream(name: str) -> np.random.Generator:
+            return np.random.default_rng([seed, _STREAMS[name], index])
+
+        battery = holds_battery(kind)
+        pool = tuple(kinds) if kinds is not None else KINDS + (EXTRA_KINDS if self.new_kinds else ())
+        if self.new_kinds and kinds is None:
+            r = stream("new_kinds")
+            extra = EXTRA_BATTERY_KINDS if battery else EXTRA_BATTERY_FREE_KINDS
+            group = BATTERY_KINDS if battery else BATTERY_FREE_KINDS
+            if r.random() < len(extra) / (len(extra) + len(group)):
+                kind = str(r.choice(list(extra)))
+        if battery and self.loose_cell_share > 0.0 and stream("loose_cell").random() < self.loose_cell_share:
+            kind = LOOSE_CELL
+        empty = None
+        if not battery and self.empty_share > 0.0:
+            r = stream("empty")
+            full = [k for k in pool if holds_battery(k) and k != LOOSE_CELL]
+            if r.random() < self.empty_share and full:
+                kind, empty = str(r.choice(full)), r
+        variants = stream("layout_variants") if self.layout_variants else None
+        device = generate_device(kind, rng, variants=variants, empty=empty)
+        if self.upside_down_share > 0.0 and stream("upside_down").random() < self.upside_down_share:
+            device = upside_down(device)
+        return device

@@ -44,7 +44,7 @@ from cell.sim.xray.devices import (
     Cylinder,
     Device,
     Part,
-    generate_device,
+    Variety,
     random_kind,
 )
 from cell.sim.xray.geometry import part_path_mm
@@ -200,7 +200,8 @@ class PlacedDevice:
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             box = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
             batteries.append(BatteryTruth(b.cls, b.cell, box,
-                                          box if fan is None else fan.image_box(box, 0.0, b.height_mm)))
+                                          box if fan is None else fan.image_box(box, b.z_mm,
+                                                                                b.z_mm + b.height_mm)))
         image_box = self.box_mm
         if fan is not None:
             boxes = np.asarray([fan.image_box(pp.box, pp.part.z_mm, pp.part.z_mm + pp.part.thickness_mm)
@@ -468,13 +469,16 @@ def place_devices(devices: Sequence[Device], rng: np.random.Generator, layout: L
 
 
 def random_scene(seed: int, n_devices: int, layout: Layout = Layout(), battery_fraction: float = 0.7,
-                 kinds: Sequence[str] | None = None, first_id: int = 0) -> Scene:
+                 kinds: Sequence[str] | None = None, first_id: int = 0, variety: Variety | None = None) -> Scene:
     """``n_devices`` random devices (about ``battery_fraction`` of them holding batteries) placed by
-    ``layout``. Device ``i`` depends only on (seed, i); its place depends on the devices before it."""
+    ``layout``, as hard as ``variety`` makes them (:class:`~cell.sim.xray.devices.Variety`; None is
+    ``Variety()``, everything off: today's belts). Device ``i`` depends only on (seed, i); its place depends on the
+    devices before it."""
+    variety = variety or Variety()
     devices = []
     for i in range(n_devices):
         rng = np.random.default_rng([seed, 0, i])
-        devices.append(generate_device(random_kind(rng, battery_fraction, kinds), rng))
+        devices.append(variety.device(random_kind(rng, battery_fraction, kinds), rng, seed, i, kinds))
     return place_devices(devices, np.random.default_rng([seed, 1]), layout, first_id)
 
 
