@@ -993,9 +993,10 @@ def _toy(b: _Build) -> Device:
     or in the middle with the motor on one side and the board on the other, and off-centre across."""
     L, W, T = b.u(110, 190), b.u(60, 120), b.u(18.0, 30.0)
     wall = b.u(1.5, 2.5)
-    b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, b.u(8.0, 25.0))
+    corner = b.u(8.0, 25.0)
+    b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, corner)
     if b.vary is not None:
-        return _toy_varied(b, L, W, wall)
+        return _toy_varied(b, L, W, wall, corner)
     if b.rng.random() < 0.7:
         cell = "AA" if b.rng.random() < 0.5 else "AAA"
         d, cl = (14.5, 50.5) if cell == "AA" else (10.5, 44.5)
@@ -1022,8 +1023,9 @@ def _toy(b: _Build) -> Device:
     return b.device("toy")
 
 
-def _toy_varied(b: _Build, L: float, W: float, wall: float) -> Device:
-    """:func:`_toy`'s inside with its layout variants drawn (see there)."""
+def _toy_varied(b: _Build, L: float, W: float, wall: float, corner: float) -> Device:
+    """:func:`_toy`'s inside with its layout variants drawn (see there); a pack at the end that reaches into
+    the housing's rounded corners is moved in along the toy until it clears them."""
     inner_l, inner_w = L - 2 * wall - 6.0, W - 2 * wall - 6.0
     middle = b.vu(0.0, 1.0) < 0.5
     if b.rng.random() < 0.7:
@@ -1039,6 +1041,8 @@ def _toy_varied(b: _Build, L: float, W: float, wall: float) -> Device:
         n, d, cl = 1, 0.0, 0.0
     pcx = b.vu(-0.1, 0.1) * L if middle else -inner_l / 2 + px / 2
     pcy = b.vu(-1.0, 1.0) * max(0.0, (inner_w - py) / 2)
+    if not middle and abs(pcy) + py / 2 > W / 2 - corner:
+        pcx += max(corner - wall - 3.0, 0.0)
     if cell == "prismatic":
         _prismatic(b, (pcx, pcy), px, py, b.u(5.0, 8.0), b.i(0, 1) * math.pi)
     else:

@@ -391,9 +391,11 @@ def _earbuds_case(b: _Build) -> Device:
     earbud magnets (NdFeB), a steel hinge pin, often a wireless-charging coil; often with both earbuds in
     it, each a plastic shell with a LIR1054 coin-sized Li-ion cell, a micro driver and a magnet."""
     L, W, T = b.u(45.0, 65.0), b.u(40.0, 55.0), b.u(20.0, 30.0)
-    wall = b.u(1.2, 1.8)
-    b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, b.u(10.0, 18.0))
-    pl, pw = min(b.u(25.0, 40.0), L - 2 * wall - 6.0), min(b.u(15.0, 25.0), 0.45 * W)
+    wall, r = b.u(1.2, 1.8), b.u(10.0, 18.0)
+    b.shell("abs_pc", (0.0, 0.0), L, W, T, wall, r)
+    # the cell lies along the base, its corners clear of the shell's rounded ones
+    clear = L - 2 * r + 1.9 * math.sqrt(max(r * r - (r - wall - 2.0) ** 2, 0.0))
+    pl, pw = min(b.u(25.0, 40.0), L - 2 * wall - 6.0, clear), min(b.u(15.0, 25.0), 0.45 * W)
     _pouch(b, (0.0, -W / 2 + wall + 2.0 + pw / 2), pl, pw, b.u(4.0, 6.0), b.i(0, 1) * math.pi, z=wall)
     _pcb(b, (0.0, -W / 2 + wall + 4.0 + pw + 4.0), L - 2 * wall - 8.0, 8.0, 0, (0.6, 0.8), (1, 3), (4, 12),
          z=wall)
@@ -478,7 +480,7 @@ def _toothbrush(b: _Build) -> Device:
 
 LOOSE_CELLS = ("18650", "21700", "AA", "AAA", "CR2032", "CR2025", "CR2016", "SR626", "pouch")
 """The cells found loose on a WEEE belt, drawn uniformly (a bare pouch: a phone or tablet battery out of its
-device, 30–100 × 20–65 × 3–8 mm with its protection board)."""
+device, 30–100 × 20–65 × 3–8 mm with its protection board, in its printed sleeve)."""
 
 
 def _loose_cell(b: _Build) -> Device:
@@ -492,7 +494,9 @@ def _loose_cell(b: _Build) -> Device:
         _coin(b, (0.0, 0.0), cell)
     else:
         length = b.u(30.0, 100.0)
-        _pouch(b, (0.0, 0.0), length, min(b.u(20.0, 65.0), length), b.u(3.0, 8.0))
+        width = min(b.u(20.0, 65.0), length)
+        _pouch(b, (0.0, 0.0), length, width, b.u(3.0, 8.0))
+        b.rect("label_wrap", "abs_pc", 0.1, (0.0, 0.0), length, width)  # the printed sleeve round it (PET)
     return b.device(LOOSE_CELL)
 
 
