@@ -75,19 +75,19 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         return export_command(args.data, args.format, args.out)
     cfg = load_config(args.config)
     if args.dataset_command == "make":
-        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds)
+        return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, variety=args.variety)
     return kinds_command(cfg, args.out, args.seed)
 
 
 def _device_kinds(text: str) -> list[str]:
     """``--kinds``: a comma-separated list of device kinds of the twin (argparse type)."""
-    from cell.sim.xray.devices import KINDS
+    from cell.sim.xray.devices import ALL_KINDS
 
     kinds = [k.strip() for k in text.split(",") if k.strip()]
-    unknown = [k for k in kinds if k not in KINDS]
+    unknown = [k for k in kinds if k not in ALL_KINDS]
     if not kinds or unknown:
         raise argparse.ArgumentTypeError(f"unknown device kind(s) {', '.join(unknown) or '(none given)'}; "
-                                         f"kinds: {', '.join(KINDS)}")
+                                         f"kinds: {', '.join(ALL_KINDS)}")
     return kinds
 
 
@@ -417,8 +417,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_make.add_argument("--seed", type=int, default=1)
     p_make.add_argument("--out", required=True)
     p_make.add_argument("--kinds", type=_device_kinds, default=None, metavar="KIND,KIND,...",
-                        help="draw only these device kinds (still ~70%% battery devices when the list holds both "
-                             "sorts; default: all kinds, as before)")
+                        help="draw only these device kinds, the further families and loose_cell among them (still "
+                             "~70%% battery devices when the list holds both sorts; default: the default kinds, as "
+                             "before)")
+    p_make.add_argument("--variety", action="store_true",
+                        help="the harder twin (Variety.harder()): further families, layout variants, emptied "
+                             "battery devices, devices upside down, loose cells; recorded in the manifest")
     p_make.set_defaults(func=_cmd_dataset)
     p_export = ds_sub.add_parser("export", help="write a dataset directory as COCO or YOLO, for a labelling tool "
                                                 "(decision 0020)")

@@ -28,9 +28,9 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -40,6 +40,9 @@ from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.acquisition import Acquisition, Window, calibrate
 from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
 from cell.vision_worker.progress import stderr_progress
+
+if TYPE_CHECKING:
+    from cell.sim.xray.devices import Variety
 
 
 @dataclass(frozen=True)
@@ -89,10 +92,13 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
                  kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress,
-                 blind: bool = False) -> DatasetSummary:
+                 blind: bool = False, variety: Variety | None = None) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
-    both sorts); None draws from all kinds, as before, and the manifest then has no ``kinds`` entry.
+    both sorts); None draws from the default kinds, as before, and the manifest then has no ``kinds`` entry.
+    ``variety`` makes the belt harder (:class:`cell.sim.xray.devices.Variety`: new kinds, layout variants,
+    emptied devices, devices upside down, loose cells), recorded in the manifest's ``variety``; None draws
+    today's belt and writes no such entry.
 
     A seed reserved for the blind evaluation (:mod:`cell.vision_worker.blind`, decision 0019) raises
     :class:`~cell.vision_worker.blind.ReservedSeedError` before anything is written, unless ``blind`` (only
@@ -105,7 +111,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     out = Path(out)
     for sub in ("raw", "images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    scene = random_scene(seed, n_devices, kinds=kinds)
+    scene = random_scene(seed, n_devices, kinds=kinds, variety=variety)
     stream = make_stream(scene, cfg, seed, binned=True)
     pitch = stream.pitch_mm
     n_lines = int(np.ceil((scene.end_mm + 200.0) / pitch))
@@ -172,6 +178,8 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     summary = DatasetSummary(len(windows), len(truth), sum(d.contains_battery for d in truth), labelled,
                              len(split["train"]), len(split["val"]), str(out))
     extra: dict[str, Any] = {} if kinds is None else {"kinds": list(kinds)}
+    if variety is not None:
+        extra["variety"] = asdict(variety)
     (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **extra, **summary.__dict__,
                                                    "acquisition": acq.stats.__dict__}))
     contact_sheet(out, windows[:12], truth, pitch, width)
@@ -209,11 +217,15 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
     return path
 
 
-def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None) -> int:
-    """`cell dataset make`: :func:`make_dataset`, and one line of its figures; 2 for a reserved seed (said on
-    stderr)."""
+def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
+                 variety: bool = False) -> int:
+    """`cell dataset make`: :func:`make_dataset` (``variety``: with everything of
+    :meth:`cell.sim.xray.devices.Variety.harder` on), and one line of its figures; 2 for a reserved seed (said
+    on stderr)."""
+    from cell.sim.xray.devices import Variety
+
     try:
-        s = make_dataset(cfg, devices, seed, out, kinds=kinds)
+        s = make_dataset(cfg, devices, seed, out, kinds=kinds, variety=Variety.harder() if variety else None)
     except ReservedSeedError as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
         return 2

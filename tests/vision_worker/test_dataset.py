@@ -48,6 +48,7 @@ def test_a_small_dataset_has_consistent_images_labels_masks_and_a_device_disjoin
     assert (tmp_path / "contact_sheet.png").exists()
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["seed"] == 11 and manifest["acquisition"]["flagged"] == {}
+    assert "variety" not in manifest  # the default belt, as before the option
 
 
 def test_cell_train_runs_the_recipe_shrunk_and_writes_checkpoints_and_a_manifest(tmp_path: Path) -> None:
@@ -95,3 +96,19 @@ def test_dataset_make_kinds_restricts_the_devices_drawn_and_the_default_is_uncha
     # All kinds named draw the very belt of the default (no kinds), which is as before the option.
     assert [p.device.kind for p in random_scene(12, 8, kinds=list(KINDS)).devices] == \
         [p.device.kind for p in random_scene(12, 8).devices]
+
+
+def test_dataset_make_variety_draws_the_harder_belt_and_records_it(tmp_path: Path) -> None:
+    from dataclasses import asdict
+
+    from cell.cli import build_parser
+    from cell.sim.xray.devices import ALL_KINDS, Variety
+
+    summary = make_dataset(CellConfig(), 4, 13, tmp_path, variety=Variety.harder(), progress=None)
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["variety"] == asdict(Variety.harder()) and "kinds" not in manifest
+    devices = json.loads((tmp_path / "devices.json").read_text())
+    assert len(devices) == summary.devices == 4 and {d["kind"] for d in devices} <= set(ALL_KINDS)
+    args = build_parser().parse_args(["dataset", "make", "--out", "x", "--variety", "--kinds", "vape,loose_cell"])
+    assert args.variety and args.kinds == ["vape", "loose_cell"]
+    assert not build_parser().parse_args(["dataset", "make", "--out", "x"]).variety
