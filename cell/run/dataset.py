@@ -19,6 +19,9 @@ acquisition, and writes for every window:
   does); ``devices.json``: every device's kind and whether it holds a battery (mask value = id + 1);
   ``manifest.json`` with the figures of the run; ``contact_sheet.png`` to look at.
 
+``--variety`` draws the harder belt (:meth:`cell.sim.xray.devices.Variety.harder`: further families, layout
+variants, emptied battery devices, devices upside down, loose cells), recorded in the manifest.
+
 ``cell dataset export --data DIR --format coco|yolo --out OUT`` writes such a directory for a labelling tool
 (:mod:`cell.vision_worker.formats`, decision 0020).
 """

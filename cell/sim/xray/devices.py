@@ -31,6 +31,14 @@ kind                   batteries
 ``bracket``, ``cable``
 =====================  ======================================================================
 
+These are the default pool (:data:`KINDS`), today's layouts, on which the shipped models were trained:
+``generate_device(kind, rng)`` and the belts drawn with the default :class:`Variety` give them draw for draw.
+:class:`Variety` opts in to a harder twin: layout variants within the battery kinds (each generator's
+docstring says which; counts widen as :data:`LABELS` says), battery kinds drawn empty (:func:`emptied`),
+devices turned over (:func:`upside_down`), the further families of :mod:`cell.sim.xray.families`
+(:data:`EXTRA_KINDS`) and loose cells (:data:`LOOSE_CELL`). :data:`LABELS` is the one table of what every
+kind holds; :data:`BATTERY_LABELS` is its default-pool view.
+
 Alkaline AA/AAA and prismatic cells are class ``other`` (issue 5's reading of the paper's four classes);
 the one place that says so is :data:`CELL_CLASS`. Dimensions and thicknesses follow DESIGN.md §8; where
 §8 names none (component sizes, layouts) the numbers are typical of such products and say so beside them.
