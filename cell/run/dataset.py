@@ -19,6 +19,9 @@ acquisition, and writes for every window:
   does); ``devices.json``: every device's kind and whether it holds a battery (mask value = id + 1);
   ``manifest.json`` with the figures of the run; ``contact_sheet.png`` to look at.
 
+``--variety`` draws the harder belt (:meth:`cell.sim.xray.devices.Variety.harder`: further families, layout
+variants, emptied battery devices, devices upside down, loose cells), recorded in the manifest.
+
 ``cell dataset export --data DIR --format coco|yolo --out OUT`` writes such a directory for a labelling tool
 (:mod:`cell.vision_worker.formats`, decision 0020).
 """
@@ -28,9 +31,9 @@ from __future__ import annotations
 import json
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -40,6 +43,9 @@ from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.acquisition import Acquisition, Window, calibrate
 from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
 from cell.vision_worker.progress import stderr_progress
+
+if TYPE_CHECKING:
+    from cell.sim.xray.devices import Variety
 
 
 @dataclass(frozen=True)
@@ -132,12 +138,15 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
                  kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress,
-                 blind: bool = False, touching: float = 0.0) -> DatasetSummary:
+                 blind: bool = False, touching: float = 0.0, variety: Variety | None = None) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
-    both sorts); None draws from all kinds, as before, and the manifest then has no ``kinds`` entry.
-    ``touching`` is the share of devices laid against the previous one (:class:`Layout`). The manifest
-    records the twin's detector and belt configuration (its physical effects).
+    both sorts); None draws from the default kinds, as before, and the manifest then has no ``kinds`` entry.
+    ``touching`` is the share of devices laid against the previous one (:class:`Layout`). ``variety`` makes
+    the belt harder (:class:`cell.sim.xray.devices.Variety`: new kinds, layout variants, emptied devices,
+    devices upside down, loose cells), recorded in the manifest's ``variety``; None draws today's belt and
+    writes no such entry. The manifest records the twin's detector and belt configuration (its physical
+    effects).
 
     A seed reserved for the blind evaluation (:mod:`cell.vision_worker.blind`, decision 0019) raises
     :class:`~cell.vision_worker.blind.ReservedSeedError` before anything is written, unless ``blind`` (only
@@ -151,7 +160,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     out = Path(out)
     for sub in ("raw", "images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    scene = random_scene(seed, n_devices, Layout(touching_probability=touching), kinds=kinds)
+    scene = random_scene(seed, n_devices, Layout(touching_probability=touching), kinds=kinds, variety=variety)
     stream = make_stream(scene, cfg, seed, binned=True)
     pitch = stream.pitch_mm
     n_lines = int(np.ceil((scene.end_mm + 200.0) / pitch))
@@ -220,6 +229,8 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     extra: dict[str, Any] = {} if kinds is None else {"kinds": list(kinds)}
     if touching:
         extra["touching"] = touching
+    if variety is not None:
+        extra["variety"] = asdict(variety)
     (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **extra, **summary.__dict__,
                                                    "acquisition": acq.stats.__dict__,
                                                    "twin": {"detector": to_mapping(cfg.detector),
@@ -260,14 +271,18 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
-                 touching: float = 0.0, random_scanner_draw: bool = False) -> int:
-    """`cell dataset make`: :func:`make_dataset`, and one line of its figures; 2 for a reserved seed or a
+                 touching: float = 0.0, random_scanner_draw: bool = False, variety: bool = False) -> int:
+    """`cell dataset make`: :func:`make_dataset` (``variety``: with everything of
+    :meth:`cell.sim.xray.devices.Variety.harder` on), and one line of its figures; 2 for a reserved seed or a
     touching share outside 0 … 1 (said on stderr). ``random_scanner_draw``: the scanner and belt drawn by
     :func:`random_scanner` from ``default_rng([seed, 7])`` (the manifest's ``twin`` says which)."""
+    from cell.sim.xray.devices import Variety
+
     try:
         if random_scanner_draw:
             cfg = random_scanner(cfg, np.random.default_rng([seed, 7]))
-        s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching)
+        s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching,
+                         variety=Variety.harder() if variety else None)
     except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
         return 2
