@@ -121,7 +121,7 @@ def _sim_options(args: argparse.Namespace) -> SimOptions:
     from cell.run.twin import SimOptions
 
     return SimOptions(devices=args.devices, battery_share=args.battery_share, touching_share=args.touching,
-                      belt_speed_m_s=args.belt_speed,
+                      variety=args.variety, belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
                       out=getattr(args, "out", None) or "runs/sim", backend=getattr(args, "backend", None),
                       max_belt_s=getattr(args, "max_belt_s", None), network=not getattr(args, "fake_bus", False),
@@ -179,6 +179,9 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
                         "70 devices a minute, 300 mm at 0.35 m/s and in proportion at other belt speeds")
     p.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
                    help="share of devices laid against the previous one, touching it (0)")
+    p.add_argument("--variety", action="store_true",
+                   help="the harder belt: further device families, layout variants, emptied battery devices, "
+                        "devices upside down, loose cells (which must be picked too)")
     p.add_argument("--seed", type=int, default=1, help="the belt's seed")
 
 

@@ -36,6 +36,7 @@ class SimOptions:
     devices: int = 120
     battery_share: float = 0.7
     touching_share: float = 0.0  # share of devices laid against the previous one (touching it)
+    variety: bool = False  # the harder belt: Variety.harder() (further families, loose cells, upside down, ...)
     belt_speed_m_s: float = 0.35
     spacing_mm: float | None = None  # mean pitch between device starts (mm); drawn from 0.5–1.5 × this
     # None: the paper's feed, FEED_PITCH_MM at FEED_BELT_SPEED_M_S, at any belt speed (decision 0012)
@@ -67,8 +68,11 @@ def make_scene(opts: SimOptions) -> Any:
     refuse_reserved(opts.seed, "a twin belt")
 
     lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
+    from cell.sim.xray.devices import Variety
+
     layout = Layout(pitch_mm=(lo, hi), touching_probability=opts.touching_share)
-    return random_scene(opts.seed, opts.devices, layout, battery_fraction=opts.battery_share)
+    return random_scene(opts.seed, opts.devices, layout, battery_fraction=opts.battery_share,
+                        variety=Variety.harder() if opts.variety else None)
 
 
 def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: float = 300.0) -> tuple[float, float]:
