@@ -76,7 +76,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.dataset_command == "make":
         return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching,
-                            random_scanner_draw=args.random_scanner, variety=args.variety)
+                            random_scanner_draw=args.random_scanner, variety=args.variety, workers=args.workers)
     return kinds_command(cfg, args.out, args.seed)
 
 
@@ -432,7 +432,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_make.add_argument("--random-scanner", action="store_true",
                         help="a scanner and belt drawn from the seed for training for transfer: tube voltage, "
                              "thresholds, flux, drift, blur, dead time, charge sharing, fan beam, belt wear "
-                             "(decision 0024; the manifest records the draw)")
+                             "(decision 0025; the manifest records the draw)")
+    p_make.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes that render the lines (default: one per CPU; the same dataset however many)")
     p_make.set_defaults(func=_cmd_dataset)
     p_export = ds_sub.add_parser("export", help="write a dataset directory as COCO or YOLO, for a labelling tool "
                                                 "(decision 0020)")

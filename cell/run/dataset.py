@@ -29,6 +29,7 @@ variants, emptied battery devices, devices upside down, loose cells), recorded i
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -85,7 +86,7 @@ FAN_BEAM_SHARE = 0.8
 
 
 def random_scanner(cfg: CellConfig, rng: np.random.Generator) -> CellConfig:
-    """``cfg`` with a scanner and belt drawn for training for transfer (decision 0024): every setting of
+    """``cfg`` with a scanner and belt drawn for training for transfer (decision 0025): every setting of
     :data:`SCANNER_RANGES` and :data:`BELT_RANGES` uniform in its range, a fan beam with probability
     :data:`FAN_BEAM_SHARE`. The source stays below the detector (``source_detector_mm`` is raised above
     the source where it has to be)."""
@@ -138,7 +139,8 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
                  kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress,
-                 blind: bool = False, touching: float = 0.0, variety: Variety | None = None) -> DatasetSummary:
+                 blind: bool = False, touching: float = 0.0, variety: Variety | None = None,
+                 workers: int | None = None) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
     both sorts); None draws from the default kinds, as before, and the manifest then has no ``kinds`` entry.
@@ -146,7 +148,8 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     the belt harder (:class:`cell.sim.xray.devices.Variety`: new kinds, layout variants, emptied devices,
     devices upside down, loose cells), recorded in the manifest's ``variety``; None draws today's belt and
     writes no such entry. The manifest records the twin's detector and belt configuration (its physical
-    effects).
+    effects). ``workers`` processes render the lines (None: one per CPU; the counts are the same however
+    many render them).
 
     A seed reserved for the blind evaluation (:mod:`cell.vision_worker.blind`, decision 0019) raises
     :class:`~cell.vision_worker.blind.ReservedSeedError` before anything is written, unless ``blind`` (only
@@ -177,6 +180,11 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     windows: list[Window] = []
     raw_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     done = 0
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    if n_workers > 1:  # every core renders its share of the blocks at once (the same counts: stream docstring)
+        if progress:
+            progress(0, n_lines, f"rendering on {n_workers} processes")
+        stream.prerender(n_lines, n_workers)
     for first in range(0, n_lines, block):
         te, he = stream.render(first, min(block, n_lines - first))
         for k in range(len(te)):
@@ -271,7 +279,8 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
-                 touching: float = 0.0, random_scanner_draw: bool = False, variety: bool = False) -> int:
+                 touching: float = 0.0, random_scanner_draw: bool = False, variety: bool = False,
+                 workers: int | None = None) -> int:
     """`cell dataset make`: :func:`make_dataset` (``variety``: with everything of
     :meth:`cell.sim.xray.devices.Variety.harder` on), and one line of its figures; 2 for a reserved seed or a
     touching share outside 0 … 1 (said on stderr). ``random_scanner_draw``: the scanner and belt drawn by
@@ -282,7 +291,7 @@ def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequ
         if random_scanner_draw:
             cfg = random_scanner(cfg, np.random.default_rng([seed, 7]))
         s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching,
-                         variety=Variety.harder() if variety else None)
+                         variety=Variety.harder() if variety else None, workers=workers)
     except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
         return 2

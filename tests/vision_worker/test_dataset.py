@@ -112,3 +112,17 @@ def test_dataset_make_variety_draws_the_harder_belt_and_records_it(tmp_path: Pat
     args = build_parser().parse_args(["dataset", "make", "--out", "x", "--variety", "--kinds", "vape,loose_cell"])
     assert args.variety and args.kinds == ["vape", "loose_cell"]
     assert not build_parser().parse_args(["dataset", "make", "--out", "x"]).variety
+
+
+def test_a_dataset_rendered_on_two_processes_is_the_one_rendered_on_one(tmp_path: Path) -> None:
+    import hashlib
+
+    def digest(root: Path) -> dict[str, str]:
+        return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file() and p.suffix in {".png", ".txt", ".json"}
+                and p.name != "manifest.json"}
+
+    make_dataset(CellConfig(), 3, 41, tmp_path / "one", progress=None, workers=1)
+    make_dataset(CellConfig(), 3, 41, tmp_path / "two", progress=None, workers=2)
+    one, two = digest(tmp_path / "one"), digest(tmp_path / "two")
+    assert len(one) > 10 and one == two
