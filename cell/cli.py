@@ -384,6 +384,10 @@ def build_parser() -> argparse.ArgumentParser:
                          help="detector input: the window area-reduced (area), or a learned patchify stem on "
                               "the full-resolution window (patch; from an area --init it starts as the init); "
                               "default: the init's, else area")
+    p_train.add_argument("--device", choices=["cpu", "cuda"], default=None,
+                         help="detector, segmenter: where to train (default: a GPU where torch sees one); "
+                              "`torchrun --nproc_per_node N $(which cell) train ...` trains on N processes "
+                              "(N GPUs, or N CPU processes), the same command")
     p_train.set_defaults(func=_cmd_train)
 
     p_eval = sub.add_parser("eval", help="the models on a held-out set from the twin (Table I and device level)")

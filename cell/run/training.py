@@ -38,6 +38,7 @@ class TrainOptions:
     init: str | None = None
     small_box_cells: float = 0.0
     stem: str | None = None
+    device: str | None = None  # "cpu" or "cuda"; None: a GPU where there is one
 
 
 @contextmanager
@@ -97,6 +98,7 @@ def _name_sources(manifest: Path, sources: dict[str, str]) -> None:
 
 
 def _train(opts: TrainOptions) -> int:
+    from cell.vision_worker.training.distributed import close, placement
     from cell.vision_worker.training.train import TrainConfig, train_detector, train_segmenter
 
     if opts.model == "verifier":
@@ -105,11 +107,17 @@ def _train(opts: TrainOptions) -> int:
                       patience=opts.patience, seed=opts.seed, max_images=opts.max_images,
                       threads=opts.threads, lr=2e-3 if opts.lr is None else opts.lr,
                       repeat_threshold=opts.repeat_threshold, init=opts.init, stem=opts.stem,
-                      small_box_cells=opts.small_box_cells)
+                      small_box_cells=opts.small_box_cells, device=opts.device)
     fn = train_detector if opts.model == "detector" else train_segmenter
-    result = fn(opts.data[0] if len(opts.data) == 1 else opts.data, opts.out, cfg)
-    print(f"{opts.model}: {result.epochs_run} epochs in {result.seconds:.0f} s, best val loss "
-          f"{result.best_val_loss:.4f} at epoch {result.best_epoch} -> {result.out}")
+    where = placement(opts.device)  # under torchrun: joins the process group (distributed.py)
+    try:
+        result = fn(opts.data[0] if len(opts.data) == 1 else opts.data, opts.out, cfg)
+    finally:
+        close(where)
+    if where.main:
+        print(f"{opts.model}: {result.epochs_run} epochs in {result.seconds:.0f} s on {where.world} × "
+              f"{where.device}, best val loss {result.best_val_loss:.4f} at epoch {result.best_epoch} -> "
+              f"{result.out}")
     return 0
 
 

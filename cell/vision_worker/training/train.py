@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -49,6 +50,7 @@ from cell.vision_worker.models.detector import Detector, DetectorConfig, patch_f
 from cell.vision_worker.models.unet import UNet, UNetConfig
 from cell.vision_worker.progress import stderr_progress
 from cell.vision_worker.training.data import Augment, Windows, batch, concat_windows, heat_targets, load_windows
+from cell.vision_worker.training.distributed import mean_over_processes, placement, shard, unwrap, wrap
 from cell.vision_worker.training.threshold import choose_device_threshold, device_scores
 
 
@@ -69,6 +71,7 @@ class TrainConfig:
     gain: float = 0.03
     width: int | None = None  # model width; None: the model's default
     threads: int | None = None  # torch threads; None: leave torch's setting
+    device: str | None = None  # "cpu" or "cuda"; None: a GPU where there is one (distributed.placement)
     repeat_threshold: float | None = None  # repeat-factor sampling (see repeat_factors); None: each window once
     init: str | None = None  # start from this checkpoint's weights (its model config wins); None: from scratch
     small_box_cells: float = 0.0  # box-regression weight max(1, this / shorter side in output cells); 0: 1
@@ -139,7 +142,9 @@ def code_version() -> dict[str, Any]:
 def _deterministic(seed: int, threads: int | None) -> Iterator[None]:
     was = torch.are_deterministic_algorithms_enabled()
     was_threads = torch.get_num_threads()
-    torch.use_deterministic_algorithms(True)
+    if torch.cuda.is_available():  # cuBLAS is deterministic with this workspace; bilinear backward never is
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+    torch.use_deterministic_algorithms(True, warn_only=torch.cuda.is_available())
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -160,15 +165,18 @@ def focal_loss(logits: Tensor, target: Tensor, alpha: float = 2.0, beta: float =
     return (pos_loss + neg_loss) / pos.sum().clamp(min=1)
 
 
-def detector_loss(model: Detector, images: Tensor, boxes: list[np.ndarray[Any, Any]],
+def detector_loss(model: nn.Module, images: Tensor, boxes: list[np.ndarray[Any, Any]],
                   small_box_cells: float = 0.0) -> Tensor:
     """Focal loss on the heatmap plus L1 on offset and log size, weighted per box over its region (a box
     smaller than ``small_box_cells`` output cells the more: :func:`~.data.heat_targets`)."""
     heat, reg = model(images)
-    cell = model.config.stride // model.config.scale
-    t_heat, t_reg, t_w = (torch.from_numpy(a) for a in heat_targets(boxes, (heat.shape[2], heat.shape[3]), cell,
-                                                                      model.config.n_classes,
-                                                                      small_box_cells=small_box_cells))
+    inner = unwrap(model)
+    assert isinstance(inner, Detector)
+    config = inner.config
+    cell = config.stride // config.scale
+    t_heat, t_reg, t_w = (torch.from_numpy(a).to(heat.device)
+                          for a in heat_targets(boxes, (heat.shape[2], heat.shape[3]), cell, config.n_classes,
+                                                small_box_cells=small_box_cells))
     n = max(1, sum(len(b) for b in boxes))
     l_reg = (F.l1_loss(reg, t_reg, reduction="none") * t_w).sum() / n
     return focal_loss(heat, t_heat) + l_reg
@@ -233,20 +241,25 @@ def _dataset_info(datasets: list[Path], tr: Windows, va: Windows, parts: list[tu
 def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, list[Any], Tensor], Tensor],
          dataset: Datasets, out: str | Path, cfg: TrainConfig, progress: Progress | None) -> TrainResult:
     datasets, out = dataset_dirs(dataset), Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    where = placement(cfg.device)
+    if where.main:
+        out.mkdir(parents=True, exist_ok=True)
+    else:
+        progress = None
+    model = wrap(model, where)
     t_start = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
-    tr, va, parts = _load_all(datasets, cfg, rng, getattr(model.config, "stem", "area") == "patch")
+    tr, va, parts = _load_all(datasets, cfg, rng, getattr(unwrap(model).config, "stem", "area") == "patch")
     crop = None if cfg.crop is None else (cfg.crop[0] // cfg.scale, cfg.crop[1] // cfg.scale)
     aug = Augment(crop=crop, noise=cfg.noise, gain=cfg.gain)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rf = None if cfg.repeat_threshold is None else repeat_factors(tr.boxes, cfg.scale, cfg.repeat_threshold)
     per_epoch = len(tr) if rf is None else round(float(rf.sum()))
-    steps_per_epoch = math.ceil(per_epoch / cfg.batch)
+    steps_per_epoch = math.ceil(math.ceil(per_epoch / where.world) / cfg.batch)  # each process: its share
     total = cfg.epochs * steps_per_epoch
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / max(1, steps_per_epoch)) * 0.5 * (1 + math.cos(math.pi * s / max(1, total))))
-    model_cfg = asdict(model.config)  # type: ignore[call-overload]
+    model_cfg = asdict(unwrap(model).config)  # type: ignore[call-overload]
     best, best_epoch, history = math.inf, 0, []
     data_info, version = _dataset_info(datasets, tr, va, parts), code_version()
     if rf is not None:
@@ -260,13 +273,15 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
             order = rng.permutation(len(tr)).tolist()
         else:  # windows drawn with replacement in proportion to their repeat factor
             order = rng.choice(len(tr), size=per_epoch, replace=True, p=rf / rf.sum()).tolist()
+        order = shard(order, where)  # the same permutation everywhere; each process its share
         losses = []
         for s in range(steps_per_epoch):
             idx = order[s * cfg.batch:(s + 1) * cfg.batch]
             if len(idx) < 2 and len(order) > 1:  # batch norm wants two samples: borrow one
                 idx = idx + order[:1]
             imgs, boxes, masks = batch(tr, idx, aug, rng)
-            loss = step_loss(model, torch.from_numpy(imgs), boxes, torch.from_numpy(masks))
+            loss = step_loss(model, torch.from_numpy(imgs).to(where.device), boxes,
+                             torch.from_numpy(masks).to(where.device))
             opt.zero_grad(set_to_none=True)
             loss.backward()  # type: ignore[no-untyped-call]
             opt.step()
@@ -274,15 +289,18 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
             losses.append(float(loss.detach()))
             if progress:
                 progress(s + 1, steps_per_epoch, f"{kind} epoch {epoch}/{cfg.epochs} loss {np.mean(losses):.4f}")
-        val_loss = _validate(model, step_loss, va if len(va) else tr)
+        val_loss = _validate(unwrap(model), step_loss, va if len(va) else tr, where.device)
         seconds = time.perf_counter() - t0
-        history.append({"epoch": epoch, "train_loss": float(np.mean(losses)), "val_loss": val_loss,
-                        "seconds": seconds})
-        ckpt = {"kind": kind, "model": model.state_dict(), "config": model_cfg, "epoch": epoch}
-        torch.save(ckpt, out / "last.pt")
+        history.append({"epoch": epoch, "train_loss": mean_over_processes(float(np.mean(losses)), where),
+                        "val_loss": val_loss, "seconds": seconds})
+        state = {k: v.detach().cpu() for k, v in unwrap(model).state_dict().items()}
+        ckpt = {"kind": kind, "model": state, "config": model_cfg, "epoch": epoch}
+        if where.main:
+            torch.save(ckpt, out / "last.pt")
         if val_loss < best:
             best, best_epoch = val_loss, epoch
-            torch.save(ckpt, out / "best.pt")
+            if where.main:
+                torch.save(ckpt, out / "best.pt")
         if progress:
             sys.stderr.write(f"{kind} epoch {epoch}: train {history[-1]['train_loss']:.4f} val {val_loss:.4f} "
                              f"({seconds:.1f} s)\n")
@@ -293,8 +311,9 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
                     "code_version": version, "torch": torch.__version__, "epochs_run": result.epochs_run,
                     "best_epoch": best_epoch,
                     "metrics": {"best_val_loss": best, "last_train_loss": history[-1]["train_loss"]},
-                    "seconds": result.seconds, "history": history}
-        (out / "manifest.json").write_text(json.dumps(manifest, indent=1))  # every epoch: a killed run has one
+                    "seconds": result.seconds, "history": history, "placement": where.describe()}
+        if where.main:  # every epoch: a killed run has one
+            (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
         if epoch - best_epoch >= cfg.patience:
             break
     return result
@@ -302,19 +321,20 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
 
 @torch.no_grad()
 def _validate(model: nn.Module, step_loss: Callable[[nn.Module, Tensor, list[Any], Tensor], Tensor],
-              data: Windows) -> float:
+              data: Windows, device: torch.device | None = None) -> float:
     model.eval()
     rng = np.random.default_rng(0)
     losses = []
     for i in range(len(data)):
         imgs, boxes, masks = batch(data, [i], None, rng)
-        losses.append(float(step_loss(model, torch.from_numpy(imgs), boxes, torch.from_numpy(masks))))
+        losses.append(float(step_loss(model, torch.from_numpy(imgs).to(device), boxes,
+                                      torch.from_numpy(masks).to(device))))
     return float(np.mean(losses))
 
 
 def _det_step(small_box_cells: float) -> Callable[[nn.Module, Tensor, list[Any], Tensor], Tensor]:
     def step(model: nn.Module, imgs: Tensor, boxes: list[Any], _masks: Tensor) -> Tensor:
-        assert isinstance(model, Detector)
+        assert isinstance(unwrap(model), Detector)
         return detector_loss(model, imgs, boxes, small_box_cells)
     return step
 
@@ -349,6 +369,8 @@ def train_detector(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainC
             model = Detector(DetectorConfig(scale=cfg.scale, **kw))
         result = _fit("detector", model, _det_step(cfg.small_box_cells), dataset, out, cfg, progress)
         dirs = dataset_dirs(dataset)
+        if not placement(cfg.device).main:  # the first process chooses and writes it
+            return result
         write_device_threshold(Path(out), dirs if len(dirs) > 1 else dirs[0],
                                result.val_by_dataset if len(dirs) > 1 else result.val_names)
         return result
