@@ -35,8 +35,9 @@ class UNetConfig:
     outputs: int = 1  # 1: the device mask; 2: the mask and the contact between touching devices
 
 
-CONTACT_PX = 2
-"""How far (full-resolution pixels, 0.8 mm at 0.4 mm) into a device its contact with another one reaches."""
+CONTACT_PX = 4
+"""How far (full-resolution pixels: 1.6 mm at 0.4 mm, one pixel of the segmenter's 1.6 mm grid) into a
+device its contact with another one reaches: a band the reduced grid resolves."""
 
 
 def _double(c_in: int, c_out: int) -> nn.Sequential:

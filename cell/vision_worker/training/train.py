@@ -339,12 +339,23 @@ def _det_step(small_box_cells: float) -> Callable[[nn.Module, Tensor, list[Any],
     return step
 
 
+CONTACT_POS_WEIGHT = 20.0
+"""The contact's positive pixels weigh this much in its BCE: they are a few in ten thousand device pixels."""
+
+
 def _seg_step(model: nn.Module, imgs: Tensor, _boxes: list[Any], masks: Tensor) -> Tensor:
-    """Dice + BCE on the device mask, and on the contact where the model has that output."""
+    """Dice + BCE on the device mask; where the model has the contact output, a BCE on it with its rare
+    positives weighed :data:`CONTACT_POS_WEIGHT`, plus its Dice on batches that hold contact (on the others
+    Dice would only teach it to say none)."""
     logits = model(imgs)
     loss = dice_bce(logits[:, :1], masks[:, :1])
     if logits.shape[1] > 1:
-        loss = loss + dice_bce(logits[:, 1:2], masks[:, 1:2])
+        target = masks[:, 1:2]
+        weight = torch.tensor(CONTACT_POS_WEIGHT, device=logits.device)
+        loss = loss + F.binary_cross_entropy_with_logits(logits[:, 1:2], target, pos_weight=weight)
+        if float(target.sum()) > 0.5:
+            p = torch.sigmoid(logits[:, 1:2])
+            loss = loss + 1 - (2 * (p * target).sum() + 1) / (p.sum() + target.sum() + 1)
     return loss
 
 
