@@ -409,6 +409,15 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--png", default="eval_samples.png", help="sample windows with boxes and masks")
     p_eval.add_argument("--blind", action="store_true", help="the shipped models on the reserved blind sets, "
                         "once per set of weights, recorded in docs/blind-evaluations.json (decision 0019)")
+    p_eval.add_argument("--variety", action="store_true", help="the fresh set: the harder belt (further families, "
+                        "layout variants, emptied devices, upside down, loose cells)")
+    p_eval.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
+                        help="the fresh set: share of devices laid against the previous one (0)")
+    p_eval.add_argument("--random-scanner", action="store_true",
+                        help="the fresh set: a scanner and belt drawn from the seed (decision 0025)")
+    p_eval.add_argument("--robustness", action="store_true",
+                        help="the models on the same belt seen by scanners at ±30 kV tube voltage and ±10 keV HE "
+                             "threshold, each recalibrated, not retrained: one line each (--json: all figures)")
     p_eval.add_argument("--force-again", action="store_true", help="--blind: evaluate weights the record holds "
                         "already (recorded as a second look: no longer blind)")
     p_eval.set_defaults(func=_cmd_eval)

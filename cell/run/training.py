@@ -11,7 +11,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from cell.config.schema import CellConfig
 
@@ -155,6 +155,10 @@ class EvalOptions:
     png: str = "eval_samples.png"
     blind: bool = False  # the shipped models on the reserved sets, once (decision 0019)
     force_again: bool = False  # --blind: a second look at the same weights, recorded as such
+    variety: bool = False  # the fresh set: the harder belt (Variety.harder())
+    touching: float = 0.0  # the fresh set: share of devices laid against the previous one
+    random_scanner: bool = False  # the fresh set: a scanner and belt drawn from the seed (decision 0025)
+    robustness: bool = False  # the models on scanners at ±30 kV and ±10 keV HE threshold, recalibrated
 
 
 def _refuse_reserved_data(dirs: list[str], what: str) -> int:
@@ -189,6 +193,8 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
 
     if opts.blind:
         return blind_command(cfg, opts)
+    if opts.robustness:
+        return robustness_command(cfg, opts)
     if opts.force_again:
         print("cell eval: --force-again goes with --blind", file=sys.stderr)
         return 2
@@ -215,10 +221,8 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         with tempfile.TemporaryDirectory() as tmp, native_data([] if opts.data is None else [opts.data]) as given:
             data = given[0] if given else None
             if data is None:
-                from cell.run.dataset import make_dataset
-
                 data = str(Path(tmp) / "heldout")
-                make_dataset(cfg, opts.devices, opts.seed, data, progress=None)
+                _fresh_set(cfg, opts, data)
             rows: list[dict[str, object]] = []
             result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=opts.png,
                                      device_threshold=device_score_threshold(ver_path or det_path),
@@ -231,6 +235,92 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         write_json(result, opts.json)
     if opts.device_scores:
         Path(opts.device_scores).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return 0
+
+
+def _fresh_set(cfg: CellConfig, opts: EvalOptions, out: str) -> None:
+    """The held-out set ``cell eval`` renders from the twin: ``opts.devices`` devices from ``opts.seed``, as
+    hard as ``opts`` asks (variety, touching, a drawn scanner)."""
+    import numpy as np
+
+    from cell.run.dataset import make_dataset, random_scanner
+    from cell.sim.xray.devices import Variety
+
+    if opts.random_scanner:
+        cfg = random_scanner(cfg, np.random.default_rng([opts.seed, 7]))
+    make_dataset(cfg, opts.devices, opts.seed, out, progress=None, touching=opts.touching,
+                 variety=Variety.harder() if opts.variety else None)
+
+
+SCANNER_VARIANTS: tuple[tuple[str, str, float], ...] = (
+    ("as configured", "", 0.0),
+    ("tube −30 kV", "tube_voltage_kv", -30.0),
+    ("tube +30 kV", "tube_voltage_kv", 30.0),
+    ("HE threshold −10 keV", "he_threshold_kev", -10.0),
+    ("HE threshold +10 keV", "he_threshold_kev", 10.0),
+)
+"""The scanners of ``cell eval --robustness``: (name, the detector setting moved, by how much)."""
+
+
+def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
+    """`cell eval --robustness`: the models on the same belt (``opts.devices`` from ``opts.seed``, as hard
+    as ``opts`` asks) seen by the scanners of :data:`SCANNER_VARIANTS` — each recalibrated (its own dark and
+    flat), the models not retrained; one line per scanner (Modified Recall, device TPR and FPR) and the JSON
+    of all where asked. 2 for a reserved seed, a checkpoint that cannot be loaded, or a scanner the
+    configuration check refuses (said on stderr)."""
+    from dataclasses import replace
+
+    from cell.config.loader import check_mapping, to_mapping
+    from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
+    from cell.vision_worker.evaluate import evaluate_models
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+    from cell.vision_worker.models.shipped import (
+        device_score_threshold,
+        load_verifier_for,
+        shipped_path,
+        verifier_ships,
+    )
+
+    try:
+        refuse_reserved(opts.seed, "cell eval --robustness")
+        det_path = opts.detector or shipped_path("detector")
+        seg_path = opts.segmenter or shipped_path("segmenter")
+        ver_path = None if opts.no_verifier else opts.verifier or (
+            shipped_path("verifier") if opts.detector is None and verifier_ships() else None)
+        verifier = None if ver_path is None else load_verifier_for(ver_path, det_path)
+    except (ReservedSeedError, FileNotFoundError, ValueError) as exc:
+        print(f"cell eval --robustness: {exc}", file=sys.stderr)
+        return 2
+    detector, segmenter = load_detector(det_path), load_segmenter(seg_path)
+    threshold = device_score_threshold(ver_path or det_path)
+    rows: list[dict[str, Any]] = []
+    print(f"{'scanner':24s} {'kV':>5s} {'HE keV':>6s} | {'Mod. recall':>11s} | {'device TPR':>10s} | "
+          f"{'device FPR':>10s}")
+    for name, key, delta in SCANNER_VARIANTS:
+        det = cfg.detector if not key else replace(cfg.detector, **{key: getattr(cfg.detector, key) + delta})
+        variant = replace(cfg, detector=det)
+        problems = check_mapping(to_mapping(variant))[1]
+        if problems:
+            print(f"cell eval --robustness: {name}: " + "; ".join(f"{p.path} {p.message}" for p in problems),
+                  file=sys.stderr)
+            return 2
+        with tempfile.TemporaryDirectory() as tmp:
+            data = str(Path(tmp) / "set")
+            _fresh_set(variant, opts, data)
+            m = evaluate_models(detector, segmenter, data, device_threshold=threshold, verifier=verifier)
+        d = m.device
+        rows.append({"scanner": name, "tube_voltage_kv": det.tube_voltage_kv,
+                     "he_threshold_kev": det.he_threshold_kev, **m.to_json(),
+                     "device_counts": {"tp": d.tp, "fn": d.fn, "fp": d.fp, "tn": d.tn}})
+        print(f"{name:24s} {det.tube_voltage_kv:5.0f} {det.he_threshold_kev:6.1f} | "
+              f"{m.modified_recall['all'] or 0.0:11.3f} | {d.tpr or 0.0:6.3f} {d.tp:>2d}/{d.tp + d.fn:<2d} | "
+              f"{d.fpr or 0.0:6.3f} {d.fp:>2d}/{d.fp + d.tn:<2d}", flush=True)
+    if opts.json:
+        Path(opts.json).write_text(json.dumps({"seed": opts.seed, "devices": opts.devices, "variety": opts.variety,
+                                               "touching": opts.touching, "random_scanner": opts.random_scanner,
+                                               "detector": str(det_path), "segmenter": str(seg_path),
+                                               "verifier": None if ver_path is None else str(ver_path),
+                                               "scanners": rows}, indent=1))
     return 0
 
 

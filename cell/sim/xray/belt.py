@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.sim.xray.devices import Circle, Device, Part, Rect
+from cell.sim.xray.parts import Circle, Device, Part, Rect
 from cell.sim.xray.scene import PlacedDevice, Raster, Scene, device_scene
 
 Float32Array = NDArray[np.float32]

@@ -23,10 +23,9 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from cell.sim.xray.devices import (
+from cell.sim.xray.parts import (
     _COINS,
     _CYLINDERS,
-    LOOSE_CELL,
     Device,
     Polygon,
     _alkaline,
@@ -477,6 +476,9 @@ def _toothbrush(b: _Build) -> Device:
 
 
 # --- a cell by itself -------------------------------------------------------------------------------------
+
+LOOSE_CELL = "loose_cell"
+"""The kind of a cell lying on the belt by itself."""
 
 LOOSE_CELLS = ("18650", "21700", "AA", "AAA", "CR2032", "CR2025", "CR2016", "SR626", "pouch")
 """The cells found loose on a WEEE belt, drawn uniformly (a bare pouch: a phone or tablet battery out of its

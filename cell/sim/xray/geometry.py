@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.io.links.scanner import FanBeam
-from cell.sim.xray.devices import Cylinder, Part
+from cell.sim.xray.parts import Cylinder, Part
 
 FloatArray = NDArray[np.float64]
 

@@ -40,14 +40,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.io.links.scanner import Box, FanBeam
-from cell.sim.xray.devices import (
-    Cylinder,
-    Device,
-    Part,
-    Variety,
-    random_kind,
-)
+from cell.sim.xray.devices import Variety, random_kind
 from cell.sim.xray.geometry import part_path_mm
+from cell.sim.xray.parts import Cylinder, Device, Part
 
 FloatArray = NDArray[np.float64]
 Float32Array = NDArray[np.float32]
