@@ -418,6 +418,14 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--robustness", action="store_true",
                         help="the models on the same belt seen by scanners at ±30 kV tube voltage and ±10 keV HE "
                              "threshold, each recalibrated, not retrained: one line each (--json: all figures)")
+    p_eval.add_argument("--lofo", metavar="FAMILIES", default=None,
+                        help="leave one family out: for each kind (all, or KIND,KIND,...) train a detector on belts "
+                             "without it and test it on belts of it (device TPR, or FPR for a battery-free kind); "
+                             "rows go to DIR/lofo.json as each ends, and families already there are skipped")
+    p_eval.add_argument("--train-devices", type=int, default=400, help="--lofo: devices per training belt (400)")
+    p_eval.add_argument("--epochs", type=int, default=40, help="--lofo: epochs per held-out detector (40)")
+    p_eval.add_argument("--out-dir", default="runs/lofo", metavar="DIR", help="--lofo: where it all goes")
+    p_eval.add_argument("--threads", type=int, default=None, help="--lofo: torch threads of the training")
     p_eval.add_argument("--force-again", action="store_true", help="--blind: evaluate weights the record holds "
                         "already (recorded as a second look: no longer blind)")
     p_eval.set_defaults(func=_cmd_eval)

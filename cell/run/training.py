@@ -159,6 +159,11 @@ class EvalOptions:
     touching: float = 0.0  # the fresh set: share of devices laid against the previous one
     random_scanner: bool = False  # the fresh set: a scanner and belt drawn from the seed (decision 0025)
     robustness: bool = False  # the models on scanners at ±30 kV and ±10 keV HE threshold, recalibrated
+    lofo: str | None = None  # leave one family out: "all" or kinds (cell.run.lofo)
+    train_devices: int = 400  # --lofo: devices of each training belt
+    epochs: int = 40  # --lofo: epochs of each held-out detector
+    out_dir: str = "runs/lofo"  # --lofo: where each family's sets, detector and the table go
+    threads: int | None = None  # --lofo: torch threads of the training
 
 
 def _refuse_reserved_data(dirs: list[str], what: str) -> int:
@@ -195,6 +200,17 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         return blind_command(cfg, opts)
     if opts.robustness:
         return robustness_command(cfg, opts)
+    if opts.lofo is not None:
+        from cell.run.lofo import LofoOptions, families_of, lofo_command
+
+        try:
+            families = families_of(opts.lofo)
+        except ValueError as exc:
+            print(f"cell eval --lofo: {exc}", file=sys.stderr)
+            return 2
+        base = 5000 if opts.seed == EvalOptions.seed else opts.seed  # not the fresh set's default seed
+        return lofo_command(cfg, LofoOptions(families, opts.out_dir, opts.train_devices, opts.devices, opts.epochs,
+                                             base, opts.threads))
     if opts.force_again:
         print("cell eval: --force-again goes with --blind", file=sys.stderr)
         return 2
