@@ -347,7 +347,10 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
     appends the figures to the record under the SHA-256 of the weight files. 2 (said on stderr) when other
     models or data are named, or when the record holds these weights already and ``opts.force_again`` is not
     set. ``record`` and ``sets`` replace the repository's record and the reserved sets (for tests)."""
-    from cell.run.dataset import make_dataset
+    import numpy as np
+
+    from cell.run.dataset import make_dataset, random_scanner
+    from cell.sim.xray.devices import Variety
     from cell.vision_worker import blind
     from cell.vision_worker.evaluate import evaluate_models
     from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
@@ -379,7 +382,9 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
     def evaluate(s: blind.ReservedSet) -> dict[str, object]:
         with tempfile.TemporaryDirectory() as tmp:
             data = Path(tmp) / s.name
-            make_dataset(cfg, s.devices, s.seed, data, kinds=s.kinds, progress=None, blind=True)
+            seen_by = random_scanner(cfg, np.random.default_rng([s.seed, 7])) if s.random_scanner else cfg
+            make_dataset(seen_by, s.devices, s.seed, data, kinds=s.kinds, progress=None, blind=True,
+                         touching=s.touching, variety=Variety.harder() if s.variety else None)
             rows: list[dict[str, object]] = []
             result = evaluate_models(detector, segmenter, data, device_threshold=threshold, device_rows=rows,
                                      verifier=verifier, sample_png=None)

@@ -29,21 +29,30 @@ RECORD = Path(__file__).resolve().parents[2] / "docs" / "blind-evaluations.json"
 
 @dataclass(frozen=True)
 class ReservedSet:
-    """A blind set: the belt ``cell dataset make --devices DEVICES --seed SEED [--kinds ...]`` would draw."""
+    """A blind set: the belt ``cell dataset make --devices DEVICES --seed SEED [--kinds ...] [--variety]
+    [--touching SHARE] [--random-scanner]`` would draw."""
 
     name: str
     seed: int
     devices: int
-    kinds: tuple[str, ...] | None = None  # None: every kind of the twin
+    kinds: tuple[str, ...] | None = None  # None: the default kinds (with variety: and the further families)
+    variety: bool = False  # the harder belt (Variety.harder())
+    touching: float = 0.0  # share of devices laid against the previous one
+    random_scanner: bool = False  # the scanner and belt drawn from the seed (decision 0025)
 
 
 HARD_KINDS = ("watch", "key_fob", "charger", "bracket", "cable", "pcb_gadget")
 """The kinds the development sets found hardest (small coin cells; dense battery-free metal)."""
 
+FURTHER_KINDS = ("dc_motor", "hard_disk", "transformer", "loudspeaker", "relay_board", "vape", "earbuds_case",
+                 "smartwatch", "toothbrush", "loose_cell")
+"""The families the harder twin added (issue #17), and the loose cell."""
+
 RESERVED: tuple[ReservedSet, ...] = (
-    ReservedSet("blind-a", 58213, 200),
-    ReservedSet("blind-b", 73049, 200),
-    ReservedSet("blind-hard", 86477, 200, HARD_KINDS),
+    ReservedSet("blind-a", 58213, 200, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-b", 73049, 200, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-hard", 86477, 200, HARD_KINDS, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-families", 98263, 200, FURTHER_KINDS, variety=True, touching=0.3, random_scanner=True),
 )
 """The reserved sets (decision 0019 keeps their history: a set used for a decision is replaced)."""
 
@@ -128,7 +137,8 @@ def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping
     _write(record_path, record)
     for s in sets:
         entry["figures"][s.name] = {"seed": s.seed, "devices": s.devices,
-                                    "kinds": None if s.kinds is None else list(s.kinds), **evaluate(s)}
+                                    "kinds": None if s.kinds is None else list(s.kinds), "variety": s.variety,
+                                    "touching": s.touching, "random_scanner": s.random_scanner, **evaluate(s)}
         _write(record_path, record)
     entry["complete"] = True
     _write(record_path, record)
