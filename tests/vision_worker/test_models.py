@@ -370,3 +370,22 @@ def test_a_device_only_segmenter_gains_a_contact_output_without_changing_its_mas
     torch.testing.assert_close(b[:, :1], a)
     assert float(torch.sigmoid(b[:, 1]).max()) < 0.03
     assert with_contact(new) is new
+
+
+def test_split_contact_gives_each_touching_device_its_own_blob_and_keeps_almost_all_of_it() -> None:
+    from scipy import ndimage  # type: ignore[import-untyped]
+
+    from cell.vision_worker.models.unet import contact_target, split_contact
+
+    ids = np.zeros((60, 90), dtype=np.uint16)
+    ids[5:55, 5:45] = 1
+    ids[10:50, 45:85] = 2                                        # touching along columns 44 | 45
+    mask = ids > 0
+    contact = contact_target(ids, reach_px=4)
+    out = split_contact(mask, contact)
+    lab, n = ndimage.label(out)
+    assert n == 2
+    assert out.sum() >= mask.sum() - 50                          # the gap only: one pixel along the contact
+    for d in (1, 2):                                             # each blob is one device
+        assert len(np.unique(lab[(ids == d) & out])) == 1
+    assert np.array_equal(split_contact(mask, np.zeros_like(mask)), mask)

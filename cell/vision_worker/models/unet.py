@@ -35,9 +35,9 @@ class UNetConfig:
     outputs: int = 1  # 1: the device mask; 2: the mask and the contact between touching devices
 
 
-CONTACT_PX = 4
-"""How far (full-resolution pixels: 1.6 mm at 0.4 mm, one pixel of the segmenter's 1.6 mm grid) into a
-device its contact with another one reaches: a band the reduced grid resolves."""
+CONTACT_PX = 8
+"""How far (full-resolution pixels: 3.2 mm at 0.4 mm, two pixels of the segmenter's 1.6 mm grid) into a
+device its contact with another one reaches: a band the reduced grid resolves and learns."""
 
 
 def _double(c_in: int, c_out: int) -> nn.Sequential:
@@ -84,11 +84,33 @@ class UNet(nn.Module):
 
 def device_mask(logits: NDArray[np.float32], threshold: float = 0.0) -> NDArray[np.bool_]:
     """The device mask (H, W) of one window's logits (K, H, W): device logit > ``threshold`` (0:
-    probability 0.5), less the contact between touching devices where there is a contact output."""
+    probability 0.5); where there is a contact output, touching devices split apart (:func:`split_contact`)."""
     mask: NDArray[np.bool_] = logits[0] > threshold
     if logits.shape[0] > 1:
-        mask &= logits[1] <= 0.0
+        mask = split_contact(mask, mask & (logits[1] > 0.0))
     return mask
+
+
+def split_contact(mask: NDArray[np.bool_], contact: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """``mask`` with the devices that touch apart: the mask less the contact falls into cores (one per
+    device), every pixel of the contact goes back to its nearest core, and a one-pixel gap is left where two
+    cores' pixels meet — each device its own blob, almost all of it kept. Without contact, ``mask`` itself."""
+    if not contact.any():
+        return mask
+    from scipy import ndimage
+
+    cores, n = ndimage.label(mask & ~contact)
+    if n < 2:
+        return mask
+    nearest = ndimage.distance_transform_edt(cores == 0, return_distances=False, return_indices=True)
+    grown = np.where(mask, cores[nearest[0], nearest[1]], 0)
+    gap = np.zeros(mask.shape, dtype=np.bool_)
+    across = (grown[:, 1:] != grown[:, :-1]) & (grown[:, 1:] > 0) & (grown[:, :-1] > 0)
+    along = (grown[1:, :] != grown[:-1, :]) & (grown[1:, :] > 0) & (grown[:-1, :] > 0)
+    gap[:, 1:] |= across
+    gap[1:, :] |= along
+    out: NDArray[np.bool_] = (grown > 0) & ~gap
+    return out
 
 
 def contact_target(ids: NDArray[np.integer], reach_px: int = CONTACT_PX) -> NDArray[np.bool_]:
