@@ -170,6 +170,15 @@ def _cmd_plant_report(args: argparse.Namespace) -> int:
     return report_command(args.control, args.out)
 
 
+def _add_harder_belt_args(p: argparse.ArgumentParser) -> None:
+    """--touching and --variety: how much harder than the default the twin's belt is (decision 0024)."""
+    p.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
+                   help="share of devices laid against the previous one, touching it (0)")
+    p.add_argument("--variety", action="store_true",
+                   help="the harder belt: further device families, layout variants, emptied battery devices, "
+                        "devices upside down, loose cells (which must be picked too)")
+
+
 def _add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--devices", type=int, default=120, help="devices on the belt (the paper: 120)")
     p.add_argument("--battery-share", type=float, default=0.7, help="share of devices with batteries (0.7)")
@@ -177,11 +186,7 @@ def _add_scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spacing", type=float, default=None,
                    help="mean pitch between devices, mm (drawn from 0.5 to 1.5 times this); default: the feed of "
                         "70 devices a minute, 300 mm at 0.35 m/s and in proportion at other belt speeds")
-    p.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
-                   help="share of devices laid against the previous one, touching it (0)")
-    p.add_argument("--variety", action="store_true",
-                   help="the harder belt: further device families, layout variants, emptied battery devices, "
-                        "devices upside down, loose cells (which must be picked too)")
+    _add_harder_belt_args(p)
     p.add_argument("--seed", type=int, default=1, help="the belt's seed")
 
 
@@ -409,10 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--png", default="eval_samples.png", help="sample windows with boxes and masks")
     p_eval.add_argument("--blind", action="store_true", help="the shipped models on the reserved blind sets, "
                         "once per set of weights, recorded in docs/blind-evaluations.json (decision 0019)")
-    p_eval.add_argument("--variety", action="store_true", help="the fresh set: the harder belt (further families, "
-                        "layout variants, emptied devices, upside down, loose cells)")
-    p_eval.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
-                        help="the fresh set: share of devices laid against the previous one (0)")
+    _add_harder_belt_args(p_eval)  # the fresh set's
     p_eval.add_argument("--random-scanner", action="store_true",
                         help="the fresh set: a scanner and belt drawn from the seed (decision 0025)")
     p_eval.add_argument("--robustness", action="store_true",
@@ -445,11 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="draw only these device kinds, the further families and loose_cell among them (still "
                              "~70%% battery devices when the list holds both sorts; default: the default kinds, as "
                              "before)")
-    p_make.add_argument("--variety", action="store_true",
-                        help="the harder twin (Variety.harder()): further families, layout variants, emptied "
-                             "battery devices, devices upside down, loose cells; recorded in the manifest")
-    p_make.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
-                        help="share of devices laid against the previous one, touching it (0)")
+    _add_harder_belt_args(p_make)
     p_make.add_argument("--random-scanner", action="store_true",
                         help="a scanner and belt drawn from the seed for training for transfer: tube voltage, "
                              "thresholds, flux, drift, blur, dead time, charge sharing, fan beam, belt wear "

@@ -1,14 +1,7 @@
 """Procedural flat WEEE devices for the X-ray twin: parts with shapes, materials and thicknesses, and labels.
 
-A :class:`Device` is a set of :class:`Part` s in the device's own frame (mm; x along the device's length,
-y across, origin at its centre), each a 2-D shape (:class:`Rect` — optionally rounded, optionally only a
-ring along its outline —, :class:`Circle` — optionally an annulus —, :class:`Polygon` with holes, or a
-:class:`Cylinder` lying flat) made of one material of :data:`cell.sim.xray.materials.LIBRARY`, with the
-path length a vertical ray takes through it. Flat parts have one path (``thickness_mm``); a cylinder lying
-on the belt has the chord ``2·√(R² − d²)`` at distance ``d`` from its axis (minus the inner chord of a
-hollow one: a cell's can is a shell, its jelly roll the core), so a cell is dark along its axis and fades to
-its edges as on a real radiograph. Walls that stand upright (a phone's frame, a can's side wall, a
-housing's sides) are rings whose path is the wall's *height*: the dark outlines real images show.
+A :class:`Device` is a set of :class:`Part` s, each a shape of one material with a thickness and a height
+(:mod:`cell.sim.xray.parts`, which also holds the builder and the cells every generator shares).
 
 Each device carries its batteries as :class:`Battery` labels: the paper's class (``cylindrical``,
 ``pouch``, ``button``, ``other``), the cell type and its footprint; the battery's parts are among the
