@@ -115,17 +115,17 @@ def split_contact(mask: NDArray[np.bool_], contact: NDArray[np.bool_]) -> NDArra
 
 def contact_target(ids: NDArray[np.integer], reach_px: int = CONTACT_PX) -> NDArray[np.bool_]:
     """The contact a segmenter learns from a device-id mask (0: belt): the pixels of a device within
-    ``reach_px`` (Chebyshev) of a pixel of another device."""
-    ids = np.asarray(ids)
-    out = np.zeros(ids.shape, dtype=np.bool_)
-    h, w = ids.shape
-    for dy in range(-reach_px, reach_px + 1):
-        for dx in range(-reach_px, reach_px + 1):
-            if dy == 0 and dx == 0:
-                continue
-            a = ids[max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)]
-            b = ids[max(-dy, 0):h + min(-dy, 0), max(-dx, 0):w + min(-dx, 0)]
-            out[max(dy, 0):h + min(dy, 0), max(dx, 0):w + min(dx, 0)] |= (a > 0) & (b > 0) & (a != b)
+    ``reach_px`` (Chebyshev) of a pixel of another device — where the largest id in the square around it is
+    larger than its own, or the smallest device id there smaller (a grey dilation and erosion, milliseconds
+    for a window)."""
+    import cv2
+
+    ids16 = np.ascontiguousarray(ids, dtype=np.uint16)
+    kernel = np.ones((2 * reach_px + 1, 2 * reach_px + 1), np.uint8)
+    largest = cv2.dilate(ids16, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    devices_only = np.where(ids16 > 0, ids16, np.uint16(65535))
+    smallest = cv2.erode(devices_only, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=65535)
+    out: NDArray[np.bool_] = (ids16 > 0) & ((largest > ids16) | (smallest < ids16))
     return out
 
 
