@@ -91,6 +91,10 @@ def device_mask(logits: NDArray[np.float32], threshold: float = 0.0) -> NDArray[
     return mask
 
 
+CONTACT_GROW_PX = 4
+"""How far (full-resolution pixels) :func:`split_contact` widens the predicted contact before it cuts."""
+
+
 def split_contact(mask: NDArray[np.bool_], contact: NDArray[np.bool_]) -> NDArray[np.bool_]:
     """``mask`` with the devices that touch apart: the mask less the contact falls into cores (one per
     device), every pixel of the contact goes back to its nearest core, and a one-pixel gap is left where two
@@ -99,6 +103,11 @@ def split_contact(mask: NDArray[np.bool_], contact: NDArray[np.bool_]) -> NDArra
         return mask
     from scipy import ndimage
 
+    if CONTACT_GROW_PX > 0:  # a predicted band that narrowly misses a neck still cuts it
+        import cv2
+
+        k = 2 * CONTACT_GROW_PX + 1
+        contact = cv2.dilate(contact.astype(np.uint8), np.ones((k, k), np.uint8)).astype(np.bool_) & mask
     cores, n = ndimage.label(mask & ~contact)
     if n < 2:
         return mask
