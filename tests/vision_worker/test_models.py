@@ -377,15 +377,19 @@ def test_split_contact_gives_each_touching_device_its_own_blob_and_keeps_almost_
 
     from cell.vision_worker.models.unet import contact_target, split_contact
 
-    ids = np.zeros((60, 90), dtype=np.uint16)
-    ids[5:55, 5:45] = 1
-    ids[10:50, 45:85] = 2                                        # touching along columns 44 | 45
-    mask = ids > 0
-    contact = contact_target(ids, reach_px=4)
-    out = split_contact(mask, contact)
-    lab, n = ndimage.label(out)
-    assert n == 2
-    assert out.sum() >= mask.sum() - 50                          # the gap only: one pixel along the contact
-    for d in (1, 2):                                             # each blob is one device
-        assert len(np.unique(lab[(ids == d) & out])) == 1
-    assert np.array_equal(split_contact(mask, np.zeros_like(mask)), mask)
+    eight = np.ones((3, 3))                                      # the fusion's blobs are 8-connected
+    side = np.zeros((60, 90), dtype=np.uint16)
+    side[5:55, 5:45] = 1
+    side[10:50, 45:85] = 2                                       # touching along columns 44 | 45
+    corner = np.zeros((80, 90), dtype=np.uint16)
+    corner[5:40, 5:45] = 1
+    corner[40:75, 45:85] = 2                                     # touching at one corner, diagonally
+    for ids in (side, corner):
+        mask = ids > 0
+        out = split_contact(mask, contact_target(ids, reach_px=4))
+        lab, n = ndimage.label(out, structure=eight)
+        assert n == 2
+        assert out.sum() >= mask.sum() - 60                      # the gap only: a pixel along the contact
+        for d in (1, 2):                                         # each blob is one device
+            assert len(np.unique(lab[(ids == d) & out])) == 1
+        assert np.array_equal(split_contact(mask, np.zeros_like(mask)), mask)

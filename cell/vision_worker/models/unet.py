@@ -96,9 +96,10 @@ CONTACT_GROW_PX = 4
 
 
 def split_contact(mask: NDArray[np.bool_], contact: NDArray[np.bool_]) -> NDArray[np.bool_]:
-    """``mask`` with the devices that touch apart: the mask less the contact falls into cores (one per
-    device), every pixel of the contact goes back to its nearest core, and a one-pixel gap is left where two
-    cores' pixels meet — each device its own blob, almost all of it kept. Without contact, ``mask`` itself."""
+    """``mask`` with the devices that touch apart: the mask less the (widened) contact falls into cores, one
+    per device; every pixel of the contact goes back to its nearest core, and a one-pixel gap is left where
+    two cores meet, wide enough for 8-connected blobs (the fusion's) — each device its own blob, almost all
+    of it kept. Without contact, ``mask`` itself."""
     if not contact.any():
         return mask
     from scipy import ndimage
@@ -112,12 +113,10 @@ def split_contact(mask: NDArray[np.bool_], contact: NDArray[np.bool_]) -> NDArra
     if n < 2:
         return mask
     nearest = ndimage.distance_transform_edt(cores == 0, return_distances=False, return_indices=True)
-    grown = np.where(mask, cores[nearest[0], nearest[1]], 0)
-    gap = np.zeros(mask.shape, dtype=np.bool_)
-    across = (grown[:, 1:] != grown[:, :-1]) & (grown[:, 1:] > 0) & (grown[:, :-1] > 0)
-    along = (grown[1:, :] != grown[:-1, :]) & (grown[1:, :] > 0) & (grown[:-1, :] > 0)
-    gap[:, 1:] |= across
-    gap[1:, :] |= along
+    grown = np.where(mask, cores[nearest[0], nearest[1]], 0).astype(np.int32)
+    # the gap: a core's pixels next (8-connected: the fusion's blobs are) to a core of a larger label
+    largest = ndimage.grey_dilation(grown, size=(3, 3), mode="constant", cval=0)
+    gap = (grown > 0) & (largest > grown)
     out: NDArray[np.bool_] = (grown > 0) & ~gap
     return out
 
