@@ -135,6 +135,7 @@ def test_a_segment_that_is_not_a_ring_is_refused() -> None:
     name = _name()
     shm = shared_memory.SharedMemory(name=name, create=True, size=4096)
     try:
+        shm.buf[:8] = b"NOTARING"                      # (all zeros would be a ring whose header is coming)
         with pytest.raises(QueueError, match="not a job ring"):
             JobConsumer.attach(name)
     finally:
@@ -198,3 +199,33 @@ def test_a_producer_killed_at_random_moments_never_shows_a_torn_job() -> None:
                 assert job == _job(job.job_id)
                 seen.append(job.job_id)
         assert seen == list(range(1, len(seen) + 1))
+
+
+def test_a_worker_that_attaches_before_the_header_is_written_waits_for_it() -> None:
+    """The controller makes the segment, then writes its header: a worker that attaches in between must
+    wait, not give up on a ring of zeros (the race a clean-stop run of the whole cell once lost)."""
+    import threading
+
+    from cell.io.links.jobqueue import HEADER_BYTES, SLOT_BYTES, RingNotReady
+    from cell.run.vision import _attach_when_made
+
+    name = f"cell-test-{uuid.uuid4().hex[:8]}"
+    raw = shared_memory.SharedMemory(name=name, create=True, size=HEADER_BYTES + 8 * SLOT_BYTES)
+    try:
+        with pytest.raises(RingNotReady):
+            JobProducer.attach(name)
+
+        def write_header_later() -> None:
+            time.sleep(0.3)
+            ring = JobConsumer.create(f"{name}-model", capacity=8)    # a real header, copied over
+            raw.buf[:HEADER_BYTES] = ring._buf[:HEADER_BYTES]
+            ring.close()
+
+        t = threading.Thread(target=write_header_later)
+        t.start()
+        producer = _attach_when_made(name, 5.0, None)
+        t.join()
+        producer.close()
+    finally:
+        raw.close()
+        raw.unlink()

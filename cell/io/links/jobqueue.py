@@ -60,6 +60,11 @@ class QueueError(RuntimeError):
     """A segment that is not a job ring of this version, or of another slot layout."""
 
 
+class RingNotReady(QueueError):
+    """A segment whose header is still all zeros: its owner made it and has not written the header yet (a
+    reader that attaches in that instant waits and tries again)."""
+
+
 def encode_job(job: Job) -> bytes:
     """The slot payload of ``job`` (:data:`PAYLOAD_BYTES`); at most :data:`MAX_BATTERIES` batteries (the most
     confident, in their order). Raises ValueError for a battery class outside :data:`BATTERY_CLASSES`."""
@@ -103,6 +108,8 @@ class JobRing(segments.Segment):
         super().__init__(shm, owner=owner)
         buf = self._buf
         magic, version, slot, capacity, _pad, *_ = _HEADER.unpack_from(buf, 0)
+        if magic == bytes(len(MAGIC)):
+            raise RingNotReady(f"job ring {shm.name!r} is made but its header is not written yet")
         if magic != MAGIC:
             raise QueueError(f"shared memory {shm.name!r} is not a job ring (magic {magic!r})")
         if version != VERSION or slot != SLOT_BYTES:
