@@ -227,14 +227,14 @@ JOB_RING_WAIT_S = 300.0  # how long `cell vision --jobs NAME` waits for the cont
 def _attach_when_made(name: str, wait_s: float, stop: threading.Event | None) -> Any:
     """The job ring ``name`` once its owner (the controller, `cell run --jobs NAME`) has made it and written
     its header; waits up to ``wait_s`` (FileNotFoundError after that), saying once that it waits."""
-    from cell.io.links.jobqueue import JobProducer, RingNotReady
+    from cell.io.links.jobqueue import JobProducer, RingNotReadyError
 
     deadline = time.monotonic() + wait_s
     said = False
     while True:
         try:
             return JobProducer.attach(name)
-        except (FileNotFoundError, RingNotReady):  # not made yet, or made and its header not written yet
+        except (FileNotFoundError, RingNotReadyError):  # not made yet, or made and its header not written yet
             if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
                 raise FileNotFoundError(f"no job ring {name!r} after {wait_s:.0f} s: start the controller "
                                         f"(`cell run --iface IF --jobs {name}`)") from None

@@ -206,13 +206,13 @@ def test_a_worker_that_attaches_before_the_header_is_written_waits_for_it() -> N
     wait, not give up on a ring of zeros (the race a clean-stop run of the whole cell once lost)."""
     import threading
 
-    from cell.io.links.jobqueue import HEADER_BYTES, SLOT_BYTES, RingNotReady
+    from cell.io.links.jobqueue import HEADER_BYTES, SLOT_BYTES, RingNotReadyError
     from cell.run.vision import _attach_when_made
 
     name = f"cell-test-{uuid.uuid4().hex[:8]}"
     raw = shared_memory.SharedMemory(name=name, create=True, size=HEADER_BYTES + 8 * SLOT_BYTES)
     try:
-        with pytest.raises(RingNotReady):
+        with pytest.raises(RingNotReadyError):
             JobProducer.attach(name)
 
         def write_header_later() -> None:

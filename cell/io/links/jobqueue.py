@@ -60,7 +60,7 @@ class QueueError(RuntimeError):
     """A segment that is not a job ring of this version, or of another slot layout."""
 
 
-class RingNotReady(QueueError):
+class RingNotReadyError(QueueError):
     """A segment whose header is still all zeros: its owner made it and has not written the header yet (a
     reader that attaches in that instant waits and tries again)."""
 
@@ -109,7 +109,7 @@ class JobRing(segments.Segment):
         buf = self._buf
         magic, version, slot, capacity, _pad, *_ = _HEADER.unpack_from(buf, 0)
         if magic == bytes(len(MAGIC)):
-            raise RingNotReady(f"job ring {shm.name!r} is made but its header is not written yet")
+            raise RingNotReadyError(f"job ring {shm.name!r} is made but its header is not written yet")
         if magic != MAGIC:
             raise QueueError(f"shared memory {shm.name!r} is not a job ring (magic {magic!r})")
         if version != VERSION or slot != SLOT_BYTES:
