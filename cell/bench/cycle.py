@@ -14,6 +14,7 @@ import contextlib
 import gc
 import multiprocessing as mp
 import os
+import sys
 import time
 from typing import Any
 
@@ -154,14 +155,19 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
                     "rt_final_state": machine.state, "rt_fault": machine.fault_reason,
                     "realtime_refused": "; ".join(warnings)}
         finally:
-            supervisor.stop()
-            reset_realtime()
-            os.sched_setaffinity(0, affinity)
-            if load is not None and load.is_alive():
-                load.terminate()
-                load.join(5)
-            planner.close()
-            bus.close()
+            def stop_load() -> None:
+                if load is not None and load.is_alive():
+                    load.terminate()
+                    load.join(5)
+
+            for step, fn in (("bus supervisor", supervisor.stop), ("real-time settings", reset_realtime),
+                             ("affinity", lambda: os.sched_setaffinity(0, affinity)), ("load", stop_load),
+                             ("planner", planner.close), ("bus", bus.close)):
+                t0 = time.monotonic()
+                fn()
+                if time.monotonic() - t0 > 1.0:  # a slow clean-up names its step (a stop once took > 20 s)
+                    print(f"bench cycle: stopping the {step} took {time.monotonic() - t0:.1f} s", file=sys.stderr,
+                          flush=True)
 
 
 def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, Any]:
