@@ -123,6 +123,14 @@ def _emulator_up() -> bool:
     return exists(NAMESPACE) and bool(_cmdlines_naming(f"--iface {SLAVE_IF}"))
 
 
+def _sigint_as_a_terminal_gives_it() -> None:
+    """In the child before exec: SIGINT at its default. A test run started as a background job (``cmd &`` in a
+    shell without job control) ignores SIGINT, children inherit that, and `cell` rightly keeps a signal it
+    was started ignoring ignored (cell/run/shutdown.py) — so the SIGINT test would test the launch, not the
+    command."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stop_and_check(args: list[str], sig: int, ready: Callable[[], bool], tmp_path: Path, *, settle_s: float,
                     ready_timeout_s: float, exit_within_s: float) -> str:
     """Start ``cell ARGS``, wait for ``ready()`` and ``settle_s`` more, send ``sig``; check that nothing is
@@ -132,7 +140,8 @@ def _stop_and_check(args: list[str], sig: int, ready: Callable[[], bool], tmp_pa
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     with log.open("wb") as out:
         proc = subprocess.Popen([sys.executable, "-m", "cell.cli", *args], stdout=out, stderr=subprocess.STDOUT,
-                                cwd=ROOT, env=env, start_new_session=True)
+                                cwd=ROOT, env=env, start_new_session=True,
+                                preexec_fn=_sigint_as_a_terminal_gives_it)
     started: dict[int, int] = {}
     try:
         _wait_for(ready, ready_timeout_s, proc, log)
