@@ -294,6 +294,15 @@ class VisionConfig:
     parallax_height_mm: float = setting(8.0, 0.0, 200.0, "with a fan-beam scanner, a job's grip point is "
                                         "corrected for the parallax of a point this high above the belt "
                                         "(about half a device's height)")
+    neck_thread_mm: float = setting(2.5, 0.0, 50.0, "a device mask holding a battery is cut at a neck thinner "
+                                    "than this half-width (a plug on its cable lying against a power bank: "
+                                    "touching devices the segmenter did not part); 0: never")
+    neck_depth_mm: float = setting(10.0, 0.0, 100.0, "... and at a neck this much narrower (in half-width) than "
+                                   "the pieces on both sides (a watch strap resting on a charger); 0: never")
+    neck_core_mm: float = setting(4.0, 0.0, 100.0, "the half-width a piece cut off at a neck has at least, and "
+                                  "the body a job's grip point is the centre of: the parts of its mask this "
+                                  "wide (a cable lying against it, a charger's prongs, do not pull the grip "
+                                  "point); 0: the whole mask")
     job_slots: int = setting(256, 4, 65536, "slots of the shared-memory job ring")
     line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
                               "(8192 = 9.4 s at 875 lines/s)")

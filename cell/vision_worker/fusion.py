@@ -12,7 +12,10 @@ lose a battery whose centre the two windows place a pixel apart on either side o
 After each window, the strip's mask is split into connected blobs (OpenCV). A blob that does not reach the
 strip's newest row is a whole device: its rotated rectangle gives centre, size and angle; a battery
 belongs to it when the battery's centre lies on the blob (or within ``battery_tolerance_mm``). A device with
-a battery becomes a job; its pixels are cleared, and rows no open blob needs are dropped. A battery on no
+a battery becomes a job — or, where its blob narrows to a neck (``neck_thread_mm``, ``neck_depth_mm``,
+:func:`neck_pieces`: touching devices the segmenter's contact output did not part), one job per piece that
+holds a battery, each the rectangle of its body (``neck_core_mm``: a cable lying against it does not pull
+the grip point). Its pixels are cleared, and rows no open blob needs are dropped. A battery on no
 device (the segmenter missed the device) still becomes a job, centred on the battery: a wasted pick costs
 less than a battery in the shredder. A blob still open after ``max_device_length_mm`` is closed as it is
 (counted). Every job is compared with the recent jobs (:meth:`Fusion.remember`, also fed with what a
@@ -67,6 +70,10 @@ class FusionSettings:
     remember_jobs: int = 512
     fan: FanBeam | None = None  # the scanner's fan beam (None: vertical rays)
     parallax_height_mm: float = 0.0  # the height whose parallax a job's grip point is corrected for
+    neck_thread_mm: float = 0.0  # cut a battery device's blob at necks thinner than this half-width (0: never)
+    neck_depth_mm: float = 0.0  # ... and at necks this much narrower than both sides (0: never)
+    neck_core_mm: float = 0.0  # a piece cut off at a neck is at least this wide (half-width); a job's rectangle
+    # is fitted to the parts of its blob this wide (0: to the whole blob)
 
 
 @dataclass(frozen=True)
@@ -94,6 +101,7 @@ class FusionStats:
     forced_closed: int = 0  # blobs closed because they were longer than max_device_length_mm
     cut_at_start: int = 0  # blobs that began before the strip did (at a start or restart)
     low_score: int = 0  # detections under the threshold
+    neck_cuts: int = 0  # blobs with a battery cut at a neck into pieces (touching devices; :func:`neck_pieces`)
 
 
 @dataclass
@@ -250,10 +258,8 @@ class Fusion:
                 self._claim(blob, x, y, used)
                 continue
             self.stats.devices += 1
-            job = self._device_job(blob, x, y, used, window_id)
+            jobs += self._device_jobs(blob, x, y, used, window_id)
             strip[y:y + h, x:x + w][blob] = 0
-            if job is not None:
-                jobs.append(job)
         # batteries nobody claimed whose rows are settled: a device the segmenter missed
         settled = min(self._start + (n if final else open_top), settled_row)
         keep: list[_Pending] = []
@@ -293,12 +299,49 @@ class Fusion:
                 mine.append(p)
         return mine
 
-    def _device_job(self, blob: NDArray[np.bool_], x: int, y: int, used: set[int], window_id: int) -> Job | None:
-        assert self._start is not None
+    def _device_jobs(self, blob: NDArray[np.bool_], x: int, y: int, used: set[int], window_id: int) -> list[Job]:
+        """The jobs of one closed blob: none without a battery; else one — or, where the blob narrows to a neck
+        (:func:`neck_pieces`: touching devices the segmenter left joined), one per piece that holds a battery,
+        each centred on its piece."""
         batteries = self._claim(blob, x, y, used)
         if not batteries:
-            return None
-        contours, _ = cv2.findContours(blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            return []
+        s = self.settings
+        pieces, n = neck_pieces(blob, s.neck_thread_mm / s.pitch_mm, s.neck_depth_mm / s.pitch_mm,
+                                s.neck_core_mm / s.pitch_mm)
+        if n == 1:
+            job = self._blob_job(blob, x, y, batteries, window_id)
+            return [] if job is None else [job]
+        self.stats.neck_cuts += 1
+        assert self._start is not None
+        by_piece: dict[int, list[_Pending]] = {}
+        for p in batteries:  # a battery belongs to the piece under its centre, else to the nearest piece
+            r = min(max(math.floor(p.row) - self._start - y, 0), blob.shape[0] - 1)
+            c = min(max(math.floor(p.col) - x, 0), blob.shape[1] - 1)
+            k = int(pieces[r, c])
+            by_piece.setdefault(k, []).append(p)
+        jobs = []
+        for k in sorted(by_piece):
+            job = self._blob_job(pieces == k, x, y, by_piece[k], window_id)
+            if job is not None:
+                jobs.append(job)
+        return jobs
+
+    def _blob_job(self, blob: NDArray[np.bool_], x: int, y: int, batteries: list[_Pending],
+                  window_id: int) -> Job | None:
+        """The job of a device whose pixels are ``blob`` (at strip column ``x``, row ``y``): the centre, size
+        and angle of the smallest rotated rectangle round its body — the blob opened by a disk of radius
+        ``neck_core_mm``, so that parts thinner than a core (a cable lying against it, a charger's prongs, a
+        fringe of the mask) do not pull the grip point; the whole blob where nothing is that wide."""
+        assert self._start is not None
+        body = blob.astype(np.uint8)
+        r = round(self.settings.neck_core_mm / self.settings.pitch_mm)
+        if r > 0:  # the body: parts thinner than a core (a cable lying against it, prongs) do not pull the rectangle
+            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            opened = cv2.morphologyEx(np.pad(body, r + 1), cv2.MORPH_OPEN, k)[r + 1:-r - 1, r + 1:-r - 1]
+            if opened.any():
+                body = np.ascontiguousarray(opened).astype(np.uint8)
+        contours, _ = cv2.findContours(body, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         pts = np.concatenate(contours).reshape(-1, 2).astype(np.float32)
         (cc, cr), (a, b), _ang = cv2.minAreaRect(pts)
         box = cv2.boxPoints(((cc, cr), (a, b), _ang))
@@ -371,6 +414,58 @@ class Fusion:
 
     def _belt_position(self, job: Job) -> tuple[float, float]:
         return job.encoder_count / self.settings.counts_per_mm - job.centre_mm[0], job.centre_mm[1]
+
+
+NECK_CONVEX_SOLIDITY = 0.97
+"""A blob whose area is at least this share of its convex hull's is taken as convex: it has no neck (the
+half-width of a convex shape rises to one peak), and :func:`neck_pieces` does not look."""
+
+
+def neck_pieces(blob: NDArray[np.bool_], thread_px: float, depth_px: float, core_px: float
+                ) -> tuple[NDArray[np.int32], int]:
+    """``blob`` (one 8-connected device mask) cut at its necks: (labels, n), labels 1..n on the blob's pixels
+    and 0 elsewhere; n = 1 (the blob whole) where it has none.
+
+    The half-width of the blob at a pixel is its distance to the belt (a distance transform). *Cores* are
+    parts where the half-width reaches ``core_px``. Two cores are joined by a *neck* when every path between
+    them narrows to a half-width under ``thread_px`` (a thread: a plug on its cable lying against a power
+    bank), or to one at least ``depth_px`` below each core's widest point (a watch strap resting on a
+    charger; a watch's own lugs are not that much narrower than its straps). The cores are the components
+    of {half-width ≥ t} at the lowest level t (in steps of a pixel) at which two or more of them qualify;
+    every other pixel of the blob goes to its nearest core. A convex blob (:data:`NECK_CONVEX_SOLIDITY`)
+    has no neck and is not searched. Thin ends (a cable, a strap's tip, a charger's prongs) have no core
+    of their own and stay with the piece they hang on. ``thread_px`` ≤ 0 and ``depth_px`` ≤ 0: never cut.
+    Pure: the same blob gives the same pieces."""
+    whole = blob.astype(np.int32)
+    if (thread_px <= 0 and depth_px <= 0) or not blob.any():
+        return whole, 1
+    u8 = np.pad(blob, 1).astype(np.uint8)  # the belt all round: a blob at the crop's edge ends there
+    contours, _ = cv2.findContours(u8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    hull = cv2.contourArea(cv2.convexHull(np.concatenate(contours)))
+    if hull <= 0 or float(blob.sum()) >= NECK_CONVEX_SOLIDITY * hull:
+        return whole, 1
+    dist = cv2.distanceTransform(u8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    peak = float(dist.max())
+    deep = depth_px if depth_px > 0 else math.inf
+    t = 1.0
+    while (t <= thread_px or t + deep <= peak) and t <= peak:
+        need = core_px if t <= thread_px else max(core_px, t + deep)
+        n, lab = cv2.connectedComponents((dist >= t).astype(np.uint8), connectivity=8)
+        if n > 2:
+            tops = np.zeros(n, dtype=np.float32)
+            np.maximum.at(tops, lab.ravel().astype(np.intp), dist.ravel())
+            cores = [k for k in range(1, n) if tops[k] >= need]
+            if len(cores) >= 2:
+                markers = np.zeros_like(lab)
+                for i, k in enumerate(cores, start=1):
+                    markers[lab == k] = i
+                from scipy import ndimage
+
+                nearest = ndimage.distance_transform_edt(markers == 0, return_distances=False, return_indices=True)
+                pieces: NDArray[np.int32] = np.where(blob, markers[nearest[0], nearest[1]], 0).astype(np.int32)
+                return pieces, len(cores)
+        t += 1.0
+    return whole, 1
 
 
 def _iou(a: BatteryBox, b: BatteryBox) -> float:

@@ -71,7 +71,10 @@ class VisionPipeline:
         self.fusion = Fusion(FusionSettings(pitch, cfg.belt.encoder_counts_per_mm, score_threshold,
                                             v.min_device_area_mm2, v.battery_tolerance_mm, v.merge_distance_mm,
                                             v.max_device_length_mm, fan=FanBeam.from_config(det),
-                                            parallax_height_mm=v.parallax_height_mm), binned_pixels)
+                                            parallax_height_mm=v.parallax_height_mm,
+                                            neck_thread_mm=v.neck_thread_mm, neck_depth_mm=v.neck_depth_mm,
+                                            neck_core_mm=v.neck_core_mm),
+                             binned_pixels)
         for job in history:
             self.fusion.remember(job)
         self.models = models

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cell.io.links.jobs import Job
-from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings, belt_position_mm
+from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings, belt_position_mm, neck_pieces
 
 PITCH = 0.4
 CPM = 10.0
@@ -215,3 +215,100 @@ def test_with_a_fan_beam_the_grip_point_is_corrected_for_the_parallax_of_half_th
     assert y_plain - y_mid == pytest.approx((y_mid + half) * (fan.magnification(h) - 1.0) / 2, abs=0.3)
     assert abs(y_fixed - y_mid) < 0.3 < 0.9 < y_plain - y_mid
     assert corrected[0].batteries[0].centre_mm[1] == pytest.approx(fan.ray_y(y_plain, h / 2), abs=0.3)
+
+
+# --- touching devices the segmenter left joined: cut at necks (neck_pieces) --------------------------------
+THREAD_PX, DEPTH_PX, CORE_PX = 6.25, 25.0, 10.0  # the defaults of [vision] (2.5, 10, 4 mm) at 0.4 mm a pixel
+NECKS = {"neck_thread_mm": 2.5, "neck_depth_mm": 10.0, "neck_core_mm": 4.0}
+
+
+def _disk(mask: np.ndarray, row: int, col: int, r: int) -> None:
+    cv2.circle(mask, (col, row), r, 1, -1)
+
+
+def _pieces(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    return neck_pieces(mask > 0, THREAD_PX, DEPTH_PX, CORE_PX)
+
+
+def test_two_devices_joined_by_a_thread_are_cut_apart_each_piece_round_its_own_device() -> None:
+    m = np.zeros((200, 400), np.uint8)
+    _disk(m, 100, 80, 50)
+    _disk(m, 100, 300, 40)
+    cv2.rectangle(m, (125, 98), (265, 102), 1, -1)  # a cable 5 px wide: half-width 2.5 px < the thread's 6.25
+    labels, n = _pieces(m)
+    assert n == 2
+    assert set(np.unique(labels[m > 0])) == {1, 2} and not labels[m == 0].any()
+    for row, col in ((100, 80), (100, 300)):
+        k = labels[row, col]
+        rr, cc = np.nonzero(labels == k)
+        assert abs(cc.mean() - col) < 6 and abs(rr.mean() - row) < 1
+
+
+def test_a_neck_far_narrower_than_both_sides_is_cut_and_a_watch_on_its_own_lugs_is_not() -> None:
+    m = np.zeros((300, 400), np.uint8)
+    _disk(m, 150, 100, 60)
+    _disk(m, 150, 290, 55)
+    cv2.rectangle(m, (150, 141), (250, 159), 1, -1)  # half-width 9 px: 40 px under both sides (> 25)
+    assert _pieces(m)[1] == 2
+    watch = np.zeros((420, 200), np.uint8)
+    _disk(watch, 210, 100, 42)  # the face; straps 42 px wide (half-width 21) on lugs 16 px wide (half-width 8)
+    cv2.rectangle(watch, (79, 20), (121, 150), 1, -1)
+    cv2.rectangle(watch, (79, 270), (121, 400), 1, -1)
+    cv2.rectangle(watch, (92, 140), (108, 280), 1, -1)
+    watch[150:160] = 0
+    watch[150:160, 92:109] = 1
+    watch[260:270] = 0
+    watch[260:270, 92:109] = 1
+    _disk(watch, 210, 100, 42)
+    assert _pieces(watch)[1] == 1  # the straps rise 13 px above their lugs, not 25: one device
+
+
+def test_convex_shapes_an_l_bracket_and_a_device_with_a_cable_are_not_cut() -> None:
+    rect = np.zeros((200, 400), np.uint8)
+    cv2.rectangle(rect, (20, 20), (380, 180), 1, -1)
+    assert _pieces(rect)[1] == 1
+    cv2.line(rect, (380, 100), (399, 150), 1, 4)  # a cable has no core of its own
+    assert _pieces(rect)[1] == 1
+    bracket = np.zeros((300, 300), np.uint8)
+    cv2.rectangle(bracket, (20, 20), (70, 280), 1, -1)
+    cv2.rectangle(bracket, (20, 230), (280, 280), 1, -1)
+    assert _pieces(bracket)[1] == 1
+    assert neck_pieces(rect > 0, 0.0, 0.0, CORE_PX)[1] == 1  # both rules off: never cut
+
+
+def test_a_watch_resting_on_a_charger_gives_the_job_of_the_watch_at_the_watch() -> None:
+    belt = Belt(3000)
+    belt.rect(1300.0, 250.0, 200.0, 160.0)  # a charger, 80 × 64 mm, no battery
+    belt.mask[1395:1475, 240:262] = 1  # the watch's strap, 9 mm wide, rests on it
+    _disk(belt.mask, 1520, 251, 50)  # the face, 40 mm across, its button cell in the middle
+    belt.battery(1520.0, 251.0, size=30.0, cls=2)
+    (job,) = belt.run(Fusion(_settings(**NECKS), W))
+    s, y = belt_position_mm(job, CPM)
+    assert math.hypot(s - _truth_s(1515.0), y - 251 * PITCH) < 4.0  # the face (+ its strap), not the pair
+    (merged,) = belt.run(Fusion(_settings(), W))  # without the cut: the pair's centre, off the watch
+    s, y = belt_position_mm(merged, CPM)
+    assert math.hypot(s - _truth_s(1520.0), y - 251 * PITCH) > 20.0
+
+
+def test_a_power_bank_with_a_plug_and_cable_against_it_is_gripped_at_its_own_centre() -> None:
+    belt = Belt(3000)
+    belt.rect(1300.0, 250.0, 300.0, 140.0)  # the power bank, 120 × 56 mm, a pouch inside
+    belt.battery(1300.0, 250.0, size=60.0)
+    cv2.line(belt.mask, (320, 1300), (420, 1300), 1, 3)  # a cable from its side, 1.2 mm wide
+    _disk(belt.mask, 1300, 440, 22)  # and the plug at its end
+    cv2.line(belt.mask, (250, 1450), (250, 1600), 1, 3)  # another cable trailing behind it
+    (job,) = belt.run(Fusion(_settings(**NECKS), W))
+    s, y = belt_position_mm(job, CPM)
+    assert math.hypot(s - _truth_s(1300.0), y - 250 * PITCH) < 1.0
+    assert job.size_mm == pytest.approx((120.0, 56.0), abs=1.5)
+
+
+def test_two_battery_devices_joined_by_a_thread_become_two_jobs() -> None:
+    belt = Belt(3000)
+    belt.rect(1300.0, 150.0, 150.0, 100.0)
+    belt.rect(1300.0, 350.0, 150.0, 100.0)
+    cv2.line(belt.mask, (200, 1300), (300, 1300), 1, 3)
+    belt.battery(1300.0, 150.0)
+    belt.battery(1300.0, 350.0)
+    jobs = belt.run(Fusion(_settings(**NECKS), W))
+    assert sorted(round(belt_position_mm(j, CPM)[1]) for j in jobs) == [60, 140]
