@@ -389,6 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="detector input: the window area-reduced (area), or a learned patchify stem on "
                               "the full-resolution window (patch; from an area --init it starts as the init); "
                               "default: the init's, else area")
+    p_train.add_argument("--channels", type=int, choices=[2, 3], default=None,
+                         help="detector: the window channels it reads, 2 (HE, TE) or 3 (and their ratio, the "
+                              "material channel); default: the init's, else 3")
     p_train.add_argument("--device", choices=["cpu", "cuda"], default=None,
                          help="detector, segmenter: where to train (default: a GPU where torch sees one); "
                               "`torchrun --nproc_per_node N $(which cell) train ...` trains on N processes "

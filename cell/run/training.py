@@ -38,6 +38,7 @@ class TrainOptions:
     init: str | None = None
     small_box_cells: float = 0.0
     stem: str | None = None
+    channels: int | None = None  # detector: window channels it reads (2: HE, TE; 3: and the ratio)
     device: str | None = None  # "cpu" or "cuda"; None: a GPU where there is one
 
 
@@ -106,7 +107,7 @@ def _train(opts: TrainOptions) -> int:
     cfg = TrainConfig(epochs=150 if opts.epochs is None else opts.epochs, batch=opts.batch,
                       patience=opts.patience, seed=opts.seed, max_images=opts.max_images,
                       threads=opts.threads, lr=2e-3 if opts.lr is None else opts.lr,
-                      repeat_threshold=opts.repeat_threshold, init=opts.init, stem=opts.stem,
+                      repeat_threshold=opts.repeat_threshold, init=opts.init, stem=opts.stem, channels=opts.channels,
                       small_box_cells=opts.small_box_cells, device=opts.device)
     fn = train_detector if opts.model == "detector" else train_segmenter
     where = placement(opts.device)  # under torchrun: joins the process group (distributed.py)

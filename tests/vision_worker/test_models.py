@@ -216,6 +216,27 @@ def test_onnx_export_gives_the_torch_outputs() -> None:
                 np.testing.assert_allclose(g, w.numpy(), rtol=1e-3, atol=1e-4)
 
 
+def test_a_two_channel_detector_reads_he_and_te_only_and_exports_for_the_whole_window(tmp_path: Path) -> None:
+    from cell.vision_worker.models.export import export_onnx, onnx_run, onnx_session
+
+    torch.manual_seed(4)
+    model = Detector(DetectorConfig(in_channels=2)).eval()
+    x = torch.rand(1, 3, 128, 256)
+    other_ratio = x.clone()
+    other_ratio[:, 2] = torch.rand(128, 256)
+    with torch.no_grad():
+        heat, reg = model.forward_window(x)
+        heat2, reg2 = model.forward_window(other_ratio)
+    assert torch.equal(heat, heat2) and torch.equal(reg, reg2)  # the ratio channel is not read
+    assert model.stem[0][0].in_channels == 2
+    got = onnx_run(onnx_session(export_onnx(model, tmp_path / "d2.onnx", rows=128, cols=256), threads=1), x.numpy())
+    np.testing.assert_allclose(got[0], heat.numpy(), rtol=1e-3, atol=1e-4)
+    with pytest.raises(ValueError, match="channels"):
+        DetectorConfig(in_channels=4)
+    with pytest.raises(ValueError, match="channels"):
+        DetectorConfig(in_channels=2, stem="patch")
+
+
 def test_the_device_threshold_leans_to_the_battery_free_side_by_the_cost_of_a_miss() -> None:
     # Battery devices 0.9, 0.8, 0.6; battery-free 0.1, 0.15: a threshold in (0.15, 0.6] is right on these
     # five; with a miss costing 10 false alarms the smoothed cost puts it below the gap's (logit) middle, 0.34.

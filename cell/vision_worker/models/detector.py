@@ -5,7 +5,9 @@ with ``stem="patch"``, cut into ``scale`` × ``scale`` patches that a learned 1 
 :data:`PATCH_CHANNELS` channels at the same reduced size (initialised so that its first three are the area
 average: :func:`patch_from_area` turns an area model into a patch model with the same output) —, run
 through a small strided encoder to 1/16 of the reduced input and a feature-pyramid decoder back to 1/4 of it:
-the output cells are ``stride = 4 * scale`` window pixels (16 px, 6.4 mm). Each cell predicts
+the output cells are ``stride = 4 * scale`` window pixels (16 px, 6.4 mm). A detector of ``in_channels=2``
+(area stem) reads the window's first two channels only — HE and TE, not their ratio —, the ablation of the
+material channel (decision 0025); every detector takes the whole window. Each cell predicts
 
 * ``heat``: one logit per class, the likelihood that a battery's centre falls in the cell;
 * ``reg``: the centre's offset from the cell's corner (x, y, in cells) and the box's log size (w, h, in cells).
@@ -50,6 +52,10 @@ def pad_to(x: Tensor, multiple: int) -> Tensor:
     return x
 
 
+WINDOW_CHANNELS = 3
+"""Channels of a window (HE, TE, HE/TE ratio), whatever a detector reads of them."""
+
+
 @dataclass(frozen=True)
 class DetectorConfig:
     """Shape of a :class:`Detector`."""
@@ -63,6 +69,9 @@ class DetectorConfig:
     def __post_init__(self) -> None:
         if self.stem not in ("area", "patch"):
             raise ValueError(f"unknown detector stem {self.stem!r} (area, patch)")
+        if not 1 <= self.in_channels <= WINDOW_CHANNELS or (self.stem == "patch" and self.in_channels != 3):
+            raise ValueError(f"a detector reads 1 to {WINDOW_CHANNELS} of the window's channels (the patch stem "
+                             f"all three), not {self.in_channels}")
 
     @property
     def stride(self) -> int:
@@ -112,6 +121,8 @@ class Detector(nn.Module):
         :func:`patches` — → (heat logits (B, K, ⌈h/4⌉', w'), reg (B, 4, …)) on the padded grid."""
         if self.patch is not None:
             x = self.patch(x)
+        elif x.shape[1] != self.config.in_channels:  # the window's first channels (HE, TE without the ratio)
+            x = x[:, :self.config.in_channels]
         x = pad_to(x, 16)
         f1 = self.d1(self.stem(x))
         f2 = self.d2(f1)

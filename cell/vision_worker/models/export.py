@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from cell.vision_worker.models.detector import Detector
+from cell.vision_worker.models.detector import WINDOW_CHANNELS, Detector
 from cell.vision_worker.models.unet import UNet
 
 WINDOW_ROWS = 876
@@ -37,7 +37,7 @@ class _WindowHead(nn.Module):
 def export_onnx(model: Detector | UNet, path: str | Path, rows: int = WINDOW_ROWS, cols: int = WINDOW_COLS) -> Path:
     """Write ``model`` (whole window in, its outputs out) to ``path`` as ONNX; returns the path."""
     model.eval()
-    example = torch.zeros(1, model.config.in_channels, rows, cols)
+    example = torch.zeros(1, WINDOW_CHANNELS, rows, cols)  # the window, whatever the model reads of it
     names = ["heat", "reg"] if isinstance(model, Detector) else ["logits"]
     path = Path(path)
     head = _WindowHead(model).eval()

@@ -75,6 +75,8 @@ class TrainConfig:
     repeat_threshold: float | None = None  # repeat-factor sampling (see repeat_factors); None: each window once
     init: str | None = None  # start from this checkpoint's weights (its model config wins); None: from scratch
     small_box_cells: float = 0.0  # box-regression weight max(1, this / shorter side in output cells); 0: 1
+    channels: int | None = None  # detector: the window channels it reads (2: HE, TE; 3: and the ratio); None:
+    # the init's, or 3
     stem: str | None = None  # detector stem ("area", "patch"); None: the init's, or "area" (an area init with
     # "patch" becomes a patch-stem model that starts computing what the init does: detector.patch_from_area)
 
@@ -369,6 +371,8 @@ def train_detector(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainC
             model = load_detector(cfg.init).train()
             if model.config.scale != cfg.scale:
                 raise ValueError(f"{cfg.init}: scale {model.config.scale}, not the configured {cfg.scale}")
+            if cfg.channels is not None and cfg.channels != model.config.in_channels:
+                raise ValueError(f"{cfg.init}: reads {model.config.in_channels} channels, not {cfg.channels}")
             if cfg.stem is not None and cfg.stem != model.config.stem:
                 if (model.config.stem, cfg.stem) != ("area", "patch"):
                     raise ValueError(f"{cfg.init}: a {model.config.stem} stem does not become {cfg.stem}")
@@ -377,6 +381,8 @@ def train_detector(dataset: Datasets, out: str | Path, cfg: TrainConfig = TrainC
             kw: dict[str, Any] = {} if cfg.width is None else {"width": cfg.width}
             if cfg.stem is not None:
                 kw["stem"] = cfg.stem
+            if cfg.channels is not None:
+                kw["in_channels"] = cfg.channels
             model = Detector(DetectorConfig(scale=cfg.scale, **kw))
         result = _fit("detector", model, _det_step(cfg.small_box_cells), dataset, out, cfg, progress)
         dirs = dataset_dirs(dataset)
