@@ -431,6 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--epochs", type=int, default=40, help="--lofo: epochs per held-out detector (40)")
     p_eval.add_argument("--out-dir", default="runs/lofo", metavar="DIR", help="--lofo: where it all goes")
     p_eval.add_argument("--threads", type=int, default=None, help="--lofo: torch threads of the training")
+    p_eval.add_argument("--resume", action="store_true", help="--blind: go on with a blind look that stopped "
+                        "half-way (the twin or the machine failed): only the sets it had not reached")
     p_eval.add_argument("--force-again", action="store_true", help="--blind: evaluate weights the record holds "
                         "already (recorded as a second look: no longer blind)")
     p_eval.set_defaults(func=_cmd_eval)

@@ -156,6 +156,7 @@ class EvalOptions:
     png: str = "eval_samples.png"
     blind: bool = False  # the shipped models on the reserved sets, once (decision 0019)
     force_again: bool = False  # --blind: a second look at the same weights, recorded as such
+    resume: bool = False  # --blind: go on with a look that stopped half-way (the sets it had not reached)
     variety: bool = False  # the fresh set: the harder belt (Variety.harder())
     touching: float = 0.0  # the fresh set: share of devices laid against the previous one
     random_scanner: bool = False  # the fresh set: a scanner and belt drawn from the seed (decision 0025)
@@ -212,8 +213,8 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         base = 5000 if opts.seed == EvalOptions.seed else opts.seed  # not the fresh set's default seed
         return lofo_command(cfg, LofoOptions(families, opts.out_dir, opts.train_devices, opts.devices, opts.epochs,
                                              base, opts.threads))
-    if opts.force_again:
-        print("cell eval: --force-again goes with --blind", file=sys.stderr)
+    if opts.force_again or opts.resume:
+        print("cell eval: --force-again and --resume go with --blind", file=sys.stderr)
         return 2
     try:
         if opts.data is None:
@@ -399,12 +400,14 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
                 "weakest_battery_device": min(battery, key=_top_score, default=None),
                 "strongest_battery_free_device": max(free, key=_top_score, default=None)}
 
-    command = "cell eval --blind" + (" --force-again" if opts.force_again else "")
+    command = "cell eval --blind" + (" --force-again" if opts.force_again else "") + (
+        " --resume" if opts.resume else "")
     try:
         entry = blind.run_blind(evaluate, hashes, command=command, force_again=opts.force_again,
                                 record_path=blind.RECORD if record is None else record,
-                                code_version=code_version(), sets=blind.RESERVED if sets is None else sets)
-    except blind.AlreadyEvaluatedError as exc:
+                                code_version=code_version(), sets=blind.RESERVED if sets is None else sets,
+                                resume=opts.resume)
+    except (blind.AlreadyEvaluatedError, ValueError) as exc:
         print(f"cell eval --blind: {exc}", file=sys.stderr)
         return 2
     print(f"blind evaluation {entry['look']} of these weights recorded in "

@@ -114,16 +114,32 @@ def earlier_evaluations(record: Mapping[str, Any], hashes: Mapping[str, str]) ->
 
 def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping[str, str], *, command: str,
               record_path: str | Path = RECORD, force_again: bool = False, sets: Sequence[ReservedSet] = RESERVED,
-              today: str | None = None, code_version: Mapping[str, Any] | None = None) -> dict[str, Any]:
+              today: str | None = None, code_version: Mapping[str, Any] | None = None,
+              resume: bool = False) -> dict[str, Any]:
     """Evaluate the models named by ``hashes`` on every reserved set (``evaluate(set)`` gives the set's
     figures) and append the entry to the record; returns it. AlreadyEvaluatedError, before anything is
     evaluated, when the record holds these weights already, unless ``force_again``: the entry then says it
     is a second look (``look`` 2, 3, ...) and its figures are no longer blind (decision 0019).
     ``code_version`` (the commit the twin and the evaluation ran at) is stored with the entry. The entry is
     written before the first set is evaluated and after each (``complete`` once all are): an evaluation
-    that stops half-way still counts as a look."""
+    that stops half-way still counts as a look. ``resume`` goes on with such a look instead: the sets it
+    had not reached (never rendered to the end, never evaluated) are evaluated, those it had are not
+    touched again, and the entry lists the resumption (date, command, code version); ValueError when the
+    record holds no unfinished look of these weights."""
     record = read_record(record_path)
     earlier = earlier_evaluations(record, hashes)
+    if resume:
+        open_looks = [e for e in earlier if not e.get("complete")]
+        if not open_looks:
+            raise ValueError(f"the record ({record_path}) holds no unfinished blind look of these weights to resume")
+        unfinished = open_looks[-1]
+        unfinished.setdefault("resumed", []).append({"date": today or date.today().isoformat(), "command": command,
+                                                     "code_version": dict(code_version or {}),
+                                                     "sets_done_before": list(unfinished["figures"])})
+        _write(record_path, record)
+        _evaluate_sets(evaluate, unfinished, record, record_path,
+                       [x for x in sets if x.name not in unfinished["figures"]])
+        return unfinished
     if earlier and not force_again:
         raise AlreadyEvaluatedError(
             f"these weights were evaluated blind on {earlier[0].get('date')} ({record_path}); a second look "
@@ -135,6 +151,13 @@ def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping
     record.setdefault("protocol", NOTE)
     # Recorded before the first set is read and after each: a look that fails half-way is still a look.
     _write(record_path, record)
+    _evaluate_sets(evaluate, entry, record, record_path, sets)
+    return entry
+
+
+def _evaluate_sets(evaluate: Callable[[ReservedSet], dict[str, Any]], entry: dict[str, Any],
+                   record: dict[str, Any], record_path: str | Path, sets: Sequence[ReservedSet]) -> None:
+    """Each of ``sets`` into ``entry``'s figures, the record written after each; then the entry complete."""
     for s in sets:
         entry["figures"][s.name] = {"seed": s.seed, "devices": s.devices,
                                     "kinds": None if s.kinds is None else list(s.kinds), "variety": s.variety,
@@ -142,7 +165,6 @@ def run_blind(evaluate: Callable[[ReservedSet], dict[str, Any]], hashes: Mapping
         _write(record_path, record)
     entry["complete"] = True
     _write(record_path, record)
-    return entry
 
 
 def _write(path: str | Path, record: Mapping[str, Any]) -> None:

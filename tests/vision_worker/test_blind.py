@@ -211,3 +211,27 @@ def test_cell_eval_blind_runs_the_shipped_models_and_records_them(tmp_path: Path
     assert set(f["metrics"]["precision"]) == {"all", "cylindrical", "pouch", "button", "other"}
     assert "tiny (3 devices)" in capsys.readouterr().out
     assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny]) == 2
+
+
+def test_a_look_that_stopped_half_way_resumes_with_only_the_sets_it_had_not_reached(tmp_path: Path) -> None:
+    record = tmp_path / "blind.json"
+    hashes = {"detector": "e" * 64}
+
+    def fails_on_the_second(s: blind.ReservedSet) -> dict[str, Any]:
+        if s is blind.RESERVED[1]:
+            raise ValueError("lam value too large")
+        return {"metrics": {"first": True}}
+
+    with pytest.raises(ValueError):
+        blind.run_blind(fails_on_the_second, hashes, command="cell eval --blind", record_path=record)
+    calls: list[str] = []
+    entry = blind.run_blind(_fake(calls), hashes, command="cell eval --blind --resume", record_path=record,
+                            resume=True, today="2026-12-19")
+    assert calls == [s.name for s in blind.RESERVED[1:]]  # the first set is not evaluated again
+    assert entry["complete"] is True and entry["look"] == 1
+    assert entry["figures"][blind.RESERVED[0].name]["metrics"] == {"first": True}
+    assert entry["resumed"][0]["date"] == "2026-12-19"
+    assert entry["resumed"][0]["sets_done_before"] == [blind.RESERVED[0].name]
+    assert len(json.loads(record.read_text())["evaluations"]) == 1
+    with pytest.raises(ValueError, match="no unfinished"):  # nothing left to resume
+        blind.run_blind(_fake([]), hashes, command="cell eval --blind --resume", record_path=record, resume=True)

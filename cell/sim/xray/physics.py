@@ -78,7 +78,12 @@ _BISECT_STEPS = 60
 # at or above e^-60 ≈ 9e-27 (nothing, to a detector) and a weight below _MIN_WEIGHT counts is zero, so
 # no product of the two is subnormal.
 _MIN_EXPONENT = np.float32(-60.0)
+_MAX_EXPONENT = np.float32(60.0)
+"""Transmission exponents are clipped to ±60: a groove (a negative path in the belt's material) raises the
+counts by at most the belt's own attenuation, far inside it; the clip keeps float32 exp finite whatever."""
 _MIN_WEIGHT = 1e-9
+_DARK_BIN_SHARE = 1e-12
+"""A coarse bin whose open-beam weight through the belt is under this share of the whole is dark."""
 
 
 # --- source --------------------------------------------------------------------------------------------
@@ -566,12 +571,18 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
     idx = np.asarray(starts)
     # spectrum-weighted mean μ of each coarse bin (weights: what reaches the detector through the belt)
     w_sum = np.add.reduceat(through_belt, idx)
-    w_safe = np.maximum(w_sum, 1e-300)[None, :]
-    mu_mean = np.add.reduceat(mu * through_belt[None, :], idx, axis=1) / w_safe
+    # A bin that (almost) nothing reaches through the belt — below a low threshold, above the tube's
+    # voltage — counts nothing; its μ is the plain mean over its energies, finite and never weighted, not a
+    # ratio of two vanishing sums (which once gave 1700 /mm and, under a groove, exp overflow).
+    lit = w_sum > _DARK_BIN_SHARE * float(w_sum.sum())
+    widths = np.diff(np.append(idx, len(energy)))
+    w_safe = np.where(lit, w_sum, 1.0)[None, :]
+    mu_plain = np.add.reduceat(mu, idx, axis=1) / widths[None, :]
+    mu_mean = np.where(lit[None, :], np.add.reduceat(mu * through_belt[None, :], idx, axis=1) / w_safe, mu_plain)
     # matched at one mean free path of each material in each bin (exact there, not only at t → 0)
-    mean_fine = np.repeat(mu_mean, np.diff(np.append(idx, len(energy))), axis=1)
+    mean_fine = np.repeat(mu_mean, widths, axis=1)
     kept = np.add.reduceat(np.exp(-mu / mean_fine) * through_belt[None, :], idx, axis=1) / w_safe
-    mu_coarse = np.where(w_sum[None, :] > 0.0, -mu_mean * np.log(np.maximum(kept, 1e-300)), mu_mean)
+    mu_coarse = np.where(lit[None, :], -mu_mean * np.log(np.maximum(kept, 1e-300)), mu_mean)
 
     per_pixel = scale * pixels.gain * ~pixels.dead  # (pixels,)
     share = settings.sharing_fraction
@@ -657,7 +668,7 @@ def _transmitted_sums(response: BeamResponse, path_mm: ArrayLike, weights: tuple
         block = flat[r:r + step]
         rows = block.shape[0]
         transmitted = (block.reshape(rows * n_pix, n_mat) @ neg_mu).reshape(rows, n_pix, response.n_bins)
-        np.maximum(transmitted, _MIN_EXPONENT, out=transmitted)
+        np.clip(transmitted, _MIN_EXPONENT, _MAX_EXPONENT, out=transmitted)
         np.exp(transmitted, out=transmitted)
         for w, o in zip(weights, out, strict=True):
             np.einsum("lpk,pk->lp", transmitted, w, out=o[r:r + rows])

@@ -96,3 +96,23 @@ def test_the_configuration_wears_the_belt_and_crossing_grooves_never_cut_through
     assert s.wear is not None and s.wear.loop_mm == 2 * worn.belt.length_mm
     deep = BeltWear(500.0, WIDTH_MM, (), tuple(Groove((50.0, 20.0), 40.0, 2.0, 1.5, a) for a in (0.0, 1.0)))
     assert float(deep.rasterise(100, 50, 0.4, 100).path_mm["belt_pvc"].min()) == pytest.approx(-2.0)
+
+
+def test_a_drawn_scanner_with_a_low_threshold_renders_grooves_with_finite_counts() -> None:
+    # A scanner drawn for training (decision 0025; this draw: TE 8.3 keV, threshold drift) has coarse bins
+    # at 1.5-2 keV that nothing reaches through the belt. Their attenuation once came out of 0/0 and, under
+    # a groove (a negative path of belt), overflowed exp: a blind set's render stopped with "lam value too
+    # large". Dark bins now take the plain mean of their μ and exponents are clipped.
+    from dataclasses import replace
+
+    from cell.run.dataset import random_scanner
+
+    cfg = random_scanner(CellConfig(), np.random.default_rng([5041, 7]))
+    assert cfg.detector.te_threshold_kev < 8.5
+    cfg = replace(cfg, belt=replace(cfg.belt, scratches_per_m2=400.0))
+    stream = st.make_stream(sc.Scene((), cfg.belt.width_mm), cfg, 5041)
+    r = stream.response
+    assert r.bin_edges_kev[0] < 3.0 and np.isfinite(r.mu_per_mm).all()
+    assert float(r.mu_per_mm.max()) < 3000.0  # copper at 1.6 keV: about 2500 /mm (xraydb)
+    te, he = stream.render(0, 2000)  # 200 mm of worn belt, grooves among it
+    assert te.max() > 0 and he.max() > 0
