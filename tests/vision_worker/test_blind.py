@@ -107,15 +107,19 @@ def test_the_record_takes_one_blind_look_per_weights_and_a_forced_second_is_mark
     assert len(json.loads(record.read_text())["evaluations"]) == 3
 
 
+def _fails_on_the_second(error: Exception, metrics: dict[str, Any]) -> Any:
+    """An evaluation that gives ``metrics`` for the first reserved set and raises ``error`` at the second."""
+    def evaluate(s: blind.ReservedSet) -> dict[str, Any]:
+        if s is blind.RESERVED[1]:
+            raise error
+        return {"metrics": metrics}
+    return evaluate
+
+
 def test_a_look_that_fails_half_way_is_recorded_and_counts(tmp_path: Path) -> None:
     record = tmp_path / "blind.json"
     hashes = {"detector": "d" * 64}
-
-    def fails_on_the_second(s: blind.ReservedSet) -> dict[str, Any]:
-        if s is blind.RESERVED[1]:
-            raise RuntimeError("out of memory")
-        return {"metrics": {}}
-
+    fails_on_the_second = _fails_on_the_second(RuntimeError("out of memory"), {})
     with pytest.raises(RuntimeError):
         blind.run_blind(fails_on_the_second, hashes, command="cell eval --blind", record_path=record)
     (entry,) = json.loads(record.read_text())["evaluations"]
@@ -216,12 +220,7 @@ def test_cell_eval_blind_runs_the_shipped_models_and_records_them(tmp_path: Path
 def test_a_look_that_stopped_half_way_resumes_with_only_the_sets_it_had_not_reached(tmp_path: Path) -> None:
     record = tmp_path / "blind.json"
     hashes = {"detector": "e" * 64}
-
-    def fails_on_the_second(s: blind.ReservedSet) -> dict[str, Any]:
-        if s is blind.RESERVED[1]:
-            raise ValueError("lam value too large")
-        return {"metrics": {"first": True}}
-
+    fails_on_the_second = _fails_on_the_second(ValueError("lam value too large"), {"first": True})
     with pytest.raises(ValueError):
         blind.run_blind(fails_on_the_second, hashes, command="cell eval --blind", record_path=record)
     calls: list[str] = []
