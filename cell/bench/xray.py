@@ -16,8 +16,7 @@ from cell.config.schema import CellConfig
 from cell.run.dataset import calibrate_twin
 from cell.sim.xray.scene import Layout, random_scene
 from cell.sim.xray.stream import make_stream
-from cell.vision_worker.acquisition import Acquisition
-from cell.vision_worker.pipeline import window_rows
+from cell.vision_worker.acquisition import acquisition_for
 
 
 def measure_lines_per_s(n_devices: int = 60, seconds_of_belt: float = 8.0, seed: int = 1,
@@ -59,8 +58,7 @@ def measure_acquisition(cfg: CellConfig, n_lines: int = 4000, seed: int = 2) -> 
     scene = random_scene(seed, 30)
     stream = make_stream(scene, cfg, seed, binned=True)
     te, he = stream.render(0, n_lines)
-    acq = Acquisition(calibrate_twin(cfg, seed), binning=1, window_rows=window_rows(cfg), with_ratio=True,
-                      counts_per_line=round(stream.pitch_mm * cfg.belt.encoder_counts_per_mm))
+    acq = acquisition_for(cfg, calibrate_twin(cfg, seed), binning=1)
     t0 = time.perf_counter()
     for k in range(n_lines):
         acq.push(he[k], te[k], k, stream.encoder_count_of(k), 0)

@@ -303,6 +303,12 @@ class VisionConfig:
                                   "the body a job's grip point is the centre of: the parts of its mask this "
                                   "wide (a cable lying against it, a charger's prongs, do not pull the grip "
                                   "point); 0: the whole mask")
+    flat_tracking_rows: int = setting(2048, 0, 1 << 20, "the flat field follows the detector's drift on the open "
+                                      "belt between devices with this time constant, in binned rows (2048 = "
+                                      "0.8 m of belt); 0: the calibration's flat only")
+    flat_tracking_margin: float = setting(0.06, 0.001, 0.5, "a pixel sees open belt when its neighbourhood reads "
+                                          "within this share of the open beam (thinner objects than that "
+                                          "leak into the tracked flat)")
     job_slots: int = setting(256, 4, 65536, "slots of the shared-memory job ring")
     line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
                               "(8192 = 9.4 s at 875 lines/s)")

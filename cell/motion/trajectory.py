@@ -88,7 +88,8 @@ def chord_knot_times(waypoints: FloatArray, duration_s: float, exponent: float =
     if total <= 0.0:
         raise ValueError("the waypoints coincide: there is no path")
     seg = np.maximum(seg, 1e-6 * total) ** exponent  # a zero-length segment would make knots coincide
-    return np.concatenate([[0.0], np.cumsum(seg) / seg.sum()]) * duration_s
+    knots: FloatArray = np.concatenate([[0.0], np.cumsum(seg) / seg.sum()]) * duration_s
+    return knots
 
 
 def _fit(kind: PathKind, times: FloatArray, values: FloatArray) -> CubicSpline | BSpline:

@@ -41,7 +41,7 @@ import numpy as np
 
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import BATTERY_CLASSES
-from cell.vision_worker.acquisition import Acquisition, Window, calibrate
+from cell.vision_worker.acquisition import Acquisition, Window, acquisition_for, calibrate
 from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
 from cell.vision_worker.progress import stderr_progress
 
@@ -168,8 +168,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     pitch = stream.pitch_mm
     n_lines = int(np.ceil((scene.end_mm + 200.0) / pitch))
     cal = calibrate_twin(cfg, seed)
-    acq = Acquisition(cal, binning=1, window_rows=_window_rows(cfg), with_ratio=True,
-                      counts_per_line=round(pitch * cfg.belt.encoder_counts_per_mm))
+    acq = acquisition_for(cfg, cal, binning=1)
     truth = scene.truth(stream.fan)
     rng = np.random.default_rng([seed, 99])
     val_devices = {d.device_id for d in truth if rng.random() < val_fraction}
@@ -245,11 +244,6 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
                                                             "belt": to_mapping(cfg.belt)}}))
     contact_sheet(out, windows[:12], truth, pitch, width)
     return summary
-
-
-def _window_rows(cfg: CellConfig) -> int:
-    rows = round(cfg.detector.window_length_mm / cfg.detector.binned_pixel_mm)
-    return rows + rows % 2
 
 
 def _draw_boxes(img: np.ndarray, boxes: list[tuple[int, float, float, float, float, int]]) -> np.ndarray:

@@ -11,6 +11,13 @@ Per line (HE and TE uint16 counts with line index and encoder count):
    interpolation from their nearest good neighbours.
 3. **Bin.** ``binning`` × ``binning`` pixels (across × along) are averaged in transmission: exactly the
    mean of the normalised native pixels.
+3a. **Track the flat field** (optional, :class:`FlatTracking`). The pixels' gain and thresholds drift
+   away from the flat field between calibrations, so the open belt reads T ≠ 1 in fixed stripes. Each binned
+   pixel keeps a running mean of its transmission over the rows where it sees open belt (its neighbourhood
+   is within ``margin`` of the open beam after the correction so far) and every row is divided by it: the
+   flat field follows the detector on the empty belt between devices, as a line scanner's automatic
+   reference update does. The mean is exact over a pixel's first ``rows`` open rows and exponential with
+   that time constant afterwards; a pixel under a device keeps its value.
 4. **Window.** Binned rows fill a rolling buffer; a window of ``window_rows`` rows is emitted every
    ``window_rows / 2`` rows (50 % overlap), so every row lands in exactly two windows (the first half of
    the first window excepted).
@@ -29,9 +36,14 @@ import enum
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import minimum_filter1d, uniform_filter1d
+
+if TYPE_CHECKING:
+    from cell.config.schema import CellConfig
 
 F32 = NDArray[np.float32]
 COUNT_MAX = 65535
@@ -111,6 +123,7 @@ class AcquisitionStats:
     filled: int = 0
     dropped: int = 0
     windows: int = 0
+    flat_drift_rms: float = 0.0  # RMS of the tracked flat-field correction − 1 (0: none, or tracking off)
 
     def flag(self, f: LineFlag, n: int = 1) -> None:
         """Count ``n`` lines with flag ``f``."""
@@ -147,12 +160,73 @@ def ratio_channel(t_he: F32, t_te: F32) -> NDArray[np.uint8]:
     return np.clip(np.rint(255.0 * r), 0, 255).astype(np.uint8)
 
 
+@dataclass(frozen=True)
+class FlatTracking:
+    """Settings of the flat-field tracking (step 3a of the module docstring).
+
+    ``rows``: the time constant of the running mean, in binned rows (0: no tracking); ``margin``: how far
+    below the open beam (relative) a pixel's neighbourhood may read and still count as open belt;
+    ``neighbourhood_px`` and ``reach_px``: the neighbourhood is the mean over ``neighbourhood_px`` binned
+    pixels (a single pixel's gain error averages out there, an object's attenuation does not), and a pixel
+    counts as open only if every neighbourhood within ``reach_px`` of it does (an object's edge does not
+    leak into the flat)."""
+
+    rows: int = 2048
+    margin: float = 0.06
+    neighbourhood_px: int = 15
+    reach_px: int = 4
+
+    def __post_init__(self) -> None:
+        if self.rows < 0 or not 0.0 < self.margin < 1.0 or self.neighbourhood_px < 1 or self.reach_px < 0:
+            raise ValueError(f"flat tracking: rows {self.rows} ≥ 0, 0 < margin {self.margin} < 1, "
+                             f"neighbourhood {self.neighbourhood_px} ≥ 1 and reach {self.reach_px} ≥ 0 px")
+
+
+class FlatTracker:
+    """The running flat-field correction of one detector's binned pixels (:class:`FlatTracking`).
+
+    :meth:`correct` divides a binned row (transmissions against the calibration's flat) by the correction
+    and then updates the correction from the pixels that saw open belt; it promises a row of the same shape,
+    finite where the input is, and the identity while no pixel has seen open belt."""
+
+    def __init__(self, pixels: int, settings: FlatTracking) -> None:
+        self.settings = settings
+        self.gain_he = np.ones(pixels, dtype=np.float32)
+        self.gain_te = np.ones(pixels, dtype=np.float32)
+        self._seen = np.zeros(pixels, dtype=np.float32)  # open rows so far, capped at ``rows``
+
+    def correct(self, t_he: F32, t_te: F32, *, learn: bool = True) -> tuple[F32, F32]:
+        """``t_he`` and ``t_te`` (raw binned transmissions) divided by the correction; then, if ``learn``,
+        the correction updated from this row's open pixels."""
+        s = self.settings
+        c_he = t_he / self.gain_he
+        c_te = t_te / self.gain_te
+        if not learn:
+            return c_he, c_te
+        local = uniform_filter1d(c_te, s.neighbourhood_px, mode="nearest")
+        if s.reach_px:
+            local = minimum_filter1d(local, 2 * s.reach_px + 1, mode="nearest")
+        open_ = local > 1.0 - s.margin
+        if open_.any():
+            n = np.minimum(self._seen[open_] + 1.0, float(s.rows))
+            self._seen[open_] = n
+            w = 1.0 / n
+            self.gain_he[open_] += w * (t_he[open_] - self.gain_he[open_])
+            self.gain_te[open_] += w * (t_te[open_] - self.gain_te[open_])
+        return c_he.astype(np.float32, copy=False), c_te.astype(np.float32, copy=False)
+
+    @property
+    def drift_rms(self) -> float:
+        """RMS of the TE correction − 1: how far the detector has left its flat field."""
+        return float(np.sqrt(np.mean((self.gain_te - 1.0) ** 2)))
+
+
 class Acquisition:
     """The line-by-line pipeline of the module docstring."""
 
     def __init__(self, calibration: Calibration, *, binning: int = 4, window_rows: int = 876, t_min: float = 0.002,
                  t_8bit: float = 0.05, counts_per_line: int = 1, with_ratio: bool = False,
-                 saturated_fraction: float = 0.05) -> None:
+                 saturated_fraction: float = 0.05, tracking: FlatTracking | None = None) -> None:
         if calibration.pixels % binning:
             raise ValueError(f"{calibration.pixels} pixels do not bin by {binning}")
         if window_rows % 2:
@@ -169,6 +243,8 @@ class Acquisition:
         self.stats = AcquisitionStats()
         n = calibration.pixels
         self.out_pixels = n // binning
+        self.tracker = (FlatTracker(self.out_pixels, tracking)
+                        if tracking is not None and tracking.rows > 0 else None)
         self._den_he = np.maximum(calibration.flat_he - calibration.dark_he, 1e-3)
         self._den_te = np.maximum(calibration.flat_te - calibration.dark_te, 1e-3)
         good = np.flatnonzero(~calibration.bad)
@@ -270,6 +346,9 @@ class Acquisition:
         row = self.rows % self.window_rows
         self._buf_he[row] = self._acc_he / b
         self._buf_te[row] = self._acc_te / b
+        if self.tracker is not None:  # a row of stand-in lines only is corrected but teaches nothing
+            self._buf_he[row], self._buf_te[row] = self.tracker.correct(self._buf_he[row], self._buf_te[row],
+                                                                        learn=not self._acc_filled)
         self._buf_count[row] = self._acc_count
         self._buf_t[row] = self._acc_t
         self._buf_filled[row] = self._acc_filled
@@ -293,4 +372,23 @@ class Acquisition:
                    self._buf_filled[order].copy())
         self._windows += 1
         self.stats.windows += 1
+        if self.tracker is not None:
+            self.stats.flat_drift_rms = self.tracker.drift_rms
         return w
+
+
+def window_rows(cfg: CellConfig) -> int:
+    """Rows of an analysis window (even, so that it overlaps by exactly half)."""
+    rows = round(cfg.detector.window_length_mm / cfg.detector.binned_pixel_mm)
+    return rows + rows % 2
+
+
+def acquisition_for(cfg: CellConfig, calibration: Calibration, *, binning: int) -> Acquisition:
+    """The cell's acquisition of one detector: ``binning`` native pixels to one (1 for lines the twin bins
+    itself), the configured window, the ratio channel, the encoder counts per native line and the
+    configured flat-field tracking (``[vision] flat_tracking_rows``, ``flat_tracking_margin``)."""
+    pitch = cfg.detector.binned_pixel_mm
+    v = cfg.vision
+    return Acquisition(calibration, binning=binning, window_rows=window_rows(cfg), with_ratio=True,
+                       counts_per_line=round(pitch / binning * cfg.belt.encoder_counts_per_mm),
+                       tracking=FlatTracking(rows=v.flat_tracking_rows, margin=v.flat_tracking_margin))

@@ -19,15 +19,11 @@ from cell.config import CellConfig
 from cell.io.links.jobs import Job
 from cell.io.links.lines import Line
 from cell.io.links.scanner import FanBeam
-from cell.vision_worker.acquisition import Acquisition, Calibration, Window
+from cell.vision_worker.acquisition import Calibration, Window, acquisition_for, window_rows
 from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels
 
-
-def window_rows(cfg: CellConfig) -> int:
-    """Rows of an analysis window (even, so that it overlaps by exactly half)."""
-    rows = round(cfg.detector.window_length_mm / cfg.detector.binned_pixel_mm)
-    return rows + rows % 2
+__all__ = ["PipelineStats", "VisionPipeline", "window_rows"]
 
 
 @dataclass
@@ -65,8 +61,7 @@ class VisionPipeline:
         binning = calibration.pixels // binned_pixels
         pitch = det.binned_pixel_mm
         self.cfg = cfg
-        self.acquisition = Acquisition(calibration, binning=binning, window_rows=window_rows(cfg), with_ratio=True,
-                                       counts_per_line=round(pitch / binning * cfg.belt.encoder_counts_per_mm))
+        self.acquisition = acquisition_for(cfg, calibration, binning=binning)
         v = cfg.vision
         self.fusion = Fusion(FusionSettings(pitch, cfg.belt.encoder_counts_per_mm, score_threshold,
                                             v.min_device_area_mm2, v.battery_tolerance_mm, v.merge_distance_mm,
