@@ -76,7 +76,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.dataset_command == "make":
         return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching,
-                            random_scanner_draw=args.random_scanner, variety=args.variety, workers=args.workers)
+                            random_scanner_draw=args.random_scanner, variety=args.variety, workers=args.workers,
+                            empty_share=args.empty_share)
     return kinds_command(cfg, args.out, args.seed)
 
 
@@ -453,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "~70%% battery devices when the list holds both sorts; default: the default kinds, as "
                              "before)")
     _add_harder_belt_args(p_make)
+    p_make.add_argument("--empty-share", type=float, default=None, metavar="SHARE",
+                        help="--variety: share of the battery-free draws that are battery devices of the drawn "
+                             "kinds with their cells removed (hard negatives; default 0.25)")
     p_make.add_argument("--random-scanner", action="store_true",
                         help="a scanner and belt drawn from the seed for training for transfer: tube voltage, "
                              "thresholds, flux, drift, blur, dead time, charge sharing, fan beam, belt wear "

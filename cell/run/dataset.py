@@ -274,18 +274,25 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
                  touching: float = 0.0, random_scanner_draw: bool = False, variety: bool = False,
-                 workers: int | None = None) -> int:
+                 workers: int | None = None, empty_share: float | None = None) -> int:
     """`cell dataset make`: :func:`make_dataset` (``variety``: with everything of
-    :meth:`cell.sim.xray.devices.Variety.harder` on), and one line of its figures; 2 for a reserved seed or a
-    touching share outside 0 … 1 (said on stderr). ``random_scanner_draw``: the scanner and belt drawn by
-    :func:`random_scanner` from ``default_rng([seed, 7])`` (the manifest's ``twin`` says which)."""
+    :meth:`cell.sim.xray.devices.Variety.harder` on, ``empty_share`` replacing its share of emptied battery
+    devices among the battery-free draws: hard negatives), and one line of its figures; 2 for a reserved
+    seed, a touching or empty share outside 0 … 1, or an empty share without ``variety`` (said on stderr).
+    ``random_scanner_draw``: the scanner and belt drawn by :func:`random_scanner` from ``default_rng([seed,
+    7])`` (the manifest's ``twin`` says which)."""
+    from dataclasses import replace
+
     from cell.sim.xray.devices import Variety
 
     try:
+        if empty_share is not None and not variety:
+            raise ValueError("--empty-share needs --variety (it changes the harder belt's share)")
         if random_scanner_draw:
             cfg = random_scanner(cfg, np.random.default_rng([seed, 7]))
+        harder = Variety.harder() if empty_share is None else replace(Variety.harder(), empty_share=empty_share)
         s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching,
-                         variety=Variety.harder() if variety else None, workers=workers)
+                         variety=harder if variety else None, workers=workers)
     except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
         return 2
