@@ -194,6 +194,10 @@ class FlatTracker:
         self.gain_he = np.ones(pixels, dtype=np.float32)
         self.gain_te = np.ones(pixels, dtype=np.float32)
         self._seen = np.zeros(pixels, dtype=np.float32)  # open rows so far, capped at ``rows``
+        self._rows = np.float32(settings.rows)
+        self._local = np.empty(pixels, dtype=np.float32)
+        self._weight = np.empty(pixels, dtype=np.float32)
+        self._open = np.empty(pixels, dtype=np.bool_)
 
     def correct(self, t_he: F32, t_te: F32, *, learn: bool = True) -> tuple[F32, F32]:
         """``t_he`` and ``t_te`` (raw binned transmissions) divided by the correction; then, if ``learn``,
@@ -203,17 +207,19 @@ class FlatTracker:
         c_te = t_te / self.gain_te
         if not learn:
             return c_he, c_te
-        local = uniform_filter1d(c_te, s.neighbourhood_px, mode="nearest")
+        local = uniform_filter1d(c_te, s.neighbourhood_px, mode="nearest", output=self._local)
         if s.reach_px:
-            local = minimum_filter1d(local, 2 * s.reach_px + 1, mode="nearest")
-        open_ = local > 1.0 - s.margin
-        if open_.any():
-            n = np.minimum(self._seen[open_] + 1.0, float(s.rows))
-            self._seen[open_] = n
-            w = 1.0 / n
-            self.gain_he[open_] += w * (t_he[open_] - self.gain_he[open_])
-            self.gain_te[open_] += w * (t_te[open_] - self.gain_te[open_])
-        return c_he.astype(np.float32, copy=False), c_te.astype(np.float32, copy=False)
+            local = minimum_filter1d(self._local, 2 * s.reach_px + 1, mode="nearest", output=self._weight)
+        np.greater(local, np.float32(1.0 - s.margin), out=self._open)
+        # every pixel at once (no masked indexing: it costs more than the arithmetic): an open pixel's count
+        # grows to ``rows`` and its mean moves by 1/count towards this row, a closed one's weight is 0
+        seen, w = self._seen, self._weight
+        np.add(seen, self._open, out=seen)
+        np.minimum(seen, self._rows, out=seen)
+        np.divide(self._open, np.maximum(seen, np.float32(1.0)), out=w)
+        self.gain_he += w * (t_he - self.gain_he)
+        self.gain_te += w * (t_te - self.gain_te)
+        return c_he, c_te
 
     @property
     def drift_rms(self) -> float:
