@@ -123,8 +123,14 @@ class VisionWorker:
             if jobs:
                 self._backlog.extend(jobs)
             if self.checkpoint is not None and self.pipeline.stats.windows != self._windows_seen:
-                self._windows_seen = self.pipeline.stats.windows
-                self.checkpoint(self.pipeline.restart_line)
+                # A restart begins at the checkpoint and skips the devices before it: it may pass a device
+                # only once that device's job is in the ring (a worker killed with jobs in its backlog would
+                # lose them). While the ring is full the checkpoint waits.
+                if self._backlog:
+                    self._deliver(now_ns)
+                if not self._backlog:
+                    self._windows_seen = self.pipeline.stats.windows
+                    self.checkpoint(self.pipeline.restart_line)
         self.stats.lines += n
         self._deliver(now_ns)
         if now_ns - self.stats.last_beat_ns >= self.heartbeat_ns:

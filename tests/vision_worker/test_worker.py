@@ -131,6 +131,39 @@ def test_a_full_ring_makes_jobs_wait_and_is_reported_and_none_is_lost_on_ring_or
         assert client.last_seq == made and client.overflows == made - 4
 
 
+def test_the_restart_checkpoint_never_passes_a_job_that_is_not_in_the_ring(onnx_cache: Path) -> None:
+    # A worker killed while jobs wait in its backlog (the ring full, or the models still busy with the next
+    # window) is restarted from its checkpoint: the checkpoint must not have moved past those devices.
+    from cell.io.links.jobqueue import JobProducer
+
+    scene = twin_scene(12, 777)
+    lines = list(scene_lines(scene, CFG, 777))
+    models = load_models("onnx", 2)
+    cal = twin_calibration(CFG, 777)
+    pipe = VisionPipeline(CFG, cal, models, score_threshold=device_threshold())
+    name = f"cell-jobs-{uuid.uuid4().hex[:8]}"
+    checkpoints: list[tuple[int, int]] = []
+    with JobConsumer.create(name, capacity=4) as cons:
+        prod = JobProducer.attach(name)
+        it = iter(lines)
+        source = type("Lines", (), {"read": lambda self: next(it, None)})()
+        worker = VisionWorker(pipe, source, prod,
+                              checkpoint=lambda line: checkpoints.append((line, worker.pending)))
+        t = 0
+        while worker.step(t) > 0:
+            t += 10**6
+        waiting = worker.pending  # killed here, before finish: these jobs never reached the ring
+        in_ring = [job for job in (cons.pop() for _ in range(4)) if job is not None]
+        prod.close()
+    assert waiting > 0 and len(in_ring) == 4
+    assert checkpoints and all(pending == 0 for _, pending in checkpoints)
+    restart = checkpoints[-1][0]
+    again = VisionPipeline(CFG, cal, models, score_threshold=device_threshold(), history=in_ring)
+    jobs = [job for line in lines if line.line_index >= restart for job in again.push(line)] + again.finish()
+    score = score_jobs(in_ring + jobs, truth_records(scene), CPM)
+    assert score.found == score.battery_devices and score.doubled == 0, score
+
+
 def _start_worker(lines: str, jobs: str, calibration: Path, stats: Path) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "cell.cli", "vision", "--lines", lines, "--jobs", jobs,
                              "--calibration", str(calibration), "--stats", str(stats)],
