@@ -176,13 +176,16 @@ class EmulatedNetwork:
         self._claim: int | None = None
         self.process: subprocess.Popen[bytes] | None = None
         self.control: EmulatorControl | None = None
-        self._tmp = tempfile.mkdtemp(prefix="cell-emu-")
-        self.control_path = os.path.join(self._tmp, "control.sock")
-        self.log_path = os.path.join(self._tmp, "emulator.log")
+        self._tmp = ""  # the control socket's and the log's folder: made on entering, removed on exit
+        self.control_path = ""
+        self.log_path = ""
 
     def __enter__(self) -> EmulatedNetwork:
         self._claim = _claim(self.namespace, self.claim_wait_s)  # never take down another run's network
         try:
+            self._tmp = tempfile.mkdtemp(prefix="cell-emu-")
+            self.control_path = os.path.join(self._tmp, "control.sock")
+            self.log_path = os.path.join(self._tmp, "emulator.log")
             net_up(self.namespace, self.master_if, self.slave_if)
             prefix = ["ip", "netns", "exec", self.namespace]
             cmd = [*prefix, sys.executable, "-m", "cell.cli"]
@@ -252,7 +255,9 @@ class EmulatedNetwork:
                     net_down(self.namespace, self.master_if)  # once more: the first try may have been cut short
                     raise
             finally:
-                shutil.rmtree(self._tmp, ignore_errors=True)
+                if self._tmp:
+                    shutil.rmtree(self._tmp, ignore_errors=True)
+                    self._tmp = ""
                 if self._claim is not None:
                     os.close(self._claim)  # releases the lock
                     self._claim = None

@@ -25,8 +25,11 @@ _CAN, _WHY = can_make_networks()
 
 
 @pytest.mark.skipif(not _CAN, reason=_WHY)
-def test_a_second_emulated_network_of_the_same_name_leaves_the_first_running() -> None:
+def test_a_second_emulated_network_of_the_same_name_leaves_the_first_running_and_nothing_behind() -> None:
     with EmulatedNetwork() as first:
-        with pytest.raises(NetworkInUseError), EmulatedNetwork():
+        refused = EmulatedNetwork()
+        with pytest.raises(NetworkInUseError), refused:
             pass
         assert first.send(cmd="status")["ok"]
+        assert refused._tmp == ""  # the refused one made no folder (a leaked /tmp/cell-emu-* per run)
+    assert first._tmp == ""
