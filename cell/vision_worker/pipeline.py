@@ -19,11 +19,9 @@ from cell.config import CellConfig
 from cell.io.links.jobs import Job
 from cell.io.links.lines import Line
 from cell.io.links.scanner import FanBeam
-from cell.vision_worker.acquisition import Calibration, Window, acquisition_for, window_rows
+from cell.vision_worker.acquisition import Calibration, Window, acquisition_for
 from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels
-
-__all__ = ["PipelineStats", "VisionPipeline", "window_rows"]
 
 
 @dataclass
