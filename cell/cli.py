@@ -2,7 +2,7 @@
 
 Subcommands and where their work is:
 
-- ``config show|check`` (:mod:`cell.config`); ``hmi`` (:mod:`hmi_cli.app`);
+- ``config show|check`` (:mod:`cell.config`); ``hmi`` (:mod:`hmi_cli.app`); ``ledger`` (:mod:`cell.ledger.command`);
 - ``run --iface IF --jobs NAME | --link URL``, the controller of a plant (:mod:`cell.run.controller`);
   ``run --sim``, the simulated cell (:mod:`cell.run.sim`);
 - ``vision``, ``record`` (:mod:`cell.run.vision`); ``dataset make|export|kinds`` (:mod:`cell.run.dataset`);
@@ -141,7 +141,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     return controller_process(load_config(args.config), ControllerOptions(
         iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell", hmi=not args.no_hmi,
-        max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset))
+        max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset, ledger=args.ledger, run_id=args.run_id))
+
+
+def _cmd_ledger(args: argparse.Namespace) -> int:
+    from cell.ledger.command import LedgerQuery, ledger_command
+
+    return ledger_command(load_config(args.config).ledger.url, LedgerQuery(
+        view=args.view, ledger=args.ledger, run_id=args.run, csv=args.csv, json=args.json, png=args.png,
+        since=args.since, until=args.until))
 
 
 def _cmd_plant_sim(args: argparse.Namespace) -> int:
@@ -328,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_vis.add_argument("--samples", metavar="DIR", help="write the first windows that made jobs as PNGs here")
     p_vis.add_argument("--devices", type=int, default=30, help="twin: devices on the belt")
     p_vis.add_argument("--seed", type=int, default=1, help="twin: the belt's seed")
+    p_vis.add_argument("--ledger", metavar="PATH|URL", help="write every device decision to this ledger "
+                       "(default: [ledger] url, if set)")
+    p_vis.add_argument("--run-id", help="the run the decisions belong to (the controller's --run-id)")
     p_vis.set_defaults(func=_cmd_vision)
 
     p_run = sub.add_parser("run", help="run the cell: `cell run --iface IF --jobs NAME` the controller of a plant, "
@@ -353,7 +364,26 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--max-belt-s", type=float, help="stop after this much belt time")
     p_run.add_argument("--fake-bus", action="store_true",
                        help="the in-process fake bus instead of SOEM over the emulated cable")
+    p_run.add_argument("--ledger", metavar="PATH|URL", help="--iface: the ledger (default: [ledger] url, else "
+                       "ledger.sqlite in --out)")
+    p_run.add_argument("--run-id", help="--iface: this run's id in the ledger (default: a new one; give the vision "
+                       "worker the same)")
     p_run.set_defaults(func=_cmd_run)
+
+    from cell.ledger.command import VIEWS
+
+    p_led = sub.add_parser("ledger", help="query the device ledger: runs, a run's figures, devices, removed by "
+                           "class and hour, misses by reason, the operator audit")
+    p_led.add_argument("view", choices=VIEWS)
+    p_led.add_argument("--ledger", metavar="PATH|URL", help="the ledger (default: [ledger] url, else the newest of "
+                       "runs/sim/ledger.sqlite and runs/cell/ledger.sqlite)")
+    p_led.add_argument("--run", metavar="ID", help="the run (default: the latest)")
+    p_led.add_argument("--csv", action="store_true", help="CSV instead of a table")
+    p_led.add_argument("--json", action="store_true", help="JSON instead of a table")
+    p_led.add_argument("--png", metavar="FILE", help="removed: also a bar chart by hour and class")
+    p_led.add_argument("--since", metavar="DATE", help="devices: ended at or after this UTC time")
+    p_led.add_argument("--until", metavar="DATE", help="devices: ended before this UTC time")
+    p_led.set_defaults(func=_cmd_ledger)
 
     p_rec = sub.add_parser("record", help="record the X-ray twin's lines of a random belt to a file")
     p_rec.add_argument("--out", required=True)

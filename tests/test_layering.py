@@ -18,20 +18,22 @@ LAYERS: dict[str, set[str]] = {
     "cell.io.links": {"cell.config"},
     "cell.states": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.links"},
     "cell.cyclic": {"cell.config"},
+    "cell.ledger": {"cell.config"},  # the device ledger: plain rows, read from the parts by their attributes
     "cell.vision_worker": {"cell.config", "cell.io.links"},
     "cell.sim": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
                  "cell.io.links"},
     # composition roots and benchmarks: everything below them
     "cell.run": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
-                 "cell.io.links", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.sim"},
+                 "cell.io.links", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.sim", "cell.ledger"},
     "cell.bench": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
-                   "cell.io.links", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.sim", "cell.run"},
+                   "cell.io.links", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.sim", "cell.run",
+                   "cell.ledger"},
     "cell.cli": {"*"},  # argparse and dispatch: every package
     "cell": set(),  # the package face, cell/__init__.py
     "hmi_cli": {"cell.io.links", "cell.states"},
 }
 # What runs in a plant never loads the twin, the fake bus or the training of the models.
-RUNTIME = ("cell.config", "cell.motion", "cell.io", "cell.states", "cell.cyclic", "cell.vision_worker",
+RUNTIME = ("cell.config", "cell.motion", "cell.io", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.ledger",
            "cell.run.assemble", "cell.run.controller", "hmi_cli")
 RUNTIME_NEVER = ("cell.sim", "cell.io.ethercat.fake", "cell.vision_worker.training")
 

@@ -321,6 +321,18 @@ class VisionConfig:
 
 
 @dataclass(frozen=True)
+class LedgerConfig:
+    """The device ledger: where its database is and what goes in."""
+
+    url: str = setting("", doc="the ledger's database: empty for ledger.sqlite in the run's directory, a path or "
+                       "sqlite:///PATH for another SQLite file, postgresql://USER@HOST/DB for a server shared by "
+                       "the plant's cells (the password from PGPASSWORD or ~/.pgpass)")
+    cell_name: str = setting("cell-1", doc="this cell's name in the ledger (several cells may share a server)")
+    crop_px: int = setting(64, 0, 512, "each decided device's X-ray crop, this many binned pixels square (0: none)")
+    commit_every_ms: float = setting(200.0, 10.0, 60000.0, "the writer commits what has come this often")
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """Everything about the robot arm."""
 
@@ -344,3 +356,4 @@ class CellConfig:
     ethercat: EthercatConfig = field(default_factory=EthercatConfig)
     endpoint: EndpointConfig = field(default_factory=EndpointConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)
+    ledger: LedgerConfig = field(default_factory=LedgerConfig)

@@ -43,7 +43,8 @@ class SimulatedOperator:
         self._since: int | None = None
         self._fault = ""
         self._asked = False
-        self._reset = Command("reset", {}, 0)  # made once: taking it allocates nothing in the cycle
+        self.name = "simulated operator"
+        self._reset = Command("reset", {}, 0, self.name)  # made once: taking it allocates nothing in the cycle
 
     def take_command(self, now_ns: int, state: str, fault: str) -> Command | None:
         """A reset once the cell has stood in fault long enough, else None."""

@@ -42,7 +42,16 @@ from cell.io.ethercat.supervisor import BusSupervisor
 from cell.io.links.joblink import JobLinkClient, job_to_dict
 from cell.io.links.jobqueue import JobConsumer
 from cell.io.links.jobs import RecordingJobs
-from cell.run.assemble import ControllerParts, build_controller, ledger_rows, start_endpoint, vision_liveness
+from cell.ledger.rows import new_run_id
+from cell.ledger.store import LedgerError, ledger_location
+from cell.run.assemble import (
+    ControllerParts,
+    build_controller,
+    controller_ledger,
+    ledger_rows,
+    start_endpoint,
+    vision_liveness,
+)
 from cell.states.planner import ProcessPlanner
 
 log = logging.getLogger("cell.run")
@@ -69,6 +78,8 @@ class ControllerOptions:
     cpu: int | None = None  # the loop's CPU (None: the last one)
     summary_every_cycles: int = 10_000
     auto_reset_s: float | None = None  # unattended runs: a simulated operator resets a fault after this long
+    ledger: str | None = None  # the ledger's path or URL (None: [ledger] url, else ledger.sqlite in ``out``)
+    run_id: str | None = None  # this run's id in the ledger (None: a new one)
 
 
 def raw_socket_problem() -> str | None:
@@ -209,6 +220,15 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
                              planner=planner, settings=settings, vision=vision,
                              commands=[operator] if operator is not None else (), supervisor=supervisor)
     executive = parts.executive
+    run_id = opts.run_id or new_run_id(cfg.ledger.cell_name)
+    where = ledger_location(opts.ledger or cfg.ledger.url, out)
+    try:
+        ledger = controller_ledger(cfg, parts, where, run_id, clock="wall", clock_origin_ns=time.monotonic_ns(),
+                                   settings={"iface": opts.iface, "jobs": opts.jobs or opts.link})
+    except LedgerError as exc:
+        raise StartError(str(exc)) from None
+    stack.append(ledger.close)  # after the drives stop (the stack unwinds in reverse): every job end is in
+    print(f"cell run: ledger {ledger.where}, run {run_id}", file=out_log, flush=True)
     interrupted = {"signal": ""}
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -230,7 +250,8 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     m = parts.machine
     s = cycle_log.summary() if cycle_log.count else None
     result = {
-        "iface": opts.iface, "jobs_from": opts.jobs or opts.link, "wall_s": wall,
+        "iface": opts.iface, "jobs_from": opts.jobs or opts.link, "wall_s": wall, "run_id": run_id,
+        "ledger_at": ledger.where,
         "stopped_by": interrupted["signal"] or ("max_s" if cycles is not None else ""),
         "cycles": int(stats.cycles), "watchdog_trips": int(stats.watchdog_trips),
         "ledger": ledger_rows(m),

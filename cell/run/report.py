@@ -1,9 +1,9 @@
-"""The report of `cell run --sim`: what the plant's truth, the controller's ledger and the vision worker say.
+"""The report of `cell run --sim`: what the plant's truth, the ledger and the vision worker say.
 
-:func:`build_report` joins them: every device that entered the scanner is counted once — battery devices
-removed (in the bin) or missed with a reason (the controller's reason for the job that named the device,
-"not detected" when no job did, "dropped" when it was gripped but did not reach the bin), battery-free
-devices wrongly picked. :func:`write_plots` draws the paper's Fig. 8 (the executed trajectory against the
+:func:`build_report` writes the twin's truth into the ledger beside the vision worker's decisions and the
+controller's job ends, and reads the run's figures back from it: every device that entered the scanner is
+counted once — battery devices removed (in the bin) or missed with a reason, battery-free devices wrongly
+picked. :func:`write_plots` draws the paper's Fig. 8 (the executed trajectory against the
 controller's reference and a linear interpolation; end-effector position and speed) and Fig. 3 (X-ray
 windows with detections and device centres).
 """
@@ -18,63 +18,85 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
+from cell.ledger.query import figures
+from cell.ledger.rows import twin_row
+from cell.ledger.store import Store, open_store, rows_of
 
 
-def _job_position(job: Any, counts_per_mm: float) -> tuple[float, float]:
-    return job.encoder_count / counts_per_mm - job.centre_mm[0], job.centre_mm[1]
-
-
-def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:
-    """The run report (the keys issue #8 names, and more)."""
-    plant = result["plant"]
-    devices = [d for d in plant["device_list"] if d["scanned"]]
-    cpm = cfg.belt.encoder_counts_per_mm
-    jobs = result["jobs"]
-    ledger = {row[0]: row for row in result["ledger"]}
-    job_of_device: dict[int, Any] = {}
-    for job in jobs:
-        s, y = _job_position(job, cpm)
+def record_truth(store: Store, run_id: str, devices: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Write the twin's truth into the ledger's ``twin_devices``: each device that entered the scanner, the job
+    that named it (the vision worker's decision whose belt position lies on the device's box) and, for a
+    battery device not in the bin, why — the controller's reason for that job, "not detected" when no job
+    named it, "still queued" / "never taken" when its job has no end, "dropped" when it was gripped but did
+    not reach the bin. Returns the missed battery devices."""
+    decided = [r for r in rows_of(store, "devices", run_id, order=("acquired_ns", "worker", "seq"))
+               if r["job_id"] is not None]
+    ends = {int(r["job_id"]): r for r in rows_of(store, "job_ends", run_id)}
+    job_of_device: dict[int, int] = {}
+    for r in decided:
+        s, y = float(r["belt_s_mm"]), float(r["belt_y_mm"])
         for d in devices:
             half = 0.5 * max(d["length_mm"], d["width_mm"])
             if abs(s - d["scene_s_mm"]) <= half and abs(y - d["y_mm"]) <= half:
-                job_of_device.setdefault(d["device_id"], job)
+                prior = job_of_device.get(d["device_id"])
+                # a device named twice (a restarted worker): the job that reached the controller counts
+                if prior is None or (prior not in ends and int(r["job_id"]) in ends):
+                    job_of_device[d["device_id"]] = int(r["job_id"])
                 break
-    missed: dict[str, int] = {}
-    missed_devices = []
+    rows, missed_devices = [], []
     for d in devices:
-        if not d["has_battery"] or d["outcome"] == "in bin":
-            continue
-        job = job_of_device.get(d["device_id"])
-        if job is None:
-            reason = "not detected"
-        else:
-            row = ledger.get(job.job_id)
-            if row is None:
+        job_id = job_of_device.get(d["device_id"])
+        reason = None
+        if d["has_battery"] and d["outcome"] != "in bin":
+            if job_id is None:
+                reason = "not detected"
+            elif job_id not in ends:
                 reason = "still queued" if d["outcome"] != "passed" else "never taken"
-            elif row[2] == "missed":
-                reason = str(row[3])
+            elif ends[job_id]["outcome"] == "missed":
+                reason = str(ends[job_id]["reason"])
             else:
                 reason = "dropped"
-        missed[reason] = missed.get(reason, 0) + 1
-        missed_devices.append({"device_id": d["device_id"], "kind": d["kind"], "reason": reason,
-                               "outcome": d["outcome"]})
-    picked_t = sorted(row[4] for row in result["ledger"] if row[2] == "picked")
+            missed_devices.append({"device_id": d["device_id"], "kind": d["kind"], "reason": reason,
+                                   "outcome": d["outcome"]})
+        rows.append(twin_row(run_id, d, job_id, reason))
+    store.insert("twin_devices", rows)
+    store.commit()
+    return missed_devices
+
+
+def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, *, ledger: str,
+                 run_id: str) -> dict[str, Any]:
+    """The run report (the keys issue #8 names, and more). The twin's truth goes into the ledger at
+    ``ledger`` first (:func:`record_truth`); removed, missed and false picks are then the ledger's figures
+    (:func:`cell.ledger.query.figures`), the figures `cell ledger summary` prints."""
+    plant = result["plant"]
+    devices = [d for d in plant["device_list"] if d["scanned"]]
+    jobs = result["jobs"]
+    store = open_store(ledger)
+    try:
+        missed_devices = record_truth(store, run_id, devices)
+        fig = figures(store, run_id)
+        picked_t = sorted(int(r[0]) for r in store.query(
+            "SELECT t_ns FROM job_ends WHERE run_id = ? AND outcome = 'picked'", [run_id]))
+    finally:
+        store.close()
     ppm = None
     if len(picked_t) >= 2 and picked_t[-1] > picked_t[0]:
         ppm = (len(picked_t) - 1) / ((picked_t[-1] - picked_t[0]) * 1e-9) * 60.0
-    battery = [d for d in devices if d["has_battery"]]
-    removed = sum(1 for d in battery if d["outcome"] == "in bin")
     vision: dict[str, Any] = {}
     vpath = out / "vision.json"
     if vpath.exists():
         vision = json.loads(vpath.read_text())
+    battery = fig["battery_devices"]
     return {
-        "devices": len(devices),
-        "battery_devices": len(battery),
-        "removed": removed,
-        "removed_share": removed / len(battery) if battery else None,
-        "missed": missed,
-        "false_picks": sum(1 for d in devices if not d["has_battery"] and d["gripped_at_s"] is not None),
+        "run_id": run_id,
+        "ledger": ledger,
+        "devices": fig["devices"],
+        "battery_devices": battery,
+        "removed": fig["removed"],
+        "removed_share": fig["removed"] / battery if battery else None,
+        "missed": fig["missed"],
+        "false_picks": fig["false_picks"],
         "picks_per_minute": ppm,
         "grip_error_rms_mm": plant["grip_error_rms_mm"],
         "grip_error_max_mm": plant["grip_error_max_mm"],

@@ -67,6 +67,8 @@ class RunState:
     restart_vision: Any = None
     vision_restarts: int = 0
     started_wall: float = field(default_factory=time.monotonic)
+    run_id: str = ""  # the run's id in the ledger: every process of the run writes under it
+    ledger: str = ""  # where the ledger is (a file, or a PostgreSQL URL)
     last_print: float = 0.0
     progress: dict[str, Any] = field(default_factory=dict)
 
@@ -75,6 +77,8 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     """Run the simulated cell end to end and write the report (see the module docstring); returns it."""
     from cell.io.links.jobqueue import JobConsumer
     from cell.io.links.linering import LineRingWriter
+    from cell.ledger.rows import new_run_id
+    from cell.ledger.store import ledger_location
     from cell.run.vision import twin_calibration
     from cell.sim.ethercat.netns import can_make_networks
 
@@ -84,18 +88,19 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     line_name, job_name = f"cell-lines-{uid}", f"cell-jobs-{uid}"
     pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
     scene = make_scene(opts)
-    state = RunState()
+    state = RunState(run_id=new_run_id(cfg.ledger.cell_name), ledger=ledger_location(cfg.ledger.url, out))
+    print(f"cell run --sim: ledger {state.ledger}, run {state.run_id}", file=log, flush=True)
     cal_path = out / "calibration.npz"
     ok_net, why = can_make_networks() if opts.network else (False, "asked for the fake bus")
     if ok_net and not opts.lockstep:
         result = _run_processes(cfg, opts, scene, state, log)
         result["transport"] = "soem+emulator"
-        return _report(cfg, opts, scene, result, out)
+        return _report(cfg, opts, scene, result, out, state)
     twin_calibration(cfg, opts.seed).save(cal_path)
     with LineRingWriter.create(line_name, pixels, cfg.vision.line_slots) as ring, \
             JobConsumer.create(job_name, cfg.vision.job_slots) as job_ring:
-        state.vision = _start_vision(cfg, line_name, job_name, cal_path, out, opts)
-        state.restart_vision = lambda: _start_vision(cfg, line_name, job_name, cal_path, out, opts)
+        state.vision = _start_vision(cfg, line_name, job_name, cal_path, out, opts, state)
+        state.restart_vision = lambda: _start_vision(cfg, line_name, job_name, cal_path, out, opts, state)
         try:
             _wait_vision(state.vision, out / "vision.json", log)
             if ok_net:
@@ -107,8 +112,7 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
         finally:
             _stop_process(state.vision, 20.0)
     result["transport"] = "soem+emulator" if ok_net else "fake bus"
-    report = _report(cfg, opts, scene, result, out)
-    return report
+    return _report(cfg, opts, scene, result, out, state)
 
 
 def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, log: Any = sys.stderr) -> int:
@@ -203,13 +207,13 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             net = stack.enter_context(EmulatedNetwork(start=start_emulator, ready_timeout_s=60.0))
             # the vision worker loads its models before the controller starts (it waits for the job ring the
             # controller makes): seconds of CPU on both cores must not meet the controller's first cycles
-            state.vision = _start_vision(cfg, line_name, job_name, cal_path, out, opts)
-            state.restart_vision = lambda: _start_vision(cfg, line_name, job_name, cal_path, out, opts)
+            state.vision = _start_vision(cfg, line_name, job_name, cal_path, out, opts, state)
+            state.restart_vision = lambda: _start_vision(cfg, line_name, job_name, cal_path, out, opts, state)
             stack.callback(lambda: _stop_process(state.vision))
             _wait_log(state.vision, out / "vision.log", "waiting for the job ring", log)
             controller = launch.start(controller_process, cfg, ControllerOptions(
                 iface=MASTER_IF, jobs=job_name, out=str(ctl_out), hmi=opts.hmi, cpu=ncpu - 1,
-                auto_reset_s=1.0 if opts.auto_reset else None),
+                auto_reset_s=1.0 if opts.auto_reset else None, ledger=state.ledger, run_id=state.run_id),
                 log=stack.enter_context((out / "controller.log").open("wb")))
             stack.callback(_stop_process, controller)
             deadline = time.monotonic() + 60.0
@@ -265,13 +269,14 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
 
 
 def _start_vision(cfg: CellConfig, line_name: str, job_name: str, cal: Path, out: Path,
-                  opts: SimOptions) -> subprocess.Popen[bytes]:
+                  opts: SimOptions, state: RunState) -> subprocess.Popen[bytes]:
     """`cell vision --lines shm:… --jobs …` in a process of its own (:mod:`cell.run.launch`)."""
     from cell.run import launch
     from cell.run.vision import VisionOptions, vision_process
 
     vision = VisionOptions(lines=f"shm:{line_name}", jobs=job_name, calibration=str(cal),
-                           stats=str(out / "vision.json"), samples=str(out / "windows"), backend=opts.backend)
+                           stats=str(out / "vision.json"), samples=str(out / "windows"), backend=opts.backend,
+                           ledger=state.ledger, run_id=state.run_id)
     with (out / "vision.log").open("ab") as logf:  # the child keeps its own descriptor; a restart appends
         return launch.start(vision_process, cfg, vision, log=logf)
 
@@ -439,7 +444,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     from cell.cyclic.executive import ExecutiveSettings
     from cell.io.commands import SimulatedOperator
     from cell.io.ethercat.supervisor import BusSupervisor
-    from cell.run.assemble import build_controller, start_endpoint
+    from cell.run.assemble import build_controller, controller_ledger, start_endpoint
     from cell.states.planner import InlinePlanner, ProcessPlanner
 
     end = end_travel_mm(cfg, scene)
@@ -455,13 +460,18 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     # lockstep: recovery after a reset runs at once, in the cycle, while the simulated clock stands still;
     # real time: the supervisor's own thread, off the beat
     supervisor = BusSupervisor(bus) if opts.lockstep else BusSupervisor(bus).start()
+    ledger = None
     try:
         parts = build_controller(cfg, bus, jobs, clock=clock, commands=[operator] if operator else (),
                                  endpoint=endpoint, cycle_log=CycleLog(capacity=1 << 19, period_ns=cfg.cycle.period_ns),
                                  planner=planner, settings=settings, belt_speed=belt_speed, vision=vision,
                                  supervisor=supervisor)
+        ledger = controller_ledger(cfg, parts, state.ledger, state.run_id, clock_origin_ns=clock.now_ns(),
+                                   clock="simulated (lockstep)" if opts.lockstep else "wall")
         return _drive_parts(cfg, opts, parts, clock, operator, ring, state, advance, progress, end, max_belt_s, log)
     finally:
+        if ledger is not None:
+            ledger.close()
         supervisor.stop()
         planner.close()
         if endpoint is not None:
@@ -583,10 +593,11 @@ def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, oper
                       "cycles": cycles, "clock": "simulated (lockstep)" if opts.lockstep else "wall"}}
 
 
-def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any], out: Path) -> dict[str, Any]:
+def _report(cfg: CellConfig, opts: SimOptions, scene: Any, result: dict[str, Any], out: Path,
+            state: RunState) -> dict[str, Any]:
     from cell.run.report import build_report, write_plots
 
-    report = build_report(cfg, opts, result, out)
+    report = build_report(cfg, opts, result, out, ledger=state.ledger, run_id=state.run_id)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
     try:
         report["plots"] = write_plots(cfg, result, out)

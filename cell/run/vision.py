@@ -29,6 +29,7 @@ import numpy as np
 from cell.config import CellConfig
 from cell.io.links.jobs import Job
 from cell.io.links.lines import Line, LineSource
+from cell.ledger.store import LedgerError
 
 log = logging.getLogger("cell.vision")
 
@@ -260,6 +261,8 @@ class VisionOptions:
     seed: int = 1
     create_jobs: bool = False
     samples: str | None = None
+    ledger: str | None = None  # where the worker's device decisions go (None: [ledger] url, if set)
+    run_id: str | None = None  # the run they belong to (None: a new id)
 
 
 def vision_process(cfg: CellConfig, opts: VisionOptions) -> int:
@@ -269,7 +272,7 @@ def vision_process(cfg: CellConfig, opts: VisionOptions) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         out = worker_main(cfg, **asdict(opts))
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError, LedgerError) as exc:
         print(f"cell vision: {exc}", file=sys.stderr)
         return 2
     w = out["worker"]
@@ -287,8 +290,10 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                 jobs_out: str | None = None, link: bool = False, link_token: str | None = None,
                 backend: str | None = None, until_end: bool | None = None, stats: str | None = None,
                 devices: int = 30, seed: int = 1, create_jobs: bool = False,
-                stop: threading.Event | None = None, samples: str | None = None) -> dict[str, Any]:
-    """`cell vision`: run the worker (see the module docstring); returns its final figures."""
+                stop: threading.Event | None = None, samples: str | None = None, ledger: str | None = None,
+                run_id: str | None = None) -> dict[str, Any]:
+    """`cell vision`: run the worker (see the module docstring); returns its final figures. With a ledger
+    (``ledger``, else ``[ledger] url``) every device decision goes there, with its crop, under ``run_id``."""
     from cell.io.links.jobqueue import JobProducer
     from cell.vision_worker import (
         Calibration,
@@ -315,8 +320,11 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                 else _attach_when_made(jobs, JOB_RING_WAIT_S, stop))
     history = [j for _, j in ring.history()] if ring is not None else []
     threshold = v.score_threshold or device_threshold()
+    writer = _decision_ledger(cfg, ledger or cfg.ledger.url or None, run_id)
     pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history,
-                              on_window=SampleWriter(samples, cfg) if samples else None)
+                              on_window=SampleWriter(samples, cfg) if samples else None,
+                              on_decisions=writer.decisions if writer is not None else None,
+                              crop_px=cfg.ledger.crop_px)
     checkpoint = None
     if ring_reader is not None:
         cp = ring_reader.stored_checkpoint()
@@ -357,6 +365,8 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
             ring.close()
         if ring_reader is not None:
             ring_reader.close()
+        if writer is not None:
+            writer.close()
     out = {"worker": result.as_dict(), "pipeline": pipeline.stats.as_dict(), "fusion": pipeline.fusion.stats.__dict__,
            "acquisition": pipeline.acquisition.stats.__dict__}
     if "truth" in meta and jobs_out:
@@ -364,6 +374,47 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
 
         sent = [job_from_dict(json.loads(row)["job"]) for row in Path(jobs_out).read_text().splitlines()]
         out["score"] = score_jobs(sent, meta["truth"], cfg.belt.encoder_counts_per_mm).as_dict()
+    return out
+
+
+class _DecisionLedger:
+    """The worker's side of the ledger: each device decision (and its crop) becomes a ``devices`` row."""
+
+    def __init__(self, writer: Any, run_id: str) -> None:
+        import uuid
+
+        self.writer = writer
+        self.run_id = run_id
+        self.worker = uuid.uuid4().hex[:8]  # a restarted worker numbers its decisions afresh, under its own id
+        self.seq = 0
+
+    def decisions(self, decided: list[tuple[Any, bytes | None]]) -> None:
+        """Hand the decisions of one window to the writer (never blocks)."""
+        from cell.ledger.rows import decision_row
+
+        for d, crop in decided:
+            self.seq += 1
+            self.writer.add("devices", decision_row(self.run_id, self.worker, self.seq, d, crop))
+
+    def close(self) -> None:
+        """Commit what is left."""
+        self.writer.close()
+
+
+def _decision_ledger(cfg: CellConfig, where: str | None, run_id: str | None) -> _DecisionLedger | None:
+    """The ledger at ``where`` (a path or URL; None: no ledger) for this worker's decisions."""
+    if where is None:
+        return None
+    from cell.ledger.rows import new_run_id, process_row
+    from cell.ledger.store import ledger_location
+    from cell.ledger.writer import LedgerWriter
+
+    run_id = run_id or new_run_id(cfg.ledger.cell_name)
+    writer = LedgerWriter(ledger_location(where, "."), commit_every_s=cfg.ledger.commit_every_ms / 1000.0)
+    out = _DecisionLedger(writer.start(), run_id)
+    writer.add("processes", process_row(run_id, f"vision-{out.worker}", cfg.ledger.cell_name, "lines",
+                                        time.monotonic_ns()))
+    log.info("ledger %s, run %s", writer.where, run_id)
     return out
 
 

@@ -11,6 +11,7 @@ asks for a recovery and, until the supervisor reports, exchanges nothing (``BUS_
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 from cell.config.schema import CellConfig
@@ -26,13 +27,27 @@ from cell.motion.kinematics import DeltaGeometry, PointKinematics
 from cell.states.machine import Inputs, PickCycle
 
 
+@dataclass(frozen=True)
+class CommandRecord:
+    """One operator command as the cycle met it: when (cycle time), from whom (the command's client — an
+    HMI token's fingerprint — or the source's name), the state it found, accepted or refused and why."""
+
+    t_ns: int
+    source: str
+    command: str
+    state: str
+    accepted: bool
+    reason: str
+
+
 class Controller:
     """The :class:`cell.cyclic.executive.CycleTask` of the cell.
 
     Operator commands come from ``endpoint`` (the HMI's) and ``commands`` (each polled once a cycle, at most
     one command taken from each, the endpoint first); the status snapshot goes to ``endpoint``. ``on_reset``
     is called once each time the machine leaves fault or e-stop (an operator's reset): the composition root
-    re-arms the executive's watchdog there.
+    re-arms the executive's watchdog there. Every command taken is appended to ``audit`` (the ledger's
+    writer follows it from its own thread).
     """
 
     def __init__(self, cfg: CellConfig, io: CellIo, machine: PickCycle, tracker: BeltTracker,
@@ -59,6 +74,7 @@ class Controller:
         self.inputs = Inputs()
         self.last_result = ExchangeResult.OK
         self.setpoint_faults = 0
+        self.audit: list[CommandRecord] = []
 
 
     def read(self, now_ns: int) -> None:
@@ -116,8 +132,11 @@ class Controller:
         m = self.machine
         cmd = source.take_command(now_ns, m.state, m.fault_reason)
         if cmd is not None:
+            state = m.state
             ok, reason = self._operator(cmd.command, cmd.args)
             source.reply(cmd, ok, reason)
+            who = cmd.client or getattr(source, "name", type(source).__name__)
+            self.audit.append(CommandRecord(now_ns, who, cmd.command, str(state), ok, reason))
 
     def write(self, now_ns: int) -> None:
         """Commands to the drives and the valve."""

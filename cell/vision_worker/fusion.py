@@ -104,6 +104,27 @@ class FusionStats:
     neck_cuts: int = 0  # blobs with a battery cut at a neck into pieces (touching devices; :func:`neck_pieces`)
 
 
+@dataclass(frozen=True)
+class DeviceDecision:
+    """What the fusion decided on one device: a job (battery device) or none (battery-free), where it was
+    on the belt (``belt_s_mm``: encoder travel, in mm, to its centre; ``belt_y_mm`` across), its box, the
+    best battery score and classes it holds, and its centre in strip-global rows and image columns (for a
+    crop of the window it closed in)."""
+
+    window_id: int
+    job_id: int | None
+    acquired_ns: int
+    encoder_count: int
+    belt_s_mm: float
+    belt_y_mm: float
+    size_mm: tuple[float, float]
+    angle_rad: float
+    score: float | None
+    classes: tuple[str, ...]
+    row: float
+    col: float
+
+
 @dataclass
 class _Pending:
     row: float  # centre, strip-global rows
@@ -122,6 +143,7 @@ class Fusion:
 
     def __post_init__(self) -> None:
         s = self.settings
+        self.decided: list[DeviceDecision] = []  # every device decided on, in order (:meth:`take_decided`)
         self._cap = max(math.ceil(s.max_device_length_mm / s.pitch_mm) * 2 + 4096, 8192)
         self._mask = np.zeros((self._cap, self.width_px), dtype=np.uint8)
         self._counts = np.zeros(self._cap, dtype=np.int64)
@@ -141,6 +163,11 @@ class Fusion:
         """Take ``job`` as already sent (a restarted worker feeds in the job ring's history)."""
         self._recent.append(self._belt_position(job))
         self.next_job_id = max(self.next_job_id, job.job_id + 1)
+
+    def take_decided(self) -> list[DeviceDecision]:
+        """The devices decided on since the last call (jobs and battery-free devices alike)."""
+        out, self.decided = self.decided, []
+        return out
 
     @property
     def restart_row(self) -> int:
@@ -305,6 +332,7 @@ class Fusion:
         each centred on its piece."""
         batteries = self._claim(blob, x, y, used)
         if not batteries:
+            self._battery_free(blob, x, y, window_id)
             return []
         s = self.settings
         pieces, n = neck_pieces(blob, s.neck_thread_mm / s.pitch_mm, s.neck_depth_mm / s.pitch_mm,
@@ -383,9 +411,26 @@ class Fusion:
             return None
         self._recent.append(key)
         self._footprints.append((key[0], key[1], size[0], size[1], angle))
+        self.decided.append(DeviceDecision(window_id, job.job_id, job.acquired_ns, count, key[0], key[1], size,
+                                           angle, max(b.confidence for b in bats) if bats else None,
+                                           tuple(sorted({b.cls for b in bats})), row, col))
         self.next_job_id += 1
         self.stats.jobs += 1
         return job
+
+    def _battery_free(self, blob: NDArray[np.bool_], x: int, y: int, window_id: int) -> None:
+        """Record the decision on a device with no battery: its bounding box's centre and size."""
+        assert self._start is not None
+        h, w = blob.shape
+        pitch = self.settings.pitch_mm
+        row, col = self._start + y + 0.5 * h, x + 0.5 * w
+        k = min(max(math.floor(row), self._start), self._end - 1)
+        count = int(self._counts[k - self._start])
+        s = count / self.settings.counts_per_mm - (k + 1 - row) * pitch
+        length, width = h * pitch, w * pitch
+        self.decided.append(DeviceDecision(window_id, None, int(self._times[k - self._start]), count, s,
+                                           self._belt_y(col), (max(length, width), min(length, width)),
+                                           0.0 if length >= width else math.pi / 2, None, (), row, col))
 
     def _on_sent_device(self, p: _Pending) -> bool:
         """True if battery ``p`` lies on the footprint of a device already sent (belt positions, mm)."""

@@ -20,7 +20,7 @@ from cell.io.links.jobs import Job
 from cell.io.links.lines import Line
 from cell.io.links.scanner import FanBeam
 from cell.vision_worker.acquisition import Calibration, Window, acquisition_for
-from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings
+from cell.vision_worker.fusion import BatteryBox, DeviceDecision, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels
 
 
@@ -50,8 +50,9 @@ class VisionPipeline:
 
     def __init__(self, cfg: CellConfig, calibration: Calibration, models: WindowModels, *, score_threshold: float,
                  history: Sequence[Job] = (),
-                 on_window: Callable[[Window, list[BatteryBox], NDArray[np.bool_], list[Job]], None] | None = None
-                 ) -> None:
+                 on_window: Callable[[Window, list[BatteryBox], NDArray[np.bool_], list[Job]], None] | None = None,
+                 on_decisions: Callable[[list[tuple[DeviceDecision, bytes | None]]], None] | None = None,
+                 crop_px: int = 64) -> None:
         det = cfg.detector
         binned_pixels = round(det.active_width_mm / det.binned_pixel_mm)
         if calibration.pixels % binned_pixels:
@@ -72,6 +73,8 @@ class VisionPipeline:
             self.fusion.remember(job)
         self.models = models
         self.on_window = on_window
+        self.on_decisions = on_decisions
+        self.crop_px = crop_px
         self.binning = binning
         self.stats = PipelineStats()
         self._line0: int | None = None
@@ -123,4 +126,23 @@ class VisionPipeline:
         self.stats.jobs += len(jobs)
         if self.on_window is not None:
             self.on_window(w, boxes, mask, jobs)
+        decided = self.fusion.take_decided()
+        if self.on_decisions is not None and decided:
+            self.on_decisions([(d, device_crop(w, d.row, d.col, self.crop_px)) for d in decided])
         return jobs
+
+
+def device_crop(w: Window, row: float, col: float, size_px: int) -> bytes | None:
+    """A ``size_px`` square of the window's first 8-bit channel round (``row``, ``col``) — strip-global row,
+    image column — as PNG bytes, cut to the window; None when the centre lies outside it or size is 0."""
+    import cv2
+
+    r = round(row) - w.first_row
+    c = round(col)
+    rows, cols = w.image.shape[:2]
+    if size_px <= 0 or not (0 <= r < rows and 0 <= c < cols):
+        return None
+    h = size_px // 2
+    crop = np.ascontiguousarray(w.image[max(0, r - h):r + h, max(0, c - h):c + h, 0])
+    ok, png = cv2.imencode(".png", crop)
+    return bytes(png.tobytes()) if ok else None

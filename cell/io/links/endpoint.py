@@ -90,6 +90,14 @@ def parse_server_message(raw: str | bytes) -> dict[str, Any]:
     return msg
 
 
+def token_fingerprint(kind: str, token: str) -> str:
+    """How the audit names a client that authenticated with ``token``: ``kind:`` and the first 8 hex digits of
+    the token's SHA-256 (the token itself is never written down)."""
+    import hashlib
+
+    return f"{kind}:{hashlib.sha256(token.encode()).hexdigest()[:8]}"
+
+
 @dataclass
 class Command:
     """A command from a client, waiting for the cycle."""
@@ -97,6 +105,7 @@ class Command:
     command: str
     args: dict[str, Any]
     id: int
+    client: str = ""  # who sent it, for the audit: "hmi:" and the first 8 hex digits of its token's SHA-256
     _reply: Any = field(default=None, repr=False)  # (loop thread, connection) to answer on
 
 
@@ -126,6 +135,7 @@ class StatusEndpoint:
         self._lt: LoopThread | None = None
         self._server: Server | None = None
         self.refused_clients = 0
+        self.client_name = token_fingerprint("hmi", token)
 
     # --- for the cycle ---------------------------------------------------------------------------
     def publish(self, snapshot: StatusSnapshot) -> None:
@@ -233,7 +243,8 @@ class StatusEndpoint:
                 except ProtocolError as exc:
                     await self._send(conn, json.dumps({"v": VERSION, "type": "error", "reason": str(exc)}))
                     continue
-                cmd = Command(msg["command"], dict(msg.get("args", {})), msg["id"], (self._lt, conn))
+                cmd = Command(msg["command"], dict(msg.get("args", {})), msg["id"], self.client_name,
+                              (self._lt, conn))
                 if len(self._commands) == self._commands.maxlen:
                     await self._send(conn, json.dumps({"v": VERSION, "type": "reply", "id": cmd.id, "ok": False,
                                                        "reason": "too many commands waiting"}))
