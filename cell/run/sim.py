@@ -215,6 +215,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
                 iface=MASTER_IF, jobs=job_name, out=str(ctl_out), hmi=opts.hmi, cpu=ncpu - 1,
                 auto_reset_s=1.0 if opts.auto_reset else None, ledger=state.ledger, run_id=state.run_id),
                 log=stack.enter_context((out / "controller.log").open("wb")))
+            stack.callback(Path("/dev/shm", job_name).unlink, missing_ok=True)  # its ring, if it was killed
             stack.callback(_stop_process, controller)
             deadline = time.monotonic() + 60.0
             while not Path("/dev/shm", job_name).exists():
@@ -260,12 +261,27 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
     finally:
         signal.signal(signal.SIGINT, old)
         signal.signal(signal.SIGTERM, old_term)
-    r = json.loads((ctl_out / "controller.json").read_text())
+    try:
+        r = json.loads((ctl_out / "controller.json").read_text())
+    except (OSError, ValueError):
+        # the controller died without its summary (killed): the ledger holds every job end it committed
+        print(f"\nthe controller left no {ctl_out / 'controller.json'}: the report comes from the ledger alone",
+              file=log, flush=True)
+        r = _controller_lost(controller.returncode)
     return {"cycles": r["cycles"], "wall_s": time.monotonic() - t0, "vision_waits": 0,
             "interrupted": state.interrupted, "vision_restarts": state.vision_restarts, "resets": r["resets"],
             "watchdog_trips": r["watchdog_trips"], "ledger": r["ledger"], "counters": r["counters"],
             "final_state": r["final_state"], "fault": r["fault"], "cycle": r["cycle"], "plant": plant,
             "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"], "cpu": cpu.shares()}
+
+
+def _controller_lost(returncode: int | None) -> dict[str, Any]:
+    """What stands in for ``controller.json`` when the controller process died without writing it."""
+    why = f"the controller process died (exit status {returncode})"
+    return {"cycles": 0, "resets": [], "watchdog_trips": 0, "ledger": [], "counters": {}, "final_state": "lost",
+            "fault": why, "jobs": [], "overflows": 0,
+            "cycle": {"late_p50_us": None, "late_p99_us": None, "late_p999_us": None, "late_max_us": None,
+                      "exec_p99_us": None, "overruns": 0, "cycles": 0, "clock": "wall"}}
 
 
 def _start_vision(cfg: CellConfig, line_name: str, job_name: str, cal: Path, out: Path,

@@ -8,6 +8,7 @@ the WebSocket link; tests and benchmarks feed it the twin's lines directly.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -75,6 +76,7 @@ class VisionPipeline:
         self.on_window = on_window
         self.on_decisions = on_decisions
         self.crop_px = crop_px
+        self._windows: deque[Window] = deque(maxlen=4)  # the last windows, for the crops of the devices they close
         self.binning = binning
         self.stats = PipelineStats()
         self._line0: int | None = None
@@ -126,21 +128,27 @@ class VisionPipeline:
         self.stats.jobs += len(jobs)
         if self.on_window is not None:
             self.on_window(w, boxes, mask, jobs)
+        self._windows.append(w)
         decided = self.fusion.take_decided()
         if self.on_decisions is not None and decided:
-            self.on_decisions([(d, device_crop(w, d.row, d.col, self.crop_px)) for d in decided])
+            self.on_decisions([(d, device_crop(self._windows, d.row, d.col, self.crop_px)) for d in decided])
         return jobs
 
 
-def device_crop(w: Window, row: float, col: float, size_px: int) -> bytes | None:
-    """A ``size_px`` square of the window's first 8-bit channel round (``row``, ``col``) — strip-global row,
-    image column — as PNG bytes, cut to the window; None when the centre lies outside it or size is 0."""
+def device_crop(windows: Sequence[Window], row: float, col: float, size_px: int) -> bytes | None:
+    """A ``size_px`` square of the first 8-bit channel round (``row``, ``col``) — strip-global row, image
+    column — as PNG bytes, from the window of ``windows`` whose rows hold the centre nearest their middle, cut
+    to that window; None when no window holds the centre or size is 0."""
     import cv2
 
+    held = [w for w in windows if 0 <= round(row) - w.first_row < w.image.shape[0]]
+    if size_px <= 0 or not held:
+        return None
+    w = min(held, key=lambda w: abs(row - w.first_row - 0.5 * w.image.shape[0]))
     r = round(row) - w.first_row
     c = round(col)
     rows, cols = w.image.shape[:2]
-    if size_px <= 0 or not (0 <= r < rows and 0 <= c < cols):
+    if not (0 <= r < rows and 0 <= c < cols):
         return None
     h = size_px // 2
     crop = np.ascontiguousarray(w.image[max(0, r - h):r + h, max(0, c - h):c + h, 0])

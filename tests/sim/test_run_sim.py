@@ -9,7 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from cell.cli import main
 from cell.config import CellConfig
+from cell.ledger import open_store
+from cell.ledger.store import rows_of
 from cell.run.sim import run_sim
 from cell.run.twin import SimOptions
 from cell.sim.ethercat.netns import can_make_networks
@@ -25,7 +28,7 @@ def onnx_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
 @pytest.mark.skipif(not _CAN, reason=f"needs a network namespace: {_WHY}")
 @pytest.mark.timeout(900)
 def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_battery_device(
-        tmp_path: Path, onnx_cache: None) -> None:
+        tmp_path: Path, onnx_cache: None, capsys: pytest.CaptureFixture[str]) -> None:
     opts = SimOptions(devices=12, seed=3, lockstep=True, out=str(tmp_path / "run"), progress=False, hmi=False)
     report = run_sim(CellConfig(), opts)
     assert report["run"]["transport"] == "soem+emulator"
@@ -42,6 +45,20 @@ def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_ba
     assert {"late_p50_us", "late_p99_us", "overruns"} <= set(on_disk["cycle"])
     for plot in ("trajectory", "eef", "xray_windows"):
         assert Path(report["plots"][plot]).stat().st_size > 10_000
+    # the ledger: one truth row per device that entered the scanner, one end per job the controller took,
+    # and `cell ledger` gives the report's figures
+    ledger = tmp_path / "run" / "ledger.sqlite"
+    store = open_store(str(ledger))
+    try:
+        assert len(rows_of(store, "twin_devices", report["run_id"])) == report["devices"]
+        assert len(rows_of(store, "job_ends", report["run_id"])) == report["controller"]["counters"]["jobs_seen"]
+    finally:
+        store.close()
+    assert main(["ledger", "summary", "--ledger", str(ledger), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["run_id"] == report["run_id"]
+    for key in ("devices", "battery_devices", "removed", "missed", "false_picks"):
+        assert summary[key] == report[key], key
 
 
 @pytest.mark.timeout(600)
