@@ -10,12 +10,14 @@ snapshot shows in one (tests/hmi/test_render.py). It fits 80×24 and grows with 
   worker is alive and how often it was restarted);
 * the current job and the queue with each device's x, y and time to the pick window (negative: it has
   reached it);
-  the counters;
+  the counters; the alarms (active, acknowledged or waiting for acknowledgement; `a` acknowledges them);
 * the drive table, cycle timing, recent events;
 * a command line that says how the last command went (a refused one with the controller's reason);
 * the key bindings in the footer.
 
-Leaving e-stop (reset while the cell is in e-stop) asks for confirmation first. When the connection is lost a
+The `e` key is a software quick stop sent over the network, not a safety function: the plant's hard-wired
+safety chain (STO of the drives, a safety relay, guarding; decision 0027) stops the robot safely, this
+does not. Leaving e-stop (reset while the cell is in e-stop) asks for confirmation first. When the connection is lost a
 banner says so and the app reconnects every :data:`RETRY_S`; a refused token is said plainly and not retried.
 """
 
@@ -100,6 +102,8 @@ def render_state(s: StatusSnapshot) -> Text:
     if s.fault:
         t.append("\nfault: ", style="bold red")
         t.append(s.fault, style="red")
+    if s.state == "estop":
+        t.append("\nsoftware quick stop, not a safety function: the plant's safety chain is", style="yellow")
     return t
 
 
@@ -166,9 +170,26 @@ def render_events(s: StatusSnapshot) -> Text:
     return Text("\n".join(f"{e.t_s:9.3f} s  → {e.state}" for e in s.events))
 
 
+def render_alarms(s: StatusSnapshot) -> Text:
+    """The listed alarms, oldest first, two lines each: ACTIVE (bold red: not acknowledged), active (red:
+    acknowledged) or CLEARED (yellow: waiting for acknowledgement), the alarm and when it was raised; then
+    what it says. `a` acknowledges them all."""
+    if not s.alarms:
+        return Text("none", style="dim")
+    t = Text()
+    for k, a in enumerate(s.alarms):
+        if a.active:
+            tag, style = ("active", "red") if a.acked else ("ACTIVE", "bold red")
+        else:  # cleared and acknowledged leaves the list: "cleared" only shows between two snapshots
+            tag, style = ("cleared", "dim") if a.acked else ("CLEARED", "yellow")
+        t.append(("\n" if k else "") + f"{tag:<8}{a.code} {a.raised_s:.1f} s", style=style)
+        t.append(f"\n  {a.detail}", style=style)
+    return t
+
+
 PANELS: dict[str, Callable[[StatusSnapshot], Text]] = {
     "#statebar": render_state, "#queue": render_queue, "#counters": render_counters, "#drives": render_drives,
-    "#cycle": render_cycle, "#events": render_events,
+    "#cycle": render_cycle, "#events": render_events, "#alarms": render_alarms,
 }
 """Each widget of the main screen and the pure function that renders a snapshot into it."""
 
@@ -219,20 +240,23 @@ class HmiApp(App[None]):
     #right { width: 55%; }
     .panel { border: round $primary; border-title-color: $text; padding: 0 1; }
     #queue { height: 1fr; }
-    #counters, #drives, #cycle { height: auto; }
+    #counters, #drives, #cycle, #alarms { height: auto; }
     #events { height: 1fr; }
     #message { height: 1; padding: 0 1; }
     """
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("s", "command('start')", "start"),
-        Binding("t", "command('stop')", "stop"),
+        Binding("t", "command('stop')", "stop", show=False),  # the same as pause: the footer shows that one
         Binding("p", "command('pause')", "pause"),
         Binding("r", "command('resume')", "resume"),
-        Binding("e", "command('estop')", "e-stop", priority=True),
+        # a software quick stop over the network: never a safety function (the plant's hard-wired chain is;
+        # decision 0027)
+        Binding("e", "command('estop')", "quick stop", priority=True),
+        Binding("a", "command('acknowledge')", "ack"),
         Binding("x", "reset", "reset"),
         Binding("h", "command('home')", "home"),
-        Binding("plus,equals_sign", "belt(1)", "belt", key_display="+"),
-        Binding("minus", "belt(-1)", "belt", key_display="-"),
+        Binding("plus,equals_sign", "belt(1)", "belt", key_display="+/-"),
+        Binding("minus", "belt(-1)", "belt", key_display="-", show=False),
         Binding("q", "quit", "quit"),
     ]
 
@@ -264,6 +288,7 @@ class HmiApp(App[None]):
             with Vertical(id="left"):
                 yield self._panel("queue", "job & queue")
                 yield self._panel("counters", "counters")
+                yield self._panel("alarms", "alarms")
             with Vertical(id="right"):
                 yield self._panel("drives", "drives")
                 yield self._panel("cycle", "cycle (µs)")

@@ -229,6 +229,8 @@ class PickConfig:
     enable_timeout_ms: float = setting(500.0, 1.0, 10000.0, "how long homing waits for the drives to enable")
     belt_velocity_window_ms: float = setting(20.0, 1.0, 1000.0, "encoder window of the belt velocity estimate")
     speed_match_min_s: float = setting(0.1, 0.0, 10.0, "shortest approach over which the belt speed is matched")
+    vacuum_alarm_after: int = setting(3, 1, 1000, "this many picks in a row whose vacuum never sealed raise the "
+                                      "alarm (a worn cup, a blocked line, no air)")
 
 
 @dataclass(frozen=True)

@@ -60,3 +60,13 @@ def twin_row(run_id: str, d: dict[str, Any], job_id: int | None, reason: str | N
     return (run_id, int(d["device_id"]), d["kind"], int(bool(d["has_battery"])), int(bool(d["scanned"])),
             d["outcome"], int(d["gripped_at_s"] is not None), float(d["scene_s_mm"]), float(d["y_mm"]), job_id,
             reason)
+
+
+def alarm_row(run_id: str) -> Callable[[Any], Sequence[Any]]:
+    """Turns an alarm event (raised, cleared, acknowledged) into an ``alarm_events`` row."""
+    seq = [0]
+
+    def row(a: Any) -> Sequence[Any]:
+        seq[0] += 1
+        return (run_id, seq[0], int(a.t_ns), a.alarm, a.event, a.detail, a.source)
+    return row

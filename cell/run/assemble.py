@@ -27,7 +27,7 @@ from cell.io.ethercat.cia402 import PositionScaling
 from cell.io.ethercat.supervisor import BusSupervisor
 from cell.io.links.endpoint import StatusEndpoint
 from cell.io.links.jobs import JobSource
-from cell.ledger.rows import command_row, job_end_row, process_row
+from cell.ledger.rows import alarm_row, command_row, job_end_row, process_row
 from cell.ledger.writer import Follower, LedgerWriter
 from cell.motion import BeltTracker
 from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
@@ -119,14 +119,15 @@ def ledger_rows(machine: PickCycle) -> list[tuple[Any, ...]]:
 
 def controller_ledger(cfg: CellConfig, parts: ControllerParts, location: str, run_id: str, *, clock: str,
                       clock_origin_ns: int, settings: dict[str, Any] | None = None) -> LedgerWriter:
-    """The controller's ledger writer, started: it follows the pick cycle's job ends and the controller's
-    command audit from its own thread (the cycle does nothing for it) and records this process's clock.
-    Raises :class:`~cell.ledger.store.LedgerError` when the ledger cannot be opened."""
+    """The controller's ledger writer, started: it follows the pick cycle's job ends, the controller's
+    command audit and its alarm events from its own thread (the cycle does nothing for it) and records this
+    process's clock. Raises :class:`~cell.ledger.store.LedgerError` when the ledger cannot be opened."""
     writer = LedgerWriter(location, commit_every_s=cfg.ledger.commit_every_ms / 1000.0)
     writer.add("processes", process_row(run_id, "controller", cfg.ledger.cell_name, clock, clock_origin_ns,
                                         settings))
     writer.follow(Follower(parts.machine.ledger, "job_ends", job_end_row(run_id)))
     writer.follow(Follower(parts.controller.audit, "commands", command_row(run_id)))
+    writer.follow(Follower(parts.controller.alarms.events, "alarm_events", alarm_row(run_id)))
     return writer.start()
 
 

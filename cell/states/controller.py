@@ -21,9 +21,20 @@ from cell.io.ethercat.bus import BusState, ExchangeResult
 from cell.io.ethercat.cia402 import Goal
 from cell.io.ethercat.supervisor import BusSupervisor, RecoveryState
 from cell.io.links.endpoint import StatusEndpoint
-from cell.io.links.status import Counters, CycleStats, DriveStatus, Event, JobRow, StatusSnapshot, VisionStatus
+from cell.io.links.status import (
+    AlarmRow,
+    Counters,
+    CycleStats,
+    DriveStatus,
+    Event,
+    JobRow,
+    StatusSnapshot,
+    VisionStatus,
+)
 from cell.motion import BeltTracker
 from cell.motion.kinematics import DeltaGeometry, PointKinematics
+from cell.states.alarms import Alarms, Conditions
+from cell.states.ledger import MissReason, Outcome
 from cell.states.machine import Inputs, PickCycle
 
 
@@ -47,7 +58,9 @@ class Controller:
     one command taken from each, the endpoint first); the status snapshot goes to ``endpoint``. ``on_reset``
     is called once each time the machine leaves fault or e-stop (an operator's reset): the composition root
     re-arms the executive's watchdog there. Every command taken is appended to ``audit`` (the ledger's
-    writer follows it from its own thread).
+    writer follows it from its own thread). Every ``snapshot_every_cycles`` the alarms are brought up to date
+    from the bus, the drives, the job ends, the vision worker and the watchdog (:class:`Alarms`; its events
+    are followed the same way); ``acknowledge`` (args: ``alarm``, its code, or none for all) acknowledges.
     """
 
     def __init__(self, cfg: CellConfig, io: CellIo, machine: PickCycle, tracker: BeltTracker,
@@ -75,6 +88,12 @@ class Controller:
         self.last_result = ExchangeResult.OK
         self.setpoint_faults = 0
         self.audit: list[CommandRecord] = []
+        self.alarms = Alarms(cfg.pick.vacuum_alarm_after)
+        self._vision_now: dict[str, Any] | None = None
+        self._ends_seen = 0
+        self._vacuum_streak = 0
+        self._watchdog_trips = 0
+        self._watchdog_reason = ""
 
 
     def read(self, now_ns: int) -> None:
@@ -117,9 +136,10 @@ class Controller:
             self._command_from(ep, now_ns)
         for source in self.commands:
             self._command_from(source, now_ns)
-        if ep is not None:
-            self._ticks += 1
-            if self._ticks % self.snapshot_every == 0:
+        self._ticks += 1
+        if self._ticks % self.snapshot_every == 0:
+            self._check_alarms(now_ns)
+            if ep is not None:
                 ep.publish(self.snapshot())
         before = self.machine.state
         self.machine.tick(self.inputs)
@@ -133,9 +153,13 @@ class Controller:
         cmd = source.take_command(now_ns, m.state, m.fault_reason)
         if cmd is not None:
             state = m.state
-            ok, reason = self._operator(cmd.command, cmd.args)
-            source.reply(cmd, ok, reason)
             who = cmd.client or getattr(source, "name", type(source).__name__)
+            if cmd.command == "acknowledge":
+                alarm = cmd.args.get("alarm")
+                ok, reason = self.alarms.acknowledge(None if alarm is None else str(alarm), who, now_ns)
+            else:
+                ok, reason = self._operator(cmd.command, cmd.args)
+            source.reply(cmd, ok, reason)
             self.audit.append(CommandRecord(now_ns, who, cmd.command, str(state), ok, reason))
 
     def write(self, now_ns: int) -> None:
@@ -201,7 +225,7 @@ class Controller:
         drives = tuple(DriveStatus(d.name, d.state.name, round(d.actual_rad, 4), d.following_error_counts,
                                    d.error_code) for d in self.io.drives)
         cycle = self.cycle_stats() if self.cycle_stats is not None else {}
-        vision = self.vision() if self.vision is not None else None
+        vision = self._vision_now
         return StatusSnapshot(
             state=m.state, fault=m.fault_reason, bus=self.io.bus.state.value,
             bus_recovery=self.supervisor.state.value,
@@ -212,7 +236,30 @@ class Controller:
             drives=drives, cycle=CycleStats(**cycle) if cycle else None,
             events=tuple(Event(round(t * 1e-9, 3), s) for t, s in m.events[-8:]),
             vision=None if vision is None else VisionStatus(**vision),
+            alarms=tuple(AlarmRow(a.code.value, a.detail, round(a.raised_ns * 1e-9, 3), a.active, a.acked)
+                         for a in sorted(self.alarms.listed.values(), key=lambda a: a.raised_ns)),
         )
+
+    def _check_alarms(self, now_ns: int) -> None:
+        """Bring the alarms up to date (every ``snapshot_every_cycles``: it allocates when one changes)."""
+        ledger = self.machine.ledger
+        for k in range(self._ends_seen, len(ledger)):
+            e = ledger[k]
+            if e.reason is MissReason.VACUUM_NEVER_SEALED:
+                self._vacuum_streak += 1
+            elif e.outcome is Outcome.PICKED:
+                self._vacuum_streak = 0
+        self._ends_seen = len(ledger)
+        self._vision_now = self.vision() if self.vision is not None else None
+        drives = self.io.drives
+        drive_fault = ", ".join(f"{d.name} 0x{d.error_code:04X}" for d in drives if d.faulted)
+        bus = self.io.bus.state
+        self.alarms.update(Conditions(
+            bus_fault=f"bus {bus.value}" if bus is BusState.FAULT else "", drive_fault=drive_fault,
+            vacuum_misses_in_row=self._vacuum_streak,
+            vision_alive=None if self._vision_now is None else bool(self._vision_now["alive"]),
+            overflows=int(self.machine.jobs.overflows), watchdog_trips=self._watchdog_trips,
+            watchdog_reason=self._watchdog_reason), now_ns)
 
     def safe_state(self, reason: str) -> None:
         """The watchdog tripped: quick stop now, and the machine to fault."""
@@ -220,3 +267,5 @@ class Controller:
             d.command(Goal.QUICK_STOP)
         self.io.write()
         self.machine.force_fault(f"watchdog: {reason}")
+        self._watchdog_trips += 1
+        self._watchdog_reason = reason

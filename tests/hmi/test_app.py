@@ -6,6 +6,7 @@ import asyncio
 from collections.abc import Awaitable, Callable, Iterator
 
 import pytest
+from textual.binding import Binding
 from textual.pilot import Pilot
 
 from hmi_cli.app import ConfirmScreen, HmiApp, parse_args
@@ -202,9 +203,11 @@ def test_the_layout_fits_80x24_with_every_key_in_the_footer(live: LiveCell) -> N
         lines = screen_text(app).splitlines()
         assert len(lines) == 24 and all(len(line) <= 80 for line in lines)
         footer = lines[-1]
-        for key, what in (("s", "start"), ("t", "stop"), ("p", "pause"), ("r", "resume"), ("e", "e-stop"),
-                          ("x", "reset"), ("h", "home"), ("+", "belt"), ("-", "belt"), ("q", "quit")):
+        for key, what in (("s", "start"), ("p", "pause"), ("r", "resume"), ("e", "quick stop"), ("a", "ack"),
+                          ("x", "reset"), ("h", "home"), ("+/-", "belt"), ("q", "quit")):
             assert f"{key} {what}" in footer, f"{key} {what} missing from the footer {footer!r}"
+        # stop is pause and minus is the other half of +/-: bound, not shown twice
+        assert {"t", "minus"} <= {b.key for b in app.BINDINGS if isinstance(b, Binding)}
         for title in ("job & queue", "counters", "drives", "cycle (µs)", "recent events"):
             widget = next(w for w in app.screen.query(".panel") if str(w.border_title) == title)
             region = widget.region

@@ -14,7 +14,16 @@ from typing import Any
 
 import pytest
 
-from cell.io.links.status import Counters, CycleStats, DriveStatus, Event, JobRow, StatusSnapshot, VisionStatus
+from cell.io.links.status import (
+    AlarmRow,
+    Counters,
+    CycleStats,
+    DriveStatus,
+    Event,
+    JobRow,
+    StatusSnapshot,
+    VisionStatus,
+)
 from hmi_cli.app import PANELS, HmiApp, render_all
 from tests.hmi.harness import screen_text
 
@@ -36,6 +45,8 @@ def full_snapshot() -> StatusSnapshot:
         cycle=CycleStats(12.3, 45.6, 78.9, 23.4, 3),
         events=(Event(12.345, "grip"), Event(13.456, "lift")),
         vision=VisionStatus(alive=False, silent_s=4.5, restarts=2),
+        alarms=(AlarmRow("drive fault", "arm 2 0x7500", 11.5, True, False),
+                AlarmRow("queue overflow", "3 jobs not queued", 9.25, False, False)),
     )
 
 
@@ -95,7 +106,7 @@ LEAVES = list(leaves(FULL))
 def test_the_leaves_cover_every_field_of_every_part() -> None:
     """The walk reaches every dataclass field (so the next test checks them all)."""
     reached = {name for p in LEAVES for name in p if isinstance(name, str)}
-    for part in (StatusSnapshot, JobRow, Counters, DriveStatus, CycleStats, Event, VisionStatus):
+    for part in (StatusSnapshot, JobRow, Counters, DriveStatus, CycleStats, Event, VisionStatus, AlarmRow):
         assert {f.name for f in dataclasses.fields(part)} <= reached, part
     assert len(LEAVES) >= 50  # 56 today: every item of every tuple, every key and value of the mapping
 

@@ -49,7 +49,7 @@ __all__ = ["COMMANDS", "VERSION", "Command", "JobRow", "ProtocolError", "Reply",
 log = logging.getLogger("cell.io.links.endpoint")
 
 VERSION = 1
-COMMANDS = ("start", "stop", "pause", "resume", "estop", "reset", "home", "belt_speed")
+COMMANDS = ("start", "stop", "pause", "resume", "estop", "reset", "home", "belt_speed", "acknowledge")
 _MAX_TOKEN_CHARS = 1024
 
 

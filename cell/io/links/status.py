@@ -95,6 +95,18 @@ class VisionStatus:
 
 
 @dataclass(frozen=True)
+class AlarmRow:
+    """A listed alarm: its code (a :class:`cell.states.alarms.AlarmCode` value), what it says, when it was raised
+    (s on the controller's clock), whether its condition still holds and whether an operator acknowledged it."""
+
+    code: str
+    detail: str
+    raised_s: float
+    active: bool
+    acked: bool
+
+
+@dataclass(frozen=True)
 class StatusSnapshot:
     """The whole status (see the module docstring)."""
 
@@ -121,6 +133,8 @@ class StatusSnapshot:
     """The recent state changes, oldest first."""
     vision: VisionStatus | None
     """None where no vision worker is watched."""
+    alarms: tuple[AlarmRow, ...] = ()
+    """The listed alarms, oldest first: active ones, and cleared ones not yet acknowledged."""
 
     def to_json(self) -> str:
         """The JSON text of this snapshot; :class:`ValueError` if a float is NaN or infinite (it would not
