@@ -164,10 +164,13 @@ def render_cycle(s: StatusSnapshot) -> Text:
 
 
 def render_events(s: StatusSnapshot) -> Text:
-    """Recent state changes, newest last."""
-    if not s.events:
-        return Text("none yet", style="dim")
-    return Text("\n".join(f"{e.t_s:9.3f} s  → {e.state}" for e in s.events))
+    """Recent state changes, newest last; then the last three jobs' ends."""
+    t = Text("\n".join(f"{e.t_s:9.3f} s  → {e.state}" for e in s.events) if s.events else "none yet",
+             style="" if s.events else "dim")
+    for e in s.recent[-3:]:
+        t.append(f"\njob {e.job} dev {e.device} {e.outcome}" + (f": {e.reason}" if e.reason else ""),
+                 style="red" if e.outcome != "picked" else "green")
+    return t
 
 
 def render_alarms(s: StatusSnapshot) -> Text:

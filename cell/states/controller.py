@@ -26,6 +26,7 @@ from cell.io.links.status import (
     Counters,
     CycleStats,
     DriveStatus,
+    EndRow,
     Event,
     JobRow,
     StatusSnapshot,
@@ -238,6 +239,8 @@ class Controller:
             vision=None if vision is None else VisionStatus(**vision),
             alarms=tuple(AlarmRow(a.code.value, a.detail, round(a.raised_ns * 1e-9, 3), a.active, a.acked)
                          for a in sorted(self.alarms.listed.values(), key=lambda a: a.raised_ns)),
+            recent=tuple(EndRow(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else "")
+                         for e in m.ledger[-5:]),
         )
 
     def _check_alarms(self, now_ns: int) -> None:

@@ -19,6 +19,7 @@ from cell.io.links.status import (
     Counters,
     CycleStats,
     DriveStatus,
+    EndRow,
     Event,
     JobRow,
     StatusSnapshot,
@@ -47,6 +48,7 @@ def full_snapshot() -> StatusSnapshot:
         vision=VisionStatus(alive=False, silent_s=4.5, restarts=2),
         alarms=(AlarmRow("drive fault", "arm 2 0x7500", 11.5, True, False),
                 AlarmRow("queue overflow", "3 jobs not queued", 9.25, False, False)),
+        recent=(EndRow(39, 1039, "picked", ""), EndRow(40, 1040, "missed", "too close")),
     )
 
 
@@ -106,7 +108,7 @@ LEAVES = list(leaves(FULL))
 def test_the_leaves_cover_every_field_of_every_part() -> None:
     """The walk reaches every dataclass field (so the next test checks them all)."""
     reached = {name for p in LEAVES for name in p if isinstance(name, str)}
-    for part in (StatusSnapshot, JobRow, Counters, DriveStatus, CycleStats, Event, VisionStatus, AlarmRow):
+    for part in (StatusSnapshot, JobRow, Counters, DriveStatus, CycleStats, Event, VisionStatus, AlarmRow, EndRow):
         assert {f.name for f in dataclasses.fields(part)} <= reached, part
     assert len(LEAVES) >= 50  # 56 today: every item of every tuple, every key and value of the mapping
 

@@ -95,6 +95,16 @@ class VisionStatus:
 
 
 @dataclass(frozen=True)
+class EndRow:
+    """How a job ended: picked, or missed with its reason ("" when picked)."""
+
+    job: int = dataclasses.field(metadata=_COUNT)
+    device: int = dataclasses.field(metadata=_COUNT)
+    outcome: str
+    reason: str
+
+
+@dataclass(frozen=True)
 class AlarmRow:
     """A listed alarm: its code (a :class:`cell.states.alarms.AlarmCode` value), what it says, when it was raised
     (s on the controller's clock), whether its condition still holds and whether an operator acknowledged it."""
@@ -135,6 +145,8 @@ class StatusSnapshot:
     """None where no vision worker is watched."""
     alarms: tuple[AlarmRow, ...] = ()
     """The listed alarms, oldest first: active ones, and cleared ones not yet acknowledged."""
+    recent: tuple[EndRow, ...] = ()
+    """The last jobs' ends, oldest first (at most five)."""
 
     def to_json(self) -> str:
         """The JSON text of this snapshot; :class:`ValueError` if a float is NaN or infinite (it would not
