@@ -3,6 +3,7 @@
 Subcommands and where their work is:
 
 - ``config show|check`` (:mod:`cell.config`); ``hmi`` (:mod:`hmi_cli.app`); ``ledger`` (:mod:`cell.ledger.command`);
+  ``gateway opcua`` (:mod:`cell.gateway.opcua`);
 - ``run --iface IF --jobs NAME | --link URL``, the controller of a plant (:mod:`cell.run.controller`);
   ``run --sim``, the simulated cell (:mod:`cell.run.sim`);
 - ``vision``, ``record`` (:mod:`cell.run.vision`); ``dataset make|export|kinds`` (:mod:`cell.run.dataset`);
@@ -142,6 +143,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return controller_process(load_config(args.config), ControllerOptions(
         iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell", hmi=not args.no_hmi,
         max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset, ledger=args.ledger, run_id=args.run_id))
+
+
+def _cmd_gateway(args: argparse.Namespace) -> int:
+    from cell.gateway.opcua import GatewayOptions, gateway_process
+
+    return gateway_process(load_config(args.config), GatewayOptions(url=args.url, token=args.token,
+                                                                    endpoint=args.endpoint))
 
 
 def _cmd_ledger(args: argparse.Namespace) -> int:
@@ -369,6 +377,15 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--run-id", help="--iface: this run's id in the ledger (default: a new one; give the vision "
                        "worker the same)")
     p_run.set_defaults(func=_cmd_run)
+
+    p_gw = sub.add_parser("gateway", help="the cell on the plant network: `cell gateway opcua` (PackML states)")
+    gw_sub = p_gw.add_subparsers(dest="gateway_command", required=True)
+    p_opc = gw_sub.add_parser("opcua", help="an OPC UA server that follows the controller's status endpoint")
+    p_opc.add_argument("--url", help="the status endpoint, ws://HOST:PORT (default: from the configuration)")
+    p_opc.add_argument("--token", help="its token (default: the environment variable [endpoint] token_env names)")
+    p_opc.add_argument("--endpoint", metavar="opc.tcp://HOST:PORT/PATH", help="where to serve (default: "
+                       "[gateway] opcua_host and opcua_port)")
+    p_opc.set_defaults(func=_cmd_gateway)
 
     from cell.ledger.command import VIEWS
 

@@ -18,7 +18,8 @@ LAYERS: dict[str, set[str]] = {
     "cell.io.links": {"cell.config"},
     "cell.states": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.links"},
     "cell.cyclic": {"cell.config"},
-    "cell.ledger": {"cell.config"},  # the device ledger: plain rows, read from the parts by their attributes
+    "cell.ledger": {"cell.config"},
+    "cell.gateway": {"cell.config", "cell.io.links"},  # OPC UA: follows the status endpoint like the HMI  # the device ledger: plain rows, read from the parts by their attributes
     "cell.vision_worker": {"cell.config", "cell.io.links"},
     "cell.sim": {"cell.config", "cell.motion", "cell.io", "cell.io.ethercat", "cell.io.ethercat.fake",
                  "cell.io.links"},
@@ -33,7 +34,7 @@ LAYERS: dict[str, set[str]] = {
     "hmi_cli": {"cell.io.links", "cell.states"},
 }
 # What runs in a plant never loads the twin, the fake bus or the training of the models.
-RUNTIME = ("cell.config", "cell.motion", "cell.io", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.ledger",
+RUNTIME = ("cell.config", "cell.motion", "cell.io", "cell.states", "cell.cyclic", "cell.vision_worker", "cell.ledger", "cell.gateway",
            "cell.run.assemble", "cell.run.controller", "hmi_cli")
 RUNTIME_NEVER = ("cell.sim", "cell.io.ethercat.fake", "cell.vision_worker.training")
 

@@ -335,6 +335,18 @@ class LedgerConfig:
 
 
 @dataclass(frozen=True)
+class GatewayConfig:
+    """`cell gateway opcua`: where the OPC UA server binds and who may command the cell through it."""
+
+    opcua_host: str = setting("127.0.0.1", doc="address the OPC UA server binds to (loopback unless told "
+                              "otherwise: the password crosses the network in the clear)")
+    opcua_port: int = setting(4840, 1, 65535, "TCP port of the OPC UA server (4840: the registered one)")
+    opcua_user: str = setting("operator", doc="the OPC UA user that may call the cell's methods")
+    opcua_password_env: str = setting("CELL_OPCUA_PASSWORD", doc="environment variable that holds that user's "
+                                      "password (unset: read-only)")
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """Everything about the robot arm."""
 
@@ -359,3 +371,4 @@ class CellConfig:
     endpoint: EndpointConfig = field(default_factory=EndpointConfig)
     vision: VisionConfig = field(default_factory=VisionConfig)
     ledger: LedgerConfig = field(default_factory=LedgerConfig)
+    gateway: GatewayConfig = field(default_factory=GatewayConfig)

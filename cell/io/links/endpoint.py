@@ -243,8 +243,11 @@ class StatusEndpoint:
                 except ProtocolError as exc:
                     await self._send(conn, json.dumps({"v": VERSION, "type": "error", "reason": str(exc)}))
                     continue
-                cmd = Command(msg["command"], dict(msg.get("args", {})), msg["id"], self.client_name,
-                              (self._lt, conn))
+                args = dict(msg.get("args", {}))
+                who = self.client_name
+                if "on_behalf_of" in args:  # a gateway names its own user, which the audit records
+                    who = f"{who} for {v.text(args.pop('on_behalf_of'), 'command.args.on_behalf_of', 64)}"
+                cmd = Command(msg["command"], args, msg["id"], who, (self._lt, conn))
                 if len(self._commands) == self._commands.maxlen:
                     await self._send(conn, json.dumps({"v": VERSION, "type": "reply", "id": cmd.id, "ok": False,
                                                        "reason": "too many commands waiting"}))
