@@ -28,7 +28,8 @@ import numpy as np
 from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.dataset import read_window
 from cell.vision_worker.fusion import detection_rows
-from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD, Boxes, VisionMetrics, evaluate
+from cell.vision_worker.metrics import Boxes, VisionMetrics, evaluate
+from cell.vision_worker.models.decision import DEFAULT_SCORE_THRESHOLD
 from cell.vision_worker.models.detector import Detector, detect
 from cell.vision_worker.models.unet import UNet, segment
 from cell.vision_worker.models.verifier import Verifier, verify

@@ -1,30 +1,37 @@
 """The models as the worker runs them: one window in, battery boxes and the device mask out.
 
-Two backends behind one small protocol: ONNX Runtime (the default: the shipped checkpoints exported once
-to ONNX with ``dynamo=False`` and cached beside the user's other caches, keyed by the checkpoint's hash)
-and plain torch (always there; the tests can run without onnxruntime). Both decode the detector's heat map
-with the same torch code (:func:`cell.vision_worker.models.detector.decode`), so they give the same boxes
-up to float rounding. Where a verifier ships, both run it in torch on the full-resolution crops of the
-detections (a few 64 × 64 crops a window) and give the verified scores
-(:func:`cell.vision_worker.models.verifier.verify`); the threshold then applies to those.
+Two backends behind one small protocol: ONNX Runtime (the default: the shipped graphs, ``shipped/*.onnx``,
+exported from the shipped checkpoints; other checkpoints exported once with ``dynamo=False`` and cached,
+keyed by their weights) and plain torch (for tests and training hosts). Both decode the detector's heat map
+with the same numpy code (:func:`cell.vision_worker.models.boxes.decode`) and run the verifier, where one
+ships, on the same full-resolution crops of the detections (:mod:`cell.vision_worker.models.crops`: a few
+64 × 64 crops a window), ONNX Runtime in its own graph; the threshold then applies to the verified scores.
+The ONNX backend with the shipped models imports no torch: a vision host installs none.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from cell.vision_worker.fusion import BatteryBox
-from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
-from cell.vision_worker.models.detector import Detector, decode, to_input
-from cell.vision_worker.models.unet import UNet, device_mask
-from cell.vision_worker.models.verifier import Verifier, verify
+from cell.vision_worker.models.boxes import Detection, decode, window_input
+from cell.vision_worker.models.crops import VerifierConfig, crops_of, verified_score
+from cell.vision_worker.models.masks import device_mask
+
+if TYPE_CHECKING:
+    from cell.vision_worker.models.detector import Detector
+    from cell.vision_worker.models.unet import UNet
+    from cell.vision_worker.models.verifier import Verifier
+
+Probabilities = Callable[[NDArray[np.uint8], Sequence[Sequence[float]]], NDArray[np.float32]]
+"""A verifier as the backends run it: the window and boxes in, each box's probability of lying on a battery."""
 
 
 class WindowModels(Protocol):
@@ -36,13 +43,17 @@ class WindowModels(Protocol):
         ...
 
 
-def _boxes(heat: torch.Tensor, reg: torch.Tensor, stride: int, image: NDArray[np.uint8], threshold: float,
-           verifier: Verifier | None) -> list[BatteryBox]:
-    """Decoded boxes with a score ≥ ``threshold``; verified scores with a ``verifier`` (a verified score
-    √(s·p) ≥ t needs the detector's s ≥ t², so the detector is decoded down to t²)."""
+def _boxes(heat: Any, reg: Any, stride: int, image: NDArray[np.uint8], threshold: float,
+           probabilities: Probabilities | None) -> list[BatteryBox]:
+    """Decoded boxes with a score ≥ ``threshold``; verified scores with a verifier's ``probabilities`` (a
+    verified score √(s·p) ≥ t needs the detector's s ≥ t², so the detector is decoded down to t²)."""
     size = (int(image.shape[0]), int(image.shape[1]))
-    decode_at = threshold * threshold if verifier is not None else threshold
-    dets = verify(verifier, image, decode(heat, reg, stride, size=size, threshold=decode_at)[0])
+    decode_at = threshold * threshold if probabilities is not None else threshold
+    dets: list[Detection] = decode(heat, reg, stride, size=size, threshold=decode_at)[0]
+    if probabilities is not None and dets:
+        p = probabilities(image, [(d.x0, d.y0, d.x1, d.y1) for d in dets])
+        dets = [Detection(d.cls, verified_score(d.score, float(q)), d.x0, d.y0, d.x1, d.y1)
+                for d, q in zip(dets, p, strict=True)]
     return [BatteryBox(d.cls, d.score, d.x0, d.y0, d.x1, d.y1) for d in dets if d.score >= threshold]
 
 
@@ -51,55 +62,80 @@ class TorchModels:
 
     def __init__(self, detector: Detector, segmenter: UNet, threshold: float, threads: int = 2,
                  verifier: Verifier | None = None) -> None:
+        import torch
+
         torch.set_num_threads(threads)
         self.detector = detector.eval()
         self.segmenter = segmenter.eval()
         self.verifier = verifier.eval() if verifier is not None else None
         self.threshold = threshold
 
-    @torch.no_grad()
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """See :class:`WindowModels`."""
-        x = to_input(image)
-        heat, reg = self.detector.forward_window(x)
-        logits = self.segmenter.forward_window(x)
-        return (_boxes(heat, reg, self.detector.config.stride, image, self.threshold, self.verifier),
+        import torch
+
+        from cell.vision_worker.models.verifier import battery_probabilities
+
+        ver = self.verifier
+        with torch.no_grad():
+            x = torch.from_numpy(window_input(image))
+            heat, reg = self.detector.forward_window(x)
+            logits = self.segmenter.forward_window(x)
+        probabilities = None if ver is None else (lambda im, boxes: battery_probabilities(ver, im, boxes))
+        return (_boxes(heat, reg, self.detector.config.stride, image, self.threshold, probabilities),
                 device_mask(logits[0].numpy()))
 
 
 class OnnxModels:
-    """The ONNX Runtime backend (sessions of the exported graphs, ``threads`` intra-op threads)."""
+    """The ONNX Runtime backend: sessions of the graphs at ``detector``, ``segmenter`` and (where given)
+    ``verifier`` on ``threads`` intra-op threads; no torch (:func:`load_models` gives the shipped graphs, or
+    exports other checkpoints first)."""
 
-    def __init__(self, detector: Detector, segmenter: UNet, threshold: float, threads: int = 2,
-                 rows: int = 876, cols: int = 2000, cache: Path | None = None,
-                 keys: tuple[str, str] | None = None, verifier: Verifier | None = None) -> None:
-        from cell.vision_worker.models.export import export_onnx, onnx_session
+    def __init__(self, detector: Path, segmenter: Path, stride: int, threshold: float, threads: int = 2,
+                 verifier: Path | None = None, verifier_config: VerifierConfig | None = None) -> None:
+        from cell.vision_worker.models.sessions import onnx_session
 
-        cache = cache or onnx_cache_dir()
-        cache.mkdir(parents=True, exist_ok=True)
-        k_det, k_seg = keys or (_model_key(detector), _model_key(segmenter))
-        paths = []
-        for model, key in ((detector, k_det), (segmenter, k_seg)):
-            path = cache / f"{key}-{rows}x{cols}.onnx"
-            if not path.exists():
-                tmp = path.with_suffix(f".{os.getpid()}.tmp")
-                export_onnx(model, tmp, rows, cols)
-                tmp.replace(path)
-            paths.append(path)
-        self._det = onnx_session(paths[0], threads)
-        self._seg = onnx_session(paths[1], threads)
-        self.stride = detector.config.stride
+        self._det = onnx_session(detector, threads)
+        self._seg = onnx_session(segmenter, threads)
+        self._ver = onnx_session(verifier, 1) if verifier is not None else None
+        self.verifier_config = verifier_config or VerifierConfig()
+        self.stride = stride
         self.threshold = threshold
-        self.verifier = verifier.eval() if verifier is not None else None
-        self.shape = (rows, cols)
+
+    def probabilities(self, image: NDArray[np.uint8], boxes: Sequence[Sequence[float]]) -> NDArray[np.float32]:
+        """The verifier's probability per box (:data:`Probabilities`)."""
+        assert self._ver is not None
+        crops, sizes = crops_of(image, boxes, self.verifier_config)
+        x = np.ascontiguousarray(crops.transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+        (logits,) = self._ver.run(None, {"crops": x, "sizes": sizes})
+        p: NDArray[np.float32] = (1.0 / (1.0 + np.exp(-np.asarray(logits, np.float64)))).astype(np.float32)
+        return p
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """See :class:`WindowModels`."""
-        x = to_input(image).numpy()
+        x = window_input(image)
         heat, reg = self._det.run(None, {"window": x})
         (logits,) = self._seg.run(None, {"window": x})
-        return (_boxes(torch.from_numpy(heat), torch.from_numpy(reg), self.stride, image, self.threshold,
-                       self.verifier), device_mask(logits[0]))
+        return (_boxes(heat, reg, self.stride, image, self.threshold,
+                       self.probabilities if self._ver is not None else None), device_mask(logits[0]))
+
+
+def _exported(model: Any, cache: Path, rows: int, cols: int) -> Path:
+    """``model``'s ONNX graph in ``cache``, exported (with torch) unless it is there: keyed by its weights."""
+    from cell.vision_worker.models.export import export_onnx, export_verifier_onnx
+    from cell.vision_worker.models.verifier import Verifier
+
+    cache.mkdir(parents=True, exist_ok=True)
+    is_verifier = isinstance(model, Verifier)
+    path = cache / (f"{_model_key(model)}-verifier.onnx" if is_verifier else f"{_model_key(model)}-{rows}x{cols}.onnx")
+    if not path.exists():
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        if is_verifier:
+            export_verifier_onnx(model, tmp)
+        else:
+            export_onnx(model, tmp, rows, cols)
+        tmp.replace(path)
+    return path
 
 
 def onnx_cache_dir() -> Path:
@@ -109,7 +145,7 @@ def onnx_cache_dir() -> Path:
     return Path(base) / "onnx"
 
 
-def _model_key(model: torch.nn.Module) -> str:
+def _model_key(model: Any) -> str:
     h = hashlib.sha256()
     for name, t in model.state_dict().items():
         h.update(name.encode())
@@ -123,7 +159,20 @@ def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None
     """The detector and segmenter (the shipped ones unless paths are given) on ``backend``, with the
     verifier ``verifier`` (checked against the detector) or, for the shipped detector, the shipped one where
     it ships (``use_verifier=False``: none); the score threshold defaults to the shipped device threshold
-    (:func:`device_threshold`)."""
+    (:func:`device_threshold`). ONNX with the shipped models runs their shipped graphs and needs no torch;
+    other checkpoints (or stale graphs) are exported once, with torch, into :func:`onnx_cache_dir`."""
+    from cell.vision_worker.models.shipped import shipped_graphs
+
+    thr = threshold if threshold else device_threshold()
+    if backend not in ("onnx", "torch"):
+        raise ValueError(f"unknown backend {backend!r} (onnx or torch)")
+    graphs = shipped_graphs() if backend == "onnx" and detector is None and segmenter is None and verifier is None \
+        else None
+    if graphs is not None:
+        ver_cfg = VerifierConfig(**graphs.verifier_config) if graphs.verifier_config else None
+        return OnnxModels(graphs.detector, graphs.segmenter, graphs.stride, thr, threads,
+                          graphs.verifier if use_verifier else None, ver_cfg)
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
     from cell.vision_worker.models.shipped import load_shipped_verifier, load_verifier_for, shipped_path
 
     det_path = detector or shipped_path("detector")
@@ -134,12 +183,14 @@ def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None
         ver = load_verifier_for(verifier, det_path)
     elif use_verifier and detector is None:
         ver = load_shipped_verifier()
-    thr = threshold if threshold else device_threshold()
     if backend == "torch":
         return TorchModels(det, seg, thr, threads, verifier=ver)
-    if backend == "onnx":
-        return OnnxModels(det, seg, thr, threads, verifier=ver)
-    raise ValueError(f"unknown backend {backend!r} (onnx or torch)")
+    from cell.vision_worker.models.export import WINDOW_COLS, WINDOW_ROWS
+
+    cache = onnx_cache_dir()
+    return OnnxModels(_exported(det, cache, WINDOW_ROWS, WINDOW_COLS), _exported(seg, cache, WINDOW_ROWS, WINDOW_COLS),
+                      det.config.stride, thr, threads, None if ver is None else _exported(ver, cache, 0, 0),
+                      None if ver is None else ver.config)
 
 
 def device_threshold() -> float:
@@ -151,6 +202,6 @@ def device_threshold() -> float:
     try:
         return device_score_threshold()
     except FileNotFoundError:
-        from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD
+        from cell.vision_worker.models.decision import DEFAULT_SCORE_THRESHOLD
 
         return DEFAULT_SCORE_THRESHOLD

@@ -47,11 +47,10 @@ from faster_coco_eval import COCO, COCOeval_faster  # type: ignore[import-untype
 from numpy.typing import ArrayLike, NDArray
 
 from cell.io.links.jobs import BATTERY_CLASSES
+from cell.vision_worker.models.decision import DEFAULT_SCORE_THRESHOLD
 
 F64 = NDArray[np.float64]
 
-DEFAULT_SCORE_THRESHOLD = 0.25
-"""Score from which a prediction counts for precision, recall and Modified Recall (Ultralytics' default)."""
 
 DEFAULT_MERGE_GAP_PX = 5.0
 """Gap (pixels) up to which ground-truth batteries are neighbours: 2 mm at the binned 0.4 mm/px."""

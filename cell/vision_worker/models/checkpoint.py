@@ -9,7 +9,6 @@ verifier's manifest names the detector it was trained with by it). Writing check
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -17,6 +16,7 @@ from typing import Any, TypeVar
 import torch
 from torch import nn
 
+from cell.vision_worker.models.decision import file_sha256
 from cell.vision_worker.models.detector import Detector, DetectorConfig
 from cell.vision_worker.models.unet import UNet, UNetConfig
 from cell.vision_worker.models.verifier import Verifier, VerifierConfig
@@ -48,6 +48,4 @@ def load_verifier(path: str | Path) -> Verifier:
     return load_checkpoint(path, lambda c: Verifier(VerifierConfig(**c)))
 
 
-def file_sha256(path: str | Path) -> str:
-    """The SHA-256 of a file (hex): the manifest names the detector a verifier was trained with."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+__all__ = ["file_sha256", "load_checkpoint", "load_detector", "load_segmenter", "load_verifier"]

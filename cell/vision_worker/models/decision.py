@@ -8,11 +8,22 @@ manifest; :func:`manifest_threshold` reads it back, and :mod:`.shipped` applies 
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any
 
-from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD
-from cell.vision_worker.models.detector import Detection
+from cell.vision_worker.models.boxes import Detection
+
+DEFAULT_SCORE_THRESHOLD = 0.25
+"""Score from which a prediction counts for precision, recall and Modified Recall (Ultralytics' default), and
+the device score threshold where a run's manifest holds none."""
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file (hex): a verifier's manifest names the detector it was trained with, and the
+    shipped ONNX graphs the checkpoints they were exported from."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def holds_battery(detections: Iterable[Detection | float], threshold: float) -> bool:
@@ -23,7 +34,7 @@ def holds_battery(detections: Iterable[Detection | float], threshold: float) -> 
 def manifest_threshold(manifest: Mapping[str, Any]) -> float:
     """The device score threshold a run's manifest holds: ``device_threshold.threshold`` (the full entry
     training writes), else the bare ``device_score_threshold``, else
-    :data:`~cell.vision_worker.metrics.DEFAULT_SCORE_THRESHOLD`."""
+    :data:`DEFAULT_SCORE_THRESHOLD`."""
     entry = manifest.get("device_threshold")
     if isinstance(entry, Mapping) and "threshold" in entry:
         return float(entry["threshold"])

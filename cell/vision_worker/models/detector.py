@@ -12,8 +12,9 @@ material channel (decision 0025); every detector takes the whole window. Each ce
 * ``heat``: one logit per class, the likelihood that a battery's centre falls in the cell;
 * ``reg``: the centre's offset from the cell's corner (x, y, in cells) and the box's log size (w, h, in cells).
 
-:func:`decode` takes the local maxima of the sigmoid heatmap (3 × 3), the top ``k`` above a score threshold,
-turns them into boxes in window pixels and runs a class-wise NMS in plain torch (no torchvision).
+:func:`decode` (:mod:`.boxes`, in numpy: the worker runs it without torch) takes the cells of the sigmoid
+heatmap, the top ``k`` above a score threshold, turns them into boxes in window pixels and runs a class-wise
+NMS.
 """
 
 from __future__ import annotations
@@ -29,6 +30,11 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 from cell.io.links.jobs import BATTERY_CLASSES
+from cell.vision_worker.models.boxes import PRE_NMS, Detection, box_iou, decode, nms, window_input
+
+__all__ = ["N_CLASSES", "PATCH_CHANNELS", "PRE_NMS", "WINDOW_CHANNELS", "Detection", "Detector", "DetectorConfig",
+           "box_iou", "conv_bn", "decode", "detect", "detector_config_dict", "nms", "pad_to", "patch_from_area",
+           "patches", "to_input"]
 
 N_CLASSES = len(BATTERY_CLASSES)
 """Heat-map channels, one per battery class of the job format (:data:`cell.io.links.jobs.BATTERY_CLASSES`)."""
@@ -162,94 +168,10 @@ def patch_from_area(area: Detector) -> Detector:
     return model.train(area.training)
 
 
-@dataclass(frozen=True)
-class Detection:
-    """One battery box in window pixels."""
-
-    cls: int
-    score: float
-    x0: float
-    y0: float
-    x1: float
-    y1: float
-
-
-def box_iou(a: Tensor, b: Tensor) -> Tensor:
-    """IoU matrix of boxes (N, 4) and (M, 4) as x0, y0, x1, y1."""
-    lt = torch.maximum(a[:, None, :2], b[None, :, :2])
-    rb = torch.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = (rb - lt).clamp(min=0).prod(-1)
-    area_a = (a[:, 2:] - a[:, :2]).clamp(min=0).prod(-1)
-    area_b = (b[:, 2:] - b[:, :2]).clamp(min=0).prod(-1)
-    return inter / (area_a[:, None] + area_b[None, :] - inter).clamp(min=1e-9)
-
-
-def nms(boxes: Tensor, scores: Tensor, iou: float) -> Tensor:
-    """Greedy NMS in plain torch: indices of the kept boxes, highest score first."""
-    order = torch.argsort(scores, descending=True, stable=True)
-    boxes = boxes[order]
-    m = box_iou(boxes, boxes)
-    keep: list[int] = []
-    suppressed = torch.zeros(len(order), dtype=torch.bool)
-    for i in range(len(order)):
-        if suppressed[i]:
-            continue
-        keep.append(i)
-        suppressed |= m[i] > iou
-    return order[torch.tensor(keep, dtype=torch.long)]
-
-
-PRE_NMS = 1000
-"""Candidates per window that :func:`decode` passes to the NMS when every cell is a candidate (``peak=1``)."""
-
-
-def decode(heat: Tensor, reg: Tensor, stride: int, *, size: tuple[int, int] | None = None, k: int = 100,
-           threshold: float = 0.3, nms_iou: float = 0.6, peak: int = 1) -> list[list[Detection]]:
-    """Heat logits (B, K, H, W) and reg (B, 4, H, W) → per image, at most ``k`` detections in window pixels,
-    highest score first.
-
-    Candidates are the cells with a score ≥ ``threshold`` — with ``peak`` > 1 (odd) only those whose score is
-    the maximum of their ``peak`` × ``peak`` neighbourhood (over the same class), at most ``k`` of them; with
-    ``peak=1`` every cell, at most :data:`PRE_NMS`. Each becomes a box (cell + offset, exp of log size,
-    × ``stride``), clipped to ``size`` (rows, cols) when given; a class-wise NMS at ``nms_iou`` (> 1
-    switches it off) removes the duplicates. Every cell (``peak=1``) keeps two batteries that overlap in
-    the projection (centres one cell apart), which a 3 × 3 peak would merge (decision 0008).
-    """
-    if peak < 1 or peak % 2 == 0:
-        raise ValueError(f"peak must be an odd number of cells, not {peak}")
-    score = torch.sigmoid(heat.float())
-    if peak > 1:
-        score = score * (score == F.max_pool2d(score, peak, 1, peak // 2))
-    b, n_cls, h, w = score.shape
-    pre = k if peak > 1 else max(k, PRE_NMS)
-    out: list[list[Detection]] = []
-    for i in range(b):
-        s, idx = torch.topk(score[i].reshape(-1), min(pre, n_cls * h * w))
-        sel = s >= threshold
-        s, idx = s[sel], idx[sel]
-        cls = idx // (h * w)
-        cell = idx % (h * w)
-        gy, gx = (cell // w).float(), (cell % w).float()
-        r = reg[i].float().reshape(4, -1)[:, cell]
-        cx, cy = (gx + r[0]) * stride, (gy + r[1]) * stride
-        bw, bh = torch.exp(r[2].clamp(max=10.0)) * stride, torch.exp(r[3].clamp(max=10.0)) * stride
-        boxes = torch.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], 1)
-        if size is not None:
-            boxes[:, 0::2] = boxes[:, 0::2].clamp(0, size[1])
-            boxes[:, 1::2] = boxes[:, 1::2].clamp(0, size[0])
-        keep_all: list[Tensor] = []
-        for c in torch.unique(cls):
-            m = torch.nonzero(cls == c).flatten()
-            keep_all.append(m[nms(boxes[m], s[m], nms_iou)] if nms_iou <= 1.0 else m)
-        keep = torch.cat(keep_all) if keep_all else torch.zeros(0, dtype=torch.long)
-        keep = keep[torch.argsort(s[keep], descending=True, stable=True)][:k]
-        out.append([Detection(int(cls[j]), float(s[j]), *(float(v) for v in boxes[j])) for j in keep])
-    return out
-
-
 def to_input(image: NDArray[np.uint8]) -> Tensor:
-    """An RGB window (H, W, 3) uint8 as the dataset writes it (R = HE, G = TE, B = ratio) → (1, 3, H, W)."""
-    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1))).float().div_(255.0)[None]
+    """An RGB window (H, W, 3) uint8 as the dataset writes it (R = HE, G = TE, B = ratio) → (1, 3, H, W)
+    (:func:`~cell.vision_worker.models.boxes.window_input` as a tensor)."""
+    return torch.from_numpy(window_input(image))
 
 
 @torch.no_grad()

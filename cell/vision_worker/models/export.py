@@ -1,23 +1,30 @@
-"""ONNX export of the detector and the segmenter, and ONNX Runtime inference (their latency benchmark:
-:mod:`cell.bench.vision_models`).
+"""ONNX export of the detector, the segmenter and the verifier, and ONNX Runtime inference (their latency
+benchmark: :mod:`cell.bench.vision_models`).
 
-Both models are exported whole-window (``forward_window``: the reduction to the model's scale is part of the
-graph) with the TorchScript-based exporter (``dynamo=False``), batch 1 and the window's size fixed, so
-ONNX Runtime can plan the graph once. The torch path stays for tests and hosts without onnxruntime.
+The detector and the segmenter are exported whole-window (``forward_window``: the reduction to the model's
+scale is part of the graph) with the TorchScript-based exporter (``dynamo=False``), batch 1 and the window's
+size fixed, so ONNX Runtime can plan the graph once; the verifier with a variable number of crops. The
+shipped checkpoints' graphs ship beside them (``shipped/*.onnx`` and ``onnx.manifest.json``, which names the
+checkpoint each was exported from by SHA-256): :func:`export_shipped` writes them, ``python -m
+cell.vision_worker.models.export`` runs it after a new model ships, and a test checks they are current.
 """
 
 from __future__ import annotations
 
+import json
 import warnings
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
+from cell.vision_worker.models.decision import file_sha256
 from cell.vision_worker.models.detector import WINDOW_CHANNELS, Detector
+from cell.vision_worker.models.sessions import onnx_run, onnx_session
 from cell.vision_worker.models.unet import UNet
+from cell.vision_worker.models.verifier import Verifier
 
 WINDOW_ROWS = 876
 WINDOW_COLS = 2000
@@ -51,21 +58,63 @@ def export_onnx(model: Detector | UNet, path: str | Path, rows: int = WINDOW_ROW
     return path
 
 
-def onnx_session(path: str | Path, threads: int = 2) -> Any:
-    """An ONNX Runtime session on the CPU with ``threads`` intra-op threads that sleep, never spin, while they
-    wait for work: the worker shares its host with a real-time controller, emulator and plant, and an idle
-    spinning pool took more than half the worker's CPU here (a window: 54 ms of CPU spinning, 23 ms not, at
-    the same latency, docs/decisions/0015-realtime-twin.md)."""
-    import onnxruntime as ort
+class _VerifierHead(nn.Module):
+    """The verifier's logits (N,) from crops (N, C, S, S) and sizes (N, 2)."""
 
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    opts.add_session_config_entry("session.inter_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    def __init__(self, model: Verifier) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, crops: Tensor, sizes: Tensor) -> Tensor:
+        out: Tensor = self.model(crops, sizes)
+        return out
 
 
-def onnx_run(session: Any, window: np.ndarray[Any, Any]) -> list[np.ndarray[Any, Any]]:
-    """Outputs of ``session`` for one window (1, C, H, W) float32 in 0..1."""
-    return list(session.run(None, {"window": window.astype(np.float32)}))
+def export_verifier_onnx(verifier: Verifier, path: str | Path) -> Path:
+    """Write ``verifier`` to ``path`` as ONNX: inputs ``crops`` (N, C, S, S) float32 in 0..1 and ``sizes``
+    (N, 2) (:func:`~cell.vision_worker.models.crops.size_features`), output ``logits`` (N,); N varies."""
+    verifier.eval()
+    c = verifier.config
+    example = (torch.zeros(2, c.in_channels, c.crop_px, c.crop_px), torch.zeros(2, 2))
+    path = Path(path)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
+        torch.onnx.export(_VerifierHead(verifier).eval(), example, str(path), input_names=["crops", "sizes"],
+                          output_names=["logits"], opset_version=17, dynamo=False,
+                          dynamic_axes={"crops": {0: "n"}, "sizes": {0: "n"}, "logits": {0: "n"}})
+    return path
+
+
+ONNX_MANIFEST = "onnx.manifest.json"
+__all__ = ["ONNX_MANIFEST", "WINDOW_COLS", "WINDOW_ROWS", "export_onnx", "export_shipped", "export_verifier_onnx",
+           "onnx_run", "onnx_session"]
+
+
+def export_shipped(shipped: Path | None = None) -> dict[str, Any]:
+    """Export the shipped checkpoints (``detector.pt``, ``segmenter.pt`` and, where it ships,
+    ``verifier.pt`` in ``shipped``) to ``<kind>.onnx`` beside them, and write :data:`ONNX_MANIFEST`: the
+    window size, the detector's stride, the verifier's crop geometry and, per graph, the SHA-256 of the
+    checkpoint it came from. Returns the manifest."""
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter, load_verifier
+    from cell.vision_worker.models.shipped import SHIPPED
+
+    shipped = shipped or SHIPPED
+    det = load_detector(shipped / "detector.pt")
+    manifest: dict[str, Any] = {"window": [WINDOW_ROWS, WINDOW_COLS], "stride": det.config.stride, "graphs": {}}
+    export_onnx(det, shipped / "detector.onnx")
+    export_onnx(load_segmenter(shipped / "segmenter.pt"), shipped / "segmenter.onnx")
+    kinds = ["detector", "segmenter"]
+    if (shipped / "verifier.pt").exists():
+        ver = load_verifier(shipped / "verifier.pt")
+        export_verifier_onnx(ver, shipped / "verifier.onnx")
+        manifest["verifier"] = asdict(ver.config)
+        kinds.append("verifier")
+    for kind in kinds:
+        manifest["graphs"][kind] = {"file": f"{kind}.onnx", "from": f"{kind}.pt",
+                                    "from_sha256": file_sha256(shipped / f"{kind}.pt")}
+    (shipped / ONNX_MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
+if __name__ == "__main__":  # python -m cell.vision_worker.models.export: the shipped graphs, after a new model ships
+    print(json.dumps(export_shipped(), indent=1))

@@ -1,7 +1,8 @@
 """The models that ship with the cell: checkpoints of `cell train`, with the manifests of their runs.
 
 ``shipped/detector.pt`` and ``shipped/segmenter.pt`` (with ``*.manifest.json`` beside them) are what the vision
-worker and ``cell eval`` load when given nothing else; ``shipped/verifier.pt``, where it ships, gives the
+worker and ``cell eval`` load when given nothing else (the worker their ONNX graphs, ``shipped/*.onnx``, when
+they are current: :func:`shipped_graphs`, no torch needed); ``shipped/verifier.pt``, where it ships, gives the
 device decision a second look at full resolution (:mod:`.verifier`). The manifests say how each was made (the
 training config, the dataset's seed and size, the code version) and what it achieved; the detector's holds
 the device score threshold chosen on its validation split (:mod:`cell.vision_worker.training.threshold`),
@@ -17,17 +18,54 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from cell.vision_worker.metrics import DEFAULT_SCORE_THRESHOLD
-from cell.vision_worker.models.checkpoint import file_sha256, load_detector, load_segmenter, load_verifier
-from cell.vision_worker.models.decision import holds_battery, manifest_threshold
-from cell.vision_worker.models.detector import Detection, Detector
-from cell.vision_worker.models.unet import UNet
-from cell.vision_worker.models.verifier import Verifier
+from cell.vision_worker.models.boxes import Detection
+from cell.vision_worker.models.decision import DEFAULT_SCORE_THRESHOLD, file_sha256, holds_battery, manifest_threshold
+
+if TYPE_CHECKING:  # the networks need torch; the threshold, the paths and the ONNX graphs do not
+    from cell.vision_worker.models.detector import Detector
+    from cell.vision_worker.models.unet import UNet
+    from cell.vision_worker.models.verifier import Verifier
 
 SHIPPED = Path(__file__).with_name("shipped")
+
+
+@dataclass(frozen=True)
+class ShippedGraphs:
+    """The shipped checkpoints' ONNX graphs (``shipped/*.onnx``) and what running them needs besides."""
+
+    detector: Path
+    segmenter: Path
+    verifier: Path | None
+    stride: int  # the detector's output cell, window pixels
+    window: tuple[int, int]  # rows, cols the detector's and segmenter's graphs take
+    verifier_config: dict[str, Any] | None  # the verifier's crop geometry (VerifierConfig's fields)
+
+
+def shipped_graphs() -> ShippedGraphs | None:
+    """The shipped ONNX graphs, or None where none ship or one is stale: its checkpoint's SHA-256 is not the
+    one ``onnx.manifest.json`` names (a new model shipped without ``python -m
+    cell.vision_worker.models.export``)."""
+    path = SHIPPED / "onnx.manifest.json"
+    if not path.exists():
+        return None
+    m = json.loads(path.read_text())
+    graphs = m["graphs"]
+    for kind, g in graphs.items():
+        if not (SHIPPED / g["file"]).exists() or file_sha256(SHIPPED / g["from"]) != g["from_sha256"]:
+            return None
+        if kind == "verifier" and not verifier_ships():
+            return None
+    if verifier_ships() and "verifier" not in graphs:
+        return None
+    ver = graphs.get("verifier")
+    return ShippedGraphs(SHIPPED / graphs["detector"]["file"], SHIPPED / graphs["segmenter"]["file"],
+                         SHIPPED / ver["file"] if ver else None, int(m["stride"]), (int(m["window"][0]),
+                                                                                   int(m["window"][1])),
+                         m.get("verifier"))
 
 
 def shipped_path(kind: str) -> Path:
@@ -47,6 +85,8 @@ def shipped_manifest(kind: str) -> dict[str, Any]:
 
 def load_shipped() -> tuple[Detector, UNet]:
     """The shipped detector and segmenter, in eval mode."""
+    from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+
     return load_detector(shipped_path("detector")), load_segmenter(shipped_path("segmenter"))
 
 
@@ -64,6 +104,8 @@ def load_verifier_for(verifier: str | Path, detector: str | Path) -> Verifier:
     if named != file_sha256(detector):
         raise ValueError(f"the verifier {verifier} was not trained with the detector {detector} "
                          f"(its manifest names {named}): train one with `cell train verifier --detector`")
+    from cell.vision_worker.models.checkpoint import load_verifier
+
     return load_verifier(verifier)
 
 
@@ -88,7 +130,7 @@ def device_score_threshold(checkpoint: str | Path | None = None) -> float:
     in the manifest of ``checkpoint`` — a detector's, chosen on its val split by ``cell train detector``, or
     a verifier's (the pair's, on verified scores, by ``cell train verifier``); None: the shipped verifier's
     where one ships, else the shipped detector's.
-    :data:`~cell.vision_worker.metrics.DEFAULT_SCORE_THRESHOLD` when the manifest has none."""
+    :data:`~cell.vision_worker.models.decision.DEFAULT_SCORE_THRESHOLD` when the manifest has none."""
     if checkpoint is None:
         checkpoint = shipped_path("verifier") if verifier_ships() else shipped_path("detector")
     manifest = _manifest_of(checkpoint)
