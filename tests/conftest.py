@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from cell.config import CellConfig
@@ -22,3 +24,9 @@ def geometry(cfg: CellConfig) -> DeltaGeometry:
 @pytest.fixture(scope="session")
 def settings(cfg: CellConfig) -> MotionSettings:
     return MotionSettings.from_config(cfg)
+
+
+@pytest.fixture
+def onnx_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """The ONNX exports of the shipped models go to a folder of this test session (unless CELL_CACHE is set)."""
+    os.environ.setdefault("CELL_CACHE", str(tmp_path_factory.mktemp("onnx-cache")))

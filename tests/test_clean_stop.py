@@ -13,7 +13,6 @@ import fcntl
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ from pathlib import Path
 import pytest
 
 from cell.sim.ethercat.netns import MASTER_IF, NAMESPACE, SLAVE_IF, can_make_networks, exists
+from tests.ports import free_port
 
 _CAN, _WHY = can_make_networks()
 pytestmark = [pytest.mark.skipif(not _CAN, reason=_WHY), pytest.mark.slow]
@@ -207,11 +207,8 @@ def test_sigterm_stops_a_simulated_run_with_every_process_it_started(mode: str, 
     # every `with` unwinds); cycling: while the executive runs (the run's graceful stop: the report is
     # written, then everything is stopped)
     out = tmp_path / "run"
-    with socket.socket() as s:  # the status endpoint on a port of its own (another run may hold the default)
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    config = tmp_path / "cell.toml"
-    config.write_text(f"[endpoint]\nport = {port}\n")
+    config = tmp_path / "cell.toml"  # the status endpoint on a port of its own (another run may hold the default)
+    config.write_text(f"[endpoint]\nport = {free_port()}\n")
     args = ["--config", str(config), "run", "--sim", mode, "--devices", "6", "--seed", "3", "--out", str(out)]
     ready = _emulator_up if when == "starting" else (lambda: _emulator_up() and _lines_scanned(out))
     text = _stop_and_check(args, signal.SIGTERM, ready, tmp_path, settle_s=0.5 if when == "starting" else 2.0,

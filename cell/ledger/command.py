@@ -54,8 +54,15 @@ def default_location(url: str) -> str:
     return str(max(found, key=lambda p: p.stat().st_mtime))
 
 
-def ledger_command(url: str, q: LedgerQuery, out: Any = sys.stdout) -> int:
-    """Print the view ``q`` asks for; 2 (said on stderr) when the ledger or the run cannot be found."""
+def ledger_command(url: str, q: LedgerQuery, out: Any = None) -> int:
+    """Print the view ``q`` asks for on ``out`` (None: standard output); 2 (said on stderr) when the ledger or
+    the run cannot be found or a date is not one."""
+    out = out if out is not None else sys.stdout
+    try:
+        since, until = _when(q.since), _when(q.until)
+    except ValueError as exc:
+        print(f"cell ledger: {exc}", file=sys.stderr)
+        return 2
     try:
         where = ledger_location(q.ledger, ".") if q.ledger else default_location(url)
         if not where.startswith(("postgresql://", "postgres://")) and not Path(where).exists():
@@ -79,7 +86,7 @@ def ledger_command(url: str, q: LedgerQuery, out: Any = sys.stdout) -> int:
             rows = [{"figure": k, "value": json.dumps(v) if isinstance(v, dict) else v} for k, v in f.items()]
             return _emit(rows, q, out)
         if q.view == "devices":
-            return _emit(query.devices(store, run_id, _when(q.since), _when(q.until)), q, out)
+            return _emit(query.devices(store, run_id, since, until), q, out)
         if q.view == "removed":
             rows = query.removed_by_class_and_hour(store, run_id)
             if q.png:
@@ -91,9 +98,6 @@ def ledger_command(url: str, q: LedgerQuery, out: Any = sys.stdout) -> int:
         if q.view == "commands":
             return _emit(rows_of(store, "commands", run_id), q, out)
         print(f"cell ledger: no view {q.view!r} (one of {', '.join(VIEWS)})", file=sys.stderr)
-        return 2
-    except ValueError as exc:
-        print(f"cell ledger: {exc}", file=sys.stderr)
         return 2
     finally:
         store.close()

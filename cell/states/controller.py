@@ -90,7 +90,6 @@ class Controller:
         self.setpoint_faults = 0
         self.audit: list[CommandRecord] = []
         self.alarms = Alarms(cfg.pick.vacuum_alarm_after)
-        self._vision_now: dict[str, Any] | None = None
         self._ends_seen = 0
         self._vacuum_streak = 0
         self._watchdog_trips = 0
@@ -226,7 +225,7 @@ class Controller:
         drives = tuple(DriveStatus(d.name, d.state.name, round(d.actual_rad, 4), d.following_error_counts,
                                    d.error_code) for d in self.io.drives)
         cycle = self.cycle_stats() if self.cycle_stats is not None else {}
-        vision = self._vision_now
+        vision = self.vision() if self.vision is not None else None
         return StatusSnapshot(
             state=m.state, fault=m.fault_reason, bus=self.io.bus.state.value,
             bus_recovery=self.supervisor.state.value,
@@ -253,14 +252,14 @@ class Controller:
             elif e.outcome is Outcome.PICKED:
                 self._vacuum_streak = 0
         self._ends_seen = len(ledger)
-        self._vision_now = self.vision() if self.vision is not None else None
+        vision = self.vision() if self.vision is not None else None
         drives = self.io.drives
         drive_fault = ", ".join(f"{d.name} 0x{d.error_code:04X}" for d in drives if d.faulted)
         bus = self.io.bus.state
         self.alarms.update(Conditions(
             bus_fault=f"bus {bus.value}" if bus is BusState.FAULT else "", drive_fault=drive_fault,
             vacuum_misses_in_row=self._vacuum_streak,
-            vision_alive=None if self._vision_now is None else bool(self._vision_now["alive"]),
+            vision_alive=None if vision is None else bool(vision["alive"]),
             overflows=int(self.machine.jobs.overflows), watchdog_trips=self._watchdog_trips,
             watchdog_reason=self._watchdog_reason), now_ns)
 

@@ -4,7 +4,6 @@ counters, commands the cell with the configured user's credentials, and is refus
 from __future__ import annotations
 
 import asyncio
-import socket
 import threading
 import time
 from collections.abc import Awaitable, Callable, Iterator
@@ -19,6 +18,7 @@ from cell.gateway.opcua import NAMESPACE, Gateway, GatewayOptions, serve
 from cell.gateway.packml import PackMLCommand, PackMLState, cell_command, packml_state
 from cell.states.names import STATES
 from tests.hmi.harness import TOKEN, LiveCell
+from tests.ports import free_port
 
 PASSWORD = "opcua-secret"
 
@@ -30,18 +30,13 @@ def test_every_cell_state_has_a_packml_state_and_every_packml_command_a_cell_com
     assert {cell_command(c) for c in PackMLCommand} == {"start", "resume", "stop", "pause", "estop", "reset"}
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 @pytest.fixture
 def gateway(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[str, LiveCell, Gateway]]:
     """A paced lockstep cell and a gateway following its endpoint, in a thread of its own."""
     monkeypatch.setenv("CELL_OPCUA_PASSWORD", PASSWORD)
     live = LiveCell(n_devices=40, speed=2.0)
-    url = f"opc.tcp://127.0.0.1:{_free_port()}/cell"
+    url = f"opc.tcp://127.0.0.1:{free_port()}/cell"
     cfg = CellConfig()
     cfg = replace(cfg, gateway=replace(cfg.gateway, opcua_user="operator"))
     started = threading.Event()

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -22,13 +21,10 @@ from cell.ledger.store import rows_of
 from cell.run.sim import run_sim
 from cell.run.twin import SimOptions
 from cell.sim.ethercat.netns import can_make_networks
+from tests.ports import free_port
 
 _CAN, _WHY = can_make_networks()
 
-
-@pytest.fixture
-def onnx_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    os.environ.setdefault("CELL_CACHE", str(tmp_path_factory.mktemp("onnx-cache")))
 
 
 @pytest.mark.timeout(600)
@@ -56,11 +52,6 @@ def test_a_run_with_a_postgresql_url_fills_the_same_tables_there(pg_url: str, tm
     finally:
         store.close()
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _controller_pid(out: Path) -> int | None:
@@ -94,7 +85,7 @@ def test_a_controller_killed_mid_run_leaves_every_committed_row_and_a_readable_l
     # a slow belt (fewer lines a second): the test is about the ledger, not whether a loaded host's vision keeps up
     out = tmp_path / "run"
     config = tmp_path / "cell.toml"
-    config.write_text(f"[endpoint]\nport = {_free_port()}\n")
+    config.write_text(f"[endpoint]\nport = {free_port()}\n")
     ledger = out / "ledger.sqlite"
     rings_before = set(Path("/dev/shm").glob("cell-jobs-*"))
     proc = subprocess.Popen([sys.executable, "-m", "cell.cli", "--config", str(config), "run", "--sim", "--realtime",

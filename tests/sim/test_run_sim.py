@@ -4,7 +4,6 @@ twin, the vision worker process and the controller — every battery device remo
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pytest
@@ -19,10 +18,6 @@ from cell.sim.ethercat.netns import can_make_networks
 
 _CAN, _WHY = can_make_networks()
 
-
-@pytest.fixture
-def onnx_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    os.environ.setdefault("CELL_CACHE", str(tmp_path_factory.mktemp("onnx-cache")))
 
 
 @pytest.mark.skipif(not _CAN, reason=f"needs a network namespace: {_WHY}")
