@@ -81,8 +81,8 @@ def test_two_batteries_overlapping_in_the_projection_decode_to_two_boxes() -> No
 
 
 def test_nms_keeps_the_best_of_overlapping_boxes_and_leaves_separate_ones() -> None:
-    boxes = torch.tensor([[0.0, 0, 10, 10], [1, 1, 11, 11], [20, 20, 30, 30]])
-    scores = torch.tensor([0.5, 0.9, 0.7])
+    boxes = np.array([[0.0, 0, 10, 10], [1, 1, 11, 11], [20, 20, 30, 30]], np.float32)
+    scores = np.array([0.5, 0.9, 0.7], np.float32)
     assert nms(boxes, scores, 0.5).tolist() == [1, 2]
     assert box_iou(boxes[:1], boxes[1:2]).item() == pytest.approx(81 / 119)
 
