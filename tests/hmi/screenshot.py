@@ -22,9 +22,10 @@ def take(target: Path) -> None:
         async with app.run_test(size=(80, 24)) as pilot:
             def mid_run() -> bool:
                 s = app.status
-                return s is not None and s.state == "track" and s.counters.picked >= 4 and bool(s.counters.missed)
+                return s is not None and s.state in ("approach", "track", "grip", "lift", "place") \
+                    and s.counters.picked >= 4 and bool(s.counters.missed)
 
-            await wait_for(pilot, mid_run, "a run with picks and misses", timeout_s=30.0)
+            await wait_for(pilot, mid_run, "a run with picks and misses", timeout_s=120.0)
             await pilot.pause(0.05)
             app.save_screenshot(target.name, str(target.parent))
             print(screen_text(app))
