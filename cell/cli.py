@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 from cell.bench import BENCHES
-from cell.config import ConfigError, check_file, load_config, to_toml
+from cell.config import CellConfig, ConfigError, ConfigProblem, check_file, load_config, to_toml
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -130,17 +130,34 @@ def _sim_options(args: argparse.Namespace) -> SimOptions:
                       config_path=args.config)
 
 
+def _run_config(args: argparse.Namespace) -> CellConfig:
+    """The configuration of `cell run`: the file's, with ``--robots N`` robots on the line where given."""
+    cfg = load_config(args.config)
+    if args.robots is None:
+        return cfg
+    from cell.config.line import line_problems, with_robots
+
+    cfg = with_robots(cfg, args.robots)
+    problems = line_problems(cfg)
+    if problems:
+        raise ConfigError(f"--robots {args.robots}", [ConfigProblem(k, m) for k, m in problems])
+    return cfg
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    if args.robots is not None and args.robots < 1:
+        print("cell run: --robots must be 1 or more", file=sys.stderr)
+        return 2
     if args.sim:
         from cell.run.sim import sim_command
 
-        return sim_command(load_config(args.config), _sim_options(args), realtime=args.realtime)
+        return sim_command(_run_config(args), _sim_options(args), realtime=args.realtime)
     if not args.iface:
         print("cell run: give --iface IF (a plant's EtherCAT network) or --sim (the simulated cell)", file=sys.stderr)
         return 2
     from cell.run.controller import ControllerOptions, controller_process
 
-    return controller_process(load_config(args.config), ControllerOptions(
+    return controller_process(_run_config(args), ControllerOptions(
         iface=args.iface, jobs=args.jobs, link=args.link, out=args.out or "runs/cell", hmi=not args.no_hmi,
         max_s=args.max_s, cpu=args.cpu, auto_reset_s=args.auto_reset, ledger=args.ledger, run_id=args.run_id))
 
@@ -362,6 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--auto-reset", type=float, metavar="S", help="--iface, unattended runs: a simulated "
                        "operator resets a fault after S seconds (default: a fault waits for the HMI's reset)")
     p_run.add_argument("--sim", action="store_true", help="the simulated cell: plant twin, vision, controller")
+    p_run.add_argument("--robots", type=int, default=None, metavar="N",
+                       help="N robots along the belt, 1 m apart from [layout]'s (default: the configuration's "
+                            "[[line.robots]], else one; decision 0029)")
     _add_scene_args(p_run)
     p_run.add_argument("--lockstep", action="store_true", help="one simulated clock instead of real time "
                        "(the default on one CPU; for slower machines)")

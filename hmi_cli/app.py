@@ -128,7 +128,8 @@ def render_queue(s: StatusSnapshot, rows: int = 10) -> Text:
 
 
 def render_counters(s: StatusSnapshot) -> Text:
-    """Jobs, picked, missed by reason, queue overflows."""
+    """Jobs, picked, missed by reason, queue overflows; on a line of several robots, then each robot's state,
+    job, picked, passed on and missed."""
     c = s.counters
     total = sum(c.missed.values())
     t = Text()
@@ -137,7 +138,22 @@ def render_counters(s: StatusSnapshot) -> Text:
     for reason, n in sorted(c.missed.items()):
         t.append(f"\n {n:>4} {reason}", style="red")
     t.append(f"\noverflows {c.queue_overflows:>5}", style="bold red" if c.queue_overflows else "")
+    if len(s.robots) > 1:
+        t.append("\nrobot state     job  v/vac jobs pick pass miss", style="dim")
+        for r in s.robots:
+            style = "bold red" if r.state in ("fault", "estop") else "yellow" if r.state == "paused" else ""
+            job = str(r.job) if r.job is not None else "—"
+            t.append(f"\n{r.name.removeprefix('robot '):>5} {r.state[:8]:<8} {job:>4}  {'V' if r.valve else '-'}/"
+                     f"{'on ' if r.vacuum else 'off'} {r.jobs:>4} {r.picked:>4} {r.passed:>4} {r.missed:>4}",
+                     style=style)
+            if r.fault:
+                t.append(f"\n      {r.fault}", style="red")
     return t
+
+
+def _drive_label(name: str) -> str:
+    """A drive's name in six columns: ``arm 2``, or ``r3 a2`` for robot 3's arm 2 on a line."""
+    return name.replace("robot ", "r").replace(" arm ", " a")[:6]
 
 
 def render_drives(s: StatusSnapshot) -> Text:
@@ -145,7 +161,7 @@ def render_drives(s: StatusSnapshot) -> Text:
     t = Text()
     t.append("drive  state      pos rad  f.err  fault", style="dim")
     for d in s.drives:
-        line = (f"\n{d.name[:6]:<6} {DRIVE_SHORT.get(d.state, d.state.lower())[:10]:<10} "
+        line = (f"\n{_drive_label(d.name):<6} {DRIVE_SHORT.get(d.state, d.state.lower())[:10]:<10} "
                 f"{d.position_rad:7.4f}  {d.following_error:>5d}  ")
         t.append(line, style="bold red" if d.state.startswith("FAULT") else "")
         t.append(f"0x{d.error_code:04X}" if d.error_code else "—", style="bold red" if d.error_code else "")
@@ -167,9 +183,11 @@ def render_events(s: StatusSnapshot) -> Text:
     """Recent state changes, newest last; then the last three jobs' ends."""
     t = Text("\n".join(f"{e.t_s:9.3f} s  → {e.state}" for e in s.events) if s.events else "none yet",
              style="" if s.events else "dim")
+    line = len(s.robots) > 1
     for e in s.recent[-3:]:
-        t.append(f"\njob {e.job} dev {e.device} {e.outcome}" + (f": {e.reason}" if e.reason else ""),
-                 style="red" if e.outcome != "picked" else "green")
+        t.append(f"\njob {e.job} dev {e.device} " + (f"r{e.robot} " if line else "") + e.outcome
+                 + (f": {e.reason}" if e.reason else ""),
+                 style="green" if e.outcome == "picked" else "yellow" if e.outcome == "passed" else "red")
     return t
 
 

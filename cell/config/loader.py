@@ -68,6 +68,15 @@ def _is_dataclass_type(tp: Any) -> bool:
     return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
+def _table_list_type(tp: Any) -> Any:
+    """The element type of ``tuple[SomeDataclass, ...]`` (an array of tables in TOML), else None."""
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis and _is_dataclass_type(args[0]):
+            return args[0]
+    return None
+
+
 def _check_scalar(path: str, value: Any, tp: Any, meta: Mapping[str, Any],
                   problems: list[ConfigProblem]) -> Any:
     """Return the value converted to ``tp``, or None after recording a problem."""
@@ -160,6 +169,11 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str, problems: list[Confi
                 problems.append(ConfigProblem(path, f"expected a table [{path}], got {value!r}"))
                 continue
             kwargs[key] = _build(tp, value, f"{path}.", problems)
+        elif (item_type := _table_list_type(tp)) is not None:
+            if not isinstance(value, list) or not all(isinstance(v, Mapping) for v in value):
+                problems.append(ConfigProblem(path, f"expected tables [[{path}]], got {value!r}"))
+                continue
+            kwargs[key] = tuple(_build(item_type, v, f"{path}[{i}].", problems) for i, v in enumerate(value))
         else:
             checked = _check_value(path, value, tp, f.metadata, problems)
             if checked is not None:
@@ -199,12 +213,40 @@ def _cross_checks(cfg: CellConfig, problems: list[ConfigProblem]) -> None:
             f"must exceed R - r + l = {reach:g} mm, or the platform cannot hang below the base at θ = 0"))
 
 
+def _line_checks(cfg: CellConfig, data: Mapping[str, Any], problems: list[ConfigProblem]) -> None:
+    """The line's layout and wiring (:func:`cell.config.line.line_problems`), and no robot placed twice."""
+    from cell.config.line import line_problems
+
+    layout = data.get("layout", {})
+    if cfg.line.robots and isinstance(layout, Mapping):
+        first = cfg.line.robots[0]
+        for key, theirs in (("robot_x_mm", first.x_mm), ("robot_y_mm", first.y_mm),
+                            ("bin_robot_mm", first.bin_robot_mm)):
+            if key in layout and getattr(cfg.layout, key) != theirs:
+                problems.append(ConfigProblem(f"layout.{key}", f"[[line.robots]] places the robots and their bins: "
+                                                               f"leave it out of [layout] (it says {layout[key]}, "
+                                                               f"the first robot {theirs})"))
+    problems.extend(ConfigProblem(path, message) for path, message in line_problems(cfg))
+
+
+def _first_robot_in_layout(cfg: CellConfig) -> CellConfig:
+    """With ``[[line.robots]]`` given, ``[layout]`` places the first of them (so that ``[layout]`` is always
+    the configuration as the first robot sees it)."""
+    if not cfg.line.robots:
+        return cfg
+    first = cfg.line.robots[0]
+    return dataclasses.replace(cfg, layout=dataclasses.replace(cfg.layout, robot_x_mm=first.x_mm,
+                                                               robot_y_mm=first.y_mm, bin_robot_mm=first.bin_robot_mm))
+
+
 def check_mapping(data: Mapping[str, Any]) -> tuple[CellConfig, list[ConfigProblem]]:
     """Validate a parsed TOML mapping; return the configuration it gives and every problem found."""
     problems: list[ConfigProblem] = []
     cfg = _build(CellConfig, data, "", problems)
     if not problems:
         _cross_checks(cfg, problems)
+        _line_checks(cfg, data, problems)
+        cfg = _first_robot_in_layout(cfg)
     return cfg, problems
 
 
@@ -243,6 +285,8 @@ def to_mapping(cfg: Any) -> dict[str, Any]:
         value = getattr(cfg, f.name)
         if dataclasses.is_dataclass(value):
             out[f.name] = to_mapping(value)
+        elif isinstance(value, tuple) and value and dataclasses.is_dataclass(value[0]):
+            out[f.name] = [to_mapping(v) for v in value]
         elif isinstance(value, tuple):
             out[f.name] = list(value)
         else:
@@ -262,12 +306,15 @@ def _toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {value!r} as TOML")
 
 
-def _toml_lines(cfg: Any, prefix: str, comments: bool, lines: list[str]) -> None:
-    scalars = [f for f in dataclasses.fields(cfg) if not dataclasses.is_dataclass(getattr(cfg, f.name))]
-    tables = [f for f in dataclasses.fields(cfg) if dataclasses.is_dataclass(getattr(cfg, f.name))]
+def _toml_lines(cfg: Any, prefix: str, comments: bool, lines: list[str], header: str = "[{}]") -> None:
+    hints = _type_hints(type(cfg))
+    fields = dataclasses.fields(cfg)
+    listed = [f for f in fields if _table_list_type(hints[f.name]) is not None]
+    tables = [f for f in fields if dataclasses.is_dataclass(getattr(cfg, f.name))]
+    scalars = [f for f in fields if f not in listed and f not in tables]
     if scalars:
         if prefix:
-            lines.append(f"[{prefix}]")
+            lines.append(header.format(prefix))
         for f in scalars:
             line = f"{f.name} = {_toml_value(getattr(cfg, f.name))}"
             doc = f.metadata.get("doc", "") if comments else ""
@@ -275,6 +322,9 @@ def _toml_lines(cfg: Any, prefix: str, comments: bool, lines: list[str]) -> None
         lines.append("")
     for f in tables:
         _toml_lines(getattr(cfg, f.name), f"{prefix}.{f.name}" if prefix else f.name, comments, lines)
+    for f in listed:  # arrays of tables: one [[prefix.name]] per item (none: nothing written, the default)
+        for item in getattr(cfg, f.name):
+            _toml_lines(item, f"{prefix}.{f.name}" if prefix else f.name, comments, lines, "[[{}]]")
 
 
 def to_toml(cfg: CellConfig, *, comments: bool = True) -> str:

@@ -9,7 +9,7 @@ the same numbers as a file an integrator can copy and edit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 
@@ -109,6 +109,35 @@ class LayoutConfig:
     pick_window_x_mm: tuple[float, float] = setting((-300.0, 300.0), -3000.0, 3000.0,
                                                     "robot-frame x range in which a grip may happen",
                                                     length=2)
+
+
+@dataclass(frozen=True)
+class RobotPlacement:
+    """One robot of a line of several on one belt (``[[line.robots]]``): where its base's origin stands over
+    the belt (belt frame) and where its bin is (its own robot frame). Its other settings are ``[layout]``'s
+    (heights, home, pick window, all in its own frame) and ``[robot]``'s."""
+
+    x_mm: float = setting(2000.0, 0.0, 50000.0, "robot base origin downstream of the scan line")
+    y_mm: float = setting(400.0, -5000.0, 5000.0, "robot base origin across the belt")
+    bin_robot_mm: tuple[float, float, float] = setting((0.0, -500.0, -780.0), -3000.0, 3000.0,
+                                                       "drop point above this robot's bin, its robot frame",
+                                                       length=3)
+
+
+@dataclass(frozen=True)
+class LineConfig:
+    """Several robots along one belt (docs/decisions/0029-robot-line.md).
+
+    ``robots`` lists them upstream first; empty (the default), the cell has the one robot ``[layout]`` places.
+    Robot k drives the k-th three drives and the k-th I/O terminal of ``[ethercat] chain`` (chain order);
+    the belt encoder is shared. ``clearance_mm`` is what a robot's working volume reaches beyond the path of
+    its cup (the platform and the device it carries): the start-up check refuses a line whose robots' volumes
+    or bins could meet.
+    """
+
+    robots: tuple[RobotPlacement, ...] = ()
+    clearance_mm: float = setting(150.0, 0.0, 2000.0, "how far a robot's working volume reaches beyond its "
+                                  "cup's path (platform, carried device): no two robots' volumes may meet")
 
 
 @dataclass(frozen=True)
@@ -372,3 +401,27 @@ class CellConfig:
     vision: VisionConfig = field(default_factory=VisionConfig)
     ledger: LedgerConfig = field(default_factory=LedgerConfig)
     gateway: GatewayConfig = field(default_factory=GatewayConfig)
+    line: LineConfig = field(default_factory=LineConfig)
+
+    @property
+    def robot_count(self) -> int:
+        """How many robots the cell has (1 unless ``[[line.robots]]`` lists several)."""
+        return max(1, len(self.line.robots))
+
+    def placements(self) -> tuple[RobotPlacement, ...]:
+        """Every robot's placement, upstream first (``[layout]``'s robot when the line lists none)."""
+        if self.line.robots:
+            return self.line.robots
+        lay = self.layout
+        return (RobotPlacement(lay.robot_x_mm, lay.robot_y_mm, lay.bin_robot_mm),)
+
+    def for_robot(self, k: int) -> CellConfig:
+        """The configuration as robot ``k`` (0 upstream) sees it: ``[layout]`` with its base and its bin, so
+        that everything built for one robot (its pick cycle, frames, twin) is built for robot ``k`` unchanged."""
+        if not self.line.robots:
+            if k != 0:
+                raise IndexError(f"robot {k}: the cell has one robot")
+            return self
+        p = self.line.robots[k]
+        return replace(self, layout=replace(self.layout, robot_x_mm=p.x_mm, robot_y_mm=p.y_mm,
+                                            bin_robot_mm=p.bin_robot_mm))

@@ -12,7 +12,9 @@ under ``Objects/Cell`` (namespace :data:`NAMESPACE`):
   controller cannot be reached: then ``StateCurrent`` is 0, Undefined);
 - ``Counters``: ``JobsSeen``, ``Picked``, ``Missed``, ``QueueOverflows`` (UInt64), ``MissedByReason`` (JSON);
 - ``Alarms``: ``Active`` (one text per listed alarm), ``Unacknowledged``; the method ``AcknowledgeAlarms``;
-- ``LastDevices``: the last jobs' ends as texts.
+- ``LastDevices``: the last jobs' ends as texts;
+- ``Robots``: one object per robot of the line (``Robot1`` upstream …), each with ``State``, ``Fault``,
+  ``JobsSeen``, ``Picked``, ``Passed`` (left to the robots downstream) and ``Missed``.
 
 Anyone may read and subscribe; calling a method needs the user and password of the configuration (the
 password from the environment variable ``[gateway] opcua_password_env`` names; without it every session is
@@ -149,6 +151,13 @@ class Gateway:
         await var(alarms, "Unacknowledged", 0, ua.VariantType.UInt32)
         await alarms.add_method(idx, "AcknowledgeAlarms", self._acknowledge, [], [ua.VariantType.String])
         await var(cell, "LastDevices", [], ua.VariantType.String)
+        robots = await cell.add_object(idx, "Robots")
+        for k in range(self.cfg.robot_count):
+            robot = await robots.add_object(idx, f"Robot{k + 1}")
+            for name in ("State", "Fault"):
+                n[f"Robot{k + 1}.{name}"] = await robot.add_variable(idx, name, ua.Variant("", ua.VariantType.String))
+            for name in ("JobsSeen", "Picked", "Passed", "Missed"):
+                n[f"Robot{k + 1}.{name}"] = await robot.add_variable(idx, name, ua.Variant(0, ua.VariantType.UInt64))
         await server.start()
         self._server = server
         log.info("OPC UA on %s (namespace %s), following %s", self.endpoint, NAMESPACE, self.status_url)
@@ -217,6 +226,16 @@ class Gateway:
             "LastDevices": ([f"job {e.job} device {e.device} {e.outcome}" + (f": {e.reason}" if e.reason else "")
                              for e in s.recent], ua.VariantType.String),
         }
+        for k, r in enumerate(s.robots):
+            key = f"Robot{k + 1}."
+            if key + "State" not in n:
+                continue  # more robots than this gateway's configuration names
+            values.update({key + "State": (r.state, ua.VariantType.String),
+                           key + "Fault": (r.fault, ua.VariantType.String),
+                           key + "JobsSeen": (r.jobs, ua.VariantType.UInt64),
+                           key + "Picked": (r.picked, ua.VariantType.UInt64),
+                           key + "Passed": (r.passed, ua.VariantType.UInt64),
+                           key + "Missed": (r.missed, ua.VariantType.UInt64)})
         for name, (value, vtype) in values.items():
             await n[name].write_value(ua.Variant(value, vtype))
         self.snapshots += 1

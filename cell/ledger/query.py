@@ -38,15 +38,26 @@ def figures(store: Store, run_id: str) -> dict[str, Any]:
     """The run's figures (see the module docstring): ``devices`` (that entered the scanner: the twin's truth;
     None in a plant), ``battery_devices``, ``removed``, ``missed`` (reason → count), ``false_picks``, and
     always ``decided`` (devices the vision worker decided on), ``battery_decided``, ``jobs_ended``,
-    ``picked`` and ``missed_jobs`` (the controller's reason → count)."""
+    ``picked``, ``missed_jobs`` (the controller's reason → count) and, on a line of several robots,
+    ``by_robot`` (robot number from 1 → picked, passed on and missed jobs; a job passed on is counted where it
+    ended, ``jobs_ended`` counts each job once)."""
     decided = store.query("SELECT COUNT(*), COALESCE(SUM(battery), 0) FROM devices WHERE run_id = ?", [run_id])[0]
-    ends = store.query("SELECT outcome, reason, COUNT(*) FROM job_ends WHERE run_id = ? GROUP BY outcome, reason",
-                       [run_id])
-    picked = sum(int(n) for o, _, n in ends if o == "picked")
-    missed_jobs = {str(r or "unknown"): int(n) for o, r, n in ends if o != "picked"}
+    rows = store.query("SELECT robot, outcome, reason, COUNT(*) FROM job_ends WHERE run_id = ? "
+                       "GROUP BY robot, outcome, reason", [run_id])
+    ends = [(o, r, int(n)) for _, o, r, n in rows if o != "passed"]  # a pass is not an end: the job went on
+    picked = sum(n for o, _, n in ends if o == "picked")
+    missed_jobs: dict[str, int] = {}
+    for _o, r, n in (e for e in ends if e[0] != "picked"):
+        missed_jobs[str(r or "unknown")] = missed_jobs.get(str(r or "unknown"), 0) + n
     out: dict[str, Any] = {"run_id": run_id, "decided": int(decided[0]), "battery_decided": int(decided[1]),
-                           "jobs_ended": sum(int(n) for _, _, n in ends), "picked": picked,
+                           "jobs_ended": sum(n for _, _, n in ends), "picked": picked,
                            "missed_jobs": missed_jobs}
+    robots = sorted({int(r[0]) for r in rows})
+    if len(robots) > 1:
+        by: dict[int, dict[str, int]] = {k + 1: {"picked": 0, "passed": 0, "missed": 0} for k in robots}
+        for robot, o, _r, n in rows:
+            by[int(robot) + 1][str(o)] += int(n)
+        out["by_robot"] = by
     truth = store.query("SELECT COUNT(*) FROM twin_devices WHERE run_id = ? AND scanned = 1", [run_id])[0][0]
     if not truth:
         out.update(devices=None, battery_devices=None, removed=None, missed=None, false_picks=None)
@@ -80,7 +91,7 @@ def job_ends(store: Store, run_id: str) -> list[dict[str, Any]]:
     classes = {int(j): c for j, c in store.query(
         "SELECT job_id, classes FROM devices WHERE run_id = ? AND job_id IS NOT NULL", [run_id])}
     out = []
-    for r in rows_of(store, "job_ends", run_id, order=("t_ns", "job_id")):
+    for r in rows_of(store, "job_ends", run_id, order=("t_ns", "job_id", "robot")):
         t = wall0 + (int(r["t_ns"]) - origin) * 1e-9
         out.append({**r, "at": _date(t), "at_s": t, "clock": clock, "classes": classes.get(int(r["job_id"]), "")})
     return out
@@ -111,7 +122,7 @@ def devices(store: Store, run_id: str, since_s: float | None = None, until_s: fl
             ) -> list[dict[str, Any]]:
     """The devices the vision worker decided on (without their crops), with the end of each one's job, in
     the period [since_s, until_s) of wall time where given."""
-    ends = {int(e["job_id"]): e for e in job_ends(store, run_id)}
+    ends = {int(e["job_id"]): e for e in job_ends(store, run_id) if e["outcome"] != "passed"}
     out = []
     for r in rows_of(store, "devices", run_id, order=("acquired_ns", "worker", "seq")):
         r.pop("crop_png", None)

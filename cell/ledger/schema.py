@@ -62,8 +62,10 @@ TABLES: dict[str, Table] = {
         "battery classes found, the job it became (battery devices) and an 8-bit X-ray crop (PNG)"),
     "job_ends": Table(_c(
         "run_id text, job_id int, device_id int, robot int, outcome text, reason text?, t_ns int, "
-        "grip_error_mm real?"), ("run_id", "job_id"),
-        "how every job the controller took ended: picked (with the grip error) or missed with a reason"),
+        "grip_error_mm real?"), ("run_id", "job_id", "robot"),
+        "how every job the controller took ended: picked (with the grip error) or missed with a reason, by "
+        "which robot (0: the upstream one); on a line, each robot upstream that passed it on adds a row "
+        "'passed' with its reason"),
     "commands": Table(_c(
         "run_id text, seq int, t_ns int, source text, command text, state text, accepted int, reason text"),
         ("run_id", "seq"),

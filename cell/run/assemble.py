@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from cell.config.line import line_problems
 from cell.config.schema import CellConfig
 from cell.cyclic.clock import Clock
 from cell.cyclic.cyclelog import CycleLog, recent_stats
@@ -32,6 +33,7 @@ from cell.ledger.writer import Follower, LedgerWriter
 from cell.motion import BeltTracker
 from cell.motion.kinematics import DeltaGeometry, inverse_kinematics_checked
 from cell.states.controller import Controller
+from cell.states.line import Handoff, line_state
 from cell.states.machine import PickCycle
 from cell.states.planner import InlinePlanner, Planner
 
@@ -45,18 +47,25 @@ class ControllerParts:
     io: CellIo
     tracker: BeltTracker
     planner: Planner
-    machine: PickCycle
+    machine: PickCycle  # the first robot's (a one-robot cell's); every robot's: ``machines``
     controller: Controller
     cycle_log: CycleLog
     executive: Executive
+    machines: tuple[PickCycle, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.machines:
+            object.__setattr__(self, "machines", (self.machine,))
 
 
 def home_counts(cfg: CellConfig) -> list[int]:
-    """Drive positions (counts, with each drive's zero offset) that put the platform 10 mm above home: where
-    the robot starts, in the emulator, the fake bus and the plant twin alike."""
+    """Drive positions (counts, with each drive's zero offset) that put every robot's platform 10 mm above its
+    home: where the robots start, in the emulator, the fake bus and the plant twin alike. Three per robot, in
+    chain order (each robot's home is the same point of its own frame)."""
     geom = DeltaGeometry.from_config(cfg.robot.geometry)
     theta = inverse_kinematics_checked(geom, np.asarray(cfg.layout.home_robot_mm) + np.array([0.0, 0.0, HOME_LIFT_MM]))
-    return [sc.to_counts(t) for sc, t in zip(PositionScaling.for_arms(cfg.robot.drive), theta, strict=True)]
+    one = [sc.to_counts(t) for sc, t in zip(PositionScaling.for_arms(cfg.robot.drive), theta, strict=True)]
+    return one * cfg.robot_count
 
 
 def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock,
@@ -76,12 +85,15 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
     ``supervisor`` owns the bus's recovery (start it for a real-time run; without one, recovery after a reset
     runs inline in the cycle that asks for it, deterministic for lockstep runs and tests).
     """
+    problems = line_problems(cfg)
+    if problems:
+        raise ValueError("the line's layout cannot run: " + "; ".join(f"{k}: {m}" for k, m in problems))
     io = attach_cell_io(cfg, bus)
     tracker = BeltTracker.from_config(cfg)
     planner = planner if planner is not None else InlinePlanner(cfg)
-    machine = PickCycle(cfg, jobs, tracker, planner)
+    machines = line_machines(cfg, jobs, tracker, planner)
     log = cycle_log if cycle_log is not None else CycleLog(capacity=1 << 16, period_ns=cfg.cycle.period_ns)
-    controller = Controller(cfg, io, machine, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(log),
+    controller = Controller(cfg, io, machines, tracker, endpoint=endpoint, cycle_stats=lambda: recent_stats(log),
                             belt_speed=belt_speed, vision=vision, commands=commands, supervisor=supervisor)
     settings = settings or ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0)
     if settings.period_ns != cfg.cycle.period_ns:
@@ -89,7 +101,19 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
                          f"{cfg.cycle.period_ns} ns")
     executive = Executive(controller, clock, settings, cycle_log=log)
     controller.on_reset = executive.rearm
-    return ControllerParts(io, tracker, planner, machine, controller, log, executive)
+    return ControllerParts(io, tracker, planner, machines[0], controller, log, executive, tuple(machines))
+
+
+def line_machines(cfg: CellConfig, jobs: JobSource, tracker: BeltTracker, planner: Planner) -> list[PickCycle]:
+    """One pick cycle per robot, upstream first, each on its view of the configuration: the first takes the
+    jobs from ``jobs``, each passes what it cannot take to the next through a
+    :class:`~cell.states.line.Handoff` (:mod:`cell.states.line`); the last one's misses are the line's. The
+    planner is shared (its tickets are unique; every robot's requests are in its own frame)."""
+    n = cfg.robot_count
+    handoffs = [Handoff() for _ in range(n - 1)]
+    sources: list[JobSource] = [jobs, *handoffs]
+    return [PickCycle(cfg.for_robot(k), sources[k], tracker, planner, robot=k,
+                      pass_on=handoffs[k].push if k < n - 1 else None) for k in range(n)]
 
 
 def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] = lambda: 0
@@ -111,10 +135,32 @@ def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] 
     return status
 
 
-def ledger_rows(machine: PickCycle) -> list[tuple[Any, ...]]:
-    """The machine's ledger as plain rows: job id, device id, outcome, miss reason, time (ns), grip error."""
-    return [(e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None, e.t_ns, e.grip_error_mm)
-            for e in machine.ledger]
+def line_outcome(machines: Sequence[PickCycle]) -> dict[str, Any]:
+    """What a run's result says of its robots (upstream first): ``ledger``, every job end as plain rows (job
+    id, device id, outcome, miss reason, time (ns), grip error, robot from 0) in time order; ``counters``
+    (jobs the line took, picked, missed by reason: passes on a line are not misses); ``final_state`` and
+    ``fault`` (the line's: :func:`~cell.states.line.line_state`); and, on a line of several, ``robots`` (each
+    robot's state, picked, passed on and missed by reason)."""
+    rows = sorted(((e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None, e.t_ns,
+                    e.grip_error_mm, e.robot) for m in machines for e in m.ledger), key=lambda r: (r[4], r[6]))
+    missed: dict[str, int] = {}
+    for m in machines:
+        for key, n in m.counters.missed.items():
+            missed[key] = missed.get(key, 0) + n
+    line = len(machines) > 1
+    out: dict[str, Any] = {
+        "ledger": rows,
+        "counters": {"jobs_seen": machines[0].counters.jobs_seen, "picked": sum(m.counters.picked for m in machines),
+                     "missed": missed},
+        "final_state": line_state([m.state for m in machines]),
+        "fault": "; ".join((f"robot {m.robot + 1}: " if line else "") + m.fault_reason
+                           for m in machines if m.fault_reason),
+    }
+    if line:
+        out["robots"] = [{"robot": m.robot + 1, "state": str(m.state), "jobs_seen": m.counters.jobs_seen,
+                          "picked": m.counters.picked, "passed": dict(m.counters.passed),
+                          "missed": dict(m.counters.missed)} for m in machines]
+    return out
 
 
 def controller_ledger(cfg: CellConfig, parts: ControllerParts, location: str, run_id: str, *, clock: str,
@@ -125,7 +171,8 @@ def controller_ledger(cfg: CellConfig, parts: ControllerParts, location: str, ru
     writer = LedgerWriter(location, commit_every_s=cfg.ledger.commit_every_ms / 1000.0)
     writer.add("processes", process_row(run_id, "controller", cfg.ledger.cell_name, clock, clock_origin_ns,
                                         settings))
-    writer.follow(Follower(parts.machine.ledger, "job_ends", job_end_row(run_id)))
+    for m in parts.machines:
+        writer.follow(Follower(m.ledger, "job_ends", job_end_row(run_id, m.robot)))
     writer.follow(Follower(parts.controller.audit, "commands", command_row(run_id)))
     writer.follow(Follower(parts.controller.alarms.events, "alarm_events", alarm_row(run_id)))
     return writer.start()

@@ -48,7 +48,7 @@ from cell.run.assemble import (
     ControllerParts,
     build_controller,
     controller_ledger,
-    ledger_rows,
+    line_outcome,
     start_endpoint,
     vision_liveness,
 )
@@ -247,16 +247,15 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
         signal.signal(signal.SIGTERM, old_term)
         _stop_drives(parts, cfg.cycle.period_s)
     wall = time.monotonic() - t0
-    m = parts.machine
+    line = line_outcome(parts.machines)
+    counters = line["counters"]
     s = cycle_log.summary() if cycle_log.count else None
     result = {
         "iface": opts.iface, "jobs_from": opts.jobs or opts.link, "wall_s": wall, "run_id": run_id,
         "ledger_at": ledger.where,
         "stopped_by": interrupted["signal"] or ("max_s" if cycles is not None else ""),
         "cycles": int(stats.cycles), "watchdog_trips": int(stats.watchdog_trips),
-        "ledger": ledger_rows(m),
-        "counters": {"jobs_seen": m.counters.jobs_seen, "picked": m.counters.picked, "missed": dict(m.counters.missed)},
-        "final_state": m.state, "fault": m.fault_reason,
+        **line,
         "jobs": [job_to_dict(j) for j in jobs.jobs], "overflows": jobs.overflows,
         "resets": list(operator.resets) if operator is not None else [],
         "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
@@ -266,8 +265,8 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     }
     cycle_log.save(out / "cycles.npz")
     (out / "controller.json").write_text(json.dumps(result, indent=1, default=float))
-    print(f"cell run: {m.counters.picked} picked, {sum(m.counters.missed.values())} missed of "
-          f"{m.counters.jobs_seen} jobs in {wall:.1f} s; ended {m.state}"
-          f"{' (' + m.fault_reason + ')' if m.fault_reason else ''}; {out / 'controller.json'}", file=out_log,
+    print(f"cell run: {counters['picked']} picked, {sum(counters['missed'].values())} missed of "
+          f"{counters['jobs_seen']} jobs in {wall:.1f} s; ended {line['final_state']}"
+          f"{' (' + line['fault'] + ')' if line['fault'] else ''}; {out / 'controller.json'}", file=out_log,
           flush=True)
     return result

@@ -46,6 +46,7 @@ class LockstepCell:
         self.io = parts.io
         self.tracker = parts.tracker
         self.machine = parts.machine
+        self.machines = parts.machines
         self.controller = parts.controller
         self.executive = parts.executive
         self._thread: threading.Thread | None = None
@@ -104,8 +105,10 @@ class LockstepCell:
             self._thread = None
 
     def picked(self) -> list[int]:
-        return [e.device_id for e in self.machine.ledger if e.outcome is Outcome.PICKED]
+        """The devices picked, by every robot (upstream robot's first)."""
+        return [e.device_id for m in self.machines for e in m.ledger if e.outcome is Outcome.PICKED]
 
     def missed(self) -> dict[int, str]:
-        return {e.device_id: e.reason.value for e in self.machine.ledger
+        """The devices whose jobs ended missed (passes on a line are not misses), with the reason."""
+        return {e.device_id: e.reason.value for m in self.machines for e in m.ledger
                 if e.outcome is Outcome.MISSED and e.reason is not None}

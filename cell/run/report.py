@@ -31,7 +31,7 @@ def record_truth(store: Store, run_id: str, devices: list[dict[str, Any]]) -> li
     not reach the bin. Returns the missed battery devices."""
     decided = [r for r in rows_of(store, "devices", run_id, order=("acquired_ns", "worker", "seq"))
                if r["job_id"] is not None]
-    ends = {int(r["job_id"]): r for r in rows_of(store, "job_ends", run_id)}
+    ends = {int(r["job_id"]): r for r in rows_of(store, "job_ends", run_id) if r["outcome"] != "passed"}
     job_of_device: dict[int, int] = {}
     for r in decided:
         s, y = float(r["belt_s_mm"]), float(r["belt_y_mm"])

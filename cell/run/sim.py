@@ -132,6 +132,11 @@ def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, lo
     if why:
         print(why, file=sys.stderr)
         return 2
+    if not opts.lockstep and cfg.robot_count > 1:
+        # the plant link between the twin and the emulator carries one robot's wires (decision 0029)
+        print(f"cell run --sim: a line of {cfg.robot_count} robots runs --lockstep: the real-time plant link "
+              "carries one robot", file=log)
+        opts = replace(opts, lockstep=True)
     if not opts.lockstep and not realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
         print(f"cell run --sim: {os.cpu_count()} CPU cannot hold the controller's 1 ms cycle beside the emulator, "
               "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",
@@ -497,9 +502,10 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
 def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, operator: Any, ring: Any,
                  state: RunState, advance: Any, progress: Any, end: float, max_belt_s: float,
                  log: Any) -> dict[str, Any]:
-    from cell.run.assemble import ledger_rows
+    from cell.run.assemble import line_outcome
 
-    machine, executive, cycle_log = parts.machine, parts.executive, parts.cycle_log
+    machines, executive, cycle_log = parts.machines, parts.executive, parts.cycle_log
+    controller = parts.controller
     tick = {"travel": 0.0, "waits": 0}
     check_every = 1000
 
@@ -543,11 +549,13 @@ def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, oper
         if opts.progress and time.monotonic() - state.last_print >= (1.0 if tty else 10.0):
             state.last_print = time.monotonic()
             o = p["outcomes"]
-            c = machine.counters
+            picked = sum(m.counters.picked for m in machines)
+            missed = sum(sum(m.counters.missed.values()) for m in machines)
+            fault = "; ".join(m.fault_reason for m in machines if m.fault_reason)
             print(f"{chr(13) if tty else ''}belt {p['time_s']:6.1f} s  {tick['travel'] / 1000.0:6.2f} m  seen "
                   f"{o.get('on belt', 0) + o.get('in bin', 0) + o.get('passed', 0) + o.get('held', 0):3d}  jobs "
-                  f"{c.jobs_seen:3d}  picked {c.picked:3d}  missed {sum(c.missed.values()):2d}  "
-                  f"state {machine.state:<8s}{' ' + str(machine.fault_reason) if machine.fault_reason else ''}",
+                  f"{machines[0].counters.jobs_seen:3d}  picked {picked:3d}  missed {missed:2d}  "
+                  f"state {controller.state:<8s}{' ' + fault if fault else ''}",
                   end="" if tty else "\n", file=log, flush=True)
 
     def lockstep_hook(_deadline_ns: int) -> None:
@@ -589,8 +597,9 @@ def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, oper
             monitor.join(2.0)
     if opts.progress:
         print(file=log)
-    if machine.fault_reason:
-        print(f"the controller ended in {machine.state}: {machine.fault_reason}", file=log)
+    outcome = line_outcome(machines)
+    if outcome["fault"]:
+        print(f"the controller ended in {outcome['final_state']}: {outcome['fault']}", file=log)
     wall = time.monotonic() - t0
     s = cycle_log.summary() if cycle_log.count else None
     signal.signal(signal.SIGINT, old)
@@ -599,10 +608,7 @@ def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, oper
     return {"cycles": cycles, "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
             "vision_restarts": state.vision_restarts, "resets": list(operator.resets) if operator else [],
             "watchdog_trips": int(stats.watchdog_trips),
-            "ledger": ledger_rows(machine),
-            "counters": {"jobs_seen": machine.counters.jobs_seen, "picked": machine.counters.picked,
-                         "missed": dict(machine.counters.missed)},
-            "final_state": machine.state, "fault": machine.fault_reason,
+            **outcome,
             "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
                       "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
                       "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),

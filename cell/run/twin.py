@@ -75,12 +75,23 @@ def make_scene(opts: SimOptions) -> Any:
                         variety=Variety.harder() if opts.variety else None)
 
 
-def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: float = 300.0) -> tuple[float, float]:
-    """Belt-frame x range in which the plant's devices are MuJoCo bodies: the pick window with margins (the
-    cup touches nothing outside the window; a device rides the belt exactly elsewhere)."""
+LINE_HANDOVER_MM = 250.0
+"""On a line, a robot's twin hands a device to the next one's once its footprint is this far before the next
+robot's pick window, at the latest (half the longest device the next robot can then still meet in its twin)."""
+
+
+def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: float = 300.0,
+                   robot: int = 0) -> tuple[float, float]:
+    """Belt-frame x range in which the plant's devices are MuJoCo bodies of ``robot``'s twin: its pick window
+    with margins (the cup touches nothing outside the window; a device rides the belt exactly elsewhere). On
+    a line the zone ends :data:`LINE_HANDOVER_MM` before the next robot's window, if that comes sooner."""
     lo, hi = cfg.layout.pick_window_x_mm
-    x = cfg.layout.robot_x_mm
-    return x + lo - upstream_mm, x + hi + downstream_mm
+    places = cfg.placements()
+    x = places[robot].x_mm
+    end = x + hi + downstream_mm
+    if robot + 1 < len(places):
+        end = min(end, places[robot + 1].x_mm + lo - LINE_HANDOVER_MM)
+    return x + lo - upstream_mm, end
 
 
 def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
@@ -105,11 +116,14 @@ def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) 
     devices = devices_from_scene(scene)
     bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
                          d.angle_rad) for d in devices]
-    robot = RobotTwin(cfg, bodies, live_zone_x_mm=live_zone_x_mm(cfg))
-    home = np.array([sc.to_rad(c) for sc, c in zip(PositionScaling.for_arms(cfg.robot.drive), home_counts(cfg),
+    home = np.array([sc.to_rad(c) for sc, c in zip(PositionScaling.for_arms(cfg.robot.drive), home_counts(cfg)[:3],
                                                    strict=True)])
-    robot.step(0.5, home, 0.0)  # the arm settles where the drives stand before anything else moves
-    plant = SimPlant(cfg, models, devices, robot, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
+    robots = []
+    for k in range(cfg.robot_count):  # one twin per robot; the first has the devices, the next get them from it
+        robot = RobotTwin(cfg.for_robot(k), bodies, live_zone_x_mm=live_zone_x_mm(cfg, robot=k), arriving=k > 0)
+        robot.step(0.5, home, 0.0)  # the arm settles where the drives stand before anything else moves
+        robots.append(robot)
+    plant = SimPlant(cfg, models, devices, robots, lines=stream, line_sink=line_sink, belt_speed_mm_s=0.0)
     return plant
 
 

@@ -6,6 +6,9 @@ kinematics of the drives' positions) and whether the valve is open, and writes b
 and the encoder interface report: the belt's encoder counts, and whether an
 item seals the cup. A device crossing the scan line yields a job with the encoder count of that moment
 (an ideal vision worker, for the controller's tests); the plant keeps the truth of every device.
+
+On a line of several robots (``[line]``) every robot has its cup, its ports (its drives and I/O terminal)
+and its bin; a device one robot dropped into its bin is gone for the others.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ class Device:
     where: Where = Where.UPSTREAM
     scanned: bool = False
     grip_offset_mm: tuple[float, float] | None = None  # cup centre minus device centre when it was gripped
+    robot: int | None = None  # which robot gripped it (0: the upstream one)
 
     def contains(self, x: float, y: float, margin_mm: float = 0.0) -> bool:
         """True if (x, y) lies on the device's footprint (shrunk by ``margin_mm``)."""
@@ -60,9 +64,37 @@ class Device:
         return abs(u) <= self.length_mm / 2 - margin_mm and abs(v) <= self.width_mm / 2 - margin_mm
 
 
+class _Arm:
+    """One robot of the plant: its view of the configuration, its ports, its cup and what it holds."""
+
+    def __init__(self, cfg: CellConfig, bus: FakeBus, robot: int) -> None:
+        self.cfg = cfg.for_robot(robot)
+        self.robot = robot
+        self.ports = SlavePorts(bus.models, robot)
+        self.kin = PointKinematics(DeltaGeometry.from_config(cfg.robot.geometry))
+        self.scalings = PositionScaling.for_arms(cfg.robot.drive)
+        self.held: Device | None = None
+        self.cup_mm = np.zeros(3)
+
+    def update_cup(self) -> None:
+        """The cup from the drives' actual positions (forward kinematics)."""
+        ports, sc = self.ports, self.scalings
+        p = self.kin.forward(sc[0].to_rad(ports.actual_counts(0)), sc[1].to_rad(ports.actual_counts(1)),
+                             sc[2].to_rad(ports.actual_counts(2)))
+        if p is not None:
+            self.cup_mm[:] = p
+
+    def cup_in_belt_frame(self) -> tuple[float, float, float]:
+        """The cup's centre (platform centre) in the belt frame: x, y, height above the belt."""
+        lay = self.cfg.layout
+        return (float(self.cup_mm[0] + lay.robot_x_mm), float(self.cup_mm[1] + lay.robot_y_mm),
+                float(self.cup_mm[2] - lay.belt_z_robot_mm))
+
+
 @dataclass
 class LockstepPlant:
-    """Belt, devices, scan line and suction, stepped with the fake bus (see the module docstring)."""
+    """Belt, devices, scan line and every robot's suction, stepped with the fake bus (see the module
+    docstring). ``ports``, ``held``, ``cup_mm`` and :meth:`cup_in_belt_frame` are the first robot's."""
 
     cfg: CellConfig
     bus: FakeBus
@@ -75,13 +107,20 @@ class LockstepPlant:
     next_job_id: int = 1
 
     def __post_init__(self) -> None:
-        self.kin = PointKinematics(DeltaGeometry.from_config(self.cfg.robot.geometry))
-        self.ports = SlavePorts(self.bus.models)
-        self.scalings = PositionScaling.for_arms(self.cfg.robot.drive)
+        self.arms = [_Arm(self.cfg, self.bus, k) for k in range(self.cfg.robot_count)]
+        self.ports = self.arms[0].ports
         self.ports.set_belt_speed(self.belt_speed_mm_s)
-        self.held: Device | None = None
-        self.cup_mm = np.zeros(3)
         self.bus.after_step.append(self.step)
+
+    @property
+    def held(self) -> Device | None:
+        """What the first robot's cup holds."""
+        return self.arms[0].held
+
+    @property
+    def cup_mm(self) -> np.ndarray:
+        """The first robot's cup, its robot frame."""
+        return self.arms[0].cup_mm
 
     def set_belt_speed(self, speed_mm_s: float) -> None:
         """Change the belt's speed (the encoder follows)."""
@@ -94,19 +133,14 @@ class LockstepPlant:
         return self.ports.encoder_counter
 
     def cup_in_belt_frame(self) -> tuple[float, float, float]:
-        """The cup's centre (platform centre) in the belt frame: x, y, height above the belt."""
-        lay = self.cfg.layout
-        return (float(self.cup_mm[0] + lay.robot_x_mm), float(self.cup_mm[1] + lay.robot_y_mm),
-                float(self.cup_mm[2] - lay.belt_z_robot_mm))
+        """The first robot's cup centre in the belt frame: x, y, height above the belt."""
+        return self.arms[0].cup_in_belt_frame()
 
     def step(self, dt_s: float) -> None:
         """One cycle of the plant, after the slaves ran."""
         self.time_s += dt_s
-        ports, sc = self.ports, self.scalings
-        p = self.kin.forward(sc[0].to_rad(ports.actual_counts(0)), sc[1].to_rad(ports.actual_counts(1)),
-                             sc[2].to_rad(ports.actual_counts(2)))
-        if p is not None:
-            self.cup_mm[:] = p
+        for arm in self.arms:
+            arm.update_cup()
         travel = self.belt_speed_mm_s * dt_s
         belt_end = self.cfg.belt.length_mm
         for dev in self.devices:
@@ -120,7 +154,8 @@ class LockstepPlant:
                         self._make_job(dev)
                 if dev.x_mm - dev.length_mm / 2 > belt_end:
                     dev.where = Where.PASSED
-        self._suction()
+        for arm in self.arms:
+            self._suction(arm)
 
     def _make_job(self, dev: Device) -> None:
         # The device's centre is on the scan line now: x = dev.x_mm (≈ 0) at this encoder count.
@@ -129,21 +164,21 @@ class LockstepPlant:
         self.next_job_id += 1
         self.jobs.push(job)
 
-    def _suction(self) -> None:
-        ports = self.ports
+    def _suction(self, arm: _Arm) -> None:
+        ports = arm.ports
         valve = ports.valve_on
-        cx, cy, cz = self.cup_in_belt_frame()
-        if self.held is not None:
-            dev = self.held
+        cx, cy, cz = arm.cup_in_belt_frame()
+        if arm.held is not None:
+            dev = arm.held
             if valve:
                 ox, oy = dev.grip_offset_mm or (0.0, 0.0)
                 dev.x_mm, dev.y_mm = cx - ox, cy - oy
                 ports.set_item_sealed(True)
                 return
-            self.held = None
+            arm.held = None
             ports.set_item_sealed(False)
-            drop = np.asarray(self.cfg.layout.bin_robot_mm)
-            near_bin = math.hypot(self.cup_mm[0] - drop[0], self.cup_mm[1] - drop[1]) < 60.0
+            drop = np.asarray(arm.cfg.layout.bin_robot_mm)
+            near_bin = math.hypot(arm.cup_mm[0] - drop[0], arm.cup_mm[1] - drop[1]) < 60.0
             dev.where = Where.IN_BIN if near_bin else Where.DROPPED
             return
         sealed = None
@@ -160,7 +195,8 @@ class LockstepPlant:
         if sealed is not None and ports.vacuum_delay_elapsed:
             sealed.where = Where.HELD
             sealed.grip_offset_mm = (cx - sealed.x_mm, cy - sealed.y_mm)
-            self.held = sealed
+            sealed.robot = arm.robot
+            arm.held = sealed
 
     def truth(self) -> dict[str, int]:
         """How many devices are where."""

@@ -13,8 +13,10 @@ bus maps), on their :class:`~cell.io.ethercat.fake.ports.PlantPorts`, and after 
 - keeps the truth: where every device is, which were gripped and where, the robot's tracking against the
   controller's setpoints (the drives' target positions).
 
-The robot is a :class:`RobotModel` — the MuJoCo twin (:mod:`cell.sim.robot`). The plant never reads the
-clock: ``now_ns`` is passed in.
+The robot is a :class:`RobotModel` — the MuJoCo twin (:mod:`cell.sim.robot`). On a line of several robots
+(``[line]``) each robot has its ports (its drives and I/O terminal), its twin and its bin; a device is in one
+twin at a time, handed from a robot's twin to the next one's when it rides out of the first one's zone
+(:meth:`~cell.sim.robot.twin.RobotTwin.departures`). The plant never reads the clock: ``now_ns`` is passed in.
 """
 
 from __future__ import annotations
@@ -93,6 +95,7 @@ class DeviceTruth:
     gripped_at_s: float | None = None
     grip_error_mm: float | None = None
     outcome: str = "upstream"  # upstream, on belt, held, in bin, dropped, passed
+    robot: int | None = None  # which robot gripped it last (0: the upstream one)
 
 
 @dataclass
@@ -108,20 +111,44 @@ class TrackingLog:
     error_max_mm: float = 0.0
 
 
+class _Arm:
+    """One robot of the plant: its ports, its twin, the joint targets it was given and what it holds."""
+
+    def __init__(self, index: int, ports: PlantPorts, robot: RobotModel) -> None:
+        self.index = index
+        self.ports = ports
+        self.robot = robot
+        self.targets = np.zeros(3)
+        self.held: int | None = None
+
+
 class SimPlant:
-    """The plant of the module docstring."""
+    """The plant of the module docstring. ``robot`` is the robot twin, or on a line every robot's (upstream
+    first; ``slaves`` then the slave models, each robot's ports taken from them); ``ports``, ``robot`` and the
+    tracking log are the first robot's."""
 
     def __init__(self, cfg: CellConfig, slaves: Sequence[SlaveModel] | PlantPorts,
-                 devices: Sequence[DeviceTruth], robot: RobotModel, *, lines: Any = None,
+                 devices: Sequence[DeviceTruth], robot: RobotModel | Sequence[RobotModel], *, lines: Any = None,
                  line_sink: Callable[[Line], None] | None = None, belt_speed_mm_s: float | None = None) -> None:
         """``slaves``: the slave models (the emulator's or the fake bus's), or the ports of slaves elsewhere
-        (:class:`cell.sim.plantlink.LinkedSlaves`)."""
+        (:class:`cell.sim.plantlink.LinkedSlaves`, one robot)."""
         self.cfg = cfg
-        self.ports: PlantPorts = SlavePorts(slaves) if isinstance(slaves, Sequence) else slaves
+        robots = list(robot) if isinstance(robot, Sequence) else [robot]
+        if len(robots) != cfg.robot_count:
+            raise ValueError(f"{len(robots)} robot twin(s) for {cfg.robot_count} configured robot(s)")
+        if isinstance(slaves, Sequence):
+            ports: list[PlantPorts] = [SlavePorts(slaves, k) for k in range(len(robots))]
+        elif len(robots) == 1:
+            ports = [slaves]
+        else:
+            raise ValueError("the ports of slaves elsewhere serve one robot; a line needs the slave models")
+        self.arms = [_Arm(k, p, r) for k, (p, r) in enumerate(zip(ports, robots, strict=True))]
+        self.ports: PlantPorts = ports[0]
         self.scalings = PositionScaling.for_arms(cfg.robot.drive)
         self.kin = PointKinematics(DeltaGeometry.from_config(cfg.robot.geometry))
-        self.robot = robot
+        self.robot = robots[0]
         self.devices = {dev.device_id: dev for dev in devices}
+        self._owner = dict.fromkeys(self.devices, 0)  # which robot's twin holds each device
         self.stream = lines
         self.line_sink = line_sink
         self.belt_speed_mm_s = cfg.belt.speed_mm_s if belt_speed_mm_s is None else belt_speed_mm_s
@@ -135,28 +162,25 @@ class SimPlant:
         self._now_ns = 0
         self._scanner: Any = None
         self._scanning = False
-        self._targets = np.zeros(3)
-        self._held: int | None = None
-        lay = cfg.layout
-        self._robot_origin = np.array([lay.robot_x_mm, lay.robot_y_mm, -lay.belt_z_robot_mm])
 
     def set_belt_speed(self, speed_mm_s: float) -> None:
         """Run the belt at ``speed_mm_s`` from now on (the encoder follows). The devices on it take the new
         speed at once: the X-ray twin renders them where the belt's travel puts them, so they must not slip."""
         self.belt_speed_mm_s = float(speed_mm_s)
         self.ports.set_belt_speed(self.belt_speed_mm_s)
-        carry = getattr(self.robot, "carry_at_belt_speed", None)
-        if carry is not None:
-            carry(self.belt_speed_mm_s)
+        for arm in self.arms:
+            carry = getattr(arm.robot, "carry_at_belt_speed", None)
+            if carry is not None:
+                carry(self.belt_speed_mm_s)
 
-    def joint_targets_rad(self) -> NDArray[np.float64]:
-        """Where the drives' motors are now (the arm's joint targets)."""
-        ports = self.ports
+    def joint_targets_rad(self, robot: int = 0) -> NDArray[np.float64]:
+        """Where a robot's drives' motors are now (its arm's joint targets)."""
+        ports = self.arms[robot].ports
         return np.array([sc.to_rad(ports.actual_counts(k)) for k, sc in enumerate(self.scalings)])
 
-    def setpoints_rad(self) -> NDArray[np.float64]:
-        """What the controller commands now (the drives' target positions)."""
-        ports = self.ports
+    def setpoints_rad(self, robot: int = 0) -> NDArray[np.float64]:
+        """What the controller commands a robot now (its drives' target positions)."""
+        ports = self.arms[robot].ports
         return np.array([sc.to_rad(ports.target_counts(k)) for k, sc in enumerate(self.scalings)])
 
     def step(self, dt_s: float, now_ns: int) -> None:
@@ -171,18 +195,24 @@ class SimPlant:
         if self.stream is not None and self._scanner is None:
             self.stream.advance(travel, now_ns)
             self._emit_lines()
-        self._targets[:] = self.joint_targets_rad()
         # One belt: the robot twin's belt surface moves exactly the encoder's travel of this step, whatever
         # the step's length (a late step of a loaded host included), so the devices it carries stay where
         # the encoder, the X-ray lines, the jobs and the controller's tracking put them.
         speed = travel / dt_s if dt_s > 0.0 else self.belt_speed_mm_s
-        self.robot.step(dt_s, self._targets, speed)
-        self.robot.set_valve(self.ports.valve_on)
-        held = self.robot.held_device
-        self.ports.set_item_sealed(self.robot.vacuum_ok)
-        if held is not None and held != self._held:
-            self._on_grip(held)
-        self._held = held
+        for arm in self.arms:
+            arm.targets[:] = self.joint_targets_rad(arm.index)
+            robot = arm.robot
+            robot.step(dt_s, arm.targets, speed)
+            robot.set_valve(arm.ports.valve_on)
+            held = robot.held_device
+            arm.ports.set_item_sealed(robot.vacuum_ok)
+            if held is not None and held != arm.held:
+                self._on_grip(arm, held)
+            arm.held = held
+        for up, down in zip(self.arms, self.arms[1:], strict=False):
+            for device_id, x, y, yaw in up.robot.departures():  # type: ignore[attr-defined]
+                down.robot.arrive(device_id, x, y, yaw)  # type: ignore[attr-defined]
+                self._owner[device_id] = down.index
         if self.steps % self.tracking.every == 0:
             self._track()
         if self.steps % 50 == 0:
@@ -226,41 +256,45 @@ class SimPlant:
         if self._scanner is not None:
             self._scanner.join(2.0)
 
-    def _on_grip(self, device_id: int) -> None:
+    def _on_grip(self, arm: _Arm, device_id: int) -> None:
         dev = self.devices.get(device_id)
         if dev is None:
             return
-        cup = self.robot.cup_position_belt_mm()
-        x, y, _z, _yaw = self.robot.device_pose_belt(device_id)
+        cup = arm.robot.cup_position_belt_mm()
+        x, y, _z, _yaw = arm.robot.device_pose_belt(device_id)
         dev.gripped_at_s = self.time_s
         dev.grip_error_mm = float(math.hypot(cup[0] - x, cup[1] - y))
+        dev.robot = arm.index
 
     def _track(self) -> None:
-        ref = self.kin.forward(*self.setpoints_rad())
-        act = self.kin.forward(*self.robot.joint_angles_rad)
-        if ref is None or act is None:
-            return
+        """Every robot's tracking error into the statistics; the first robot's samples into the log."""
         t = self.tracking
-        err = float(np.linalg.norm(np.asarray(ref) - np.asarray(act)))
-        t.error_sq_sum += err * err
-        t.error_n += 1
-        t.error_max_mm = max(t.error_max_mm, err)
-        t.t_s.append(self.time_s)
-        t.reference_mm.append((float(ref[0]), float(ref[1]), float(ref[2])))
-        t.actual_mm.append((float(act[0]), float(act[1]), float(act[2])))
+        for arm in self.arms:
+            ref = self.kin.forward(*self.setpoints_rad(arm.index))
+            act = self.kin.forward(*arm.robot.joint_angles_rad)
+            if ref is None or act is None:
+                continue
+            err = float(np.linalg.norm(np.asarray(ref) - np.asarray(act)))
+            t.error_sq_sum += err * err
+            t.error_n += 1
+            t.error_max_mm = max(t.error_max_mm, err)
+            if arm.index == 0:
+                t.t_s.append(self.time_s)
+                t.reference_mm.append((float(ref[0]), float(ref[1]), float(ref[2])))
+                t.actual_mm.append((float(act[0]), float(act[1]), float(act[2])))
 
     def _update_outcomes(self) -> None:
         end = self.cfg.belt.length_mm
-        held = self.robot.held_device
         for dev in self.devices.values():
             if dev.outcome in ("in bin", "passed"):
                 continue
-            x, _y, z, _ = self.robot.device_pose_belt(dev.device_id)
+            robot = self.arms[self._owner[dev.device_id]].robot
+            x, _y, z, _ = robot.device_pose_belt(dev.device_id)
             if not dev.scanned and x + dev.length_mm / 2 >= 0.0:
                 dev.scanned = True
-            if dev.device_id == held:
+            if dev.device_id == robot.held_device:
                 dev.outcome = "held"
-            elif self.robot.in_bin(dev.device_id):
+            elif robot.in_bin(dev.device_id):
                 dev.outcome = "in bin"
             elif x - dev.length_mm / 2 > end:
                 dev.outcome = "passed"
@@ -274,10 +308,15 @@ class SimPlant:
         self._update_outcomes()
 
     def slip_mm(self) -> float | None:
-        """Encoder travel minus the robot twin's belt travel (0 when the one belt holds; None if the robot
-        model does not count its belt)."""
-        belt = getattr(self.robot, "belt_travel_mm", None)
-        return None if belt is None else float(self.travel_mm - belt)
+        """Encoder travel minus the robot twins' belt travel, the largest over the robots (0 when the one belt
+        holds; None if the robot model does not count its belt)."""
+        slips = []
+        for arm in self.arms:
+            belt = getattr(arm.robot, "belt_travel_mm", None)
+            if belt is None:
+                return None
+            slips.append(float(self.travel_mm - belt))
+        return max(slips, key=abs)
 
     def tracking_rms_mm(self) -> float:
         """RMS distance between the robot's FK and the controller's setpoint FK over the run."""
@@ -307,6 +346,10 @@ class SimPlant:
             "belt_slip_mm": self.slip_mm(),
             "robot_counters": dict(vars(self.robot.counters)) if hasattr(self.robot, "counters") else {},
             "robot_pool_full_bodies": list(getattr(self.robot, "pool_full_bodies", [])),
+            **({"removed_by_robot": [sum(1 for d in bat if d.outcome == "in bin" and d.robot == arm.index)
+                                     for arm in self.arms],
+                "robots_counters": [dict(vars(arm.robot.counters)) if hasattr(arm.robot, "counters") else {}
+                                    for arm in self.arms]} if len(self.arms) > 1 else {}),
             "longest_step_ms": self.longest_step_s * 1e3,
             "lines": self.lines_made,
             "time_s": self.time_s,

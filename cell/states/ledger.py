@@ -1,12 +1,15 @@
 """The ledger: how every job ended (picked, or missed with a reason), and the counters the status shows.
 
-Every job the controller takes ends in exactly one :class:`LedgerEntry`. :meth:`Ledger.record` is the only
-way in, so the entries and the counters never disagree.
+Every job the controller takes ends in exactly one :class:`LedgerEntry` of one robot's ledger that says
+picked or missed; on a line of several robots (decision 0029) it may before that have been *passed* by the
+robots upstream, each pass one entry of that robot's ledger with the reason it could not take the job.
+:meth:`Ledger.record` is the only way in, so the entries and the counters never disagree.
 """
 
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from cell.io.links.jobs import Job
@@ -17,6 +20,7 @@ class Outcome(enum.Enum):
 
     PICKED = "picked"
     MISSED = "missed"
+    PASSED = "passed"  # left to the next robot downstream, with the reason this one could not take it
 
 
 class MissReason(enum.Enum):
@@ -30,6 +34,14 @@ class MissReason(enum.Enum):
     GRIP_LOST = "grip lost"
     FAULT = "fault"
     ESTOP = "e-stop"
+    PAUSED = "paused"  # the robot was paused (a line's robot passes its jobs on meanwhile)
+
+
+PASSABLE = frozenset({MissReason.OUT_OF_REACH, MissReason.TOO_CLOSE, MissReason.ALREADY_PAST,
+                      MissReason.VACUUM_NEVER_SEALED, MissReason.SEAL_OUT_OF_REACH, MissReason.FAULT,
+                      MissReason.ESTOP, MissReason.PAUSED})
+"""The reasons after which the device still rides the belt, so that a robot downstream may take it (a grip
+lost on the way to the bin leaves the device anywhere: that one ends where it happened)."""
 
 
 @dataclass(frozen=True)
@@ -42,6 +54,7 @@ class LedgerEntry:
     reason: MissReason | None
     t_ns: int
     grip_error_mm: float | None = None  # cup centre vs measured device centre at the grip
+    robot: int = 0  # which robot's ledger (0: the upstream one)
 
 
 @dataclass
@@ -51,12 +64,20 @@ class Counters:
     jobs_seen: int = 0
     picked: int = 0
     missed: dict[str, int] = field(default_factory=dict)
+    passed: dict[str, int] = field(default_factory=dict)  # jobs left to the robots downstream, by reason
 
 
 class Ledger:
-    """The entries in the order the jobs ended, and the counters over them."""
+    """The entries in the order the jobs ended, and the counters over them.
 
-    def __init__(self) -> None:
+    ``robot`` numbers the robot whose ledger this is; ``pass_on``, where a robot downstream exists, takes a job
+    this robot misses for a :data:`PASSABLE` reason while its device is still on the belt (the entry then says
+    passed).
+    """
+
+    def __init__(self, robot: int = 0, pass_on: Callable[[Job], None] | None = None) -> None:
+        self.robot = robot
+        self.pass_on = pass_on
         self.entries: list[LedgerEntry] = []
         self.counters = Counters()
 
@@ -67,17 +88,23 @@ class Ledger:
     def record(self, job: Job, outcome: Outcome, reason: MissReason | None, t_ns: int,
                grip_error_mm: float | None = None) -> None:
         """``job`` ended at ``t_ns``: one entry, and the counters follow (a miss under its reason's text)."""
-        self.entries.append(LedgerEntry(job.job_id, job.device_id, outcome, reason, t_ns, grip_error_mm))
+        self.entries.append(LedgerEntry(job.job_id, job.device_id, outcome, reason, t_ns, grip_error_mm, self.robot))
         if outcome is Outcome.PICKED:
             self.counters.picked += 1
         else:
             key = reason.value if reason else "unknown"
-            self.counters.missed[key] = self.counters.missed.get(key, 0) + 1
+            table = self.counters.passed if outcome is Outcome.PASSED else self.counters.missed
+            table[key] = table.get(key, 0) + 1
 
     def picked(self, job: Job, t_ns: int, grip_error_mm: float | None) -> None:
         """``job`` is in the bin."""
         self.record(job, Outcome.PICKED, None, t_ns, grip_error_mm)
 
-    def missed(self, job: Job, reason: MissReason, t_ns: int) -> None:
-        """``job`` was not picked, for ``reason``."""
+    def missed(self, job: Job, reason: MissReason, t_ns: int, on_belt: bool = True) -> None:
+        """``job`` was not picked by this robot, for ``reason``: passed on downstream when a robot there may
+        still take it (its device ``on_belt``, the reason :data:`PASSABLE`), else missed."""
+        if self.pass_on is not None and on_belt and reason in PASSABLE:
+            self.record(job, Outcome.PASSED, reason, t_ns)
+            self.pass_on(job)
+            return
         self.record(job, Outcome.MISSED, reason, t_ns)

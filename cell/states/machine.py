@@ -58,6 +58,9 @@ TRANSITIONS: list[dict[str, Any]] = [
 ]
 """The graph: each trigger, from which states, to which (checked by ``tests/states/test_graph.py``)."""
 
+_PASSING = {S.FAULT: MissReason.FAULT, S.ESTOP: MissReason.ESTOP, S.PAUSED: MissReason.PAUSED}
+"""The states in which a robot of a line passes every job it holds to the robot downstream, and the reason."""
+
 
 @dataclass
 class Inputs:
@@ -114,7 +117,12 @@ class PickCycle:
     reset: Callable[[], bool]
     rehome: Callable[[], bool]
 
-    def __init__(self, cfg: CellConfig, jobs: JobSource, tracker: BeltTracker, planner: Planner | None = None) -> None:
+    def __init__(self, cfg: CellConfig, jobs: JobSource, tracker: BeltTracker, planner: Planner | None = None, *,
+                 robot: int = 0, pass_on: Callable[[Job], None] | None = None) -> None:
+        """The pick cycle of robot ``robot`` (its view of the configuration: :meth:`CellConfig.for_robot`),
+        taking jobs from ``jobs``; ``pass_on``, on a line with a robot downstream, takes every job this robot
+        cannot serve while its device rides on (:class:`~cell.states.ledger.Ledger`), and every job that comes
+        while it is stopped or paused."""
         self.cfg = cfg
         self.jobs = jobs
         self.tracker = tracker
@@ -125,7 +133,8 @@ class PickCycle:
         self.frames = Frames.from_config(cfg)
         self.pick = PickModel.from_config(cfg, self.settings)
         self.period_s = self.pick.period_s
-        self.book = Ledger()
+        self.robot = robot
+        self.book = Ledger(robot, pass_on)
         self.scheduler = Scheduler(self.pick, self.settings, self.frames, tracker, self.planner, self.book)
         self.requests = Requests()
         self.inputs = Inputs()
@@ -227,6 +236,8 @@ class PickCycle:
         self._valve_held = self.out.valve
         self.out.make_safe()
         self._take_jobs()
+        if self.book.pass_on is not None and self.state in _PASSING:
+            self.scheduler.pass_all(_PASSING[self.state], inputs.now_ns)  # a robot downstream may take them
         if self.requests.estop:
             self.requests.estop = False
             if self.state != S.ESTOP:
@@ -271,10 +282,12 @@ class PickCycle:
             self.scheduler.take(job)
 
     def _end_active(self, reason: MissReason) -> None:
-        """The job being picked and the one being admitted are missed for ``reason``."""
+        """The job being picked and the one being admitted are missed for ``reason`` (passed on, on a line,
+        while the device is still on the belt: not yet gripped)."""
         now = self.inputs.now_ns
         if self.active is not None:
-            self.book.missed(self.active.job, reason, now)
+            on_belt = self.state in (S.IDLE, S.APPROACH, S.TRACK) or (self.state == S.GRIP and not self.inputs.vacuum)
+            self.book.missed(self.active.job, reason, now, on_belt=on_belt)
             self.active = None
         self.scheduler.abandon(reason, now)
 

@@ -208,6 +208,12 @@ class Scheduler:
                 keep.append(job)
         self.pending = keep
 
+    def pass_all(self, reason: MissReason, now_ns: int) -> None:
+        """Every pending job is missed for ``reason`` (passed on, on a line: see :class:`Ledger`)."""
+        for job in self.pending:
+            self.ledger.missed(job, reason, now_ns)
+        self.pending.clear()
+
     def abandon(self, reason: MissReason, now_ns: int) -> None:
         """The job being admitted, if any, is missed for ``reason`` (a fault, an e-stop)."""
         if self.planning is not None:

@@ -22,6 +22,7 @@ from cell.io.links.status import (
     EndRow,
     Event,
     JobRow,
+    RobotRow,
     StatusSnapshot,
     VisionStatus,
 )
@@ -48,7 +49,9 @@ def full_snapshot() -> StatusSnapshot:
         vision=VisionStatus(alive=False, silent_s=4.5, restarts=2),
         alarms=(AlarmRow("drive fault", "arm 2 0x7500", 11.5, True, False),
                 AlarmRow("queue overflow", "3 jobs not queued", 9.25, False, False)),
-        recent=(EndRow(39, 1039, "picked", ""), EndRow(40, 1040, "missed", "too close")),
+        recent=(EndRow(39, 1039, "picked", "", 1), EndRow(40, 1040, "missed", "too close", 2)),
+        robots=(RobotRow("robot 1", "track", "", 41, True, True, 60, 31, 29, 0),
+                RobotRow("robot 2", "fault", "drive fault: robot 2 arm 2 0x7500", None, False, False, 29, 30, 0, 8)),
     )
 
 
@@ -108,7 +111,8 @@ LEAVES = list(leaves(FULL))
 def test_the_leaves_cover_every_field_of_every_part() -> None:
     """The walk reaches every dataclass field (so the next test checks them all)."""
     reached = {name for p in LEAVES for name in p if isinstance(name, str)}
-    for part in (StatusSnapshot, JobRow, Counters, DriveStatus, CycleStats, Event, VisionStatus, AlarmRow, EndRow):
+    for part in (StatusSnapshot, JobRow, Counters, DriveStatus, CycleStats, Event, VisionStatus, AlarmRow, EndRow,
+                 RobotRow):
         assert {f.name for f in dataclasses.fields(part)} <= reached, part
     assert len(LEAVES) >= 50  # 56 today: every item of every tuple, every key and value of the mapping
 

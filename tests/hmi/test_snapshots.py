@@ -37,7 +37,8 @@ def _shown(ep: StatusEndpoint, state: str) -> Any:
     """A ``run_before`` that publishes the snapshot in ``state`` and waits until the HMI shows it."""
 
     async def run_before(pilot: Pilot[None]) -> None:
-        snapshot = dataclasses.replace(full_snapshot(), state=state)
+        full = full_snapshot()
+        snapshot = dataclasses.replace(full, state=state, robots=full.robots[:1])  # a one-robot cell's screen
         app = pilot.app
         assert isinstance(app, HmiApp)
         loop = asyncio.get_running_loop()

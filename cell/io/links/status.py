@@ -102,6 +102,25 @@ class EndRow:
     device: int = dataclasses.field(metadata=_COUNT)
     outcome: str
     reason: str
+    robot: int = 1
+    """Which robot (1: the upstream one) ended or passed it."""
+
+
+@dataclass(frozen=True)
+class RobotRow:
+    """One robot of the cell: its state, why it is in fault, its job's id, valve and vacuum, and its counters
+    (jobs it took, picked, passed on to the robots downstream, missed)."""
+
+    name: str
+    state: str
+    fault: str
+    job: int | None
+    valve: bool
+    vacuum: bool
+    jobs: int = dataclasses.field(metadata=_COUNT)
+    picked: int = dataclasses.field(metadata=_COUNT)
+    passed: int = dataclasses.field(metadata=_COUNT)
+    missed: int = dataclasses.field(metadata=_COUNT)
 
 
 @dataclass(frozen=True)
@@ -147,6 +166,8 @@ class StatusSnapshot:
     """The listed alarms, oldest first: active ones, and cleared ones not yet acknowledged."""
     recent: tuple[EndRow, ...] = ()
     """The last jobs' ends, oldest first (at most five)."""
+    robots: tuple[RobotRow, ...] = ()
+    """Every robot, upstream first (one row for a one-robot cell)."""
 
     def to_json(self) -> str:
         """The JSON text of this snapshot; :class:`ValueError` if a float is NaN or infinite (it would not

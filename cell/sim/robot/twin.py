@@ -98,7 +98,7 @@ class RobotTwin:
     def __init__(self, cfg: CellConfig, devices: Sequence[DeviceBody] = (), timestep_s: float = 0.001, *,
                  params: TwinParams | None = None, suction: SuctionParams | None = None,
                  initial_belt_speed_mm_s: float = 0.0, live_zone_x_mm: tuple[float, float] | None = None,
-                 slots: int | None = None) -> None:
+                 slots: int | None = None, arriving: bool = False) -> None:
         """Build and compile the model (raises ValueError on a bad configuration or device list).
 
         ``initial_belt_speed_mm_s`` starts the belt and every device on it moving at that speed, so a plant
@@ -110,6 +110,10 @@ class RobotTwin:
         once, plus a reserve); every other device rides the belt exactly (its x is its start plus the belt's
         travel) or lies where it came to rest. The physics then costs what a few devices cost, whatever the
         length of the belt (docs/decisions/0015-realtime-twin.md).
+
+        On a line of several robots each robot has a pooled twin of its own, and a device is in one of them at
+        a time: ``arriving`` (a robot downstream) starts with no device on its belt; they come from the twin
+        upstream as they leave its zone (:meth:`departures`, :meth:`arrive`; docs/decisions/0029-robot-line.md).
         """
         if not (math.isfinite(timestep_s) and 1e-5 <= timestep_s <= 0.01):
             raise ValueError(f"timestep_s = {timestep_s} is outside 1e-5..0.01 s")
@@ -177,7 +181,7 @@ class RobotTwin:
         if pooled:
             for s in range(len(bodies)):
                 self._park(s)
-            for dev in sorted(devices, key=lambda d: -d.x_mm):
+            for dev in ([] if arriving else sorted(devices, key=lambda d: -d.x_mm)):
                 self._ride[dev.device_id] = (dev.x_mm, dev.y_mm, dev.angle_rad)
                 self._upstream.insert(0, dev.device_id)  # pop() takes the most downstream
         else:
@@ -331,6 +335,37 @@ class RobotTwin:
                 self._settle_s[k] = 0.0
             if self._settle_s[k] >= 1.0 or off >= 3.0:
                 self._release(k, resting=True)
+
+    def departures(self) -> list[tuple[int, float, float, float]]:
+        """The devices riding the belt whose footprint has left the zone downstream since the last call, each
+        as (id, belt-frame x now, y, yaw), and no longer this twin's (a pooled twin; the twin downstream takes
+        them with :meth:`arrive`)."""
+        if self.live_zone_x_mm is None:
+            return []
+        hi = self.live_zone_x_mm[1]
+        out = []
+        for k, (x0, y, yaw) in list(self._ride.items()):
+            dev = self.devices[k]
+            if x0 + self.belt_travel_mm - 0.5 * max(dev.length_mm, dev.width_mm) > hi:
+                del self._ride[k]
+                if k in self._upstream:
+                    self._upstream.remove(k)  # a ghost that rode through while the pool was full
+                out.append((k, x0 + self.belt_travel_mm, y, yaw))
+        return out
+
+    def arrive(self, device_id: int, x_mm: float, y_mm: float, yaw_rad: float) -> None:
+        """A device comes riding from the twin upstream, at belt-frame ``x_mm`` now (it becomes a body when its
+        footprint reaches this twin's zone)."""
+        x0 = x_mm - self.belt_travel_mm
+        self._ride[device_id] = (x0, y_mm, yaw_rad)
+        i = 0
+        while i < len(self._upstream) and self._ride[self._upstream[i]][0] < x0:
+            i += 1
+        self._upstream.insert(i, device_id)  # most downstream last
+
+    def holds(self, device_id: int) -> bool:
+        """Whether the device is this twin's now (a body, riding or at rest here)."""
+        return device_id in self._dev_body or device_id in self._ride or device_id in self._rest
 
     def carry_at_belt_speed(self, speed_mm_s: float, max_height_above_belt_mm: float = 60.0) -> int:
         """Give every device that rests on the belt (not held, its centre at most ``max_height_above_belt_mm``

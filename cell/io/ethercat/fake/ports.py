@@ -53,19 +53,22 @@ class PlantPorts(Protocol):
 
 
 class SlavePorts:
-    """:class:`PlantPorts` over the slave models of this process: the three drives, the I/O terminal and the
-    encoder interface found in ``models`` (chain order). Beyond the protocol it tells the in-process plant
-    what only the models know: the 32-bit count the encoder interface reports and how long the valve has
-    been open against the vacuum switch's delay."""
+    """:class:`PlantPorts` over the slave models of this process for robot ``robot`` of the line: its three
+    drives and its I/O terminal (the ``robot``-th three drives and I/O terminal in chain order) and the encoder
+    interface found in ``models``. Beyond the protocol it tells the in-process plant what only the models
+    know: the 32-bit count the encoder interface reports and how long the valve has been open against the
+    vacuum switch's delay."""
 
-    def __init__(self, models: Sequence[SlaveModel]) -> None:
-        drives = [m for m in models if isinstance(m, DriveSlave)]
-        dio = next((m for m in models if isinstance(m, DioSlave)), None)
+    def __init__(self, models: Sequence[SlaveModel], robot: int = 0) -> None:
+        drives = [m for m in models if isinstance(m, DriveSlave)][3 * robot:3 * robot + 3]
+        dios = [m for m in models if isinstance(m, DioSlave)]
+        dio = dios[robot] if robot < len(dios) else None
         encoder = next((m for m in models if isinstance(m, EncoderSlave)), None)
         if len(drives) != 3 or dio is None or encoder is None:
-            raise ValueError(f"a plant needs 3 drives, an I/O terminal and an encoder interface; the models hold "
-                             f"{len(drives)} drive(s), {'a' if dio else 'no'} I/O terminal and "
-                             f"{'an' if encoder else 'no'} encoder")
+            raise ValueError(f"a plant needs 3 drives, an I/O terminal and an encoder interface for robot "
+                             f"{robot + 1}; the models hold {len(drives)} drive(s), {'a' if dio else 'no'} I/O "
+                             f"terminal and {'an' if encoder else 'no'} encoder for it")
+        self.robot = robot
         self.drives = drives
         self.dio = dio
         self.encoder = encoder
