@@ -235,6 +235,9 @@ class TrajectoryConfig:
                            choices=("cubic", "quintic", "ruckig"))
     limit_margin: float = setting(0.9, 0.1, 1.0, "fraction of each joint limit a planned move may use")
     contain_lift: bool = setting(True, doc="lower the intermediate knots so the path never rises above h")
+    moving_limit_share: float = setting(0.97, 0.0, 1.0, "a move that meets or leaves the belt is re-timed until "
+                                        "its tightest peak reaches this share of the full joint limit (0: the "
+                                        "first duration that passes)")
 
 
 @dataclass(frozen=True)
@@ -249,8 +252,9 @@ class PickConfig:
                                "taller device's top (vacuum switch), then waits at the grip height")
     search_speed_mm_s: float = setting(140.0, 1.0, 2000.0, "speed of that search (the cup's compliance must take "
                                        "the travel during the vacuum switch's delay)")
-    lift_mm: float = setting(10.0, 0.0, 200.0, "after the grip the cup rises this far straight up, tracking the "
-                             "belt, before the place move (whose Pi path lifts on to h above its higher end)")
+    lift_mm: float = setting(0.0, 0.0, 200.0, "after the grip the cup rises this far straight up, tracking the "
+                             "belt, before the place move (0: the place move's Pi path lifts from the grip "
+                             "itself, the lift blended into it)")
     vacuum_timeout_ms: float = setting(200.0, 1.0, 10000.0, "how long the grip waits for the vacuum switch")
     grip_retries: int = setting(1, 0, 5, "further grip attempts, each pressing a little deeper")
     retry_depth_mm: float = setting(3.0, 0.0, 20.0, "how much deeper each retry presses")

@@ -24,7 +24,8 @@ from cell.motion.trajectory import JointLimits
 
 FloatArray = NDArray[np.float64]
 _MAX_ROUNDS = 6
-_STRETCH = 1.12
+_STRETCH = 1.12  # a longer try after an unreachable sample (a fast belt's device still upstream of the reach)
+_MIN_STRETCH = 1.005  # a move over a limit is stretched by what its check says is needed, at least this much
 
 
 def smoothstep_integral(u: FloatArray) -> FloatArray:
@@ -99,19 +100,62 @@ def _moving(settings: MotionSettings, full: JointLimits, start: FloatArray, end_
                 duration *= _STRETCH
                 continue
             return PlannedMove(move.status, detail=move.detail)
-        p = move.profile.position_mm.copy()
-        p[:, 0] += speed_match_offset(len(p), settings.period_s, speed_mm_s, ramp_up=approach)
-        status, detail, profile, report = _check(settings, full, p, approach=approach)
-        if status is PlanStatus.OK:
-            return PlannedMove(PlanStatus.OK, profile=profile, report=report)
+        status, detail, profile, report = _with_offset(settings, full, move, speed_mm_s, approach=approach)
+        if status is PlanStatus.OK and report is not None:
+            return _tightened(settings, full, start, end_now, speed_mm_s, duration,
+                              PlannedMove(PlanStatus.OK, profile=profile, report=report),
+                              approach=approach, min_match_s=min_match_s)
         if status is not PlanStatus.LIMITS and not (approach and speed_mm_s > 0.0 and status in _REACH):
             return PlannedMove(status, profile=profile, report=report, detail=detail)
         last = (status, detail)
-        duration *= _STRETCH
+        if status is PlanStatus.LIMITS and report is not None and settings.moving_limit_share > 0.0:
+            duration *= max(report.time_scale_needed(settings.period_s, share=settings.moving_limit_share),
+                            _MIN_STRETCH)
+        else:
+            duration *= _STRETCH
     if last[0] is not PlanStatus.LIMITS:
         return PlannedMove(last[0], detail=f"{last[1]} (up to {duration:.2f} s)")
     return PlannedMove(PlanStatus.LIMITS,
                        detail=f"no duration up to {duration:.2f} s meets the limits with the belt's speed")
+
+
+def _with_offset(settings: MotionSettings, full: JointLimits, move: PlannedMove, speed_mm_s: float, *,
+                 approach: bool) -> tuple[PlanStatus, str, JointProfile | None, ProfileReport | None]:
+    """The static Pi ``move`` plus the speed-matching offset, checked against the full limits."""
+    assert move.profile is not None
+    p = move.profile.position_mm.copy()
+    p[:, 0] += speed_match_offset(len(p), settings.period_s, speed_mm_s, ramp_up=approach)
+    return _check(settings, full, p, approach=approach)
+
+
+def _tightened(settings: MotionSettings, full: JointLimits, start: FloatArray, end_now: FloatArray,
+               speed_mm_s: float, duration: float, ok: PlannedMove, *, approach: bool,
+               min_match_s: float) -> PlannedMove:
+    """``ok`` (a checked moving move of ``duration``) re-timed shorter where its peaks leave room: until its
+    tightest peak reaches ``moving_limit_share`` of the full limit (headroom for the cycle's belt-tracking
+    correction), at most two tries; the fastest move that passes. Unchanged when the share is 0."""
+    share = settings.moving_limit_share
+    if share <= 0.0:
+        return ok
+    dx = np.array([1.0, 0.0, 0.0])
+    at_full = dataclasses.replace(settings, limits=full)
+    best = ok
+    for _ in range(2):
+        assert best.report is not None
+        k = best.report.time_scale_needed(settings.period_s, allow_shrink=True, share=share)
+        shorter = max(duration * k, min_match_s)
+        if shorter > duration * 0.99:
+            break
+        shift = 0.5 * speed_mm_s * shorter * dx
+        target = end_now + shift if approach else end_now - shift
+        move = plan_pi_move(at_full, start, target, duration_s=shorter)
+        if move.profile is None or not move.ok:
+            break
+        status, _detail, profile, report = _with_offset(settings, full, move, speed_mm_s, approach=approach)
+        if status is not PlanStatus.OK or report is None:
+            break
+        best, duration = PlannedMove(PlanStatus.OK, profile=profile, report=report), shorter
+    return best
 
 
 def plan_approach(settings: MotionSettings, full_limits: JointLimits, start_mm: ArrayLike, hover_now_mm: ArrayLike,

@@ -62,6 +62,7 @@ class MotionSettings:
     nominal_duration_s: float
     knot_exponent: float = 1.0 / 3.0
     max_duration_s: float = 10.0
+    moving_limit_share: float = 0.0  # re-time belt-matched moves to this share of the full limits (0: off)
 
     @classmethod
     def from_config(cls, cfg: CellConfig) -> MotionSettings:
@@ -79,6 +80,7 @@ class MotionSettings:
             alpha=t.alpha,
             kind=PathKind(t.profile),
             contain=t.contain_lift,
+            moving_limit_share=t.moving_limit_share,
             nominal_duration_s=t.duration_s,
             knot_exponent=t.knot_time_exponent,
         )

@@ -147,8 +147,8 @@ class ProfileReport:
             return None
         return self.duration_s / self.ruckig_duration_s
 
-    def time_scale_needed(self, period_s: float, *, allow_shrink: bool = False) -> float:
-        """The factor by which stretching the profile in time brings every peak to its limit.
+    def time_scale_needed(self, period_s: float, *, allow_shrink: bool = False, share: float = 1.0) -> float:
+        """The factor by which stretching the profile in time brings every peak to ``share`` of its limit.
 
         Under a time stretch by k, velocity scales by 1/k, acceleration by 1/k², jerk by 1/k³, and an
         end jump of acceleration (seen as jerk = jump/period) by 1/k². The factor is at least 1 unless
@@ -157,7 +157,7 @@ class ProfileReport:
         """
         if self.limits is None:
             return 1.0
-        lim = self.limits
+        lim = self.limits if share == 1.0 else self.limits.scaled(share)
         k = 0.0 if allow_shrink else 1.0
         k = max(k, float(np.max(self.peak_velocity / np.asarray(lim.max_velocity))))
         k = max(k, float(np.sqrt(np.max(self.peak_acceleration / np.asarray(lim.max_acceleration)))))
@@ -165,6 +165,24 @@ class ProfileReport:
         jump_limit = np.asarray(lim.max_jerk) * period_s
         k = max(k, float(np.sqrt(np.max(self.end_acceleration_jump / jump_limit[None, :]))))
         return k
+
+    def binding(self, period_s: float) -> tuple[int, Quantity, float]:
+        """What bounds the profile's duration: the joint and quantity (velocity, acceleration, jerk, or the end
+        jump of acceleration) whose peak sets :meth:`time_scale_needed`, and that peak as a fraction of its
+        limit (1.0: the move is as fast as that limit allows)."""
+        lim = self.limits
+        if lim is None:
+            return 0, Quantity.VELOCITY, 0.0
+        jump = np.max(self.end_acceleration_jump, axis=0) / (np.asarray(lim.max_jerk) * period_s)
+        # each quantity's time-scale factor (a stretch by k scales velocity by 1/k, acceleration and the end
+        # jump by 1/k², jerk by 1/k³) and its peak's share of the limit
+        rows = [(Quantity.VELOCITY, self.peak_velocity / np.asarray(lim.max_velocity), 1.0),
+                (Quantity.ACCELERATION, self.peak_acceleration / np.asarray(lim.max_acceleration), 0.5),
+                (Quantity.JERK, self.peak_jerk / np.asarray(lim.max_jerk), 1.0 / 3.0),
+                (Quantity.END_ACCELERATION_JUMP, jump, 0.5)]
+        best = max(((float(share[j]) ** power, q, j, float(share[j])) for q, share, power in rows
+                    for j in range(len(share))), key=lambda r: r[0])
+        return best[2], best[1], best[3]
 
     def summary(self) -> str:
         """A few lines for a log or a terminal."""

@@ -211,6 +211,12 @@ class JointLimits:
         """The same limits on all three joints, scaled by ``margin``."""
         return cls((velocity * margin,) * 3, (acceleration * margin,) * 3, (jerk * margin,) * 3)
 
+    def scaled(self, share: float) -> JointLimits:
+        """Every limit times ``share``."""
+        return JointLimits(tuple(v * share for v in self.max_velocity),  # type: ignore[arg-type]
+                           tuple(a * share for a in self.max_acceleration),  # type: ignore[arg-type]
+                           tuple(j * share for j in self.max_jerk))  # type: ignore[arg-type]
+
     def apply_to(self, inp: ruckig.InputParameter) -> None:
         """Write these limits into a ruckig input."""
         inp.max_velocity = list(self.max_velocity)

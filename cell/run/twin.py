@@ -293,6 +293,6 @@ def _serve_plant_commands(plant: Any, ctrl: Any, running: list[bool]) -> None:
 
 
 def end_travel_mm(cfg: CellConfig, scene: Any) -> float:
-    """Belt travel after which the last device has passed the robot's reach (and the run can end)."""
+    """Belt travel after which the last device has passed the last robot's reach (and the run can end)."""
     last = max(d.box_mm[2] for d in scene.devices) if scene.devices else 0.0
-    return float(last + cfg.layout.robot_x_mm + 900.0)
+    return float(last + cfg.placements()[-1].x_mm + 900.0)

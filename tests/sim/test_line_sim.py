@@ -25,11 +25,11 @@ _CAN, _WHY = can_make_networks()
 def test_two_robots_on_a_fast_belt_remove_every_battery_device_sharing_them(
         tmp_path: Path, onnx_cache: None, capsys: pytest.CaptureFixture[str]) -> None:
     cfg = with_robots(CellConfig(), 2)
-    opts = SimOptions(devices=14, seed=3, lockstep=True, belt_speed_m_s=0.7, spacing_mm=300.0,
+    opts = SimOptions(devices=24, seed=3, lockstep=True, belt_speed_m_s=0.7, spacing_mm=300.0,
                       out=str(tmp_path / "run"), progress=False, hmi=False)
     report = run_sim(cfg, opts)
     assert report["run"]["transport"] == "soem+emulator"
-    assert report["battery_devices"] >= 6
+    assert report["battery_devices"] >= 12  # about 98 a minute at 0.7 m/s: more than one robot can take
     assert report["removed"] == report["battery_devices"], report["missed_devices"]
     assert report["false_picks"] == 0
     plant = json.loads((tmp_path / "run" / "plant.json").read_text())

@@ -54,11 +54,11 @@ def _done(rig: Rig, devices: list[Device]) -> bool:
 
 
 def test_a_burst_too_close_for_one_robot_is_fully_picked_by_two_each_device_by_exactly_one() -> None:
-    one = Rig(_burst(8, 200.0))
+    one = Rig(_burst(8, 150.0))
     assert one.run_until(lambda: _done(one, one.plant.devices), 30.0, step_s=0.05)
     assert one.missed(), "the burst must be too close for one robot"
 
-    devices = _burst(8, 200.0)
+    devices = _burst(8, 150.0)
     rig = Rig(devices, TWO)
     assert rig.run_until(lambda: _done(rig, devices), 30.0, step_s=0.05)
     assert rig.missed() == {}

@@ -11,7 +11,7 @@ Row = tuple[State, bool, bool, bool, "tuple[float, float, float] | None", bool]
 
 
 def _run(corrupt: bool) -> tuple[list[Row], Rig]:
-    """One pick, an e-stop mid-lift, a reset that takes the held device to the bin; every tick's outputs."""
+    """One pick, an e-stop on the way to the bin, a reset that takes the held device there; every tick's outputs."""
     rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
     m = rig.machine
     rows: list[Row] = []
@@ -26,7 +26,7 @@ def _run(corrupt: bool) -> tuple[list[Row], Rig]:
             o.enable, o.quick_stop, o.fault_reset, o.setpoint_mm = True, True, True, (1.0, 2.0, 3.0)
 
     rig.clock.add_hook(between_ticks)
-    assert rig.run_until(lambda: rig.state == State.LIFT, 12.0)
+    assert rig.run_until(lambda: rig.state == State.PLACE, 12.0)
     rig.run(0.05)
     m.request_estop()
     rig.run(0.3)
@@ -52,5 +52,5 @@ def test_each_state_commands_what_it_needs() -> None:
             assert quick_stop and not enable and setpoint is None
             if held_at_estop is None:
                 held_at_estop = valve
-            assert valve == held_at_estop  # the valve as the lift left it: the device stays held
+            assert valve == held_at_estop  # the valve as the place move left it: the device stays held
     assert held_at_estop is True

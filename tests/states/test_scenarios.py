@@ -89,7 +89,7 @@ def test_on_a_fast_belt_devices_left_too_late_are_recorded_so_not_as_out_of_reac
     assert set(missed.values()) <= {MissReason.TOO_CLOSE.value, MissReason.ALREADY_PAST.value}, missed
 
 
-@pytest.mark.parametrize("gap_mm", [150.0, 200.0, 300.0])
+@pytest.mark.parametrize("gap_mm", [80.0, 150.0, 300.0])
 def test_a_thin_device_that_seals_only_on_the_retry_at_the_reach_s_end_is_a_recorded_miss_not_a_fault(
         gap_mm: float) -> None:
     # At 0.7 m/s the second device is gripped late in the window, at the belt's far lane; 4 mm tall, it seals only
@@ -104,7 +104,7 @@ def test_a_thin_device_that_seals_only_on_the_retry_at_the_reach_s_end_is_a_reco
     # Picked when the retry's seal still leaves a place move, else missed with that reason and left on the belt.
     assert outcome[2] in ((Outcome.PICKED, None), (Outcome.MISSED, MissReason.SEAL_OUT_OF_REACH))
     assert (devices[1].where is Where.IN_BIN) == (outcome[2][0] is Outcome.PICKED)
-    if gap_mm == 150.0:
+    if gap_mm == 80.0:  # (150 mm before #19 shortened the pick: the retry's seal then came too late too)
         assert outcome[2][1] is MissReason.SEAL_OUT_OF_REACH
     if gap_mm == 300.0:
         assert outcome[2][0] is Outcome.PICKED
@@ -227,7 +227,7 @@ def test_a_setpoint_outside_the_workspace_faults_the_cell_instead_of_reaching_th
 
 def test_after_an_e_stop_while_holding_a_device_the_reset_takes_it_to_the_bin() -> None:
     rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
-    assert rig.run_until(lambda: rig.state == "lift", 12.0)
+    assert rig.run_until(lambda: rig.state == "place", 12.0)
     rig.run(0.05)
     assert rig.plant.devices[0].where is Where.HELD
     rig.machine.request_estop()
