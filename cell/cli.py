@@ -65,8 +65,15 @@ def _cmd_config_check(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from cell.bench import BenchOptions, run
 
+    try:
+        robots = tuple(int(n) for n in args.robots.split(",")) if args.robots else ()
+    except ValueError:
+        robots = (0,)
+    if any(n < 1 for n in robots):
+        print(f"cell bench: --robots {args.robots!r} is not a list of robot counts such as 1,2,3", file=sys.stderr)
+        return 2
     return run(args.name, load_config(args.config), BenchOptions(points=args.points, seconds=args.seconds,
-               devices=args.devices, seed=args.seed, config_path=args.config), json_line=args.json)
+               devices=args.devices, seed=args.seed, config_path=args.config, robots=robots), json_line=args.json)
 
 
 def _cmd_dataset(args: argparse.Namespace) -> int:
@@ -345,6 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_bench.add_argument("--devices", type=int, default=None, help="vision, e2e: devices on the twin's belt "
                          "(default 30, e2e 20 a run)")
     p_bench.add_argument("--seed", type=int, default=77, help="vision: the belt's seed")
+    p_bench.add_argument("--robots", metavar="N,N,...", help="e2e: measure a line of each of these robot counts "
+                         "(1,2,3; default: the configuration's)")
     p_bench.set_defaults(func=_cmd_bench)
 
     p_vis = sub.add_parser("vision", help="the vision worker: lines in, pick jobs out")

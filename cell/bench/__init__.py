@@ -36,6 +36,7 @@ class BenchOptions:
     devices: int | None = None  # vision (default 30), e2e (default 20): devices on the twin's belt
     seed: int = 77  # vision: the belt's seed
     config_path: str | None = None  # the configuration file the processes a benchmark starts are given
+    robots: tuple[int, ...] = ()  # e2e: the robot counts of the lines to measure (empty: the configuration's)
 
 
 class BenchUnavailableError(RuntimeError):

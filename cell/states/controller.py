@@ -114,6 +114,7 @@ class Controller:
         self.units = [Unit(k, r, m, PointKinematics(geometry)) for k, (r, m) in enumerate(zip(io.robots, ms,
                                                                                             strict=True))]
         self.machine = ms[0]
+        self._states: list[str] = [str(m.state) for m in ms]  # filled in place when the line's state is asked
         self.tracker = tracker
         self.inputs = self.units[0].inputs
         self.last_result = ExchangeResult.OK
@@ -135,7 +136,12 @@ class Controller:
     @property
     def state(self) -> str:
         """The line's state (:func:`~cell.states.line.line_state`; a one-robot cell's: its machine's)."""
-        return line_state([u.machine.state for u in self.units])
+        units, states = self.units, self._states
+        if len(units) == 1:
+            return units[0].machine.state
+        for k in range(len(units)):
+            states[k] = units[k].machine.state
+        return line_state(states)
 
     def read(self, now_ns: int) -> None:
         """Exchange and decode."""
@@ -197,9 +203,13 @@ class Controller:
             self.on_reset()
 
     def _command_from(self, source: CommandSource, now_ns: int) -> None:
-        m = self.machine
         state = self.state
-        cmd = source.take_command(now_ns, state, m.fault_reason)
+        fault = ""
+        for u in self.units:  # the first robot's fault (no allocation: polled every cycle)
+            if u.machine.fault_reason:
+                fault = u.machine.fault_reason
+                break
+        cmd = source.take_command(now_ns, state, fault)
         if cmd is not None:
             who = cmd.client or getattr(source, "name", type(source).__name__)
             if cmd.command == "acknowledge":

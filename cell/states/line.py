@@ -50,8 +50,10 @@ def line_state(states: Sequence[str]) -> str:
     paused that any robot is in, else the first robot's that is picking, else idle. One robot: its state."""
     if len(states) == 1:
         return states[0]
-    for s in _SEVERITY:
+    for s in _SEVERITY:  # no allocation: the controller asks every cycle
         if s in states:
             return s
-    busy = [s for s in states if s != S.IDLE]
-    return busy[0] if busy else S.IDLE
+    for state in states:
+        if state != S.IDLE:
+            return state
+    return S.IDLE

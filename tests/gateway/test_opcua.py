@@ -97,6 +97,9 @@ def test_a_client_reads_the_packml_state_and_counters_and_commands_only_with_cre
             assert await _until(state.read_value, lambda v: v == PackMLState.EXECUTE) == PackMLState.EXECUTE
             picked = await child("Cell", "Counters", "Picked")
             assert await _until(picked.read_value, lambda v: v >= 1) >= 1
+            robot_picked = await child("Cell", "Robots", "Robot1", "Picked")  # each robot's counters too
+            assert await _until(robot_picked.read_value, lambda v: v >= 1) >= 1
+            assert await (await child("Cell", "Robots", "Robot1", "State")).read_value() != ""
             assert await (await child("Cell", "Status", "Connected")).read_value() is True
             hold = await child("Cell", "PackML", "Hold")
             with pytest.raises(ua.uaerrors.BadUserAccessDenied):
