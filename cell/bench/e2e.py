@@ -89,7 +89,8 @@ def plot_lines(lines: list[dict[str, Any]], path: Path) -> str:
     a.set(xlabel="robots on the line", ylabel="largest belt speed, m/s", title="at a 300 mm pitch",
           xticks=n)
     b.plot(n, spacing, "o-", color="tab:orange")
-    b.set(xlabel="robots on the line", ylabel="smallest spacing, mm", title="at 0.35 m/s", xticks=n)
+    b.set(xlabel="robots on the line", ylabel="smallest spacing, mm",
+          title=f"at 0.35 m/s (the sweep ends at {SPACINGS_MM[-1]:.0f} mm)", xticks=n)
     for ax in (a, b):
         ax.grid(alpha=0.3)
     fig.suptitle(f"every battery device removed (lockstep, {lines[0]['devices']} devices a run)")

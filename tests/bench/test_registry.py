@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -28,6 +29,24 @@ def test_the_e2e_table_is_the_one_the_command_printed_before() -> None:
                                  "  belt 0.35 m/s  spacing   300 mm  removed 14/14  false picks 0\n"
                                  "largest belt speed at 100 %: 0.35 m/s; smallest spacing at 0.35 m/s: None mm "
                                  "(20 devices per run)")
+
+
+def test_the_e2e_table_of_several_lines_gives_each_count_s_limits_and_its_plot(tmp_path: Path) -> None:
+    from cell.bench.e2e import format_table, plot_lines
+
+    def line(robots: int, speed: float, spacing: float) -> dict[str, Any]:
+        row = {"robots": robots, "belt_speed_m_s": 0.35, "spacing_mm": 300.0, "battery_devices": 14,
+               "removed": 14, "false_picks": 0}
+        return {"robots": robots, "runs": [row], "max_belt_speed_m_s": speed, "min_spacing_mm": spacing,
+                "devices": 20}
+
+    lines = [line(1, 0.5, 180.0), line(2, 0.85, 120.0)]
+    png = plot_lines(lines, tmp_path / "e2e.png")
+    assert Path(png).stat().st_size > 5_000
+    text = format_table({"lines": lines, "devices": 20, "plot": png})
+    assert "1 robot(s):" in text and "2 robot(s):" in text and text.endswith(f"plot: {png}")
+    limits = [t for t in text.splitlines() if t.strip().startswith(("1 ", "2 ")) and "m/s" in t and "mm" in t]
+    assert [t.split()[:3] for t in limits] == [["1", "0.5", "m/s"], ["2", "0.85", "m/s"]]
 
 
 def test_the_vision_models_table_puts_the_target_on_the_sum() -> None:
