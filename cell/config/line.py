@@ -81,18 +81,18 @@ def working_volume(cfg: CellConfig, k: int) -> Volume:
                   p.y_mm + min(min(ys) - c, -arms), p.y_mm + max(max(ys) + c, arms))
 
 
-def line_problems(cfg: CellConfig) -> list[tuple[str, str]]:
+def line_problems(cfg: CellConfig, *, chain: bool = True) -> list[tuple[str, str]]:
     """What is wrong with the line's layout and wiring, as (setting, message) pairs; empty when it is sound.
 
     Robots must be listed upstream first, each robot's slaves must be in the chain (3 drives and an I/O
-    terminal per robot, one encoder), no two working volumes may meet, and every robot's pick window must
-    lie on the belt.
+    terminal per robot, one encoder; not checked without ``chain``), no two working volumes may meet, and every
+    robot's pick window must lie on the belt.
     """
     out: list[tuple[str, str]] = []
     n = cfg.robot_count
-    chain = cfg.ethercat.chain
-    drives, dios, encoders = chain.count("el7_drive"), chain.count("dio"), chain.count("encoder")
-    if drives != 3 * n or dios != n or encoders != 1:
+    kinds = cfg.ethercat.chain
+    drives, dios, encoders = kinds.count("el7_drive"), kinds.count("dio"), kinds.count("encoder")
+    if chain and (drives != 3 * n or dios != n or encoders != 1):
         out.append(("ethercat.chain", f"{n} robot(s) need {3 * n} drives, {n} I/O terminal(s) and one encoder; "
                                       f"the chain holds {drives}, {dios} and {encoders}"))
     places = cfg.placements()

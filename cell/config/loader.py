@@ -226,7 +226,10 @@ def _line_checks(cfg: CellConfig, data: Mapping[str, Any], problems: list[Config
                 problems.append(ConfigProblem(f"layout.{key}", f"[[line.robots]] places the robots and their bins: "
                                                                f"leave it out of [layout] (it says {layout[key]}, "
                                                                f"the first robot {theirs})"))
-    problems.extend(ConfigProblem(path, message) for path, message in line_problems(cfg))
+    # a one-robot configuration may describe any chain (an emulated network that is wrong on purpose, a bus
+    # scan): the controller refuses one it cannot run at start-up; a line's chain must hold its robots' slaves
+    problems.extend(ConfigProblem(path, message)
+                    for path, message in line_problems(cfg, chain=bool(cfg.line.robots)))
 
 
 def _first_robot_in_layout(cfg: CellConfig) -> CellConfig:

@@ -85,7 +85,7 @@ def build_controller(cfg: CellConfig, bus: Bus, jobs: JobSource, *, clock: Clock
     ``supervisor`` owns the bus's recovery (start it for a real-time run; without one, recovery after a reset
     runs inline in the cycle that asks for it, deterministic for lockstep runs and tests).
     """
-    problems = line_problems(cfg)
+    problems = line_problems(cfg, chain=False)  # the chain: attach_cell_io checks the bus's slaves themselves
     if problems:
         raise ValueError("the line's layout cannot run: " + "; ".join(f"{k}: {m}" for k, m in problems))
     io = attach_cell_io(cfg, bus)

@@ -56,7 +56,7 @@ def twin_process(cfg: CellConfig, opts: TwinOptions) -> int:
 
             pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
             try:
-                owned.enter_context(PlantLink.create(opts.link))
+                owned.enter_context(PlantLink.create(opts.link, robots=cfg.robot_count))
                 owned.enter_context(LineRingWriter.create(opts.lines, pixels, cfg.vision.line_slots))
             except FileExistsError as exc:
                 print(f"cell plant twin: {exc.filename or exc} exists already (another twin, or a leftover in "

@@ -132,11 +132,6 @@ def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, lo
     if why:
         print(why, file=sys.stderr)
         return 2
-    if not opts.lockstep and cfg.robot_count > 1:
-        # the plant link between the twin and the emulator carries one robot's wires (decision 0029)
-        print(f"cell run --sim: a line of {cfg.robot_count} robots runs --lockstep: the real-time plant link "
-              "carries one robot", file=log)
-        opts = replace(opts, lockstep=True)
     if not opts.lockstep and not realtime and (os.cpu_count() or 1) < REALTIME_MIN_CPUS:
         print(f"cell run --sim: {os.cpu_count()} CPU cannot hold the controller's 1 ms cycle beside the emulator, "
               "the plant twin and the vision worker in real time: running --lockstep (--realtime insists)",

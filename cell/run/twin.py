@@ -196,22 +196,32 @@ def plant_main(cfg: CellConfig, iface: str, control: str, lines: str, opts: SimO
 
 
 def link_slaves(cfg: CellConfig, models: Any, link: Any) -> Any:
-    """The emulator's side of a plant link: a per-period hook that puts the slaves' wires on the link and
-    takes the plant's answers (vacuum switch, belt speed) back."""
+    """The emulator's side of a plant link: a per-period hook that puts every robot's wires (its drives'
+    positions, its valve) and the encoder's count on the link and takes the plant's answers (each robot's
+    vacuum switch, the belt speed) back."""
     from cell.io.ethercat.fake.slave_models import DioSlave, DriveSlave, EncoderSlave
 
     drives = [m for m in models if isinstance(m, DriveSlave)]
-    dio = next(m for m in models if isinstance(m, DioSlave))
+    dios = [m for m in models if isinstance(m, DioSlave)]
     enc = next(m for m in models if isinstance(m, EncoderSlave))
-    bit = 1 << dio.wiring.valve_bit
+    if link.robots != len(dios) or len(drives) != 3 * len(dios):
+        raise ValueError(f"the plant link carries {link.robots} robot(s); the chain has {len(drives)} drives and "
+                         f"{len(dios)} I/O terminal(s)")
+    bits = [1 << dio.wiring.valve_bit for dio in dios]
+    actual = [0] * len(drives)
+    target = [0] * len(drives)
+    valves = [False] * len(dios)
 
     def on_tick(_dt_s: float, t_ns: int) -> None:
-        link.publish(t_ns, (drives[0].drive.position_actual, drives[1].drive.position_actual,
-                            drives[2].drive.position_actual),
-                     (drives[0].drive.target, drives[1].drive.target, drives[2].drive.target),
-                     bool(dio.outputs & bit), enc.position_counts)
+        for k, d in enumerate(drives):
+            actual[k] = d.drive.position_actual
+            target[k] = d.drive.target
+        for k, dio in enumerate(dios):
+            valves[k] = bool(dio.outputs & bits[k])
+        link.publish(t_ns, actual, target, valves, enc.position_counts)
         sealed, speed, _ = link.plant_inputs()
-        dio.wiring.item_sealed = sealed
+        for k, dio in enumerate(dios):
+            dio.wiring.item_sealed = sealed[k]
         enc.speed_mm_s = speed
 
     return on_tick
@@ -227,9 +237,14 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     from cell.sim.plantlink import LinkedSlaves, PlantLink
 
     link = PlantLink.attach(link_name)
+    if link.robots != cfg.robot_count:
+        print(f"plant twin: the link carries {link.robots} robot(s), the configuration names {cfg.robot_count}",
+              file=sys.stderr, flush=True)
+        link.close()
+        return 2
     slaves = LinkedSlaves(link, cfg.ethercat.valve_output_bit)
     ring = LineRingWriter.attach(lines)
-    plant = build_plant(cfg, slaves, opts, ring.write)
+    plant = build_plant(cfg, slaves.views() if cfg.robot_count > 1 else slaves, opts, ring.write)
     Path(control).unlink(missing_ok=True)
     ctrl = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     ctrl.bind(control)

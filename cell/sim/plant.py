@@ -127,21 +127,25 @@ class SimPlant:
     first; ``slaves`` then the slave models, each robot's ports taken from them); ``ports``, ``robot`` and the
     tracking log are the first robot's."""
 
-    def __init__(self, cfg: CellConfig, slaves: Sequence[SlaveModel] | PlantPorts,
+    def __init__(self, cfg: CellConfig, slaves: Sequence[SlaveModel] | Sequence[PlantPorts] | PlantPorts,
                  devices: Sequence[DeviceTruth], robot: RobotModel | Sequence[RobotModel], *, lines: Any = None,
                  line_sink: Callable[[Line], None] | None = None, belt_speed_mm_s: float | None = None) -> None:
         """``slaves``: the slave models (the emulator's or the fake bus's), or the ports of slaves elsewhere
-        (:class:`cell.sim.plantlink.LinkedSlaves`, one robot)."""
+        (:class:`cell.sim.plantlink.LinkedSlaves`: one robot's, or every robot's in robot order)."""
         self.cfg = cfg
         robots = list(robot) if isinstance(robot, Sequence) else [robot]
         if len(robots) != cfg.robot_count:
             raise ValueError(f"{len(robots)} robot twin(s) for {cfg.robot_count} configured robot(s)")
-        if isinstance(slaves, Sequence):
-            ports: list[PlantPorts] = [SlavePorts(slaves, k) for k in range(len(robots))]
-        elif len(robots) == 1:
-            ports = [slaves]
+        ports: list[PlantPorts]
+        if isinstance(slaves, Sequence) and all(isinstance(m, SlaveModel) for m in slaves):
+            models = [m for m in slaves if isinstance(m, SlaveModel)]
+            ports = [SlavePorts(models, k) for k in range(len(robots))]
+        elif isinstance(slaves, Sequence):
+            ports = [p for p in slaves if not isinstance(p, SlaveModel)]
         else:
-            raise ValueError("the ports of slaves elsewhere serve one robot; a line needs the slave models")
+            ports = [slaves]
+        if len(ports) != len(robots):
+            raise ValueError(f"ports for {len(ports)} robot(s), {len(robots)} robot twin(s)")
         self.arms = [_Arm(k, p, r) for k, (p, r) in enumerate(zip(ports, robots, strict=True))]
         self.ports: PlantPorts = ports[0]
         self.scalings = PositionScaling.for_arms(cfg.robot.drive)

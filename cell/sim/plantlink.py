@@ -8,25 +8,39 @@ count — and reads what the plant puts back: whether the cup holds an item (the
 speed (the conveyor's drive). The belt's travel is the encoder's: one integrator, so the X-ray lines, the
 robot's belt and the controller's tracking agree.
 
-Layout (little-endian, 128 bytes): magic "CELLPLNK" | seq u64 | t_ns i64 | actual i64×3 | target i64×3 |
-valve u8, pad×7 | encoder counts f64 || sealed u8, pad×7 | belt speed f64 | plant seq u64.
-A reader copies the emulator's half and takes it if ``seq`` was the same before and after the copy.
+On a line of several robots it carries every robot's wires, and the vacuum switch of each back.
+
+Layout (little-endian): magic "CELLPLNK" | robots u32, pad×4 || seq u64 | t_ns i64 | encoder counts f64 |
+per robot: actual i64×3, target i64×3, valve u8, pad×7 || per robot: sealed u8, pad×7 | belt speed f64 |
+plant seq u64. A reader copies the emulator's half and takes it if ``seq`` was the same before and after the
+copy.
 """
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from typing import Any, Self
 
 from cell.io.links import shm as segments
 
 MAGIC = b"CELLPLNK"
-SIZE = 128
-_EMU = struct.Struct("<QqqqqqqqB7xd")  # seq, t, actual×3, target×3, valve, counts
-_EMU_AT = 8
-_PLANT = struct.Struct("<B7xdQ")  # sealed, belt speed, plant seq
-_PLANT_AT = _EMU_AT + _EMU.size
+_HEAD = struct.Struct("<I4x")  # robots
+_EMU_AT = 16
 _U64 = struct.Struct("<Q")
+_ROBOT_WIRES = 7  # actual×3, target×3, valve
+
+
+def _layout(robots: int) -> tuple[struct.Struct, struct.Struct]:
+    """The emulator's half and the plant's half for ``robots`` robots."""
+    return (struct.Struct("<Qqd" + "qqqqqqB7x" * robots),  # seq, t, counts, per robot: actual×3, target×3, valve
+            struct.Struct("<" + "B7x" * robots + "dQ"))  # per robot: sealed; belt speed, plant seq
+
+
+def link_size(robots: int) -> int:
+    """Bytes of a link for ``robots`` robots."""
+    emu, plant = _layout(robots)
+    return _EMU_AT + emu.size + plant.size
 
 
 class PlantLink(segments.Segment):
@@ -36,96 +50,131 @@ class PlantLink(segments.Segment):
         super().__init__(shm, owner=owner)
         if bytes(self._buf[:8]) != MAGIC:
             raise ValueError(f"shared memory {shm.name!r} is not a plant link")
+        (self.robots,) = _HEAD.unpack_from(self._buf, 8)
+        if not 1 <= self.robots <= 64 or len(self._buf) < link_size(self.robots):
+            raise ValueError(f"plant link {shm.name!r} says {self.robots} robots in {len(self._buf)} bytes")
+        self._emu, self._plant = _layout(self.robots)
+        self._plant_at = _EMU_AT + self._emu.size
         self._seq = 0
-        self._last: tuple[Any, ...] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0.0)
+        self._last: tuple[Any, ...] = (0, 0, 0.0) + (0, 0, 0, 0, 0, 0, 0) * self.robots
 
     @classmethod
-    def create(cls, name: str | None = None) -> Self:
-        """A new link (unlinked again on :meth:`close`)."""
-        shm = segments.create(name, SIZE)
+    def create(cls, name: str | None = None, robots: int = 1) -> Self:
+        """A new link for ``robots`` robots (unlinked again on :meth:`close`)."""
+        size = link_size(robots)
+        shm = segments.create(name, size)
         assert shm.buf is not None
-        shm.buf[:SIZE] = bytes(SIZE)
+        shm.buf[:size] = bytes(size)
         shm.buf[:8] = MAGIC
+        _HEAD.pack_into(shm.buf, 8, robots)
         return cls(shm, owner=True)
 
-
     # --- the emulator's side --------------------------------------------------------------------------
-    def publish(self, t_ns: int, actual: tuple[int, int, int], target: tuple[int, int, int], valve: bool,
+    def publish(self, t_ns: int, actual: Sequence[int], target: Sequence[int], valve: bool | Sequence[bool],
                 encoder_counts: float) -> None:
-        """One period's wires, as the emulator's slaves drive them."""
+        """One period's wires, as the emulator's slaves drive them: every robot's three drives' actual and
+        target positions (3 per robot, in robot order) and its valve, and the encoder's count."""
+        valves = (valve,) if isinstance(valve, bool) else tuple(valve)
+        flat: list[Any] = []
+        for k in range(self.robots):
+            flat += (*actual[3 * k:3 * k + 3], *target[3 * k:3 * k + 3], int(valves[k]))
         self._seq += 1
         _U64.pack_into(self._buf, _EMU_AT, 0)
-        _EMU.pack_into(self._buf, _EMU_AT, 0, t_ns, *actual, *target, int(valve), encoder_counts)
+        self._emu.pack_into(self._buf, _EMU_AT, 0, t_ns, encoder_counts, *flat)
         _U64.pack_into(self._buf, _EMU_AT, self._seq)
 
-    def plant_inputs(self) -> tuple[bool, float, int]:
-        """(item held, belt speed mm/s, plant seq) as the plant last wrote them."""
-        sealed, speed, seq = _PLANT.unpack_from(self._buf, _PLANT_AT)
-        return bool(sealed), float(speed), int(seq)
+    def plant_inputs(self) -> tuple[tuple[bool, ...], float, int]:
+        """(each robot's item held, belt speed mm/s, plant seq) as the plant last wrote them."""
+        vals = self._plant.unpack_from(self._buf, self._plant_at)
+        return tuple(bool(v) for v in vals[:self.robots]), float(vals[-2]), int(vals[-1])
 
     # --- the plant's side -----------------------------------------------------------------------------
     def wires(self) -> tuple[Any, ...]:
-        """(seq, t_ns, actual×3, target×3, valve, encoder counts): the emulator's latest whole write."""
+        """(seq, t_ns, encoder counts, then per robot actual×3, target×3, valve): the emulator's latest whole
+        write."""
         for _ in range(8):
             a = _U64.unpack_from(self._buf, _EMU_AT)[0]
-            vals = _EMU.unpack_from(self._buf, _EMU_AT)
+            vals = self._emu.unpack_from(self._buf, _EMU_AT)
             b = _U64.unpack_from(self._buf, _EMU_AT)[0]
             if a == b and a != 0:
                 self._last = vals
                 return vals
         return self._last
 
-    def set_plant(self, sealed: bool, belt_speed_mm_s: float, seq: int) -> None:
-        """What the plant puts on the wires: the vacuum switch and the belt speed."""
-        _PLANT.pack_into(self._buf, _PLANT_AT, int(sealed), belt_speed_mm_s, seq)
+    def set_plant(self, sealed: Sequence[bool], belt_speed_mm_s: float, seq: int) -> None:
+        """What the plant puts on the wires: each robot's vacuum switch and the belt speed."""
+        self._plant.pack_into(self._buf, self._plant_at, *(int(x) for x in sealed), belt_speed_mm_s, seq)
+
+
+class _Shared:
+    """What the robots' views of one link share: the last wires taken, the answers waiting to be pushed."""
+
+    def __init__(self, link: PlantLink) -> None:
+        self.link = link
+        self.wires: tuple[Any, ...] = link.wires()
+        self.sealed = [False] * link.robots
+        self.belt_speed = 0.0
+        self.seq = 0
 
 
 class LinkedSlaves:
-    """The plant's :class:`~cell.io.ethercat.fake.ports.PlantPorts` on the slaves at the other end of a
-    :class:`PlantLink`. :meth:`refresh` takes the emulator's latest wires (what the reads return until the
-    next refresh); the writes are kept here until :meth:`push` puts them on the link. ``valve_bit`` is not
-    needed (the link carries the valve's output as a flag) and is accepted for the callers that pass it."""
+    """The plant's :class:`~cell.io.ethercat.fake.ports.PlantPorts` of robot ``robot`` on the slaves at the
+    other end of a :class:`PlantLink`. :meth:`refresh` takes the emulator's latest wires (what the reads of
+    every robot's view return until the next refresh); the writes are kept until :meth:`push` puts them on
+    the link. :meth:`views` gives every robot's view of the same link. ``valve_bit`` is not needed (the link
+    carries the valve's output as a flag) and is accepted for the callers that pass it."""
 
-    def __init__(self, link: PlantLink, valve_bit: int = 0) -> None:
+    def __init__(self, link: PlantLink, valve_bit: int = 0, *, robot: int = 0, shared: _Shared | None = None) -> None:
         self.link = link
-        self.wires: tuple[Any, ...] = link.wires()
-        self.sealed = False
-        self.belt_speed = 0.0
-        self._seq = 0
+        self.robot = robot
+        self._shared = shared if shared is not None else _Shared(link)
+        self._at = 3 + _ROBOT_WIRES * robot
+
+    def views(self) -> list[LinkedSlaves]:
+        """Every robot's ports on this link (this one first when it is robot 0's)."""
+        return [self if k == self.robot else LinkedSlaves(self.link, robot=k, shared=self._shared)
+                for k in range(self.link.robots)]
+
+    @property
+    def wires(self) -> tuple[Any, ...]:
+        """The emulator's wires at the last refresh."""
+        return self._shared.wires
 
     def refresh(self) -> tuple[int, int]:
-        """Take the emulator's latest period; returns (its seq, its t_ns)."""
-        self.wires = self.link.wires()
-        return int(self.wires[0]), int(self.wires[1])
+        """Take the emulator's latest period (for every robot's view); returns (its seq, its t_ns)."""
+        sh = self._shared
+        sh.wires = self.link.wires()
+        return int(sh.wires[0]), int(sh.wires[1])
 
     def push(self) -> None:
-        """Publish the vacuum switch and the belt speed."""
-        self._seq += 1
-        self.link.set_plant(self.sealed, self.belt_speed, self._seq)
+        """Publish every robot's vacuum switch and the belt speed."""
+        sh = self._shared
+        sh.seq += 1
+        self.link.set_plant(sh.sealed, sh.belt_speed, sh.seq)
 
     # --- PlantPorts ---------------------------------------------------------------------------------------
     def actual_counts(self, axis: int) -> int:
         """Where drive ``axis``'s motor stood at the last refresh (counts)."""
-        return int(self.wires[2 + axis])
+        return int(self._shared.wires[self._at + axis])
 
     def target_counts(self, axis: int) -> int:
         """What the master commanded drive ``axis`` at the last refresh (counts)."""
-        return int(self.wires[5 + axis])
+        return int(self._shared.wires[self._at + 3 + axis])
 
     @property
     def valve_on(self) -> bool:
         """Whether the valve's output was on at the last refresh."""
-        return bool(self.wires[8])
+        return bool(self._shared.wires[self._at + 6])
 
     @property
     def belt_counts(self) -> float:
         """The belt encoder's unwrapped count at the last refresh."""
-        return float(self.wires[9])
+        return float(self._shared.wires[2])
 
     def set_item_sealed(self, sealed: bool) -> None:
-        """Whether an item seals the cup (sent on the next push)."""
-        self.sealed = bool(sealed)
+        """Whether an item seals this robot's cup (sent on the next push)."""
+        self._shared.sealed[self.robot] = bool(sealed)
 
     def set_belt_speed(self, speed_mm_s: float) -> None:
         """The belt's speed (sent on the next push)."""
-        self.belt_speed = float(speed_mm_s)
+        self._shared.belt_speed = float(speed_mm_s)

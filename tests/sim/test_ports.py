@@ -100,6 +100,6 @@ def test_the_plant_twin_runs_on_linked_ports_as_on_the_models() -> None:
         assert plant.travel_mm == pytest.approx(20.0)
         assert list(plant.joint_targets_rad()) == pytest.approx([0.3, 0.3, 0.3], abs=1e-4)
         sealed, speed, _ = emu.plant_inputs()
-        assert sealed and speed == 250.0  # the valve was on, the robot's vacuum holds
+        assert sealed == (True,) and speed == 250.0  # the valve was on, the robot's vacuum holds
     finally:
         owner.close()
