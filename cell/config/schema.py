@@ -274,9 +274,9 @@ class CycleConfig:
     bad_wkc_limit: int = setting(3, 1, 1000, "more consecutive bad working counters than this make a "
                                  "bus fault")
     watchdog_overruns: int = setting(5, 1, 100000, "consecutive update overruns that make a safe stop")
-    wake_spin_ns: int = setting(300_000, 0, 1_000_000, "the loop sleeps until this long before each deadline, "
-                                "then spins (a VM wakes a halted CPU late by up to ~300 us; a PREEMPT_RT host "
-                                "needs ~20 us)")
+    wake_spin_ns: int = setting(100_000, 0, 1_000_000, "the loop sleeps until this long before each deadline, "
+                                "then spins (an idle VM CPU wakes late by up to ~300 us, a loaded one rarely; a "
+                                "PREEMPT_RT host needs ~20 us; decision 0031)")
 
     @property
     def period_s(self) -> float:

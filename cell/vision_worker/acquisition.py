@@ -151,6 +151,24 @@ def to_8bit(t: F32, t_min: float) -> NDArray[np.uint8]:
     return np.clip(np.rint(255.0 * (1.0 + a)), 0, 255).astype(np.uint8)
 
 
+def channels(t_he: F32, t_te: F32, t_8bit: float, *, with_ratio: bool) -> list[NDArray[np.uint8]]:
+    """``[to_8bit(t_he), to_8bit(t_te)]`` and, if ``with_ratio``, ``ratio_channel(t_he, t_te)``: the same
+    values, each logarithm taken once (the window's rows are mapped here as they arrive)."""
+    lhe = np.log(np.clip(t_he, 1e-6, 1.0))
+    lte = np.log(np.clip(t_te, 1e-6, 1.0))
+    floor = np.log(np.clip(np.full(1, t_8bit, dtype=np.float32), 1e-6, 1.0))[0]  # ln t_8bit as to_8bit rounds it
+    scale = np.float32(-math.log(t_8bit))
+    out = []
+    for lg in (lhe, lte):
+        a = np.maximum(lg, floor) / scale
+        out.append(np.clip(np.rint(255.0 * (1.0 + a)), 0, 255).astype(np.uint8))
+    if with_ratio:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(lte < math.log(0.98), lhe / lte, 0.0)
+        out.append(np.clip(np.rint(255.0 * r), 0, 255).astype(np.uint8))
+    return out
+
+
 def ratio_channel(t_he: F32, t_te: F32) -> NDArray[np.uint8]:
     """R = ln T_HE / ln T_TE scaled to 0..255 where the TE beam is attenuated by 2 % or more."""
     lte = np.log(np.clip(t_te, 1e-6, 1.0))
@@ -270,6 +288,10 @@ class Acquisition:
         self._buf_count = np.zeros(cap, dtype=np.int64)
         self._buf_t = np.zeros(cap, dtype=np.int64)
         self._buf_filled = np.zeros(cap, dtype=bool)
+        self._img = np.zeros((cap, self.out_pixels, 3 if with_ratio else 2), dtype=np.uint8)
+        self._mapped = 0  # rows whose 8-bit channels are in ``_img`` (each row is mapped once, not per window)
+        self._lo = np.float32(t_min)
+        self._hi = np.float32(1.5)
         self.rows = 0
         self._last_index: int | None = None
         self._last_count: int | None = None
@@ -322,45 +344,55 @@ class Acquisition:
             if a.shape != (n,):
                 return LineFlag.WRONG_LENGTH
         assert isinstance(te, np.ndarray)
-        if not te.any():
+        top = te.max()  # one pass: counting the saturated pixels only when there are any
+        if top == 0:
             return LineFlag.ALL_ZERO
-        if np.count_nonzero(te == COUNT_MAX) > self.saturated_fraction * n:
+        if top == COUNT_MAX and np.count_nonzero(te == COUNT_MAX) > self.saturated_fraction * n:
             return LineFlag.SATURATED
         return None
 
     def _normalise(self, he: NDArray[np.uint16], te: NDArray[np.uint16]) -> tuple[F32, F32]:
         c = self.cal
-        t_he = ((he.astype(np.float32) - c.dark_he) / self._den_he).astype(np.float32)
-        t_te = ((te.astype(np.float32) - c.dark_te) / self._den_te).astype(np.float32)
+        t_he = np.subtract(he, c.dark_he, dtype=np.float32)
+        t_te = np.subtract(te, c.dark_te, dtype=np.float32)
+        np.divide(t_he, self._den_he, out=t_he)
+        np.divide(t_te, self._den_te, out=t_te)
         if len(self._bad_idx):
             for t in (t_he, t_te):
                 t[self._bad_idx] = np.interp(self._bad_idx, self._good_idx, t[self._good_idx])
-        np.clip(t_he, self.t_min, 1.5, out=t_he)
-        np.clip(t_te, self.t_min, 1.5, out=t_te)
+        for t in (t_he, t_te):  # the clip to [t_min, 1.5], as two ufuncs (np.clip's wrapper costs more)
+            np.maximum(t, self._lo, out=t)
+            np.minimum(t, self._hi, out=t)
         return t_he, t_te
 
     def _add(self, t_he: F32, t_te: F32, encoder_count: int, t_ns: int, *, filled: bool) -> list[Window]:
         b = self.binning
-        if self._acc_n == 0:
-            self._acc_count, self._acc_t, self._acc_filled = encoder_count, t_ns, True
-        self._acc_he += t_he.reshape(-1, b).mean(axis=1)
-        self._acc_te += t_te.reshape(-1, b).mean(axis=1)
-        self._acc_filled &= filled
-        self._acc_n += 1
-        if self._acc_n < b:
-            return []
         row = self.rows % self.window_rows
-        self._buf_he[row] = self._acc_he / b
-        self._buf_te[row] = self._acc_te / b
+        if b == 1:  # a line is a row: no accumulation (the same values)
+            self._acc_count, self._acc_t, self._acc_filled = encoder_count, t_ns, filled
+            self._buf_he[row] = t_he
+            self._buf_te[row] = t_te
+        else:
+            if self._acc_n == 0:
+                self._acc_count, self._acc_t, self._acc_filled = encoder_count, t_ns, True
+            self._acc_he += t_he.reshape(-1, b).mean(axis=1)
+            self._acc_te += t_te.reshape(-1, b).mean(axis=1)
+            self._acc_filled &= filled
+            self._acc_n += 1
+            if self._acc_n < b:
+                return []
+            self._buf_he[row] = self._acc_he / b
+            self._buf_te[row] = self._acc_te / b
         if self.tracker is not None:  # a row of stand-in lines only is corrected but teaches nothing
             self._buf_he[row], self._buf_te[row] = self.tracker.correct(self._buf_he[row], self._buf_te[row],
                                                                         learn=not self._acc_filled)
         self._buf_count[row] = self._acc_count
         self._buf_t[row] = self._acc_t
         self._buf_filled[row] = self._acc_filled
-        self._acc_he[:] = 0.0
-        self._acc_te[:] = 0.0
-        self._acc_n = 0
+        if b > 1:
+            self._acc_he[:] = 0.0
+            self._acc_te[:] = 0.0
+            self._acc_n = 0
         self.rows += 1
         if self.rows >= self.window_rows and (self.rows - self.window_rows) % self.stride == 0:
             return [self._window()]
@@ -370,10 +402,12 @@ class Acquisition:
         first = self.rows - self.window_rows
         order = (np.arange(self.window_rows) + first) % self.window_rows
         t_he, t_te = self._buf_he[order], self._buf_te[order]
-        channels = [to_8bit(t_he, self.t_8bit), to_8bit(t_te, self.t_8bit)]
-        if self.with_ratio:
-            channels.append(ratio_channel(t_he, t_te))
-        image = np.stack(channels, axis=-1)
+        new = np.arange(max(self._mapped, first), self.rows) % self.window_rows  # rows no window mapped yet
+        for c, ch in enumerate(channels(self._buf_he[new], self._buf_te[new], self.t_8bit,
+                                        with_ratio=self.with_ratio)):
+            self._img[new, :, c] = ch
+        self._mapped = self.rows
+        image = self._img[order]
         w = Window(self._windows, first, t_he, t_te, image, self._buf_count[order].copy(), self._buf_t[order].copy(),
                    self._buf_filled[order].copy())
         self._windows += 1

@@ -142,3 +142,21 @@ def test_calibration_round_trips_and_garbage_is_refused(tmp_path) -> None:  # ty
     (tmp_path / "bad.npz").write_text("no")
     with pytest.raises(ValueError, match="not a detector calibration"):
         Calibration.load(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("binning", [1, 2])
+def test_every_window_image_is_the_8bit_map_of_its_own_transmissions(binning: int) -> None:
+    # The channels are mapped once per row as rows arrive, not per window: each window's image must still be
+    # exactly to_8bit / ratio_channel of the transmissions it carries, across the ring's wrap-around.
+    rng = np.random.default_rng(4)
+    acq = Acquisition(_flat_calibration(), binning=binning, window_rows=40, with_ratio=True)
+    windows = []
+    for k in range(400):
+        he = rng.integers(1, 1100, N).astype(np.uint16)
+        te = rng.integers(1, 1100, N).astype(np.uint16)
+        windows += acq.push(he, te, k, k, k)
+    assert len(windows) > 6
+    for w in windows:
+        assert np.array_equal(w.image[..., 0], to_8bit(w.t_he, acq.t_8bit))
+        assert np.array_equal(w.image[..., 1], to_8bit(w.t_te, acq.t_8bit))
+        assert np.array_equal(w.image[..., 2], ratio_channel(w.t_he, w.t_te))
