@@ -144,38 +144,43 @@ class Window:
     filled_rows: NDArray[np.bool_]  # rows made of stand-in lines only
 
 
-def to_8bit(t: F32, t_min: float) -> NDArray[np.uint8]:
-    """Log-transmission to 0..255 (see the module docstring); monotone non-decreasing in T."""
-    scale = -math.log(t_min)
-    a = np.log(np.clip(t, t_min, 1.0)) / scale  # 0 (open) to −1 (t_min)
+def _log_t(t: F32) -> F32:
+    """ln T, with T clipped to [1e-6, 1]."""
+    return np.log(np.clip(t, 1e-6, 1.0))
+
+
+def _8bit_of_log(log_t: F32, t_min: float) -> NDArray[np.uint8]:
+    """ln T (from :func:`_log_t`) to 0..255: 255 · (1 − ln T / ln t_min), clipped."""
+    floor = _log_t(np.full(1, t_min, dtype=np.float32))[0]  # ln t_min exactly as a clipped T's
+    a: F32 = np.maximum(log_t, floor) / np.float32(-math.log(t_min))  # 0 (open) to −1 (t_min)
     return np.clip(np.rint(255.0 * (1.0 + a)), 0, 255).astype(np.uint8)
 
 
-def channels(t_he: F32, t_te: F32, t_8bit: float, *, with_ratio: bool) -> list[NDArray[np.uint8]]:
-    """``[to_8bit(t_he), to_8bit(t_te)]`` and, if ``with_ratio``, ``ratio_channel(t_he, t_te)``: the same
-    values, each logarithm taken once (the window's rows are mapped here as they arrive)."""
-    lhe = np.log(np.clip(t_he, 1e-6, 1.0))
-    lte = np.log(np.clip(t_te, 1e-6, 1.0))
-    floor = np.log(np.clip(np.full(1, t_8bit, dtype=np.float32), 1e-6, 1.0))[0]  # ln t_8bit as to_8bit rounds it
-    scale = np.float32(-math.log(t_8bit))
-    out = []
-    for lg in (lhe, lte):
-        a = np.maximum(lg, floor) / scale
-        out.append(np.clip(np.rint(255.0 * (1.0 + a)), 0, 255).astype(np.uint8))
-    if with_ratio:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(lte < math.log(0.98), lhe / lte, 0.0)
-        out.append(np.clip(np.rint(255.0 * r), 0, 255).astype(np.uint8))
-    return out
+def _ratio_of_logs(log_he: F32, log_te: F32) -> NDArray[np.uint8]:
+    """ln T_HE / ln T_TE × 255 where ln T_TE < ln 0.98, else 0; clipped to 0..255."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(log_te < math.log(0.98), log_he / log_te, 0.0)
+    return np.clip(np.rint(255.0 * r), 0, 255).astype(np.uint8)
+
+
+def to_8bit(t: F32, t_min: float) -> NDArray[np.uint8]:
+    """Log-transmission to 0..255 (see the module docstring); monotone non-decreasing in T."""
+    return _8bit_of_log(_log_t(t), t_min)
 
 
 def ratio_channel(t_he: F32, t_te: F32) -> NDArray[np.uint8]:
     """R = ln T_HE / ln T_TE scaled to 0..255 where the TE beam is attenuated by 2 % or more."""
-    lte = np.log(np.clip(t_te, 1e-6, 1.0))
-    lhe = np.log(np.clip(t_he, 1e-6, 1.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(lte < math.log(0.98), lhe / lte, 0.0)
-    return np.clip(np.rint(255.0 * r), 0, 255).astype(np.uint8)
+    return _ratio_of_logs(_log_t(t_he), _log_t(t_te))
+
+
+def channels(t_he: F32, t_te: F32, t_8bit: float, *, with_ratio: bool) -> list[NDArray[np.uint8]]:
+    """``[to_8bit(t_he), to_8bit(t_te)]`` and, if ``with_ratio``, ``ratio_channel(t_he, t_te)``, each
+    logarithm taken once (the window's rows are mapped here as they arrive)."""
+    lhe, lte = _log_t(t_he), _log_t(t_te)
+    out = [_8bit_of_log(lhe, t_8bit), _8bit_of_log(lte, t_8bit)]
+    if with_ratio:
+        out.append(_ratio_of_logs(lhe, lte))
+    return out
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 
 from cell.io.links.jobs import BATTERY_CLASSES, Battery, Job
 from cell.io.links.scanner import FanBeam
+from cell.vision_worker.models.boxes import Detection
 
 
 def detection_rows(rows: int, *, first: bool = False, last: bool = False) -> tuple[int, int]:
@@ -76,16 +77,9 @@ class FusionSettings:
     # is fitted to the parts of its blob this wide (0: to the whole blob)
 
 
-@dataclass(frozen=True)
-class BatteryBox:
-    """A detection in one window: class index, score, box in window pixels (x across, y along rows)."""
-
-    cls: int
-    score: float
-    x0: float
-    y0: float
-    x1: float
-    y1: float
+BatteryBox = Detection
+"""A detection in one window: class index, score, box in window pixels (x across, y along rows); the
+decoder's own type, so a box is written down once."""
 
 
 @dataclass

@@ -54,7 +54,7 @@ def _boxes(heat: Any, reg: Any, stride: int, image: NDArray[np.uint8], threshold
         p = probabilities(image, [(d.x0, d.y0, d.x1, d.y1) for d in dets])
         dets = [Detection(d.cls, verified_score(d.score, float(q)), d.x0, d.y0, d.x1, d.y1)
                 for d, q in zip(dets, p, strict=True)]
-    return [BatteryBox(d.cls, d.score, d.x0, d.y0, d.x1, d.y1) for d in dets if d.score >= threshold]
+    return [d for d in dets if d.score >= threshold]
 
 
 class TorchModels:
