@@ -24,13 +24,14 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     its job (wall clock)."""
     from cell.vision_worker.fusion import belt_position_mm
     from cell.vision_worker.inference import device_threshold, load_models
+    from cell.vision_worker.models.regions import open_belt_skip
     from cell.vision_worker.pipeline import VisionPipeline
 
     scene = twin_scene(devices, seed)
     lines = list(scene_lines(scene, cfg, seed))
     cal = twin_calibration(cfg, seed)
     v = cfg.vision
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v))
     thr = v.score_threshold or device_threshold()
     models.run(np.zeros((876, 2000, 3), dtype=np.uint8))  # warm up
     pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)

@@ -344,6 +344,16 @@ class VisionConfig:
     flat_tracking_margin: float = setting(0.06, 0.001, 0.5, "a pixel sees open belt when its neighbourhood reads "
                                           "within this share of the open beam (thinner objects than that "
                                           "leak into the tracked flat)")
+    skip_open_belt: bool = setting(True, doc="run the detector and segmenter only on the parts of a window that "
+                                   "hold something, with a margin of open belt (most of a belt is empty); "
+                                   "false: every window whole")
+    open_belt_level: float = setting(2.0, 0.01, 254.0, "a 4 × 4 cell holds something where the mean of its "
+                                     "darker channel (HE or TE) reads this many 8-bit levels below open belt "
+                                     "(1 level: about 2.4 % attenuation)")
+    open_belt_min_cells: int = setting(2, 1, 256, "a 64-pixel block holds something when this many of its 4 × 4 "
+                                       "cells do (a bad pixel or a speck of dirt does not)")
+    open_belt_margin_px: int = setting(64, 0, 1024, "open belt the models see round what a part holds, binned "
+                                       "pixels (rounded up to 64-pixel blocks)")
     job_slots: int = setting(256, 4, 65536, "slots of the shared-memory job ring")
     line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
                               "(8192 = 9.4 s at 875 lines/s)")

@@ -304,6 +304,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
         load_models,
         run_worker,
     )
+    from cell.vision_worker.models.regions import open_belt_skip
 
     source, cal, meta, ring_reader = open_source(lines, cfg, devices=devices, seed=seed)
     if calibration:
@@ -313,7 +314,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     v = cfg.vision
     # the models first (seconds of CPU): a worker may be started before the controller that makes its job ring,
     # so that loading them never competes with the controller's start-up
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None)
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v))
     ring = None
     if jobs:
         ring = (JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from cell.vision_worker.fusion import BatteryBox
 from cell.vision_worker.models.boxes import Detection, decode, window_input
 from cell.vision_worker.models.crops import VerifierConfig, crops_of, verified_score
-from cell.vision_worker.models.masks import device_mask
+from cell.vision_worker.models.regions import OpenBeltSkip, Region, by_regions, content_regions, whole_window
 
 if TYPE_CHECKING:
     from cell.vision_worker.models.detector import Detector
@@ -57,11 +57,17 @@ def _boxes(heat: Any, reg: Any, stride: int, image: NDArray[np.uint8], threshold
     return [d for d in dets if d.score >= threshold]
 
 
+def _regions(image: NDArray[np.uint8], skip: OpenBeltSkip | None) -> list[Region]:
+    """The parts of ``image`` the networks run on: those that hold something, or the whole window."""
+    return whole_window(image) if skip is None else content_regions(image, skip)
+
+
 class TorchModels:
-    """The torch backend on ``threads`` intra-op threads."""
+    """The torch backend on ``threads`` intra-op threads; with ``skip``, the networks run only on the parts
+    of a window that hold something (:mod:`cell.vision_worker.models.regions`)."""
 
     def __init__(self, detector: Detector, segmenter: UNet, threshold: float, threads: int = 2,
-                 verifier: Verifier | None = None) -> None:
+                 verifier: Verifier | None = None, skip: OpenBeltSkip | None = None) -> None:
         import torch
 
         torch.set_num_threads(threads)
@@ -69,30 +75,37 @@ class TorchModels:
         self.segmenter = segmenter.eval()
         self.verifier = verifier.eval() if verifier is not None else None
         self.threshold = threshold
+        self.skip = skip
+
+    def _raw(self, part: NDArray[np.uint8]) -> tuple[Any, Any, NDArray[np.float32]]:
+        import torch
+
+        with torch.no_grad():
+            x = torch.from_numpy(window_input(part))
+            heat, reg = self.detector.forward_window(x)
+            logits = self.segmenter.forward_window(x)
+        return heat.numpy(), reg.numpy(), logits[0].numpy()
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """See :class:`WindowModels`."""
-        import torch
-
         from cell.vision_worker.models.verifier import battery_probabilities
 
         ver = self.verifier
-        with torch.no_grad():
-            x = torch.from_numpy(window_input(image))
-            heat, reg = self.detector.forward_window(x)
-            logits = self.segmenter.forward_window(x)
+        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.detector.config.stride)
         probabilities = None if ver is None else (lambda im, boxes: battery_probabilities(ver, im, boxes))
-        return (_boxes(heat, reg, self.detector.config.stride, image, self.threshold, probabilities),
-                device_mask(logits[0].numpy()))
+        return _boxes(heat, reg, self.detector.config.stride, image, self.threshold, probabilities), mask
 
 
 class OnnxModels:
     """The ONNX Runtime backend: sessions of the graphs at ``detector``, ``segmenter`` and (where given)
     ``verifier`` on ``threads`` intra-op threads; no torch (:func:`load_models` gives the shipped graphs, or
-    exports other checkpoints first)."""
+    exports other checkpoints first). With ``skip`` the detector and segmenter run only on the parts of a
+    window that hold something (:mod:`cell.vision_worker.models.regions`; their graphs must take any size),
+    the verifier on the whole window's crops as before."""
 
     def __init__(self, detector: Path, segmenter: Path, stride: int, threshold: float, threads: int = 2,
-                 verifier: Path | None = None, verifier_config: VerifierConfig | None = None) -> None:
+                 verifier: Path | None = None, verifier_config: VerifierConfig | None = None,
+                 skip: OpenBeltSkip | None = None) -> None:
         from cell.vision_worker.models.sessions import onnx_session
 
         self._det = onnx_session(detector, threads)
@@ -101,6 +114,7 @@ class OnnxModels:
         self.verifier_config = verifier_config or VerifierConfig()
         self.stride = stride
         self.threshold = threshold
+        self.skip = skip
 
     def probabilities(self, image: NDArray[np.uint8], boxes: Sequence[Sequence[float]]) -> NDArray[np.float32]:
         """The verifier's probability per box (:data:`Probabilities`)."""
@@ -111,13 +125,17 @@ class OnnxModels:
         p: NDArray[np.float32] = (1.0 / (1.0 + np.exp(-np.asarray(logits, np.float64)))).astype(np.float32)
         return p
 
-    def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
-        """See :class:`WindowModels`."""
-        x = window_input(image)
+    def _raw(self, part: NDArray[np.uint8]) -> tuple[Any, Any, NDArray[np.float32]]:
+        x = window_input(part)
         heat, reg = self._det.run(None, {"window": x})
         (logits,) = self._seg.run(None, {"window": x})
+        return heat, reg, logits[0]
+
+    def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
+        """See :class:`WindowModels`."""
+        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.stride)
         return (_boxes(heat, reg, self.stride, image, self.threshold,
-                       self.probabilities if self._ver is not None else None), device_mask(logits[0]))
+                       self.probabilities if self._ver is not None else None), mask)
 
 
 def _exported(model: Any, cache: Path, rows: int, cols: int) -> Path:
@@ -127,7 +145,8 @@ def _exported(model: Any, cache: Path, rows: int, cols: int) -> Path:
 
     cache.mkdir(parents=True, exist_ok=True)
     is_verifier = isinstance(model, Verifier)
-    path = cache / (f"{_model_key(model)}-verifier.onnx" if is_verifier else f"{_model_key(model)}-{rows}x{cols}.onnx")
+    path = cache / (f"{_model_key(model)}-verifier.onnx" if is_verifier else
+                    f"{_model_key(model)}-{rows}x{cols}-any.onnx")  # "-any": the graph takes any size
     if not path.exists():
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
         if is_verifier:
@@ -155,12 +174,15 @@ def _model_key(model: Any) -> str:
 
 def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None = None,
                 detector: str | Path | None = None, segmenter: str | Path | None = None,
-                verifier: str | Path | None = None, use_verifier: bool = True) -> WindowModels:
+                verifier: str | Path | None = None, use_verifier: bool = True,
+                skip: OpenBeltSkip | None = None) -> WindowModels:
     """The detector and segmenter (the shipped ones unless paths are given) on ``backend``, with the
     verifier ``verifier`` (checked against the detector) or, for the shipped detector, the shipped one where
     it ships (``use_verifier=False``: none); the score threshold defaults to the shipped device threshold
     (:func:`device_threshold`). ONNX with the shipped models runs their shipped graphs and needs no torch;
-    other checkpoints (or stale graphs) are exported once, with torch, into :func:`onnx_cache_dir`."""
+    other checkpoints (or stale graphs) are exported once, with torch, into :func:`onnx_cache_dir`. ``skip``:
+    run the detector and segmenter only where the window holds something (:class:`OpenBeltSkip`; ignored,
+    the whole window seen, for shipped graphs exported before their graphs took any size)."""
     from cell.vision_worker.models.shipped import shipped_graphs
 
     thr = threshold if threshold else device_threshold()
@@ -171,7 +193,7 @@ def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None
     if graphs is not None:
         ver_cfg = VerifierConfig(**graphs.verifier_config) if graphs.verifier_config else None
         return OnnxModels(graphs.detector, graphs.segmenter, graphs.stride, thr, threads,
-                          graphs.verifier if use_verifier else None, ver_cfg)
+                          graphs.verifier if use_verifier else None, ver_cfg, skip if graphs.any_size else None)
     from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
     from cell.vision_worker.models.shipped import load_shipped_verifier, load_verifier_for, shipped_path
 
@@ -184,13 +206,13 @@ def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None
     elif use_verifier and detector is None:
         ver = load_shipped_verifier()
     if backend == "torch":
-        return TorchModels(det, seg, thr, threads, verifier=ver)
+        return TorchModels(det, seg, thr, threads, verifier=ver, skip=skip)
     from cell.vision_worker.models.export import WINDOW_COLS, WINDOW_ROWS
 
     cache = onnx_cache_dir()
     return OnnxModels(_exported(det, cache, WINDOW_ROWS, WINDOW_COLS), _exported(seg, cache, WINDOW_ROWS, WINDOW_COLS),
                       det.config.stride, thr, threads, None if ver is None else _exported(ver, cache, 0, 0),
-                      None if ver is None else ver.config)
+                      None if ver is None else ver.config, skip)
 
 
 def device_threshold() -> float:

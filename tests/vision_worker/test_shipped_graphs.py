@@ -52,6 +52,15 @@ def test_the_shipped_graphs_are_current_exports_of_the_shipped_checkpoints() -> 
     (o_logits,) = onnx_session(graphs.segmenter, 1).run(None, {"window": x})
     assert np.abs(o_heat - heat.numpy()).max() < 1e-3 and np.abs(o_reg - reg.numpy()).max() < 1e-3
     assert np.abs(o_logits - logits.numpy()).max() < 1e-3
+    assert graphs.any_size  # and a part of a window, as the worker runs them where the belt holds something
+    part = np.ascontiguousarray(x[:, :, 128:448, 640:1300])
+    with torch.no_grad():
+        heat, reg = det.forward_window(torch.from_numpy(part))
+        logits = seg.forward_window(torch.from_numpy(part))
+    o_heat, o_reg = onnx_session(graphs.detector, 1).run(None, {"window": part})
+    (o_logits,) = onnx_session(graphs.segmenter, 1).run(None, {"window": part})
+    assert o_heat.shape == heat.shape and o_logits.shape == (1, 2, 320, 660)
+    assert np.abs(o_heat - heat.numpy()).max() < 1e-3 and np.abs(o_logits - logits.numpy()).max() < 1e-3
     assert graphs.verifier is not None
     ver = load_verifier(SHIPPED / "verifier.pt")
     crops = np.random.default_rng(2).random((5, 3, 64, 64), dtype=np.float32)

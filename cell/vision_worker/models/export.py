@@ -42,19 +42,24 @@ class _WindowHead(nn.Module):
 
 
 def export_onnx(model: Detector | UNet, path: str | Path, rows: int = WINDOW_ROWS, cols: int = WINDOW_COLS) -> Path:
-    """Write ``model`` (whole window in, its outputs out) to ``path`` as ONNX; returns the path."""
+    """Write ``model`` (a window in, its outputs out) to ``path`` as ONNX; returns the path. The graph takes
+    a window of any size (traced at ``rows`` × ``cols``), so the worker can run it on the parts of a window
+    that hold something (:mod:`.regions`)."""
     model.eval()
     example = torch.zeros(1, WINDOW_CHANNELS, rows, cols)  # the window, whatever the model reads of it
     names = ["heat", "reg"] if isinstance(model, Detector) else ["logits"]
     path = Path(path)
     head = _WindowHead(model).eval()
     with warnings.catch_warnings():
-        # The window's size is fixed in the graph on purpose (the tracer warns that it is), and the
-        # TorchScript-based exporter is the one asked for (torch warns that it is the legacy one).
+        # The TorchScript-based exporter is the one asked for (torch warns that it is the legacy one). The
+        # tracer warns where a size becomes a Python bool (``pad_to``'s "is there anything to pad"): the pad
+        # itself is traced from the shape, so it is right, zero or not, at any size (tested).
         warnings.filterwarnings("ignore", message="Converting a tensor to a Python")
         warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
         torch.onnx.export(head, (example,), str(path), input_names=["window"], output_names=names,
-                          opset_version=17, dynamo=False)
+                          opset_version=17, dynamo=False,
+                          dynamic_axes={"window": {2: "rows", 3: "cols"},
+                                        **{n: {2: f"{n}_rows", 3: f"{n}_cols"} for n in names}})
     return path
 
 
@@ -100,7 +105,8 @@ def export_shipped(shipped: Path | None = None) -> dict[str, Any]:
 
     shipped = shipped or SHIPPED
     det = load_detector(shipped / "detector.pt")
-    manifest: dict[str, Any] = {"window": [WINDOW_ROWS, WINDOW_COLS], "stride": det.config.stride, "graphs": {}}
+    manifest: dict[str, Any] = {"window": [WINDOW_ROWS, WINDOW_COLS], "any_size": True, "stride": det.config.stride,
+                                "graphs": {}}
     export_onnx(det, shipped / "detector.onnx")
     export_onnx(load_segmenter(shipped / "segmenter.pt"), shipped / "segmenter.onnx")
     kinds = ["detector", "segmenter"]

@@ -41,8 +41,9 @@ class ShippedGraphs:
     segmenter: Path
     verifier: Path | None
     stride: int  # the detector's output cell, window pixels
-    window: tuple[int, int]  # rows, cols the detector's and segmenter's graphs take
+    window: tuple[int, int]  # rows, cols of the worker's window (the graphs were traced at this size)
     verifier_config: dict[str, Any] | None  # the verifier's crop geometry (VerifierConfig's fields)
+    any_size: bool = False  # the detector's and segmenter's graphs take a window part of any size
 
 
 def shipped_graphs() -> ShippedGraphs | None:
@@ -65,7 +66,7 @@ def shipped_graphs() -> ShippedGraphs | None:
     return ShippedGraphs(SHIPPED / graphs["detector"]["file"], SHIPPED / graphs["segmenter"]["file"],
                          SHIPPED / ver["file"] if ver else None, int(m["stride"]), (int(m["window"][0]),
                                                                                    int(m["window"][1])),
-                         m.get("verifier"))
+                         m.get("verifier"), bool(m.get("any_size", False)))
 
 
 def shipped_path(kind: str) -> Path:

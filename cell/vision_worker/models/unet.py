@@ -81,9 +81,9 @@ class UNet(nn.Module):
     def forward_window(self, x: Tensor) -> Tensor:
         """A full window (B, C, H, W) in 0..1 → logits (B, outputs, H, W): reduce, segment, upsample."""
         s = self.config.scale
-        size = (int(x.shape[-2]), int(x.shape[-1]))
         logits = self.forward(F.avg_pool2d(x, s, s, ceil_mode=True) if s > 1 else x)
-        return F.interpolate(logits, size=size, mode="bilinear", align_corners=False) if s > 1 else logits
+        # the size as the tensor's own shape, not Python ints, so that an exported graph takes any window size
+        return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False) if s > 1 else logits
 
 
 def contact_target(ids: NDArray[np.integer], reach_px: int = CONTACT_PX) -> NDArray[np.bool_]:
