@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import minimum_filter1d, uniform_filter1d
+from scipy.ndimage import uniform_filter1d
 
 if TYPE_CHECKING:
     from cell.config.schema import CellConfig
@@ -205,6 +205,18 @@ class FlatTracking:
                              f"neighbourhood {self.neighbourhood_px} ≥ 1 and reach {self.reach_px} ≥ 0 px")
 
 
+def any_within(padded: NDArray[np.bool_], size: int, n: int) -> NDArray[np.bool_]:
+    """Whether any of ``padded[i:i + size]`` is set, for i in 0..n−1 (``len(padded)`` = n + size − 1): a
+    sliding OR of windows that double (log₂ size array operations; scipy's minimum filter cost 4× as much a
+    row here)."""
+    cover, a = 1, padded
+    while 2 * cover <= size:
+        a = a[:-cover] | a[cover:]
+        cover *= 2
+    out: NDArray[np.bool_] = a[:n] | a[size - cover:size - cover + n]
+    return out
+
+
 class FlatTracker:
     """The running flat-field correction of one detector's binned pixels (:class:`FlatTracking`).
 
@@ -221,6 +233,7 @@ class FlatTracker:
         self._local = np.empty(pixels, dtype=np.float32)
         self._weight = np.empty(pixels, dtype=np.float32)
         self._open = np.empty(pixels, dtype=np.bool_)
+        self._closed = np.empty(pixels + 2 * settings.reach_px, dtype=np.bool_)  # edges repeated ("nearest")
 
     def correct(self, t_he: F32, t_te: F32, *, learn: bool = True) -> tuple[F32, F32]:
         """``t_he`` and ``t_te`` (raw binned transmissions) divided by the correction; then, if ``learn``,
@@ -231,9 +244,14 @@ class FlatTracker:
         if not learn:
             return c_he, c_te
         local = uniform_filter1d(c_te, s.neighbourhood_px, mode="nearest", output=self._local)
-        if s.reach_px:
-            local = minimum_filter1d(self._local, 2 * s.reach_px + 1, mode="nearest", output=self._weight)
-        np.greater(local, np.float32(1.0 - s.margin), out=self._open)
+        if s.reach_px:  # open only where no neighbourhood within reach is closed (the minimum's test, on bools)
+            r, n = s.reach_px, len(local)
+            p = self._closed
+            np.less_equal(local, np.float32(1.0 - s.margin), out=p[r:r + n])
+            p[:r], p[r + n:] = p[r], p[r + n - 1]
+            np.logical_not(any_within(p, 2 * r + 1, n), out=self._open)
+        else:
+            np.greater(local, np.float32(1.0 - s.margin), out=self._open)
         # every pixel at once (no masked indexing: it costs more than the arithmetic): an open pixel's count
         # grows to ``rows`` and its mean moves by 1/count towards this row, a closed one's weight is 0
         seen, w = self._seen, self._weight

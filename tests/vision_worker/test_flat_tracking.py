@@ -124,3 +124,19 @@ def test_a_drifted_twin_detector_tracked_reads_the_device_as_a_detector_that_nev
     err_tracked = float(np.sqrt(np.mean((tracked[device] / truth[device] - 1.0) ** 2)))
     assert err_stale > 0.03
     assert err_tracked < 0.25 * err_stale
+
+
+@pytest.mark.parametrize("size", [1, 3, 5, 9, 15])
+def test_the_open_test_by_doubling_windows_is_scipys_minimum_filter_exactly(size: int) -> None:
+    from scipy.ndimage import minimum_filter1d
+
+    from cell.vision_worker.acquisition import any_within
+
+    rng = np.random.default_rng(size)
+    r = size // 2
+    for n in (1, 2, 7, 64, 2000):
+        local = rng.random(n).astype(np.float32)
+        padded = np.empty(n + 2 * r, bool)
+        padded[r:r + n] = local <= 0.7
+        padded[:r], padded[r + n:] = padded[r], padded[r + n - 1]
+        assert np.array_equal(~any_within(padded, size, n), minimum_filter1d(local, size, mode="nearest") > 0.7)
