@@ -17,6 +17,7 @@ from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibra
 DEVICES = 30  # devices on the twin's belt unless --devices says otherwise
 
 
+
 def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: str | None = None) -> dict[str, Any]:
     """The whole worker path (acquisition → models → fusion → jobs) on the twin's lines, rendered first so
     the twin's own cost is not counted: (1) as fast as it goes, the real-time factor = lines per second over
@@ -26,6 +27,7 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     from cell.vision_worker.inference import device_threshold, load_models
     from cell.vision_worker.models.regions import open_belt_skip
     from cell.vision_worker.pipeline import VisionPipeline
+    from cell.vision_worker.worker import IDLE_SLEEP_S, MAX_LINES_PER_STEP
 
     scene = twin_scene(devices, seed)
     lines = list(scene_lines(scene, cfg, seed))
@@ -37,40 +39,47 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
     t0 = time.perf_counter()
     jobs: list[Job] = []
-    for line in lines:
-        jobs += pipe.push(line)
+    for i in range(0, len(lines), MAX_LINES_PER_STEP):  # what a worker finds waiting when it is behind
+        jobs += pipe.push_lines(lines[i:i + MAX_LINES_PER_STEP])
     jobs += pipe.finish()
     dt = time.perf_counter() - t0
+    fast = pipe.stats
     pitch = cfg.detector.binned_pixel_mm
     line_rate = cfg.belt.speed_mm_s / pitch
     rtf = len(lines) / dt / line_rate
     truth = truth_records(scene)
     score = score_jobs(jobs, truth, cfg.belt.encoder_counts_per_mm)
-    # paced: lines at the line rate on the wall clock, each job's latency after its device's last line
+    # paced: each line arrives at its time on the wall clock; the worker takes what has arrived whenever it
+    # looks (after each block, or every 2 ms when idle); each job's latency after its device's last line
     pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)
     period = 1.0 / line_rate
-    pushed_at = np.zeros(len(lines))
     latencies: list[float] = []
     start = time.perf_counter()
-    for i, line in enumerate(lines):
-        delay = start + i * period - time.perf_counter()
-        if delay > 0:
-            time.sleep(delay)
-        pushed_at[i] = time.perf_counter()
-        for job in pipe.push(line):
+    i = 0
+    while i < len(lines):
+        due = min(len(lines), int((time.perf_counter() - start) / period) + 1)
+        if due <= i:
+            time.sleep(IDLE_SLEEP_S)
+            continue
+        block = lines[i:min(due, i + MAX_LINES_PER_STEP)]
+        i += len(block)
+        for job in pipe.push_lines(block):
             s, y = belt_position_mm(job, cfg.belt.encoder_counts_per_mm)
             dev = next((d for d in truth if d["box_mm"][0] <= s <= d["box_mm"][2]
                         and d["box_mm"][1] <= y <= d["box_mm"][3]), None)
             if dev is None:
                 continue
-            last = min(math.ceil(dev["box_mm"][2] / pitch), i)
-            latencies.append(1e3 * (time.perf_counter() - pushed_at[last]))
+            last = min(math.ceil(dev["box_mm"][2] / pitch), i - 1)
+            latencies.append(1e3 * (time.perf_counter() - (start + last * period)))
     lat = np.asarray(latencies) if latencies else np.asarray([math.nan])
     return {"realtime_factor": rtf, "lines": len(lines), "seconds": dt, "lines_per_s": len(lines) / dt,
             "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
             "latency_max_ms": float(np.max(lat)), "jobs": len(jobs), "battery_devices": score.battery_devices,
             "found": score.found, "false_picks": score.false_picks, "centre_rms_mm": score.centre_rms_mm,
-            "models_ms_per_window": 1e3 * pipe.stats.models_s / max(pipe.stats.windows, 1),
+            "models_ms_per_window": 1e3 * fast.models_s / max(fast.windows, 1),
+            "acquisition_us_per_line": 1e6 * fast.acquisition_s / max(fast.lines, 1),
+            "fusion_ms_per_window": 1e3 * fast.fusion_s / max(fast.windows, 1),
+            "networks_saw_share": fast.seen_share,
             "backend": backend or v.backend, "threads": v.threads, "devices": devices}
 
 
@@ -87,7 +96,9 @@ def format_table(bv: dict[str, Any]) -> str:
         f"{bv['backend']} on {bv['threads']} threads)\n",
         f"real-time factor       {bv['realtime_factor']:6.2f}x   (target >= 2, aim 4: "
         f"{'met' if bv['realtime_factor'] >= 2 else 'NOT MET'})",
-        f"models per window      {bv['models_ms_per_window']:6.1f} ms",
+        f"per stage              acquisition {bv['acquisition_us_per_line']:.1f} us a line, models "
+        f"{bv['models_ms_per_window']:.1f} ms and fusion {bv['fusion_ms_per_window']:.1f} ms a window; the "
+        f"networks saw {100 * bv['networks_saw_share']:.0f} % of the belt",
         f"latency last line->job p50 {bv['latency_p50_ms']:7.1f} ms   p99 {bv['latency_p99_ms']:7.1f} ms   "
         f"max {bv['latency_max_ms']:7.1f} ms",
         f"battery devices found  {bv['found']}/{bv['battery_devices']}, false picks {bv['false_picks']}, "

@@ -34,10 +34,12 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
@@ -146,21 +148,35 @@ class Window:
 
 def _log_t(t: F32) -> F32:
     """ln T, with T clipped to [1e-6, 1]."""
-    return np.log(np.clip(t, 1e-6, 1.0))
+    out: F32 = np.maximum(t, np.float32(1e-6))  # the clip as two ufuncs, in place (np.clip's wrapper costs more)
+    np.minimum(out, np.float32(1.0), out=out)
+    return np.log(out, out=out)
 
 
 def _8bit_of_log(log_t: F32, t_min: float) -> NDArray[np.uint8]:
     """ln T (from :func:`_log_t`) to 0..255: 255 · (1 − ln T / ln t_min), clipped."""
     floor = _log_t(np.full(1, t_min, dtype=np.float32))[0]  # ln t_min exactly as a clipped T's
-    a: F32 = np.maximum(log_t, floor) / np.float32(-math.log(t_min))  # 0 (open) to −1 (t_min)
-    return np.clip(np.rint(255.0 * (1.0 + a)), 0, 255).astype(np.uint8)
+    a: F32 = np.maximum(log_t, floor)
+    a /= np.float32(-math.log(t_min))  # 0 (open) to −1 (t_min)
+    a += np.float32(1.0)
+    a *= np.float32(255.0)
+    return _to_u8(a)
+
+
+def _to_u8(a: F32) -> NDArray[np.uint8]:
+    """``a`` rounded and clipped to 0..255 as uint8 (``a`` is overwritten)."""
+    np.rint(a, out=a)
+    np.maximum(a, np.float32(0.0), out=a)
+    np.minimum(a, np.float32(255.0), out=a)
+    return a.astype(np.uint8)
 
 
 def _ratio_of_logs(log_he: F32, log_te: F32) -> NDArray[np.uint8]:
     """ln T_HE / ln T_TE × 255 where ln T_TE < ln 0.98, else 0; clipped to 0..255."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(log_te < math.log(0.98), log_he / log_te, 0.0)
-    return np.clip(np.rint(255.0 * r), 0, 255).astype(np.uint8)
+        r: F32 = np.where(log_te < math.log(0.98), log_he / log_te, np.float32(0.0))
+    r *= np.float32(255.0)
+    return _to_u8(r)
 
 
 def to_8bit(t: F32, t_min: float) -> NDArray[np.uint8]:
@@ -206,14 +222,14 @@ class FlatTracking:
 
 
 def any_within(padded: NDArray[np.bool_], size: int, n: int) -> NDArray[np.bool_]:
-    """Whether any of ``padded[i:i + size]`` is set, for i in 0..n−1 (``len(padded)`` = n + size − 1): a
+    """Whether any of ``padded[..., i:i + size]`` is set, for i in 0..n−1 (the last axis is n + size − 1): a
     sliding OR of windows that double (log₂ size array operations; scipy's minimum filter cost 4× as much a
     row here)."""
     cover, a = 1, padded
     while 2 * cover <= size:
-        a = a[:-cover] | a[cover:]
+        a = a[..., :-cover] | a[..., cover:]
         cover *= 2
-    out: NDArray[np.bool_] = a[:n] | a[size - cover:size - cover + n]
+    out: NDArray[np.bool_] = a[..., :n] | a[..., size - cover:size - cover + n]
     return out
 
 
@@ -230,37 +246,52 @@ class FlatTracker:
         self.gain_te = np.ones(pixels, dtype=np.float32)
         self._seen = np.zeros(pixels, dtype=np.float32)  # open rows so far, capped at ``rows``
         self._rows = np.float32(settings.rows)
-        self._local = np.empty(pixels, dtype=np.float32)
-        self._weight = np.empty(pixels, dtype=np.float32)
-        self._open = np.empty(pixels, dtype=np.bool_)
-        self._closed = np.empty(pixels + 2 * settings.reach_px, dtype=np.bool_)  # edges repeated ("nearest")
 
     def correct(self, t_he: F32, t_te: F32, *, learn: bool = True) -> tuple[F32, F32]:
-        """``t_he`` and ``t_te`` (raw binned transmissions) divided by the correction; then, if ``learn``,
+        """``t_he`` and ``t_te`` (one raw binned row each) divided by the correction; then, if ``learn``,
         the correction updated from this row's open pixels."""
+        c_he, c_te = self.correct_rows(t_he[None], t_te[None], np.array([learn]))
+        return c_he[0], c_te[0]
+
+    def correct_rows(self, t_he: F32, t_te: F32, learn: NDArray[np.bool_]) -> tuple[F32, F32]:
+        """Rows (R, pixels) of raw binned transmissions, in order, divided by the correction as it stood
+        before the first of them; then the correction updated from each row with ``learn`` set, one after
+        another, from its open pixels. For one row this is :meth:`correct`; for a block of rows each is
+        divided by a correction at most R − 1 rows old (the correction's time constant is ``rows``)."""
         s = self.settings
         c_he = t_he / self.gain_he
         c_te = t_te / self.gain_te
-        if not learn:
+        if not learn.any():
             return c_he, c_te
-        local = uniform_filter1d(c_te, s.neighbourhood_px, mode="nearest", output=self._local)
+        local = uniform_filter1d(c_te, s.neighbourhood_px, axis=-1, mode="nearest")
         if s.reach_px:  # open only where no neighbourhood within reach is closed (the minimum's test, on bools)
-            r, n = s.reach_px, len(local)
-            p = self._closed
-            np.less_equal(local, np.float32(1.0 - s.margin), out=p[r:r + n])
-            p[:r], p[r + n:] = p[r], p[r + n - 1]
-            np.logical_not(any_within(p, 2 * r + 1, n), out=self._open)
+            r, n = s.reach_px, local.shape[-1]
+            p = np.empty((local.shape[0], n + 2 * r), dtype=np.bool_)  # the edges repeated ("nearest")
+            np.less_equal(local, np.float32(1.0 - s.margin), out=p[:, r:r + n])
+            p[:, :r], p[:, r + n:] = p[:, r:r + 1], p[:, r + n - 1:r + n]
+            is_open = ~any_within(p, 2 * r + 1, n)
         else:
-            np.greater(local, np.float32(1.0 - s.margin), out=self._open)
+            is_open = local > np.float32(1.0 - s.margin)
         # every pixel at once (no masked indexing: it costs more than the arithmetic): an open pixel's count
-        # grows to ``rows`` and its mean moves by 1/count towards this row, a closed one's weight is 0
-        seen, w = self._seen, self._weight
-        np.add(seen, self._open, out=seen)
+        # grows to ``rows`` and its mean moves by 1/count of its open rows' deviations (for one row exactly
+        # the running mean's step; over a block the running mean of its rows, and the exponential mean's
+        # step to first order once the count is capped), a closed one's weight is 0
+        learning = is_open & learn[:, None]
+        seen = self._seen
+        np.add(seen, np.add.reduce(learning, axis=0, dtype=np.float32), out=seen)
         np.minimum(seen, self._rows, out=seen)
-        np.divide(self._open, np.maximum(seen, np.float32(1.0)), out=w)
-        self.gain_he += w * (t_he - self.gain_he)
-        self.gain_te += w * (t_te - self.gain_te)
+        w = np.float32(1.0) / np.maximum(seen, np.float32(1.0))
+        self.gain_he += w * np.add.reduce((t_he - self.gain_he) * learning, axis=0)
+        self.gain_te += w * np.add.reduce((t_te - self.gain_te) * learning, axis=0)
         return c_he, c_te
+
+    @property
+    def rows_per_block(self) -> int:
+        """How many rows :meth:`correct_rows` may take at once and stay close to :meth:`correct` row by row:
+        a row moves a pixel's mean by 1/count of its deviation, so a block of count/64 rows leaves each row
+        divided by a mean at most 1/64 of a deviation stale. One row while the means are young (their first
+        64 rows: the identity and then the exact mean of a few rows), 32 once they hold 2048."""
+        return max(1, int(np.add.reduce(self._seen)) // (64 * len(self._seen)))
 
     @property
     def drift_rms(self) -> float:
@@ -323,41 +354,70 @@ class Acquisition:
     # --- per line --------------------------------------------------------------------------------
     def push(self, he: object, te: object, line_index: int, encoder_count: int, t_ns: int) -> list[Window]:
         """Take one detector line; returns the windows it completed (usually none)."""
+        return self.push_lines([(he, te, line_index, encoder_count, t_ns)])
+
+    def push_lines(self, lines: Sequence[tuple[object, object, int, int, int]]) -> list[Window]:
+        """Take detector lines (HE, TE, line index, encoder count, time), in order; returns the windows they
+        completed. The same as pushing them one by one (:meth:`push`), except that the flat-field tracking
+        divides a block of rows by its correction as it stood at the block's start: blocks of at most
+        :attr:`FlatTracker.rows_per_block` rows (one while the correction is young, 32 once it is not), so
+        that no row is divided by a mean more than 1/64 of a row's deviation stale. A worker that keeps
+        up takes a few lines a call; one that fell behind takes many, each for a fraction of the cost."""
         st = self.stats
-        st.lines += 1
-        out: list[Window] = []
-        if self._last_index is not None:
-            step = line_index - self._last_index
-            if step <= 0:
-                st.dropped += 1
-                st.flag(LineFlag.BACKWARDS)
-                return out
-            gap = step - 1
-            if self._last_count is not None and self.counts_per_line > 0:
-                count_gap = (encoder_count - self._last_count) // self.counts_per_line - 1
-                if count_gap > gap:
-                    st.flag(LineFlag.ENCODER_GAP)
-                    gap = count_gap
-            if step > 1:
-                st.flag(LineFlag.INDEX_GAP)
-            for k in range(gap):
-                c = (self._last_count or 0) + (k + 1) * self.counts_per_line
-                out += self._add(self._last_he, self._last_te, c, t_ns, filled=True)
+        good_he: list[NDArray[np.uint16]] = []
+        good_te: list[NDArray[np.uint16]] = []
+        source: list[int] = []  # per native line to add: its good line, or −1 − g: a stand-in for good line g
+        counts: list[int] = []
+        times: list[int] = []
+        for he, te, line_index, encoder_count, t_ns in lines:
+            st.lines += 1
+            if self._last_index is not None:
+                step = line_index - self._last_index
+                if step <= 0:
+                    st.dropped += 1
+                    st.flag(LineFlag.BACKWARDS)
+                    continue
+                gap = step - 1
+                if self._last_count is not None and self.counts_per_line > 0:
+                    count_gap = (encoder_count - self._last_count) // self.counts_per_line - 1
+                    if count_gap > gap:
+                        st.flag(LineFlag.ENCODER_GAP)
+                        gap = count_gap
+                if step > 1:
+                    st.flag(LineFlag.INDEX_GAP)
+                for k in range(gap):
+                    source.append(-len(good_he))  # stand-in for the last good line (−0: the one before)
+                    counts.append((self._last_count or 0) + (k + 1) * self.counts_per_line)
+                    times.append(t_ns)
+                    st.filled += 1
+            self._last_index = line_index
+            self._last_count = encoder_count
+            flag = self._check(he, te)
+            counts.append(encoder_count)
+            times.append(t_ns)
+            if flag is not None:
+                st.flag(flag)
                 st.filled += 1
-        self._last_index = line_index
-        self._last_count = encoder_count
-        flag = self._check(he, te)
-        if flag is not None:
-            st.flag(flag)
-            st.filled += 1
-            out += self._add(self._last_he, self._last_te, encoder_count, t_ns, filled=True)
-            return out
-        assert isinstance(he, np.ndarray) and isinstance(te, np.ndarray)
-        t_he, t_te = self._normalise(he, te)
-        self._last_he, self._last_te = t_he, t_te
-        st.good += 1
-        out += self._add(t_he, t_te, encoder_count, t_ns, filled=False)
-        return out
+                source.append(-len(good_he))
+                continue
+            assert isinstance(he, np.ndarray) and isinstance(te, np.ndarray)
+            good_he.append(he)
+            good_te.append(te)
+            source.append(len(good_he))
+            st.good += 1
+        if not source:
+            return []
+        # every line's transmissions: row 0 the last good line before this call, row g its good line g
+        t_he = np.empty((len(good_he) + 1, self.cal.pixels), dtype=np.float32)
+        t_te = np.empty_like(t_he)
+        t_he[0], t_te[0] = self._last_he, self._last_te
+        if good_he:
+            self._normalise(np.stack(good_he), np.stack(good_te), t_he[1:], t_te[1:])
+            self._last_he, self._last_te = t_he[-1].copy(), t_te[-1].copy()
+        src = np.array(source)
+        filled = src <= 0
+        pick = np.where(filled, -src, src)
+        return self._add_lines(t_he[pick], t_te[pick], counts, times, filled)
 
     def _check(self, he: object, te: object) -> LineFlag | None:
         n = self.cal.pixels
@@ -374,61 +434,90 @@ class Acquisition:
             return LineFlag.SATURATED
         return None
 
-    def _normalise(self, he: NDArray[np.uint16], te: NDArray[np.uint16]) -> tuple[F32, F32]:
+    def _normalise(self, he: NDArray[np.uint16], te: NDArray[np.uint16], t_he: F32 | None = None,
+                   t_te: F32 | None = None) -> tuple[F32, F32]:
+        """Lines (L, pixels) of counts, or one line, → transmissions (into ``t_he`` and ``t_te`` if given)."""
         c = self.cal
-        t_he = np.subtract(he, c.dark_he, dtype=np.float32)
-        t_te = np.subtract(te, c.dark_te, dtype=np.float32)
+        if t_he is None or t_te is None:
+            t_he, t_te = np.empty(he.shape, np.float32), np.empty(te.shape, np.float32)
+        np.subtract(he, c.dark_he, out=t_he, dtype=np.float32)
+        np.subtract(te, c.dark_te, out=t_te, dtype=np.float32)
         np.divide(t_he, self._den_he, out=t_he)
         np.divide(t_te, self._den_te, out=t_te)
         if len(self._bad_idx):
-            for t in (t_he, t_te):
+            for t in (*t_he.reshape(-1, he.shape[-1]), *t_te.reshape(-1, te.shape[-1])):
                 t[self._bad_idx] = np.interp(self._bad_idx, self._good_idx, t[self._good_idx])
         for t in (t_he, t_te):  # the clip to [t_min, 1.5], as two ufuncs (np.clip's wrapper costs more)
             np.maximum(t, self._lo, out=t)
             np.minimum(t, self._hi, out=t)
         return t_he, t_te
 
-    def _add(self, t_he: F32, t_te: F32, encoder_count: int, t_ns: int, *, filled: bool) -> list[Window]:
+    def _add_lines(self, t_he: F32, t_te: F32, counts: list[int], times: list[int], filled: NDArray[np.bool_]
+                   ) -> list[Window]:
+        """Native lines (L, pixels) of transmissions, in order, into binned rows; the windows completed."""
         b = self.binning
-        row = self.rows % self.window_rows
         if b == 1:  # a line is a row: no accumulation (the same values)
-            self._acc_count, self._acc_t, self._acc_filled = encoder_count, t_ns, filled
-            self._buf_he[row] = t_he
-            self._buf_te[row] = t_te
-        else:
+            return self._add_rows(t_he, t_te, np.array(counts, np.int64), np.array(times, np.int64), filled)
+        rows_he: list[F32] = []
+        rows_te: list[F32] = []
+        r_counts: list[int] = []
+        r_times: list[int] = []
+        r_filled: list[bool] = []
+        for k in range(len(t_he)):
             if self._acc_n == 0:
-                self._acc_count, self._acc_t, self._acc_filled = encoder_count, t_ns, True
-            self._acc_he += t_he.reshape(-1, b).mean(axis=1)
-            self._acc_te += t_te.reshape(-1, b).mean(axis=1)
-            self._acc_filled &= filled
+                self._acc_count, self._acc_t, self._acc_filled = counts[k], times[k], True
+            self._acc_he += t_he[k].reshape(-1, b).mean(axis=1)
+            self._acc_te += t_te[k].reshape(-1, b).mean(axis=1)
+            self._acc_filled &= bool(filled[k])
             self._acc_n += 1
             if self._acc_n < b:
-                return []
-            self._buf_he[row] = self._acc_he / b
-            self._buf_te[row] = self._acc_te / b
-        if self.tracker is not None:  # a row of stand-in lines only is corrected but teaches nothing
-            self._buf_he[row], self._buf_te[row] = self.tracker.correct(self._buf_he[row], self._buf_te[row],
-                                                                        learn=not self._acc_filled)
-        self._buf_count[row] = self._acc_count
-        self._buf_t[row] = self._acc_t
-        self._buf_filled[row] = self._acc_filled
-        if b > 1:
+                continue
+            rows_he.append(self._acc_he / np.float32(b))
+            rows_te.append(self._acc_te / np.float32(b))
+            r_counts.append(self._acc_count)
+            r_times.append(self._acc_t)
+            r_filled.append(self._acc_filled)
             self._acc_he[:] = 0.0
             self._acc_te[:] = 0.0
             self._acc_n = 0
-        self.rows += 1
-        if self.rows >= self.window_rows and (self.rows - self.window_rows) % self.stride == 0:
-            return [self._window()]
-        return []
+        if not rows_he:
+            return []
+        return self._add_rows(np.stack(rows_he), np.stack(rows_te), np.array(r_counts, np.int64),
+                              np.array(r_times, np.int64), np.array(r_filled))
+
+    def _add_rows(self, t_he: F32, t_te: F32, counts: NDArray[np.int64], times: NDArray[np.int64],
+                  filled: NDArray[np.bool_]) -> list[Window]:
+        """Binned rows (R, pixels) into the ring, tracked, in pieces that end where a window is complete."""
+        out: list[Window] = []
+        i, n = 0, len(t_he)
+        while i < n:
+            due = self.window_rows if self.rows < self.window_rows else \
+                self.rows + self.stride - (self.rows - self.window_rows) % self.stride  # rows at the next window
+            k = min(n - i, due - self.rows)
+            if self.tracker is not None:
+                k = min(k, self.tracker.rows_per_block)
+            at = np.arange(self.rows, self.rows + k) % self.window_rows
+            part_he, part_te = t_he[i:i + k], t_te[i:i + k]
+            if self.tracker is not None:  # a row of stand-in lines only is corrected but teaches nothing
+                part_he, part_te = self.tracker.correct_rows(part_he, part_te, ~filled[i:i + k])
+            self._buf_he[at] = part_he
+            self._buf_te[at] = part_te
+            self._buf_count[at] = counts[i:i + k]
+            self._buf_t[at] = times[i:i + k]
+            self._buf_filled[at] = filled[i:i + k]
+            self.rows += k
+            i += k
+            if self.rows == due:
+                out.append(self._window())
+        return out
 
     def _window(self) -> Window:
         first = self.rows - self.window_rows
         order = (np.arange(self.window_rows) + first) % self.window_rows
         t_he, t_te = self._buf_he[order], self._buf_te[order]
         new = np.arange(max(self._mapped, first), self.rows) % self.window_rows  # rows no window mapped yet
-        for c, ch in enumerate(channels(self._buf_he[new], self._buf_te[new], self.t_8bit,
-                                        with_ratio=self.with_ratio)):
-            self._img[new, :, c] = ch
+        planes = channels(self._buf_he[new], self._buf_te[new], self.t_8bit, with_ratio=self.with_ratio)
+        self._img[new] = cv2.merge(planes)  # interleaved at once: a third of three strided stores' time
         self._mapped = self.rows
         image = self._img[order]
         w = Window(self._windows, first, t_he, t_te, image, self._buf_count[order].copy(), self._buf_t[order].copy(),

@@ -23,7 +23,14 @@ from numpy.typing import NDArray
 from cell.vision_worker.fusion import BatteryBox
 from cell.vision_worker.models.boxes import Detection, decode, window_input
 from cell.vision_worker.models.crops import VerifierConfig, crops_of, verified_score
-from cell.vision_worker.models.regions import OpenBeltSkip, Region, by_regions, content_regions, whole_window
+from cell.vision_worker.models.regions import (
+    Coverage,
+    OpenBeltSkip,
+    Region,
+    by_regions,
+    content_regions,
+    whole_window,
+)
 
 if TYPE_CHECKING:
     from cell.vision_worker.models.detector import Detector
@@ -35,7 +42,9 @@ Probabilities = Callable[[NDArray[np.uint8], Sequence[Sequence[float]]], NDArray
 
 
 class WindowModels(Protocol):
-    """Detector and segmenter on one window."""
+    """Detector and segmenter on one window; ``coverage`` says how much of the windows they saw."""
+
+    coverage: Coverage
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """Battery boxes (window pixels, score ≥ the backend's threshold) and the device mask of an
@@ -76,6 +85,7 @@ class TorchModels:
         self.verifier = verifier.eval() if verifier is not None else None
         self.threshold = threshold
         self.skip = skip
+        self.coverage = Coverage()
 
     def _raw(self, part: NDArray[np.uint8]) -> tuple[Any, Any, NDArray[np.float32]]:
         import torch
@@ -91,7 +101,8 @@ class TorchModels:
         from cell.vision_worker.models.verifier import battery_probabilities
 
         ver = self.verifier
-        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.detector.config.stride)
+        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.detector.config.stride,
+                                     self.coverage)
         probabilities = None if ver is None else (lambda im, boxes: battery_probabilities(ver, im, boxes))
         return _boxes(heat, reg, self.detector.config.stride, image, self.threshold, probabilities), mask
 
@@ -115,6 +126,7 @@ class OnnxModels:
         self.stride = stride
         self.threshold = threshold
         self.skip = skip
+        self.coverage = Coverage()
 
     def probabilities(self, image: NDArray[np.uint8], boxes: Sequence[Sequence[float]]) -> NDArray[np.float32]:
         """The verifier's probability per box (:data:`Probabilities`)."""
@@ -133,7 +145,7 @@ class OnnxModels:
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """See :class:`WindowModels`."""
-        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.stride)
+        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.stride, self.coverage)
         return (_boxes(heat, reg, self.stride, image, self.threshold,
                        self.probabilities if self._ver is not None else None), mask)
 

@@ -36,6 +36,7 @@ class PipelineStats:
     models_s: float = 0.0
     fusion_s: float = 0.0
     window_ms: list[float] = field(default_factory=list)
+    seen_share: float = 1.0  # of the windows' pixels, the share the networks ran on (open belt skipped)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-able figures."""
@@ -92,11 +93,19 @@ class VisionPipeline:
 
     def push(self, line: Line) -> list[Job]:
         """Take one detector line; the jobs it completed (usually none)."""
+        return self.push_lines([line])
+
+    def push_lines(self, lines: Sequence[Line]) -> list[Job]:
+        """Take detector lines, in order, at once (what the worker found waiting: cheaper per line than one
+        by one, :meth:`Acquisition.push_lines`); the jobs they completed."""
+        if not lines:
+            return []
         if self._line0 is None:
-            self._line0 = line.line_index
-        self.stats.lines += 1
+            self._line0 = lines[0].line_index
+        self.stats.lines += len(lines)
         t0 = time.perf_counter()
-        windows = self.acquisition.push(line.he, line.te, line.line_index, line.encoder_count, line.t_ns)
+        windows = self.acquisition.push_lines([(ln.he, ln.te, ln.line_index, ln.encoder_count, ln.t_ns)
+                                               for ln in lines])
         self.stats.acquisition_s += time.perf_counter() - t0
         jobs: list[Job] = []
         for w in windows:
@@ -122,6 +131,7 @@ class VisionPipeline:
             self.stats.windows += 1
         t2 = time.perf_counter()
         self.stats.models_s += t1 - t0
+        self.stats.seen_share = self.models.coverage.share
         self.stats.fusion_s += t2 - t1
         self.stats.window_ms.append(1e3 * (t2 - t0))
         del self.stats.window_ms[:-1000]

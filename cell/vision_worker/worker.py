@@ -31,10 +31,19 @@ from typing import Any, Protocol
 from cell.config import CellConfig
 from cell.io.links.jobqueue import JobProducer
 from cell.io.links.jobs import Job
-from cell.io.links.lines import LineSource
+from cell.io.links.lines import Line, LineSource
 from cell.vision_worker.pipeline import VisionPipeline
 
 log = logging.getLogger("cell.vision")
+
+MAX_LINES_PER_STEP = 256
+"""Lines a worker takes at once at most: all that wait, when it is behind (each step's cost per line falls
+with the lines it takes, :meth:`VisionPipeline.push_lines`)."""
+
+IDLE_SLEEP_S = 0.01
+"""How long a worker that found no line sleeps before it looks again: about 9 lines come meanwhile at
+0.35 m/s, which it then takes at once for less than half the CPU a line of one taken alone costs (10 ms
+added to a job's latency of several hundred)."""
 
 
 class JobSink(Protocol):
@@ -111,15 +120,18 @@ class VisionWorker:
         self._windows_seen = 0
         self._waited: set[int] = set()
 
-    def step(self, now_ns: int, max_lines: int = 256) -> int:
-        """Process up to ``max_lines`` waiting lines and deliver what is ready; returns lines taken."""
-        n = 0
-        while n < max_lines:
+    def step(self, now_ns: int, max_lines: int = MAX_LINES_PER_STEP) -> int:
+        """Process up to ``max_lines`` waiting lines, all at once (:meth:`VisionPipeline.push_lines`), and
+        deliver what is ready; returns lines taken."""
+        lines: list[Line] = []
+        while len(lines) < max_lines:
             line = self.source.read()
             if line is None:
                 break
-            n += 1
-            jobs = self.pipeline.push(line)
+            lines.append(line)
+        n = len(lines)
+        if lines:
+            jobs = self.pipeline.push_lines(lines)
             if jobs:
                 self._backlog.extend(jobs)
             if self.checkpoint is not None and self.pipeline.stats.windows != self._windows_seen:
@@ -189,7 +201,7 @@ class VisionWorker:
 def run_worker(cfg: CellConfig, source: LineSource, pipeline: VisionPipeline, ring: JobProducer | None,
                sinks: list[JobSink], *, until_end: bool = False, stop: threading.Event | None = None,
                checkpoint: Callable[[int], None] | None = None, stats_path: str | Path | None = None,
-               clock: Callable[[], int] = time.monotonic_ns, idle_sleep_s: float = 0.002) -> WorkerStats:
+               clock: Callable[[], int] = time.monotonic_ns, idle_sleep_s: float = IDLE_SLEEP_S) -> WorkerStats:
     """Run the worker loop until ``stop`` is set, SIGTERM/SIGINT arrives or (``until_end``) the source has
     been empty for a while after lines came; writes its figures to ``stats_path`` every second."""
     stop = stop or threading.Event()

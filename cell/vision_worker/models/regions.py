@@ -124,19 +124,36 @@ def content_regions(image: NDArray[np.uint8], skip: OpenBeltSkip) -> list[Region
                   for x0, y0, x1, y1 in boxes)
 
 
+@dataclass
+class Coverage:
+    """How much of the windows the networks saw: pixels of the parts they ran on, and of the windows."""
+
+    seen_px: int = 0
+    window_px: int = 0
+
+    @property
+    def share(self) -> float:
+        """The share of the windows' pixels the networks saw (1.0 before any window)."""
+        return self.seen_px / self.window_px if self.window_px else 1.0
+
+
 RawModels = Callable[[NDArray[np.uint8]], tuple[Any, Any, NDArray[np.float32]]]
 """A backend's two networks on one (h, w, C) window part: heat logits (1, K, h', w') and reg (1, 4, h', w')
 on the detector's grid, and the segmenter's logits (K', h, w)."""
 
 
-def by_regions(image: NDArray[np.uint8], regions: list[Region], raw: RawModels, stride: int
-               ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_]]:
+def by_regions(image: NDArray[np.uint8], regions: list[Region], raw: RawModels, stride: int,
+               coverage: Coverage | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_]]:
     """The window's heat logits, reg and device mask, the networks run by ``raw`` on each of ``regions``
     only (:func:`content_regions`; each starting on the block grid): heat :data:`HEAT_FLOOR` and reg 0 on
     the detector's cells no part covers, the mask False there. The heat grid is what the detector gives for
     the whole window (⌈H/64⌉ · 64 / ``stride`` cells a side). Each part's mask is
-    :func:`~cell.vision_worker.models.masks.device_mask` of its own logits."""
+    :func:`~cell.vision_worker.models.masks.device_mask` of its own logits. ``coverage``, if given, counts
+    the pixels seen."""
     h, w = image.shape[:2]
+    if coverage is not None:
+        coverage.window_px += h * w
+        coverage.seen_px += sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in regions)
     gh, gw = -(-h // BLOCK_PX) * BLOCK_PX // stride, -(-w // BLOCK_PX) * BLOCK_PX // stride
     heat: NDArray[np.float32] | None = None
     reg: NDArray[np.float32] | None = None
