@@ -20,6 +20,7 @@ from cell.io.links.jobs import FakeJobQueue
 from cell.run.assemble import build_controller, home_counts
 from cell.sim.lockstep import Device, LockstepPlant
 from cell.states.ledger import Outcome
+from cell.states.planner import Planner
 
 
 class LockstepCell:
@@ -32,7 +33,7 @@ class LockstepCell:
 
     def __init__(self, devices: Sequence[Device] = (), cfg: CellConfig | None = None, belt_speed_mm_s: float = 350.0,
                  queue_capacity: int = 64, endpoint: StatusEndpoint | None = None,
-                 commands: Sequence[CommandSource] = ()) -> None:
+                 commands: Sequence[CommandSource] = (), planner: Planner | None = None) -> None:
         self.cfg = cfg = cfg or CellConfig()
         self.bus = build_fake_bus(cfg, home_counts(cfg))
         self.bus.configure()
@@ -41,7 +42,7 @@ class LockstepCell:
         self.plant = LockstepPlant(cfg, self.bus, self.queue, list(devices), belt_speed_mm_s)
         self.clock = LockstepClock(0)
         parts = build_controller(cfg, self.bus, self.queue, clock=self.clock, commands=commands, endpoint=endpoint,
-                                 belt_speed=self.plant.set_belt_speed)
+                                 belt_speed=self.plant.set_belt_speed, planner=planner)
         self.parts = parts
         self.io = parts.io
         self.tracker = parts.tracker

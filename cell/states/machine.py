@@ -458,7 +458,11 @@ class PickCycle:
             a.place_start = start
             a.place_ticket = self.planner.submit(PlanRequest("place", start, pk.drop_point, speed))
         z = base + pk.lift_z[min(a.k, n - 1)]
-        self._set((self._track_x(), self.device_y(a.job), float(z)))
+        x = self._track_x()
+        if a.k >= n and x > min(self.scheduler.lift_end_max_x(a), pk.window_x_mm[1]):
+            self._hold()  # waiting for the place move at the reach's end: stay, never follow the belt out of it
+        else:
+            self._set((x, self.device_y(a.job), float(z)))
         a.k += 1
         if a.k < n:
             return

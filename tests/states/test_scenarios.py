@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -243,5 +244,51 @@ def test_devices_on_a_belt_at_twice_the_papers_speed_are_picked() -> None:
     devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-900.0, y_mm=300.0)]
     rig = Rig(devices, belt_speed_mm_s=700.0)
     assert rig.run_until(lambda: len(rig.machine.ledger) == 2, 10.0)
+    assert rig.picked() == [1, 2], rig.missed()
+    assert all(d.where is Where.IN_BIN for d in devices)
+
+
+class _LatePlanner:
+    """The inline planner, with the answers to requests made while ``late()`` holds back ``late_polls``
+    polls: a planner process on a loaded host."""
+
+    def __init__(self, cfg: CellConfig, late_polls: int, late: Callable[[], bool]) -> None:
+        from cell.states.planner import InlinePlanner
+
+        self.inner = InlinePlanner(cfg)
+        self.late_polls = late_polls
+        self.late = late
+        self._waits: dict[int, int] = {}
+
+    def submit(self, request: object) -> int:
+        ticket = self.inner.submit(request)  # type: ignore[arg-type]
+        if self.late():
+            self._waits[ticket] = self.late_polls
+        return ticket
+
+    def poll(self, ticket: int) -> object:
+        left = self._waits.get(ticket, 0)
+        if left > 0:
+            self._waits[ticket] = left - 1
+            return None
+        self._waits.pop(ticket, None)
+        return self.inner.poll(ticket)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def test_a_place_move_that_comes_late_holds_the_cup_at_the_reach_s_end_instead_of_faulting() -> None:
+    """Waiting for its place move, the cup follows the belt only to the pick window's end: the wall-clock cell
+    on a loaded 2-core host once followed it out of the workspace at 0.7 m/s (a setpoint fault)."""
+    cfg = CellConfig()
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-500.0, y_mm=300.0)]  # the 2nd gripped late
+    rigs: list[Rig] = []
+    late = _LatePlanner(cfg, 450, lambda: bool(rigs) and rigs[0].state == "lift")  # the place move of a lift
+    rig = Rig(devices, belt_speed_mm_s=700.0, planner=late)  # type: ignore[arg-type]
+    rigs.append(rig)
+    assert rig.run_until(lambda: len(rig.machine.ledger) == 2, 12.0), (rig.states_seen, rig.machine.fault_reason)
+    assert "fault" not in rig.states_seen, rig.machine.fault_reason
+    assert rig.controller.setpoint_faults == 0
     assert rig.picked() == [1, 2], rig.missed()
     assert all(d.where is Where.IN_BIN for d in devices)
