@@ -15,6 +15,8 @@ from cell.io.links.jobs import Job
 from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
 
 DEVICES = 30  # devices on the twin's belt unless --devices says otherwise
+RTF_TARGET = 8.0  # issue #20: eight times real time on two cores (2 before it)
+LATENCY_P99_TARGET_MS = 600.0  # issue #20: a device's last line to its job
 
 
 
@@ -44,6 +46,7 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     jobs += pipe.finish()
     dt = time.perf_counter() - t0
     fast = pipe.stats
+    stages = _stages(pipe)
     pitch = cfg.detector.binned_pixel_mm
     line_rate = cfg.belt.speed_mm_s / pitch
     rtf = len(lines) / dt / line_rate
@@ -80,7 +83,25 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
             "acquisition_us_per_line": 1e6 * fast.acquisition_s / max(fast.lines, 1),
             "fusion_ms_per_window": 1e3 * fast.fusion_s / max(fast.windows, 1),
             "networks_saw_share": fast.seen_share,
+            "stages_ms_per_window": stages,
             "backend": backend or v.backend, "threads": v.threads, "devices": devices}
+
+
+def _stages(pipe: Any) -> dict[str, float]:
+    """Milliseconds a window per stage of the worker's path (each window: 438 new lines of the belt)."""
+    n = max(pipe.stats.windows, 1)
+    acq, m = pipe.acquisition.stats, pipe.models.stats
+    return {k: round(1e3 * v / n, 2) for k, v in {
+        "lines (checks, normalisation, binning, flat tracking)": pipe.stats.acquisition_s - acq.windows_s,
+        "8-bit map and windows": acq.windows_s,
+        "finding the parts": m.parts_s,
+        "detector": m.detector_s,
+        "segmenter": m.segmenter_s,
+        "masks": m.masks_s,
+        "decoding": m.decode_s,
+        "verifier": m.verifier_s,
+        "fusion": pipe.stats.fusion_s,
+    }.items()}
 
 
 def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, Any]:
@@ -94,13 +115,15 @@ def format_table(bv: dict[str, Any]) -> str:
     return "\n".join([
         f"vision worker on the twin's lines ({bv['devices']} devices, {bv['lines']} lines, "
         f"{bv['backend']} on {bv['threads']} threads)\n",
-        f"real-time factor       {bv['realtime_factor']:6.2f}x   (target >= 2, aim 4: "
-        f"{'met' if bv['realtime_factor'] >= 2 else 'NOT MET'})",
+        f"real-time factor       {bv['realtime_factor']:6.2f}x   (target >= {RTF_TARGET:g}: "
+        f"{'met' if bv['realtime_factor'] >= RTF_TARGET else 'NOT MET'})",
+        f"latency last line->job p50 {bv['latency_p50_ms']:7.1f} ms   p99 {bv['latency_p99_ms']:7.1f} ms   "
+        f"max {bv['latency_max_ms']:7.1f} ms   (target p99 <= {LATENCY_P99_TARGET_MS:g} ms: "
+        f"{'met' if bv['latency_p99_ms'] <= LATENCY_P99_TARGET_MS else 'NOT MET'})",
         f"per stage              acquisition {bv['acquisition_us_per_line']:.1f} us a line, models "
         f"{bv['models_ms_per_window']:.1f} ms and fusion {bv['fusion_ms_per_window']:.1f} ms a window; the "
         f"networks saw {100 * bv['networks_saw_share']:.0f} % of the belt",
-        f"latency last line->job p50 {bv['latency_p50_ms']:7.1f} ms   p99 {bv['latency_p99_ms']:7.1f} ms   "
-        f"max {bv['latency_max_ms']:7.1f} ms",
+        *(f"  {name:54s} {ms:6.2f} ms a window" for name, ms in bv["stages_ms_per_window"].items()),
         f"battery devices found  {bv['found']}/{bv['battery_devices']}, false picks {bv['false_picks']}, "
         f"centre error RMS {bv['centre_rms_mm']:.2f} mm",
     ])

@@ -94,6 +94,7 @@ class DeviceTruth:
     scanned: bool = False
     gripped_at_s: float | None = None
     grip_error_mm: float | None = None
+    grip_offset_mm: tuple[float, float] | None = None  # the cup less the device at the grip: along, across the belt
     outcome: str = "upstream"  # upstream, on belt, held, in bin, dropped, passed
     robot: int | None = None  # which robot gripped it last (0: the upstream one)
 
@@ -268,6 +269,7 @@ class SimPlant:
         x, y, _z, _yaw = arm.robot.device_pose_belt(device_id)
         dev.gripped_at_s = self.time_s
         dev.grip_error_mm = float(math.hypot(cup[0] - x, cup[1] - y))
+        dev.grip_offset_mm = (float(cup[0] - x), float(cup[1] - y))
         dev.robot = arm.index
 
     def _track(self) -> None:

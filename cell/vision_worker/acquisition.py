@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,6 +127,7 @@ class AcquisitionStats:
     dropped: int = 0
     windows: int = 0
     flat_drift_rms: float = 0.0  # RMS of the tracked flat-field correction − 1 (0: none, or tracking off)
+    windows_s: float = 0.0  # seconds (perf_counter) spent mapping rows to 8 bits and cutting windows
 
     def flag(self, f: LineFlag, n: int = 1) -> None:
         """Count ``n`` lines with flag ``f``."""
@@ -512,6 +514,7 @@ class Acquisition:
         return out
 
     def _window(self) -> Window:
+        t0 = time.perf_counter()
         first = self.rows - self.window_rows
         order = (np.arange(self.window_rows) + first) % self.window_rows
         t_he, t_te = self._buf_he[order], self._buf_te[order]
@@ -526,6 +529,7 @@ class Acquisition:
         self.stats.windows += 1
         if self.tracker is not None:
             self.stats.flat_drift_rms = self.tracker.drift_rms
+        self.stats.windows_s += time.perf_counter() - t0
         return w
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -24,7 +25,7 @@ from cell.vision_worker.fusion import BatteryBox
 from cell.vision_worker.models.boxes import Detection, decode, window_input
 from cell.vision_worker.models.crops import VerifierConfig, crops_of, verified_score
 from cell.vision_worker.models.regions import (
-    Coverage,
+    ModelStats,
     OpenBeltSkip,
     Region,
     by_regions,
@@ -42,9 +43,10 @@ Probabilities = Callable[[NDArray[np.uint8], Sequence[Sequence[float]]], NDArray
 
 
 class WindowModels(Protocol):
-    """Detector and segmenter on one window; ``coverage`` says how much of the windows they saw."""
+    """Detector and segmenter on one window; ``stats`` says how much of the windows they saw and where their
+    time went."""
 
-    coverage: Coverage
+    stats: ModelStats
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """Battery boxes (window pixels, score ≥ the backend's threshold) and the device mask of an
@@ -53,22 +55,29 @@ class WindowModels(Protocol):
 
 
 def _boxes(heat: Any, reg: Any, stride: int, image: NDArray[np.uint8], threshold: float,
-           probabilities: Probabilities | None) -> list[BatteryBox]:
+           probabilities: Probabilities | None, stats: ModelStats) -> list[BatteryBox]:
     """Decoded boxes with a score ≥ ``threshold``; verified scores with a verifier's ``probabilities`` (a
     verified score √(s·p) ≥ t needs the detector's s ≥ t², so the detector is decoded down to t²)."""
     size = (int(image.shape[0]), int(image.shape[1]))
     decode_at = threshold * threshold if probabilities is not None else threshold
+    t0 = time.perf_counter()
     dets: list[Detection] = decode(heat, reg, stride, size=size, threshold=decode_at)[0]
+    t1 = time.perf_counter()
+    stats.decode_s += t1 - t0
     if probabilities is not None and dets:
         p = probabilities(image, [(d.x0, d.y0, d.x1, d.y1) for d in dets])
+        stats.verifier_s += time.perf_counter() - t1
         dets = [Detection(d.cls, verified_score(d.score, float(q)), d.x0, d.y0, d.x1, d.y1)
                 for d, q in zip(dets, p, strict=True)]
     return [d for d in dets if d.score >= threshold]
 
 
-def _regions(image: NDArray[np.uint8], skip: OpenBeltSkip | None) -> list[Region]:
-    """The parts of ``image`` the networks run on: those that hold something, or the whole window."""
-    return whole_window(image) if skip is None else content_regions(image, skip)
+def _parts(image: NDArray[np.uint8], skip: OpenBeltSkip | None, stats: ModelStats) -> list[Region]:
+    """The parts of ``image`` the networks run on: those that hold something, or the whole window (timed)."""
+    t0 = time.perf_counter()
+    parts = whole_window(image) if skip is None else content_regions(image, skip)
+    stats.parts_s += time.perf_counter() - t0
+    return parts
 
 
 class TorchModels:
@@ -85,15 +94,20 @@ class TorchModels:
         self.verifier = verifier.eval() if verifier is not None else None
         self.threshold = threshold
         self.skip = skip
-        self.coverage = Coverage()
+        self.stats = ModelStats()
 
     def _raw(self, part: NDArray[np.uint8]) -> tuple[Any, Any, NDArray[np.float32]]:
         import torch
 
+        st = self.stats
         with torch.no_grad():
             x = torch.from_numpy(window_input(part))
+            t0 = time.perf_counter()
             heat, reg = self.detector.forward_window(x)
+            t1 = time.perf_counter()
             logits = self.segmenter.forward_window(x)
+            st.segmenter_s += time.perf_counter() - t1
+            st.detector_s += t1 - t0
         return heat.numpy(), reg.numpy(), logits[0].numpy()
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
@@ -101,10 +115,10 @@ class TorchModels:
         from cell.vision_worker.models.verifier import battery_probabilities
 
         ver = self.verifier
-        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.detector.config.stride,
-                                     self.coverage)
+        parts = _parts(image, self.skip, self.stats)
+        heat, reg, mask = by_regions(image, parts, self._raw, self.detector.config.stride, self.stats)
         probabilities = None if ver is None else (lambda im, boxes: battery_probabilities(ver, im, boxes))
-        return _boxes(heat, reg, self.detector.config.stride, image, self.threshold, probabilities), mask
+        return _boxes(heat, reg, self.detector.config.stride, image, self.threshold, probabilities, self.stats), mask
 
 
 class OnnxModels:
@@ -126,7 +140,7 @@ class OnnxModels:
         self.stride = stride
         self.threshold = threshold
         self.skip = skip
-        self.coverage = Coverage()
+        self.stats = ModelStats()
 
     def probabilities(self, image: NDArray[np.uint8], boxes: Sequence[Sequence[float]]) -> NDArray[np.float32]:
         """The verifier's probability per box (:data:`Probabilities`)."""
@@ -138,16 +152,21 @@ class OnnxModels:
         return p
 
     def _raw(self, part: NDArray[np.uint8]) -> tuple[Any, Any, NDArray[np.float32]]:
+        st = self.stats
         x = window_input(part)
+        t0 = time.perf_counter()
         heat, reg = self._det.run(None, {"window": x})
+        t1 = time.perf_counter()
         (logits,) = self._seg.run(None, {"window": x})
+        st.segmenter_s += time.perf_counter() - t1
+        st.detector_s += t1 - t0
         return heat, reg, logits[0]
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """See :class:`WindowModels`."""
-        heat, reg, mask = by_regions(image, _regions(image, self.skip), self._raw, self.stride, self.coverage)
+        heat, reg, mask = by_regions(image, _parts(image, self.skip, self.stats), self._raw, self.stride, self.stats)
         return (_boxes(heat, reg, self.stride, image, self.threshold,
-                       self.probabilities if self._ver is not None else None), mask)
+                       self.probabilities if self._ver is not None else None, self.stats), mask)
 
 
 def _exported(model: Any, cache: Path, rows: int, cols: int) -> Path:

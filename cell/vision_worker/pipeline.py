@@ -131,7 +131,7 @@ class VisionPipeline:
             self.stats.windows += 1
         t2 = time.perf_counter()
         self.stats.models_s += t1 - t0
-        self.stats.seen_share = self.models.coverage.share
+        self.stats.seen_share = self.models.stats.share
         self.stats.fusion_s += t2 - t1
         self.stats.window_ms.append(1e3 * (t2 - t0))
         del self.stats.window_ms[:-1000]

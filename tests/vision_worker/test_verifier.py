@@ -67,6 +67,24 @@ def test_a_crop_is_centred_on_its_box_with_context_and_repeats_the_window_edge_w
     assert edge[32, :20, 0].min() == 200  # left of the window: its edge column repeated
 
 
+def test_a_crop_is_the_resized_square_of_clipped_indices_inside_across_and_outside_the_window_edges() -> None:
+    import cv2
+
+    rng = np.random.default_rng(4)
+    image = rng.integers(0, 256, (300, 500, 3), dtype=np.uint8)
+    cfg = VerifierConfig()
+    for _ in range(300):
+        x0, y0 = rng.uniform(-80, 580), rng.uniform(-80, 380)
+        box = (x0, y0, x0 + rng.uniform(0, 200), y0 + rng.uniform(0, 200))
+        side = max(cfg.min_side_px, cfg.context * max(box[2] - box[0], box[3] - box[1], 1.0) + 2 * cfg.margin_px)
+        n = max(2, round(side))
+        left, top = round((box[0] + box[2]) / 2 - n / 2), round((box[1] + box[3]) / 2 - n / 2)
+        ys = np.clip(np.arange(top, top + n), 0, 299)
+        xs = np.clip(np.arange(left, left + n), 0, 499)
+        want = cv2.resize(image[ys[:, None], xs[None, :]], (64, 64), interpolation=cv2.INTER_AREA)
+        assert np.array_equal(crop_box(image, box, cfg), want), box
+
+
 def test_the_crop_grows_with_the_box_but_never_below_its_least_side() -> None:
     image = (np.arange(400 * 400) % 251).astype(np.uint8).reshape(400, 400, 1).repeat(3, axis=2)
     cfg = VerifierConfig()

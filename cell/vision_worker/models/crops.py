@@ -43,9 +43,16 @@ def crop_box(image: U8, box: Sequence[float], config: VerifierConfig = VerifierC
     n = max(2, round(side))
     left, top = round((x0 + x1) / 2 - n / 2), round((y0 + y1) / 2 - n / 2)
     rows, cols = image.shape[:2]
-    ys = np.clip(np.arange(top, top + n), 0, rows - 1)
-    xs = np.clip(np.arange(left, left + n), 0, cols - 1)
-    patch = image[ys[:, None], xs[None, :]]
+    r0, r1, c0, c1 = max(top, 0), min(top + n, rows), max(left, 0), min(left + n, cols)
+    if r0 < r1 and c0 < c1:  # the part inside the window, its edge pixels repeated outside (a slice, not a gather)
+        patch = image[r0:r1, c0:c1]
+        if (r0, r1, c0, c1) != (top, top + n, left, left + n):
+            patch = np.asarray(cv2.copyMakeBorder(np.ascontiguousarray(patch), r0 - top, top + n - r1, c0 - left,
+                                                  left + n - c1, cv2.BORDER_REPLICATE), np.uint8)
+    else:
+        ys = np.clip(np.arange(top, top + n), 0, rows - 1)
+        xs = np.clip(np.arange(left, left + n), 0, cols - 1)
+        patch = image[ys[:, None], xs[None, :]]
     out = np.asarray(cv2.resize(patch, (config.crop_px, config.crop_px), interpolation=cv2.INTER_AREA), np.uint8)
     return out.reshape(config.crop_px, config.crop_px, -1)
 

@@ -14,6 +14,7 @@ whole window. Pure numpy and OpenCV; no torch.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -125,11 +126,19 @@ def content_regions(image: NDArray[np.uint8], skip: OpenBeltSkip) -> list[Region
 
 
 @dataclass
-class Coverage:
-    """How much of the windows the networks saw: pixels of the parts they ran on, and of the windows."""
+class ModelStats:
+    """What the models did with the windows: pixels of the parts they ran on and of the windows, and the
+    seconds (perf_counter) spent finding the parts, in each network, cutting the masks, decoding and in
+    the verifier."""
 
     seen_px: int = 0
     window_px: int = 0
+    parts_s: float = 0.0
+    detector_s: float = 0.0
+    segmenter_s: float = 0.0
+    masks_s: float = 0.0
+    decode_s: float = 0.0
+    verifier_s: float = 0.0
 
     @property
     def share(self) -> float:
@@ -143,17 +152,17 @@ on the detector's grid, and the segmenter's logits (K', h, w)."""
 
 
 def by_regions(image: NDArray[np.uint8], regions: list[Region], raw: RawModels, stride: int,
-               coverage: Coverage | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_]]:
+               stats: ModelStats | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.bool_]]:
     """The window's heat logits, reg and device mask, the networks run by ``raw`` on each of ``regions``
     only (:func:`content_regions`; each starting on the block grid): heat :data:`HEAT_FLOOR` and reg 0 on
     the detector's cells no part covers, the mask False there. The heat grid is what the detector gives for
     the whole window (⌈H/64⌉ · 64 / ``stride`` cells a side). Each part's mask is
-    :func:`~cell.vision_worker.models.masks.device_mask` of its own logits. ``coverage``, if given, counts
-    the pixels seen."""
+    :func:`~cell.vision_worker.models.masks.device_mask` of its own logits. ``stats``, if given, counts the
+    pixels seen and the time the masks took."""
     h, w = image.shape[:2]
-    if coverage is not None:
-        coverage.window_px += h * w
-        coverage.seen_px += sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in regions)
+    if stats is not None:
+        stats.window_px += h * w
+        stats.seen_px += sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in regions)
     gh, gw = -(-h // BLOCK_PX) * BLOCK_PX // stride, -(-w // BLOCK_PX) * BLOCK_PX // stride
     heat: NDArray[np.float32] | None = None
     reg: NDArray[np.float32] | None = None
@@ -168,7 +177,10 @@ def by_regions(image: NDArray[np.uint8], regions: list[Region], raw: RawModels, 
         ph, pw = min(hh.shape[2], gh - i), min(hh.shape[3], gw - j)
         heat[:, :, i:i + ph, j:j + pw] = hh[:, :, :ph, :pw]
         reg[:, :, i:i + ph, j:j + pw] = rr[:, :, :ph, :pw]
+        t0 = time.perf_counter()
         mask[r0:r1, c0:c1] = device_mask(np.asarray(logits, np.float32))
+        if stats is not None:
+            stats.masks_s += time.perf_counter() - t0
     if heat is None or reg is None:
         heat = np.full((1, len(BATTERY_CLASSES), gh, gw), HEAT_FLOOR, np.float32)
         reg = np.zeros((1, 4, gh, gw), np.float32)
