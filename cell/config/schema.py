@@ -352,8 +352,9 @@ class VisionConfig:
                                      "(1 level: about 2.4 % attenuation)")
     open_belt_min_cells: int = setting(2, 1, 256, "a 64-pixel block holds something when this many of its 4 × 4 "
                                        "cells do (a bad pixel or a speck of dirt does not)")
-    open_belt_margin_px: int = setting(64, 0, 1024, "open belt the models see round what a part holds, binned "
-                                       "pixels (rounded up to 64-pixel blocks)")
+    open_belt_margin_px: int = setting(128, 0, 1024, "open belt the models see round what a part holds, binned "
+                                       "pixels (rounded up to 64-pixel blocks; the detector's score of a small "
+                                       "cell still falls with 64, decision 0032)")
     job_slots: int = setting(256, 4, 65536, "slots of the shared-memory job ring")
     line_slots: int = setting(8192, 1024, 1 << 20, "detector lines the shared-memory line ring holds "
                               "(8192 = 9.4 s at 875 lines/s)")

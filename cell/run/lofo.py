@@ -88,6 +88,7 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
     from cell.sim.xray.devices import ALL_KINDS, LOOSE_CELL, Variety, holds_battery
     from cell.vision_worker.evaluate import evaluate_models
     from cell.vision_worker.models.checkpoint import load_detector
+    from cell.vision_worker.models.regions import open_belt_skip
     from cell.vision_worker.models.shipped import device_score_threshold, load_shipped
     from cell.vision_worker.training.train import TrainConfig, train_detector
 
@@ -112,7 +113,7 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
     _, segmenter = load_shipped()
     det_path = here / "det" / "best.pt"
     m = evaluate_models(load_detector(det_path), segmenter, here / "test",
-                        device_threshold=device_score_threshold(det_path))
+                        device_threshold=device_score_threshold(det_path), skip=open_belt_skip(cfg.vision))
     d = m.device
     battery = holds_battery(family)
     row = {"family": family, "holds_battery": battery, "train_seed": train_seed, "test_seed": test_seed,

@@ -191,6 +191,7 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
     from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
     from cell.vision_worker.evaluate import evaluate_models, write_json
     from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+    from cell.vision_worker.models.regions import open_belt_skip
     from cell.vision_worker.models.shipped import (
         device_score_threshold,
         load_verifier_for,
@@ -244,7 +245,7 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
             rows: list[dict[str, object]] = []
             result = evaluate_models(load_detector(det_path), load_segmenter(seg_path), data, sample_png=opts.png,
                                      device_threshold=device_score_threshold(ver_path or det_path),
-                                     device_rows=rows, verifier=verifier)
+                                     device_rows=rows, verifier=verifier, skip=open_belt_skip(cfg.vision))
     except FormatError as exc:
         print(exc, file=sys.stderr)
         return 2
@@ -292,6 +293,7 @@ def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
     from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
     from cell.vision_worker.evaluate import evaluate_models
     from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+    from cell.vision_worker.models.regions import open_belt_skip
     from cell.vision_worker.models.shipped import (
         device_score_threshold,
         load_verifier_for,
@@ -325,7 +327,8 @@ def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             data = str(Path(tmp) / "set")
             _fresh_set(variant, opts, data)
-            m = evaluate_models(detector, segmenter, data, device_threshold=threshold, verifier=verifier)
+            m = evaluate_models(detector, segmenter, data, device_threshold=threshold, verifier=verifier,
+                                skip=open_belt_skip(cfg.vision))
         d = m.device
         rows.append({"scanner": name, "tube_voltage_kv": det.tube_voltage_kv,
                      "he_threshold_kev": det.he_threshold_kev, **m.to_json(),
@@ -356,6 +359,7 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
     from cell.vision_worker import blind
     from cell.vision_worker.evaluate import evaluate_models
     from cell.vision_worker.models.checkpoint import load_detector, load_segmenter
+    from cell.vision_worker.models.regions import open_belt_skip
     from cell.vision_worker.models.shipped import (
         device_score_threshold,
         load_shipped_verifier,
@@ -389,7 +393,7 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
                          touching=s.touching, variety=Variety.harder() if s.variety else None)
             rows: list[dict[str, object]] = []
             result = evaluate_models(detector, segmenter, data, device_threshold=threshold, device_rows=rows,
-                                     verifier=verifier, sample_png=None)
+                                     verifier=verifier, sample_png=None, skip=open_belt_skip(cfg.vision))
         print(f"{s.name} ({s.devices} devices{'' if s.kinds is None else ', ' + ','.join(s.kinds)}):")
         print(result.table())
         d = result.device

@@ -28,9 +28,12 @@ import numpy as np
 from cell.io.links.jobs import BATTERY_CLASSES
 from cell.vision_worker.dataset import read_window
 from cell.vision_worker.fusion import detection_rows
+from cell.vision_worker.inference import torch_networks
 from cell.vision_worker.metrics import Boxes, VisionMetrics, evaluate
+from cell.vision_worker.models.boxes import decode
 from cell.vision_worker.models.decision import DEFAULT_SCORE_THRESHOLD
 from cell.vision_worker.models.detector import Detector, detect
+from cell.vision_worker.models.regions import OpenBeltSkip, by_regions, content_regions
 from cell.vision_worker.models.unet import UNet, segment
 from cell.vision_worker.models.verifier import Verifier, verify
 
@@ -41,10 +44,12 @@ DECODE_THRESHOLD = 0.05
 def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
                     score_threshold: float = DEFAULT_SCORE_THRESHOLD, device_threshold: float | None = None,
                     sample_png: str | Path | None = None, device_rows: list[dict[str, Any]] | None = None,
-                    verifier: Verifier | None = None) -> VisionMetrics:
+                    verifier: Verifier | None = None, skip: OpenBeltSkip | None = None) -> VisionMetrics:
     """Figures of the models on the dataset directory ``data`` (written by ``cell dataset make``); the
     device decision at ``device_threshold`` (None: ``score_threshold``), on the verified scores when a
-    ``verifier`` is given (the box figures stay the detector's own).
+    ``verifier`` is given (the box figures stay the detector's own). With ``skip`` the networks see only the
+    parts of each window that hold something, as the worker runs them (``[vision] skip_open_belt``,
+    :mod:`cell.vision_worker.models.regions`); without, every window whole.
 
     ``device_rows``, if given, receives one row per device: its id, kind, whether it holds a battery, the
     top score of a detection on its footprint and that detection's class, and the decision.
@@ -64,10 +69,16 @@ def evaluate_models(detector: Detector, segmenter: UNet, data: str | Path, *,
         image, boxes, mask = read_window(root, name)
         lo, hi = detection_rows(mask.shape[0], first=n == 0, last=n == len(names) - 1)
         gts.append(Boxes(boxes[:, 1:5], boxes[:, 0].astype(np.int64)))
-        dets = detect(detector, image, threshold=decode_at)
+        if skip is None:
+            dets = detect(detector, image, threshold=decode_at)
+            pm = segment(segmenter, image)
+        else:
+            heat, reg, pm = by_regions(image, content_regions(image, skip),
+                                       lambda part: torch_networks(detector, segmenter, part), detector.config.stride)
+            dets = decode(heat, reg, detector.config.stride, size=(image.shape[0], image.shape[1]),
+                          threshold=decode_at)[0]
         preds.append(Boxes([[d.x0, d.y0, d.x1, d.y1] for d in dets], [d.cls for d in dets],
                            [d.score for d in dets]) if dets else Boxes.empty(prediction=True))
-        pm = segment(segmenter, image)
         on_device = verify(verifier, image, dets)
         gt_masks.append(mask > 0)
         pred_masks.append(pm)

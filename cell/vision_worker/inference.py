@@ -80,6 +80,24 @@ def _parts(image: NDArray[np.uint8], skip: OpenBeltSkip | None, stats: ModelStat
     return parts
 
 
+def torch_networks(detector: Detector, segmenter: UNet, part: NDArray[np.uint8], stats: ModelStats | None = None
+                   ) -> tuple[Any, Any, NDArray[np.float32]]:
+    """The torch detector and segmenter on one window or part of one (:data:`~.models.regions.RawModels`):
+    heat logits, reg and the segmenter's logits as numpy; timed into ``stats`` where given."""
+    import torch
+
+    with torch.no_grad():
+        x = torch.from_numpy(window_input(part))
+        t0 = time.perf_counter()
+        heat, reg = detector.forward_window(x)
+        t1 = time.perf_counter()
+        logits = segmenter.forward_window(x)
+        if stats is not None:
+            stats.segmenter_s += time.perf_counter() - t1
+            stats.detector_s += t1 - t0
+    return heat.numpy(), reg.numpy(), logits[0].numpy()
+
+
 class TorchModels:
     """The torch backend on ``threads`` intra-op threads; with ``skip``, the networks run only on the parts
     of a window that hold something (:mod:`cell.vision_worker.models.regions`)."""
@@ -97,18 +115,7 @@ class TorchModels:
         self.stats = ModelStats()
 
     def _raw(self, part: NDArray[np.uint8]) -> tuple[Any, Any, NDArray[np.float32]]:
-        import torch
-
-        st = self.stats
-        with torch.no_grad():
-            x = torch.from_numpy(window_input(part))
-            t0 = time.perf_counter()
-            heat, reg = self.detector.forward_window(x)
-            t1 = time.perf_counter()
-            logits = self.segmenter.forward_window(x)
-            st.segmenter_s += time.perf_counter() - t1
-            st.detector_s += t1 - t0
-        return heat.numpy(), reg.numpy(), logits[0].numpy()
+        return torch_networks(self.detector, self.segmenter, part, self.stats)
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[BatteryBox], NDArray[np.bool_]]:
         """See :class:`WindowModels`."""

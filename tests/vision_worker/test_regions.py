@@ -109,14 +109,15 @@ def test_a_window_of_open_belt_runs_no_network() -> None:
 
     image = _open_belt()
     heat, reg, mask = by_regions(image, content_regions(image, SKIP), raw, 16)
+    assert (reg == 0).all()
     assert calls == [] and not mask.any() and (heat == HEAT_FLOOR).all() and heat.shape == (1, 4, 56, 128)
 
 
 def test_the_settings_are_checked_and_follow_the_vision_section() -> None:
     for bad in ({"level": 0.0}, {"min_cells": 0}, {"min_cells": 257}, {"margin_px": -1}):
         with pytest.raises(ValueError):
-            OpenBeltSkip(**bad)  # type: ignore[arg-type]
-    assert open_belt_skip(CellConfig().vision) == OpenBeltSkip()
+            OpenBeltSkip(**{"level": 2.0, "min_cells": 2, "margin_px": 64, **bad})  # type: ignore[arg-type]
+    assert open_belt_skip(CellConfig().vision) == OpenBeltSkip(2.0, 2, 128)
     off, problems = check_mapping({"vision": {"skip_open_belt": False}})
     assert problems == [] and open_belt_skip(off.vision) is None
     _, problems = check_mapping({"vision": {"open_belt_min_cells": 0}})
@@ -125,6 +126,7 @@ def test_the_settings_are_checked_and_follow_the_vision_section() -> None:
 
 @pytest.mark.timeout(600)
 def test_the_shipped_models_find_the_same_devices_on_a_twin_belt_with_open_belt_skipped() -> None:
+    configured = open_belt_skip(CellConfig().vision)
     from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
     from cell.vision_worker.fusion import belt_position_mm
     from cell.vision_worker.inference import device_threshold, load_models
@@ -135,7 +137,7 @@ def test_the_shipped_models_find_the_same_devices_on_a_twin_belt_with_open_belt_
     scene = twin_scene(12, seed)
     lines = list(scene_lines(scene, cfg, seed))
     results = []
-    for skip in (None, SKIP):
+    for skip in (None, configured):
         seen: list[float] = []  # the share of each window the networks saw
 
         def on_window(w: Any, boxes: Any, mask: Any, jobs: Any, skip: OpenBeltSkip | None = skip,
@@ -157,3 +159,24 @@ def test_the_shipped_models_find_the_same_devices_on_a_twin_belt_with_open_belt_
     for j, k in zip(sorted(whole, key=key), sorted(skipped, key=key), strict=True):
         assert np.hypot(*np.subtract(key(j), key(k))) <= 2.0
     assert seen_whole == 1.0 and seen_skipped < 0.5  # the networks saw less than half of the belt
+
+
+@pytest.mark.timeout(600)
+def test_cell_eval_with_open_belt_skipped_decides_every_device_as_on_whole_windows(tmp_path: Any) -> None:
+    from cell.run.dataset import make_dataset
+    from cell.vision_worker.evaluate import evaluate_models
+    from cell.vision_worker.models.shipped import device_score_threshold, load_shipped, load_shipped_verifier
+
+    make_dataset(CellConfig(), 8, 4848, tmp_path, progress=None)  # a belt no training or model choice used
+    detector, segmenter = load_shipped()
+    verifier, threshold = load_shipped_verifier(), device_score_threshold()
+    rows: list[list[dict[str, object]]] = [[], []]
+    whole, skipped = (evaluate_models(detector, segmenter, tmp_path, device_threshold=threshold, verifier=verifier,
+                                      device_rows=r, skip=s)
+                       for r, s in zip(rows, (None, open_belt_skip(CellConfig().vision)), strict=True))
+    # the same battery devices found and no more battery-free devices flagged (issue #20); a score near the
+    # threshold may move either way (decision 0032: on this belt a cable flagged on whole windows is not)
+    assert len(rows[0]) == len(rows[1]) >= 8 and whole.device.tp > 0
+    assert skipped.device.tp == whole.device.tp and skipped.device.fp <= whole.device.fp
+    assert whole.mask_iou is not None and skipped.mask_iou is not None
+    assert abs(skipped.mask_iou - whole.mask_iou) < 0.01

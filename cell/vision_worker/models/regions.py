@@ -45,7 +45,8 @@ reduction): a cell's mean lies far inside the open belt's photon noise, where si
 
 @dataclass(frozen=True)
 class OpenBeltSkip:
-    """Where the models need not run (from ``CellConfig.vision``).
+    """Where the models need not run (from ``CellConfig.vision``: :func:`open_belt_skip`; its defaults are
+    the ``[vision]`` section's).
 
     ``level``: 8-bit levels below open belt (255) from which a 4 × 4 cell's mean holds something (1 level ≈
     2.4 % of attenuation; the twin's open belt, worn and drifting included, stays under 1.3 levels in 99.9 %
@@ -54,9 +55,9 @@ class OpenBeltSkip:
     to whole blocks.
     """
 
-    level: float = 2.0
-    min_cells: int = 2
-    margin_px: int = 64
+    level: float
+    min_cells: int
+    margin_px: int
 
     def __post_init__(self) -> None:
         if not 0.0 < self.level < 255.0:
