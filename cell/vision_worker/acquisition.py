@@ -201,6 +201,10 @@ def channels(t_he: F32, t_te: F32, t_8bit: float, *, with_ratio: bool) -> list[N
     return out
 
 
+MAX_BLOCK_LINES = 1024
+"""The most lines :meth:`Acquisition.push_lines` works on at once (its memory: 16 kB a line of 2000 pixels)."""
+
+
 @dataclass(frozen=True)
 class FlatTracking:
     """Settings of the flat-field tracking (step 3a of the module docstring).
@@ -368,9 +372,17 @@ class Acquisition:
         st = self.stats
         good_he: list[NDArray[np.uint16]] = []
         good_te: list[NDArray[np.uint16]] = []
-        source: list[int] = []  # per native line to add: its good line, or −1 − g: a stand-in for good line g
-        counts: list[int] = []
+        source: list[int] = []  # per native line to add: its good line g ≥ 1, or −g: a stand-in for good line g
+        counts: list[int] = []  # (0: the last good line before the block)
         times: list[int] = []
+        out: list[Window] = []
+
+        def flush() -> None:  # the lines gathered so far, as one block
+            if source:
+                out.extend(self._add_block(good_he, good_te, source, counts, times))
+            for gathered in (good_he, good_te, source, counts, times):
+                gathered.clear()
+
         for he, te, line_index, encoder_count, t_ns in lines:
             st.lines += 1
             if self._last_index is not None:
@@ -392,6 +404,8 @@ class Acquisition:
                     counts.append((self._last_count or 0) + (k + 1) * self.counts_per_line)
                     times.append(t_ns)
                     st.filled += 1
+                    if len(source) >= MAX_BLOCK_LINES:  # a long gap (a jump of the encoder) in bounded blocks
+                        flush()
             self._last_index = line_index
             self._last_count = encoder_count
             flag = self._check(he, te)
@@ -407,9 +421,16 @@ class Acquisition:
             good_te.append(te)
             source.append(len(good_he))
             st.good += 1
-        if not source:
-            return []
-        # every line's transmissions: row 0 the last good line before this call, row g its good line g
+            if len(source) >= MAX_BLOCK_LINES:
+                flush()
+        flush()
+        return out
+
+    def _add_block(self, good_he: list[NDArray[np.uint16]], good_te: list[NDArray[np.uint16]], source: list[int],
+                   counts: list[int], times: list[int]) -> list[Window]:
+        """One block of :meth:`push_lines`: its good lines normalised at once, every line (good or stand-in,
+        ``source``) binned into rows."""
+        # every line's transmissions: row 0 the last good line before this block, row g its good line g
         t_he = np.empty((len(good_he) + 1, self.cal.pixels), dtype=np.float32)
         t_te = np.empty_like(t_he)
         t_he[0], t_te[0] = self._last_he, self._last_te

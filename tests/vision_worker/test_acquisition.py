@@ -134,6 +134,20 @@ def test_gaps_in_line_index_or_encoder_count_are_filled_and_backwards_lines_drop
     assert windows[-1].encoder_counts[-1] == 29
 
 
+def test_a_jump_of_the_encoder_is_filled_in_blocks_that_keep_every_row_in_place() -> None:
+    from cell.vision_worker.acquisition import MAX_BLOCK_LINES
+
+    acq = Acquisition(_flat_calibration(), binning=1, window_rows=20)
+    line = np.full(N, 800, dtype=np.uint16)
+    jump = 3 * MAX_BLOCK_LINES + 5  # memory for this many stand-in lines at once is what a block bounds
+    windows = acq.push_lines([(line, line, 0, 0, 0), (line, line, 1, 1 + jump, 1), (line, line, 2, 2 + jump, 2)])
+    assert acq.stats.filled == jump and acq.stats.flagged == {LineFlag.ENCODER_GAP.value: 1}
+    assert acq.rows == jump + 3
+    assert len(windows) == (jump + 3 - 20) // 10 + 1
+    assert windows[-1].encoder_counts[-1] == (jump + 3 - 20) // 10 * 10 + 19
+    assert np.allclose(windows[-1].t_te, 0.8)
+
+
 def test_calibration_round_trips_and_garbage_is_refused(tmp_path) -> None:  # type: ignore[no-untyped-def]
     cal = _flat_calibration()
     cal.save(tmp_path / "cal.npz")
