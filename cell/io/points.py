@@ -41,7 +41,7 @@ class EncoderCounter(Protocol):
     """An incremental encoder's count, unwrapped to a signed 64-bit range."""
 
     def count(self) -> int:
-        """Counts since start-up (or since the last :meth:`set`), as of the last exchange."""
+        """The encoder's count, as of the last exchange: the counter every line and job is tagged with."""
         ...
 
 
@@ -85,7 +85,9 @@ class EthercatDigitalInput:
 
 
 class EthercatEncoder:
-    """The 32-bit counter of an encoder interface, unwrapped across overflows.
+    """The 32-bit counter of an encoder interface, unwrapped across overflows: the count starts at the
+    counter's value at the first :meth:`update` (sign-extended), so it is the interface's count, the one the
+    line scanner's lines and the vision's jobs are tagged with, however far the belt ran before start-up.
 
     Call :meth:`update` once per cycle after the exchange (so that no wrap is missed); :meth:`count`
     then gives the unwrapped count.
@@ -106,8 +108,12 @@ class EthercatEncoder:
         """Fold this cycle's raw counter into the unwrapped count."""
         raw = self._inputs.counter
         if not self._started:
+            # The count is the interface's own counter (sign-extended), not the travel since this process's
+            # first cycle: the scanner's lines and the jobs carry that counter, and the belt may already run.
+            self._count = raw - (1 << 32) if raw >= 0x80000000 else raw
             self._last_raw = raw
             self._started = True
+            return
         delta = (raw - self._last_raw) & 0xFFFFFFFF
         if delta >= 0x80000000:
             delta -= 0x100000000

@@ -95,6 +95,9 @@ class DeviceTruth:
     gripped_at_s: float | None = None
     grip_error_mm: float | None = None
     grip_offset_mm: tuple[float, float] | None = None  # the cup less the device at the grip: along, across the belt
+    grip_aim_mm: tuple[float, float] | None = None  # the setpoint (FK of the drives' targets) less the device
+    grip_drive_mm: tuple[float, float] | None = None  # the drives' actual positions (FK) less the device
+    grip_slip_mm: tuple[float, float] | None = None  # the device less where the belt's travel put it
     outcome: str = "upstream"  # upstream, on belt, held, in bin, dropped, passed
     robot: int | None = None  # which robot gripped it last (0: the upstream one)
 
@@ -270,6 +273,14 @@ class SimPlant:
         dev.gripped_at_s = self.time_s
         dev.grip_error_mm = float(math.hypot(cup[0] - x, cup[1] - y))
         dev.grip_offset_mm = (float(cup[0] - x), float(cup[1] - y))
+        dev.grip_slip_mm = (float(x - (dev.start_x_mm + self.travel_mm)), float(y - dev.y_mm))
+        # Where the error comes from: the controller's aim, the drives' lag behind it, the arm's behind them.
+        lay = self.cfg.for_robot(arm.index).layout
+        for name, rad in (("grip_aim_mm", self.setpoints_rad(arm.index)),
+                          ("grip_drive_mm", self.joint_targets_rad(arm.index))):
+            p = self.kin.forward(*rad)
+            if p is not None:
+                setattr(dev, name, (float(p[0] + lay.robot_x_mm - x), float(p[1] + lay.robot_y_mm - y)))
         dev.robot = arm.index
 
     def _track(self) -> None:

@@ -11,9 +11,11 @@ robot's belt and the controller's tracking agree.
 On a line of several robots it carries every robot's wires, and the vacuum switch of each back.
 
 Layout (little-endian): magic "CELLPLNK" | robots u32, pad×4 || seq u64 | t_ns i64 | encoder counts f64 |
-per robot: actual i64×3, target i64×3, valve u8, pad×7 || per robot: sealed u8, pad×7 | belt speed f64 |
-plant seq u64. A reader copies the emulator's half and takes it if ``seq`` was the same before and after the
-copy.
+per robot: actual i64×3, target i64×3, valve u8, pad×7 || plant seq u64 | per robot: sealed u8, pad×7 | belt
+speed f64. Each half is a seqlock: its writer zeroes the half's seq, writes the half, then writes the new
+(non-zero) seq; a reader copies the half and takes it only if the seq was the same, and not zero, before and
+after the copy (else the last half it took). ``struct.pack_into`` zero-fills before it writes, so a reader
+without that check sees zeros mid-write: a belt at 0 mm/s for a period, a vacuum switch that drops out.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ _ROBOT_WIRES = 7  # actual×3, target×3, valve
 def _layout(robots: int) -> tuple[struct.Struct, struct.Struct]:
     """The emulator's half and the plant's half for ``robots`` robots."""
     return (struct.Struct("<Qqd" + "qqqqqqB7x" * robots),  # seq, t, counts, per robot: actual×3, target×3, valve
-            struct.Struct("<" + "B7x" * robots + "dQ"))  # per robot: sealed; belt speed, plant seq
+            struct.Struct("<Q" + "B7x" * robots + "d"))  # plant seq, per robot: sealed; belt speed
 
 
 def link_size(robots: int) -> int:
@@ -57,6 +59,7 @@ class PlantLink(segments.Segment):
         self._plant_at = _EMU_AT + self._emu.size
         self._seq = 0
         self._last: tuple[Any, ...] = (0, 0, 0.0) + (0, 0, 0, 0, 0, 0, 0) * self.robots
+        self._last_plant: tuple[tuple[bool, ...], float, int] = ((False,) * self.robots, 0.0, 0)
 
     @classmethod
     def create(cls, name: str | None = None, robots: int = 1) -> Self:
@@ -84,9 +87,17 @@ class PlantLink(segments.Segment):
         _U64.pack_into(self._buf, _EMU_AT, self._seq)
 
     def plant_inputs(self) -> tuple[tuple[bool, ...], float, int]:
-        """(each robot's item held, belt speed mm/s, plant seq) as the plant last wrote them."""
-        vals = self._plant.unpack_from(self._buf, self._plant_at)
-        return tuple(bool(v) for v in vals[:self.robots]), float(vals[-2]), int(vals[-1])
+        """(each robot's item held, belt speed mm/s, plant seq) as the plant last wrote them whole (a write
+        in progress is not read: the last whole one is returned; before the first, nothing held and 0 mm/s)."""
+        at = self._plant_at
+        for _ in range(8):
+            a = _U64.unpack_from(self._buf, at)[0]
+            vals = self._plant.unpack_from(self._buf, at)
+            b = _U64.unpack_from(self._buf, at)[0]
+            if a == b and a != 0:
+                self._last_plant = (tuple(bool(v) for v in vals[1:1 + self.robots]), float(vals[-1]), int(a))
+                break
+        return self._last_plant
 
     # --- the plant's side -----------------------------------------------------------------------------
     def wires(self) -> tuple[Any, ...]:
@@ -102,8 +113,14 @@ class PlantLink(segments.Segment):
         return self._last
 
     def set_plant(self, sealed: Sequence[bool], belt_speed_mm_s: float, seq: int) -> None:
-        """What the plant puts on the wires: each robot's vacuum switch and the belt speed."""
-        self._plant.pack_into(self._buf, self._plant_at, *(int(x) for x in sealed), belt_speed_mm_s, seq)
+        """What the plant puts on the wires: each robot's vacuum switch and the belt speed, as write ``seq``
+        (≥ 1, growing)."""
+        if seq < 1:
+            raise ValueError(f"a plant write's seq must be at least 1, not {seq}")
+        at = self._plant_at
+        _U64.pack_into(self._buf, at, 0)
+        self._plant.pack_into(self._buf, at, 0, *(int(x) for x in sealed), belt_speed_mm_s)
+        _U64.pack_into(self._buf, at, seq)
 
 
 class _Shared:

@@ -29,10 +29,23 @@ def test_encoder_count_unwraps_across_the_32_bit_counter() -> None:
     for step in (0x10, 0x20, 0x7FFFFFFF):
         sd.inputs.counter = (sd.inputs.counter + step) & 0xFFFFFFFF  # type: ignore[attr-defined]
         enc.update()
-    assert enc.count() == 0x10 + 0x20 + 0x7FFFFFFF
+    assert enc.count() == -0x10 + 0x10 + 0x20 + 0x7FFFFFFF
     sd.inputs.counter = (sd.inputs.counter - 0x100) & 0xFFFFFFFF  # type: ignore[attr-defined]
     enc.update()
-    assert enc.count() == 0x10 + 0x20 + 0x7FFFFFFF - 0x100
+    assert enc.count() == -0x10 + 0x10 + 0x20 + 0x7FFFFFFF - 0x100
+
+
+def test_a_controller_that_starts_after_the_belt_ran_counts_what_the_interface_counts() -> None:
+    # The lines and the jobs carry the interface's counter: a count from this process's first cycle would
+    # put every device behind by the travel before it (on the wall clock, a different offset every run).
+    sd = SlaveData.allocate(ENCODER_SPEC, 5)
+    enc = EthercatEncoder(sd)
+    sd.inputs.counter = 7_700  # type: ignore[attr-defined]
+    enc.update()
+    assert enc.count() == 7_700
+    sd.inputs.counter = 7_750  # type: ignore[attr-defined]
+    enc.update()
+    assert enc.count() == 7_750
 
 
 def test_points_refuse_a_slave_of_the_wrong_kind() -> None:

@@ -60,3 +60,55 @@ def test_a_link_for_a_line_carries_every_robot_s_wires_and_each_vacuum_back() ->
         assert emu.plant_inputs() == ((False, True), 700.0, 1)
     finally:
         owner.close()
+
+
+def _write_plant_half(name: str, seconds: float) -> None:
+    import time
+
+    link = PlantLink.attach(name)
+    seq, end = 1, time.monotonic() + seconds
+    while time.monotonic() < end:
+        link.set_plant((True, True), 700.0, seq)
+        seq += 1
+    link.close()
+
+
+def _write_emulator_half(name: str, seconds: float) -> None:
+    import time
+
+    link = PlantLink.attach(name)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        link.publish(7, (1, 2, 3, 4, 5, 6), (1, 2, 3, 4, 5, 6), (True, True), 99.5)
+    link.close()
+
+
+def test_a_reader_never_takes_a_half_written_period_from_either_side() -> None:
+    # struct.pack_into zero-fills before it writes: a reader without the seqlock's check saw a belt at
+    # 0 mm/s and the vacuum switch off for a period now and then (the devices on the twin's belt fell
+    # behind the encoder by millimetres each time, on the wall clock only).
+    import multiprocessing
+    import time
+
+    owner = PlantLink.create(f"cell-plnk-test-{uuid.uuid4().hex[:8]}", robots=2)
+    ctx = multiprocessing.get_context("fork")
+    writers = [ctx.Process(target=f, args=(owner.name, 1.0)) for f in (_write_plant_half, _write_emulator_half)]
+    try:
+        emu = PlantLink.attach(owner.name)
+        plant = PlantLink.attach(owner.name)
+        for w in writers:
+            w.start()
+        while emu.plant_inputs()[2] == 0 or plant.wires()[0] == 0:
+            time.sleep(0.001)
+        reads = 0
+        while writers[0].is_alive() and writers[1].is_alive():
+            sealed, speed, _ = emu.plant_inputs()
+            wires = plant.wires()
+            assert sealed == (True, True) and speed == 700.0
+            assert wires[2] == 99.5 and wires[3:10] == (1, 2, 3, 1, 2, 3, 1)
+            reads += 1
+        assert reads > 1000
+    finally:
+        for w in writers:
+            w.join(5.0)
+        owner.close()
