@@ -277,6 +277,9 @@ class CycleConfig:
     wake_spin_ns: int = setting(100_000, 0, 1_000_000, "the loop sleeps until this long before each deadline, "
                                 "then spins (an idle VM CPU wakes late by up to ~300 us, a loaded one rarely; a "
                                 "PREEMPT_RT host needs ~20 us; decision 0031)")
+    planner_priority: int = setting(10, 0, 99, "SCHED_FIFO priority of the motion planner's process (0: "
+                                    "ordinary): below the cycle's and the hardware's, above the vision worker; "
+                                    "it runs on every CPU but the cycle's")
 
     @property
     def period_s(self) -> float:

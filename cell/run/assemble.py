@@ -140,7 +140,8 @@ def line_outcome(machines: Sequence[PickCycle]) -> dict[str, Any]:
     id, device id, outcome, miss reason, time (ns), grip error, robot from 0) in time order; ``counters``
     (jobs the line took, picked, missed by reason: passes on a line are not misses); ``final_state`` and
     ``fault`` (the line's: :func:`~cell.states.line.line_state`); and, on a line of several, ``robots`` (each
-    robot's state, picked, passed on and missed by reason)."""
+    robot's state, picked, passed on and missed by reason); ``time``, each robot's seconds in each state and
+    those spent waiting for the planner (a chosen job's admission in idle, the place move at the lift's top)."""
     rows = sorted(((e.job_id, e.device_id, e.outcome.value, e.reason.value if e.reason else None, e.t_ns,
                     e.grip_error_mm, e.robot) for m in machines for e in m.ledger), key=lambda r: (r[4], r[6]))
     missed: dict[str, int] = {}
@@ -156,6 +157,10 @@ def line_outcome(machines: Sequence[PickCycle]) -> dict[str, Any]:
         "fault": "; ".join((f"robot {m.robot + 1}: " if line else "") + m.fault_reason
                            for m in machines if m.fault_reason),
     }
+    out["time"] = [{"robot": m.robot + 1,
+                    "seconds_in": {str(k): round(n * m.period_s, 3) for k, n in m.cycles_in.items() if n},
+                    "admission_wait_s": round(m.admission_wait_cycles * m.period_s, 3),
+                    "place_wait_s": round(m.place_wait_cycles * m.period_s, 3)} for m in machines]
     if line:
         out["robots"] = [{"robot": m.robot + 1, "state": str(m.state), "jobs_seen": m.counters.jobs_seen,
                           "picked": m.counters.picked, "passed": dict(m.counters.passed),

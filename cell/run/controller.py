@@ -52,7 +52,7 @@ from cell.run.assemble import (
     start_endpoint,
     vision_liveness,
 )
-from cell.states.planner import ProcessPlanner
+from cell.states.planner import PlannerStartError, ProcessPlanner
 
 log = logging.getLogger("cell.run")
 
@@ -208,8 +208,13 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     endpoint = start_endpoint(cfg, out_log) if opts.hmi else None
     if endpoint is not None:
         stack.append(endpoint.stop)
-    planner = ProcessPlanner(cfg)
+    try:
+        planner = ProcessPlanner.started(cfg, frozenset({cpu}))
+    except PlannerStartError as exc:
+        raise StartError(str(exc)) from None
     stack.append(planner.close)
+    for warning in planner.warnings:
+        print(f"cell run: planner: {warning}; plans may come late on a loaded host", file=out_log, flush=True)
     supervisor = BusSupervisor(bus).start()  # owns the bus's recovery, off the beat
     stack.append(supervisor.stop)  # before the bus closes (the stack unwinds in reverse)
     jobs = RecordingJobs(jobs_inner)

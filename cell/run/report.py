@@ -109,7 +109,7 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, 
         "jobs": len(jobs),
         "job_overflows": result["overflows"],
         "controller": {"counters": result["counters"], "final_state": result["final_state"],
-                       "fault": result["fault"]},
+                       "fault": result["fault"], "time": result.get("time", [])},
         "vision": {k: vision.get(k) for k in ("worker", "fusion", "acquisition")},
         "run": {"transport": result.get("transport"), "lockstep": opts.lockstep, "devices_asked": opts.devices,
                 "battery_share": opts.battery_share, "belt_speed_m_s": opts.belt_speed_m_s,
@@ -210,6 +210,10 @@ def format_report(report: dict[str, Any]) -> str:
     ]
     if c.get("watchdog_trips"):
         lines.append(f"watchdog trips               {c['watchdog_trips']}")
+    for t in report["controller"].get("time", []):
+        busy = sum(v for k, v in t["seconds_in"].items() if k not in ("idle", "homing", "paused", "fault", "estop"))
+        lines.append(f"robot {t['robot']} time                 busy {busy:.1f} s; waiting for the planner "
+                     f"{t['admission_wait_s']:.1f} s to admit, {t['place_wait_s']:.1f} s at the lift's top")
     if report.get("cpu_share"):
         lines.append("CPU (share of one core)      " + ", ".join(
             f"{name} {100 * share:.0f} %" for name, share in report["cpu_share"].items()))

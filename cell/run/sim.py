@@ -272,6 +272,7 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
             "interrupted": state.interrupted, "vision_restarts": state.vision_restarts, "resets": r["resets"],
             "watchdog_trips": r["watchdog_trips"], "ledger": r["ledger"], "counters": r["counters"],
             "final_state": r["final_state"], "fault": r["fault"], "cycle": r["cycle"], "plant": plant,
+            "time": r.get("time", []),
             "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"], "cpu": cpu.shares()}
 
 
@@ -472,7 +473,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]
     operator = SimulatedOperator() if not opts.lockstep and opts.auto_reset else None
     endpoint = start_endpoint(cfg, sys.stderr) if opts.hmi else None
-    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner(cfg)
+    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner.started(cfg, frozenset({ncpu - 1}))
     # lockstep: recovery after a reset runs at once, in the cycle, while the simulated clock stands still;
     # real time: the supervisor's own thread, off the beat
     supervisor = BusSupervisor(bus) if opts.lockstep else BusSupervisor(bus).start()

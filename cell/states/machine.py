@@ -149,6 +149,9 @@ class PickCycle:
         self._last_setpoint: tuple[float, float, float] | None = None
         self._homing_via_bin = False
         self._released_at_bin = False
+        self.cycles_in: dict[State, int] = dict.fromkeys(STATES, 0)  # cycles spent in each state
+        self.admission_wait_cycles = 0  # idle cycles with a chosen job waiting for the planner's answers
+        self.place_wait_cycles = 0  # cycles at the lift's top waiting for the place move
         self._handlers: dict[State, Callable[[], None]] = {
             S.HOMING: self._tick_homing, S.IDLE: self._tick_idle, S.APPROACH: self._tick_approach,
             S.TRACK: self._tick_track, S.GRIP: self._tick_grip, S.LIFT: self._tick_lift, S.PLACE: self._tick_place,
@@ -250,6 +253,7 @@ class PickCycle:
         elif self.state == S.HOMING and inputs.bus_recovering:
             self._wait_for_bus()
             return self.out
+        self.cycles_in[self.state] += 1
         self._handlers[self.state]()
         return self.out
 
@@ -361,6 +365,8 @@ class PickCycle:
         sched = self.scheduler
         if sched.planning is not None:
             admission = sched.collect(self.inputs.now_ns)
+            if admission is Admission.WAITING:
+                self.admission_wait_cycles += 1
             if admission is Admission.TIMED_OUT:
                 self._fail("the planner did not answer within 0.5 s")
             elif admission is Admission.ADMITTED:
@@ -475,6 +481,7 @@ class PickCycle:
         if place is None:
             a.k = n  # keep tracking at the top until the plan is there
             a.wait += 1
+            self.place_wait_cycles += 1
             if a.wait > 500:
                 self._fail("the planner did not answer the place move within 0.5 s")
             return

@@ -7,7 +7,12 @@ what it was doing meanwhile. Two planners behind the same protocol:
 * :class:`InlinePlanner` plans at ``submit`` and answers at the next ``poll``: deterministic, for lockstep
   runs and tests (the planning time then falls into one tick).
 * :class:`ProcessPlanner` plans in a separate process (its own interpreter, so it never holds the
-  controller's GIL), for real-time runs; ``poll`` is a non-blocking look at a pipe.
+  controller's GIL), for real-time runs; ``poll`` is a non-blocking look at a pipe. Its worker says when it
+  is ready (imports done, one plan made), so start-up waits for it off the beat rather than the first job's
+  admission timing out; it runs at a real-time priority (below the cycle's and the plant's hardware, above
+  the vision worker) on every CPU but the cycle's; and it answers the requests a robot waits on (an
+  approach, a place move) before the background refinements of a seal deadline (``background``), which on a
+  line of robots would otherwise queue ahead of another robot's admission.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import contextlib
 import multiprocessing as mp
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Protocol
+from typing import Protocol, Self
 
 import numpy as np
 
@@ -33,6 +38,7 @@ class PlanRequest:
     start_mm: tuple[float, float, float]
     target_mm: tuple[float, float, float]
     speed_mm_s: float
+    background: bool = False  # nobody waits on it (a refinement): answered after every waiting request
 
 
 class Planner(Protocol):
@@ -92,31 +98,99 @@ class InlinePlanner:
         self._done.clear()
 
 
-def _worker(cfg: CellConfig, conn: Connection) -> None:
+def _worker(cfg: CellConfig, conn: Connection, priority: int, cpus: frozenset[int] | None) -> None:
+    import os
+
+    warnings: list[str] = []
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+        except OSError as exc:
+            warnings.append(f"CPU affinity {sorted(cpus)} refused: {exc}")
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            warnings.append(f"SCHED_FIFO priority {priority} refused: {exc}")
     settings = MotionSettings.from_config(cfg)
     full = _limits(cfg)
+    home = cfg.layout.home_robot_mm
+    _plan(settings, full, cfg.pick.speed_match_min_s, PlanRequest("place", home, home, 0.0))  # warm
+    conn.send(("ready", warnings))
+    waiting: list[tuple[int, PlanRequest]] = []
     while True:
+        # Everything that has arrived, then the oldest request a robot waits on before any refinement.
         try:
-            msg = conn.recv()
+            while not waiting or conn.poll():
+                msg = conn.recv()
+                if msg is None:
+                    return
+                waiting.append(msg)
         except EOFError:
             return
-        if msg is None:
-            return
-        ticket, req = msg
+        k = next((i for i, (_t, r) in enumerate(waiting) if not r.background), 0)
+        ticket, req = waiting.pop(k)
         conn.send((ticket, _plan(settings, full, cfg.pick.speed_match_min_s, req)))
 
 
-class ProcessPlanner:
-    """Plans in a worker process; requests and answers travel over a pipe."""
+class PlannerStartError(RuntimeError):
+    """The planner's worker did not start."""
 
-    def __init__(self, cfg: CellConfig) -> None:
+
+class ProcessPlanner:
+    """Plans in a worker process; requests and answers travel over a pipe.
+
+    ``priority`` (SCHED_FIFO, 0: ordinary) and ``cpus`` (None: all) are the worker's; a refusal is a warning in
+    :attr:`warnings` once it is ready (:meth:`wait_ready`), never an error.
+    """
+
+    def __init__(self, cfg: CellConfig, *, priority: int = 0, cpus: frozenset[int] | None = None) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=_worker, args=(cfg, child), daemon=True, name="cell-planner")
+        self._proc = ctx.Process(target=_worker, args=(cfg, child, priority, cpus), daemon=True,
+                                 name="cell-planner")
         self._proc.start()
         child.close()
         self._next = 1
         self._done: dict[int, PlannedMove] = {}
+        self.ready = False
+        self.warnings: list[str] = []
+
+    @classmethod
+    def started(cls, cfg: CellConfig, cycle_cpus: frozenset[int] | None = None, timeout_s: float = 60.0) -> Self:
+        """A planner whose worker is ready: at ``[cycle] planner_priority`` on every CPU but ``cycle_cpus``
+        (all CPUs when that leaves none). Blocks until ready (start-up only); :class:`PlannerStartError`
+        when the worker is not ready within ``timeout_s``."""
+        import os
+
+        cpus = frozenset(os.sched_getaffinity(0)) - (cycle_cpus or frozenset())
+        planner = cls(cfg, priority=cfg.cycle.planner_priority, cpus=cpus or None)
+        if not planner.wait_ready(timeout_s):
+            planner.close()
+            raise PlannerStartError(f"the motion planner's process was not ready within {timeout_s:.0f} s")
+        return planner
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Block (at start-up, never in the cycle) until the worker has said it is ready; False when it has
+        not within ``timeout_s`` or has died."""
+        import time
+
+        end = time.monotonic() + timeout_s
+        while not self.ready:
+            left = end - time.monotonic()
+            if left <= 0 or not self._proc.is_alive():
+                return False
+            if self._conn.poll(min(left, 0.1)):
+                self._take(self._conn.recv())
+        return True
+
+    def _take(self, msg: tuple[object, object]) -> None:
+        tag, body = msg
+        if tag == "ready":
+            self.ready = True
+            self.warnings = [str(w) for w in body]  # type: ignore[attr-defined]
+        elif isinstance(tag, int) and isinstance(body, PlannedMove):
+            self._done[tag] = body
 
     def submit(self, request: PlanRequest) -> int:
         """Send the request to the worker."""
@@ -128,8 +202,7 @@ class ProcessPlanner:
     def poll(self, ticket: int) -> PlannedMove | None:
         """Collect answers that arrived; the one for ``ticket`` if it is among them."""
         while self._conn.poll():
-            t, profile = self._conn.recv()
-            self._done[t] = profile
+            self._take(self._conn.recv())
         return self._done.pop(ticket, None)
 
     def close(self) -> None:

@@ -310,19 +310,21 @@ class Scheduler:
         lag = round((now_ns - pl.requested_ns) * 1e-9 / pk.period_s)
         a = Active(pl.job, pl.approach, pl.x0_mm, pl.count, pl.speed_mm_s, lag)
         a.x_grip_mm, a.seal_ok_s, a.seal_ask_s = pl.x_grip_mm, pk.t_search_s, pk.t_seal_latest_s
-        a.seal_ticket = self.ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s)
+        a.seal_ticket = self.ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s, background=True)
         self.admitted = a
         return Admission.ADMITTED
 
-    def ask_place(self, job: Job, x_grip_mm: float, speed_mm_s: float, t_seal_s: float) -> int:
+    def ask_place(self, job: Job, x_grip_mm: float, speed_mm_s: float, t_seal_s: float, *,
+                  background: bool = False) -> int:
         """Ask for the place move from where the lift ends after a seal ``t_seal_s`` after the grip's start
-        (below the grip height by the retries pressed by then); returns the planner's ticket."""
+        (below the grip height by the retries pressed by then); returns the planner's ticket. ``background``:
+        a refinement of the seal deadline, which no robot waits on."""
         pk = self.pick
         wait_s = pk.vacuum_timeout_s
         retries = min(pk.grip_retries, max(0, math.ceil((t_seal_s - pk.t_search_s) / wait_s - 1e-9) - 1))
         start = (x_grip_mm + speed_mm_s * (t_seal_s + len(pk.lift_z) * pk.period_s), self.device_y(job),
                  pk.grip_z_mm - retries * pk.retry_depth_mm + float(pk.lift_z[-1]))
-        return self.planner.submit(PlanRequest("place", start, pk.drop_point, speed_mm_s))
+        return self.planner.submit(PlanRequest("place", start, pk.drop_point, speed_mm_s, background))
 
     # --- the seal deadline ---------------------------------------------------------------------
     def refine_seal_deadline(self, a: Active, ask_more: bool = True) -> None:
@@ -340,7 +342,7 @@ class Scheduler:
             a.seal_fail_s = a.seal_ask_s
         if ask_more and math.isfinite(a.seal_fail_s) and a.seal_fail_s - a.seal_ok_s > 0.01:
             a.seal_ask_s = 0.5 * (a.seal_ok_s + a.seal_fail_s)
-            a.seal_ticket = self.ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s)
+            a.seal_ticket = self.ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s, background=True)
 
     def lift_end_max_x(self, a: Active) -> float:
         """The furthest x (robot frame) at which the lift may end: a place move is known to leave from there

@@ -262,8 +262,8 @@ class Fusion:
         used: set[int] = set()
         for lab in range(1, count):
             x, y, w, h, area = (int(v) for v in stats[lab])
-            if area < self._min_area_px:
-                strip[labels == lab] = 0
+            if area < self._min_area_px:  # cleared within its box: a whole-strip compare per speck costs more
+                strip[y:y + h, x:x + w][labels[y:y + h, x:x + w] == lab] = 0
                 continue
             reaches_end = y + h >= min(n, settled_row - self._start)
             too_long = h >= self._max_rows

@@ -94,10 +94,17 @@ class WorkerStats:
     resumed_from_line: int | None = None
     history_jobs: int = 0
     sent: list[tuple[int, int]] = field(default_factory=list)  # (seq, now_ns) of the last 1000 jobs
+    ages_ms: list[float] = field(default_factory=list)  # the last 1000 jobs' age when sent (now − acquired_ns)
 
     def as_dict(self) -> dict[str, Any]:
-        """JSON-able figures."""
-        return {k: v for k, v in self.__dict__.items() if k != "sent"}
+        """JSON-able figures; ``job_age_ms``: p50, p99 and max of the jobs' age when sent (from the device's
+        centre line to the job in the ring: the windowing, the models and any backlog of lines)."""
+        out = {k: v for k, v in self.__dict__.items() if k not in ("sent", "ages_ms")}
+        if self.ages_ms:
+            a = sorted(self.ages_ms)
+            out["job_age_ms"] = {"p50": a[len(a) // 2], "p99": a[min(len(a) - 1, (99 * len(a)) // 100)],
+                                 "max": a[-1]}
+        return out
 
 
 class VisionWorker:
@@ -195,6 +202,8 @@ class VisionWorker:
             self.stats.jobs_sent += 1
             self.stats.sent.append((seq, now_ns))
             del self.stats.sent[:-1000]
+            self.stats.ages_ms.append((now_ns - job.acquired_ns) * 1e-6)
+            del self.stats.ages_ms[:-1000]
         self.stats.backlog = len(self._backlog)
 
 

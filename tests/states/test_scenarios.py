@@ -13,7 +13,7 @@ from cell.io.ethercat.fake.drive_model import ERR_OVERCURRENT
 from cell.io.links.jobs import Job
 from cell.sim.lockstep import Device, Where
 from cell.states.ledger import MissReason, Outcome
-from cell.states.names import STATES
+from cell.states.names import STATES, State
 from tests.states.rig import Rig
 
 
@@ -292,3 +292,6 @@ def test_a_place_move_that_comes_late_holds_the_cup_at_the_reach_s_end_instead_o
     assert rig.controller.setpoint_faults == 0
     assert rig.picked() == [1, 2], rig.missed()
     assert all(d.where is Where.IN_BIN for d in devices)
+    # the report's account of the robot's time shows the waits (each lift's place move 450 polls late)
+    assert 2 * 440 <= rig.machine.place_wait_cycles <= 2 * 460
+    assert rig.machine.cycles_in[State.LIFT] >= rig.machine.place_wait_cycles
