@@ -26,6 +26,10 @@ from cell.run.assemble import home_counts
 FEED_PITCH_MM = 300.0  # the default feed: a device every 0.86 s (70 a minute), 300 mm apart at 0.35 m/s
 FEED_BELT_SPEED_M_S = 0.35
 TWIN_RT_PRIORITY = 20  # SCHED_FIFO of `cell plant twin` (emulator 40, controller 50)
+TWIN_STEP_NS = 2_000_000
+"""How often the wall-clock plant twin takes the emulator's wires and steps (its physics still in 1 ms steps):
+every second period halves its wake-ups and link work, the CPU a 2-core host's vision worker needs, for at
+most 1 ms more delay between a drive's position and the arm (decision 0033)."""
 PRERENDER_LIMIT_BYTES = 3 << 30  # X-ray lines of a belt up to this size are rendered before it starts
 
 
@@ -268,14 +272,14 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
             wait_s = 0.0003  # nothing new yet: look again soon
             if seq and last_t is None:
                 last_t = t_ns
-            elif seq and last_t is not None and t_ns > last_t:
+            elif seq and last_t is not None and t_ns - last_t >= TWIN_STEP_NS:
                 started = time.monotonic()
                 plant.step((t_ns - last_t) * 1e-9, t_ns)  # a late step is a long one: the belt lost nothing
                 slaves.push()
                 last_t = t_ns
-                # the emulator publishes once a period: sleep until about the next one (every wake-up of this
-                # loop is CPU the vision worker needs on a 2-core host)
-                wait_s = max(0.0002, 0.001 - (time.monotonic() - started))
+                # sleep until about the next step (every wake-up of this loop is CPU the vision worker needs
+                # on a 2-core host)
+                wait_s = max(0.0002, TWIN_STEP_NS * 1e-9 - (time.monotonic() - started))
             ready, _, _ = select.select([ctrl], [], [], wait_s)
             if ready:
                 _serve_plant_commands(plant, ctrl, running)

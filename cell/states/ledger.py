@@ -35,11 +35,12 @@ class MissReason(enum.Enum):
     FAULT = "fault"
     ESTOP = "e-stop"
     PAUSED = "paused"  # the robot was paused (a line's robot passes its jobs on meanwhile)
+    PLANNER_LATE = "planner late"  # the planner did not answer the job's admission in time (a loaded host)
 
 
 PASSABLE = frozenset({MissReason.OUT_OF_REACH, MissReason.TOO_CLOSE, MissReason.ALREADY_PAST,
                       MissReason.VACUUM_NEVER_SEALED, MissReason.SEAL_OUT_OF_REACH, MissReason.FAULT,
-                      MissReason.ESTOP, MissReason.PAUSED})
+                      MissReason.ESTOP, MissReason.PAUSED, MissReason.PLANNER_LATE})
 """The reasons after which the device still rides the belt, so that a robot downstream may take it (a grip
 lost on the way to the bin leaves the device anywhere: that one ends where it happened)."""
 

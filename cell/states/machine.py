@@ -35,7 +35,7 @@ from cell.states.commands import Action, Requests, decide
 from cell.states.ledger import Counters, Ledger, LedgerEntry, MissReason
 from cell.states.names import STATES, STOPPED, State
 from cell.states.planner import InlinePlanner, Planner, PlanRequest
-from cell.states.scheduler import Active, Admission, PickModel, Planning, Scheduler
+from cell.states.scheduler import PLANNER_TIMEOUTS_TO_FAULT, Active, Admission, PickModel, Planning, Scheduler
 
 S = State
 TRANSITIONS: list[dict[str, Any]] = [
@@ -152,6 +152,7 @@ class PickCycle:
         self.cycles_in: dict[State, int] = dict.fromkeys(STATES, 0)  # cycles spent in each state
         self.admission_wait_cycles = 0  # idle cycles with a chosen job waiting for the planner's answers
         self.place_wait_cycles = 0  # cycles at the lift's top waiting for the place move
+        self.planner_timeouts = 0  # admissions timed out in a row
         self._handlers: dict[State, Callable[[], None]] = {
             S.HOMING: self._tick_homing, S.IDLE: self._tick_idle, S.APPROACH: self._tick_approach,
             S.TRACK: self._tick_track, S.GRIP: self._tick_grip, S.LIFT: self._tick_lift, S.PLACE: self._tick_place,
@@ -368,8 +369,14 @@ class PickCycle:
             if admission is Admission.WAITING:
                 self.admission_wait_cycles += 1
             if admission is Admission.TIMED_OUT:
-                self._fail("the planner did not answer within 0.5 s")
+                # A late answer (a loaded host) loses this job, not the robot: it is passed on along a line;
+                # only a planner that stays silent is a fault.
+                sched.abandon(MissReason.PLANNER_LATE, self.inputs.now_ns)
+                self.planner_timeouts += 1
+                if self.planner_timeouts >= PLANNER_TIMEOUTS_TO_FAULT:
+                    self._fail(f"the planner did not answer within 0.5 s, {self.planner_timeouts} times in a row")
             elif admission is Admission.ADMITTED:
+                self.planner_timeouts = 0
                 self.active, sched.admitted = sched.admitted, None
                 self.begin()
             return

@@ -191,6 +191,8 @@ class ProcessPlanner:
             self.warnings = [str(w) for w in body]  # type: ignore[attr-defined]
         elif isinstance(tag, int) and isinstance(body, PlannedMove):
             self._done[tag] = body
+            while len(self._done) > 256:  # answers nobody collects (their admission timed out)
+                del self._done[next(iter(self._done))]
 
     def submit(self, request: PlanRequest) -> int:
         """Send the request to the worker."""

@@ -38,7 +38,11 @@ from cell.states.ledger import Ledger, MissReason
 from cell.states.planner import Planner, PlanRequest
 
 PLANNER_TIMEOUT_NS = 500_000_000
-"""How long the planner may take to answer an approach before the cell faults."""
+"""How long the planner may take to answer a job's admission: later, the job is missed ("planner late", passed
+on along a line) and the robot chooses again."""
+
+PLANNER_TIMEOUTS_TO_FAULT = 3
+"""Admissions timed out in a row that make a fault (a planner that has stopped answering, not a late one)."""
 
 
 @dataclass(frozen=True)
@@ -160,7 +164,7 @@ class Admission(enum.Enum):
     WAITING = "waiting"  # the planner has not answered both questions yet
     ADMITTED = "admitted"  # the job may begin: :attr:`Scheduler.admitted`
     REJECTED = "rejected"  # the job cannot be served; it is in the ledger with why
-    TIMED_OUT = "timed out"  # the planner did not answer in time: a fault (the job is still :attr:`Scheduler.planning`)
+    TIMED_OUT = "timed out"  # the planner did not answer in time (the job is still :attr:`Scheduler.planning`)
 
 
 _UNREACHABLE = (PlanStatus.UNREACHABLE, PlanStatus.JOINT_LIMIT, PlanStatus.NEAR_SINGULARITY)

@@ -295,3 +295,31 @@ def test_a_place_move_that_comes_late_holds_the_cup_at_the_reach_s_end_instead_o
     # the report's account of the robot's time shows the waits (each lift's place move 450 polls late)
     assert 2 * 440 <= rig.machine.place_wait_cycles <= 2 * 460
     assert rig.machine.cycles_in[State.LIFT] >= rig.machine.place_wait_cycles
+
+
+def test_a_planner_late_for_one_admission_misses_that_job_and_the_robot_goes_on() -> None:
+    """On a loaded host the planner once answered an admission after 0.5 s and the robot faulted (a second
+    of a line's robot lost, and an operator's reset in a plant). A late answer now costs its job only
+    ("planner late", passed on along a line); three in a row are a fault."""
+    cfg = CellConfig()
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-900.0, y_mm=300.0)]
+    submits = [0]
+
+    def first_only() -> bool:
+        submits[0] += 1
+        return submits[0] == 1  # the first job's approach
+
+    rig = Rig(devices, planner=_LatePlanner(cfg, 100_000, first_only))  # type: ignore[arg-type]
+    assert rig.run_until(lambda: len(rig.machine.ledger) == 2, 12.0), (rig.states_seen, rig.machine.fault_reason)
+    assert "fault" not in rig.states_seen, rig.machine.fault_reason
+    assert rig.picked() == [2]
+    assert rig.missed() == {1: MissReason.PLANNER_LATE.value}, rig.missed()
+
+
+def test_a_planner_that_stays_silent_faults_the_robot_after_three_admissions() -> None:
+    cfg = CellConfig()
+    devices = [Device(k, x_mm=-200.0 - 400.0 * k, y_mm=400.0) for k in range(1, 5)]
+    rig = Rig(devices, planner=_LatePlanner(cfg, 100_000, lambda: True))  # type: ignore[arg-type]
+    assert rig.run_until(lambda: rig.state == "fault", 12.0), rig.states_seen
+    assert "3 times in a row" in rig.machine.fault_reason
+    assert list(rig.missed().values())[:2] == [MissReason.PLANNER_LATE.value] * 2, rig.missed()
