@@ -268,18 +268,27 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     last_t: int | None = None
     try:
         while running[0]:
-            seq, t_ns = slaves.refresh()
             wait_s = 0.0003  # nothing new yet: look again soon
-            if seq and last_t is None:
-                last_t = t_ns
-            elif seq and last_t is not None and t_ns - last_t >= TWIN_STEP_NS:
-                started = time.monotonic()
-                plant.step((t_ns - last_t) * 1e-9, t_ns)  # a late step is a long one: the belt lost nothing
-                slaves.push()
-                last_t = t_ns
-                # sleep until about the next step (every wake-up of this loop is CPU the vision worker needs
-                # on a 2-core host)
-                wait_s = max(0.0002, TWIN_STEP_NS * 1e-9 - (time.monotonic() - started))
+            if last_t is None:
+                seq, t_ns = slaves.refresh()
+                if seq:
+                    last_t = t_ns
+            else:
+                periods = slaves.missed()
+                if periods and int(periods[-1][1]) - last_t >= TWIN_STEP_NS:
+                    started = time.monotonic()
+                    # Through every period missed (a late wake-up on a loaded host), every TWIN_STEP_NS of them:
+                    # the arm follows the drives' own path, and a late step is a long one (the belt lost nothing).
+                    for k, wires in enumerate(periods):
+                        t = int(wires[1])
+                        if t - last_t >= TWIN_STEP_NS or k == len(periods) - 1:
+                            slaves.take(wires)
+                            plant.step((t - last_t) * 1e-9, t)
+                            last_t = t
+                    slaves.push()
+                    # sleep until about the next step (every wake-up of this loop is CPU the vision worker
+                    # needs on a 2-core host)
+                    wait_s = max(0.0002, TWIN_STEP_NS * 1e-9 - (time.monotonic() - started))
             ready, _, _ = select.select([ctrl], [], [], wait_s)
             if ready:
                 _serve_plant_commands(plant, ctrl, running)

@@ -10,12 +10,18 @@ robot's belt and the controller's tracking agree.
 
 On a line of several robots it carries every robot's wires, and the vacuum switch of each back.
 
+Besides the latest period the emulator keeps the last :data:`HISTORY` periods in a ring, each slot a seqlock
+of its own (slot ``seq % HISTORY``). A plant that wakes late (a loaded host) takes every period it missed
+(:meth:`PlantLink.periods_after`) and steps through the drives' path as they moved it, instead of ramping
+the targets straight across the stall (which cut corners: a cup could meet a device off its centre).
+
 Layout (little-endian): magic "CELLPLNK" | robots u32, pad×4 || seq u64 | t_ns i64 | encoder counts f64 |
 per robot: actual i64×3, target i64×3, valve u8, pad×7 || plant seq u64 | per robot: sealed u8, pad×7 | belt
-speed f64. Each half is a seqlock: its writer zeroes the half's seq, writes the half, then writes the new
-(non-zero) seq; a reader copies the half and takes it only if the seq was the same, and not zero, before and
-after the copy (else the last half it took). ``struct.pack_into`` zero-fills before it writes, so a reader
-without that check sees zeros mid-write: a belt at 0 mm/s for a period, a vacuum switch that drops out.
+speed f64 || HISTORY slots of the emulator's half. Each half (and each slot) is a seqlock: its writer zeroes
+its seq, writes it, then writes the new (non-zero) seq; a reader copies it and takes it only if the seq was
+the same, and not zero, before and after the copy (else the last one it took). ``struct.pack_into``
+zero-fills before it writes, so a reader without that check sees zeros mid-write: a belt at 0 mm/s for a
+period, a vacuum switch that drops out.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ _HEAD = struct.Struct("<I4x")  # robots
 _EMU_AT = 16
 _U64 = struct.Struct("<Q")
 _ROBOT_WIRES = 7  # actual×3, target×3, valve
+HISTORY = 256
+"""Periods the link keeps (256 ms at 1 ms): a plant that falls further behind ramps across the rest."""
 
 
 def _layout(robots: int) -> tuple[struct.Struct, struct.Struct]:
@@ -42,7 +50,7 @@ def _layout(robots: int) -> tuple[struct.Struct, struct.Struct]:
 def link_size(robots: int) -> int:
     """Bytes of a link for ``robots`` robots."""
     emu, plant = _layout(robots)
-    return _EMU_AT + emu.size + plant.size
+    return _EMU_AT + emu.size + plant.size + HISTORY * emu.size
 
 
 class PlantLink(segments.Segment):
@@ -57,6 +65,7 @@ class PlantLink(segments.Segment):
             raise ValueError(f"plant link {shm.name!r} says {self.robots} robots in {len(self._buf)} bytes")
         self._emu, self._plant = _layout(self.robots)
         self._plant_at = _EMU_AT + self._emu.size
+        self._history_at = self._plant_at + self._plant.size
         self._seq = 0
         self._last: tuple[Any, ...] = (0, 0, 0.0) + (0, 0, 0, 0, 0, 0, 0) * self.robots
         self._last_plant: tuple[tuple[bool, ...], float, int] = ((False,) * self.robots, 0.0, 0)
@@ -82,9 +91,10 @@ class PlantLink(segments.Segment):
         for k in range(self.robots):
             flat += (*actual[3 * k:3 * k + 3], *target[3 * k:3 * k + 3], int(valves[k]))
         self._seq += 1
-        _U64.pack_into(self._buf, _EMU_AT, 0)
-        self._emu.pack_into(self._buf, _EMU_AT, 0, t_ns, encoder_counts, *flat)
-        _U64.pack_into(self._buf, _EMU_AT, self._seq)
+        for at in (self._history_at + (self._seq % HISTORY) * self._emu.size, _EMU_AT):  # the slot, then latest
+            _U64.pack_into(self._buf, at, 0)
+            self._emu.pack_into(self._buf, at, 0, t_ns, encoder_counts, *flat)
+            _U64.pack_into(self._buf, at, self._seq)
 
     def plant_inputs(self) -> tuple[tuple[bool, ...], float, int]:
         """(each robot's item held, belt speed mm/s, plant seq) as the plant last wrote them whole (a write
@@ -111,6 +121,21 @@ class PlantLink(segments.Segment):
                 self._last = vals
                 return vals
         return self._last
+
+    def periods_after(self, seq: int) -> list[tuple[Any, ...]]:
+        """Every whole period after ``seq``, oldest first, as :meth:`wires` gives them: at most the last
+        :data:`HISTORY`; it stops at a slot being written (the next call takes it)."""
+        latest = int(self.wires()[0])
+        out: list[tuple[Any, ...]] = []
+        for s in range(max(seq + 1, latest - HISTORY + 1), latest + 1):
+            at = self._history_at + (s % HISTORY) * self._emu.size
+            a = _U64.unpack_from(self._buf, at)[0]
+            vals = self._emu.unpack_from(self._buf, at)
+            b = _U64.unpack_from(self._buf, at)[0]
+            if not a == b == s:
+                break
+            out.append(vals)
+        return out
 
     def set_plant(self, sealed: Sequence[bool], belt_speed_mm_s: float, seq: int) -> None:
         """What the plant puts on the wires: each robot's vacuum switch and the belt speed, as write ``seq``
@@ -162,6 +187,16 @@ class LinkedSlaves:
         sh = self._shared
         sh.wires = self.link.wires()
         return int(sh.wires[0]), int(sh.wires[1])
+
+    def missed(self) -> list[tuple[Any, ...]]:
+        """The periods since the one taken last, oldest first (:meth:`PlantLink.periods_after`); hand each
+        to :meth:`take` in turn to step through them."""
+        return self.link.periods_after(int(self._shared.wires[0]))
+
+    def take(self, wires: tuple[Any, ...]) -> tuple[int, int]:
+        """Make ``wires`` (one of :meth:`missed`) what every robot's view reads; returns (its seq, its t_ns)."""
+        self._shared.wires = wires
+        return int(wires[0]), int(wires[1])
 
     def push(self) -> None:
         """Publish every robot's vacuum switch and the belt speed."""

@@ -392,11 +392,12 @@ class PickCycle:
         self.out.enable = True
         n = a.approach.samples
         p = a.approach.position_mm[min(a.k, n - 1)]
-        # Where the device is, measured, against where the plan assumed it would be by now.
-        t = (a.k + a.lag) * self.period_s
-        predicted = a.predicted_x0_mm + a.speed_mm_s * t
+        # Where the device is, measured, against where the plan put it at this sample. The plan's time 0 is
+        # its request, ``lag`` cycles before the approach began: the device is that much further on, and the
+        # blend takes the cup there by the last sample (it never jumps to the device when tracking begins).
+        planned = a.predicted_x0_mm + a.speed_mm_s * a.k * self.period_s
         measured = self._track_x()
-        correction = (measured - predicted) * smoothstep(a.k / max(1, n - 1))
+        correction = (measured - planned) * smoothstep(a.k / max(1, n - 1))
         self._set((float(p[0] + correction), float(p[1]), float(p[2])))
         a.k += 1
         if a.k >= n:

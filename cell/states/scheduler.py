@@ -41,6 +41,10 @@ PLANNER_TIMEOUT_NS = 500_000_000
 """How long the planner may take to answer a job's admission: later, the job is missed ("planner late", passed
 on along a line) and the robot chooses again."""
 
+APPROACH_SHIFT_MAX_MM = 60.0
+"""The most an approach may bend to meet a device that moved on while its plan was being made (the belt's
+travel between the request and the approach's start); a later answer is asked for again."""
+
 PLANNER_TIMEOUTS_TO_FAULT = 3
 """Admissions timed out in a row that make a fault (a planner that has stopped answering, not a late one)."""
 
@@ -184,6 +188,7 @@ class Scheduler:
         self.pending: list[Job] = []
         self.planning: Planning | None = None
         self.admitted: Active | None = None
+        self.replanned = 0  # approaches asked for again because their answer came too late to bend to
         self._lanes: dict[int, bool] = {}
 
     # --- device positions ----------------------------------------------------------------------
@@ -292,6 +297,13 @@ class Scheduler:
                 self.ledger.missed(pl.job, reason, now_ns)
                 return Admission.REJECTED
             lag = round((now_ns - pl.requested_ns) * 1e-9 / pk.period_s)
+            if pl.speed_mm_s * lag * pk.period_s > APPROACH_SHIFT_MAX_MM:
+                # The answer came so late that the approach would have to bend too far to meet the device
+                # (its limits were checked without the bend): ask again, from now.
+                self.planning = None
+                self.pending.append(pl.job)
+                self.replanned += 1
+                return Admission.REJECTED
             t_descend = len(pk.descend_z) * pk.period_s
             x_grip = pl.x0_mm + pl.speed_mm_s * ((lag + plan.samples) * pk.period_s + t_descend)
             if x_grip > pk.window_x_mm[1]:

@@ -112,3 +112,31 @@ def test_a_reader_never_takes_a_half_written_period_from_either_side() -> None:
         for w in writers:
             w.join(5.0)
         owner.close()
+
+
+def test_a_plant_that_wakes_late_takes_every_period_it_missed_in_order() -> None:
+    # A late plant used to take only the latest period and ramp the drives' targets straight across the
+    # stall; with the periods it steps through the path the drives took.
+    from cell.sim.plantlink import HISTORY
+
+    owner = PlantLink.create(f"cell-plnk-test-{uuid.uuid4().hex[:8]}")
+    try:
+        emu = PlantLink.attach(owner.name)
+        slaves = LinkedSlaves(PlantLink.attach(owner.name))
+        emu.publish(1_000_000, (0, 0, 0), (0, 0, 0), False, 0.0)
+        assert slaves.refresh() == (1, 1_000_000)
+        for k in range(2, 12):
+            emu.publish(k * 1_000_000, (k, 2 * k, 3 * k), (k, k, k), k % 2 == 0, 0.7 * k)
+        missed = slaves.missed()
+        assert [int(w[0]) for w in missed] == list(range(2, 12))
+        assert [int(w[1]) for w in missed] == [k * 1_000_000 for k in range(2, 12)]
+        assert slaves.take(missed[4]) == (6, 6_000_000)
+        assert [slaves.actual_counts(a) for a in range(3)] == [6, 12, 18] and slaves.valve_on
+        assert slaves.belt_counts == 0.7 * 6
+        assert [int(w[0]) for w in slaves.missed()] == list(range(7, 12))  # after the one taken
+        for k in range(12, 12 + HISTORY + 40):
+            emu.publish(k * 1_000_000, (k, k, k), (k, k, k), False, 0.0)
+        behind = slaves.missed()  # more than the history behind: the newest HISTORY periods
+        assert len(behind) == HISTORY and int(behind[-1][0]) == 11 + HISTORY + 40
+    finally:
+        owner.close()

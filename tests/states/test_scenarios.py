@@ -323,3 +323,47 @@ def test_a_planner_that_stays_silent_faults_the_robot_after_three_admissions() -
     assert rig.run_until(lambda: rig.state == "fault", 12.0), rig.states_seen
     assert "3 times in a row" in rig.machine.fault_reason
     assert list(rig.missed().values())[:2] == [MissReason.PLANNER_LATE.value] * 2, rig.missed()
+
+
+def test_an_approach_planned_late_bends_to_meet_the_device_and_never_jumps_when_tracking_begins() -> None:
+    """The plan's time 0 is its request; the approach begins when the answer comes. The belt's travel in
+    between was missing from where the approach ended, and the setpoint jumped that far (28–260 mm at
+    0.7 m/s, up to 35 m/s) when tracking began: the wall-clock arm then lagged and gripped off centre."""
+    cfg = CellConfig()
+    devices = [Device(1, x_mm=-300.0, y_mm=400.0)]
+    submits = [0]
+
+    def approach_only() -> bool:
+        submits[0] += 1
+        return submits[0] == 1
+
+    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 80, approach_only))  # type: ignore[arg-type]
+    steps: list[float] = []
+    last: tuple[float, float, float] | None = None
+    for _ in range(4000):
+        rig.run(0.001)
+        p = rig.machine.out.setpoint_mm
+        if p is not None and last is not None:
+            steps.append(float(np.linalg.norm(np.subtract(p, last))))
+        last = p
+        if rig.machine.ledger:
+            break
+    assert rig.picked() == [1], (rig.missed(), rig.machine.fault_reason)
+    assert max(steps) < 8.0, max(steps)  # mm in one 1 ms cycle: the moves' own peak is about 4.6
+    entry = rig.machine.ledger[0]
+    assert entry.grip_error_mm is not None and entry.grip_error_mm < 2.0
+
+
+def test_an_approach_answered_too_late_to_bend_that_far_is_asked_for_again() -> None:
+    cfg = CellConfig()
+    devices = [Device(1, x_mm=-300.0, y_mm=400.0)]
+    submits = [0]
+
+    def approach_only() -> bool:
+        submits[0] += 1
+        return submits[0] == 1
+
+    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 150, approach_only))  # type: ignore[arg-type]
+    assert rig.run_until(lambda: bool(rig.machine.ledger), 6.0)
+    assert rig.machine.scheduler.replanned == 1  # 150 ms at 0.7 m/s: 105 mm, more than 60 mm to bend
+    assert rig.picked() == [1], rig.missed()
