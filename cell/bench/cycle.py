@@ -129,7 +129,7 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
         bus = soem_bus_for(cfg, MASTER_IF)
         affinity = os.sched_getaffinity(0)
         load = None
-        planner = ProcessPlanner.started(cfg, frozenset({control_cpu}))
+        planner = ProcessPlanner.started(cfg)
         supervisor = BusSupervisor(bus)
         try:
             bus.configure()

@@ -279,7 +279,7 @@ class CycleConfig:
                                 "PREEMPT_RT host needs ~20 us; decision 0031)")
     planner_priority: int = setting(10, 0, 99, "SCHED_FIFO priority of the motion planner's process (0: "
                                     "ordinary): below the cycle's and the hardware's, above the vision worker; "
-                                    "it runs on every CPU but the cycle's")
+                                    "on every CPU (the cycle's only while the cycle sleeps)")
 
     @property
     def period_s(self) -> float:

@@ -209,7 +209,7 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     if endpoint is not None:
         stack.append(endpoint.stop)
     try:
-        planner = ProcessPlanner.started(cfg, frozenset({cpu}))
+        planner = ProcessPlanner.started(cfg)
     except PlannerStartError as exc:
         raise StartError(str(exc)) from None
     stack.append(planner.close)

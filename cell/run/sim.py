@@ -473,7 +473,7 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]
     operator = SimulatedOperator() if not opts.lockstep and opts.auto_reset else None
     endpoint = start_endpoint(cfg, sys.stderr) if opts.hmi else None
-    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner.started(cfg, frozenset({ncpu - 1}))
+    planner = InlinePlanner(cfg) if opts.lockstep else ProcessPlanner.started(cfg)
     # lockstep: recovery after a reset runs at once, in the cycle, while the simulated clock stands still;
     # real time: the supervisor's own thread, off the beat
     supervisor = BusSupervisor(bus) if opts.lockstep else BusSupervisor(bus).start()

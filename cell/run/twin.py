@@ -269,6 +269,8 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
     try:
         while running[0]:
             wait_s = 0.0003  # nothing new yet: look again soon
+            if last_t is not None:  # the emulator stamps its periods on this host's monotonic clock
+                wait_s = max(0.0002, (last_t + TWIN_STEP_NS - time.monotonic_ns()) * 1e-9 + 0.0001)
             if last_t is None:
                 seq, t_ns = slaves.refresh()
                 if seq:
@@ -276,7 +278,6 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
             else:
                 periods = slaves.missed()
                 if periods and int(periods[-1][1]) - last_t >= TWIN_STEP_NS:
-                    started = time.monotonic()
                     # Through every period missed (a late wake-up on a loaded host), every TWIN_STEP_NS of them:
                     # the arm follows the drives' own path, and a late step is a long one (the belt lost nothing).
                     for k, wires in enumerate(periods):
@@ -288,7 +289,7 @@ def twin_main(cfg: CellConfig, link_name: str, lines: str, control: str, opts: S
                     slaves.push()
                     # sleep until about the next step (every wake-up of this loop is CPU the vision worker
                     # needs on a 2-core host)
-                    wait_s = max(0.0002, TWIN_STEP_NS * 1e-9 - (time.monotonic() - started))
+                    wait_s = max(0.0002, (last_t + TWIN_STEP_NS - time.monotonic_ns()) * 1e-9 + 0.0001)
             ready, _, _ = select.select([ctrl], [], [], wait_s)
             if ready:
                 _serve_plant_commands(plant, ctrl, running)

@@ -9,10 +9,11 @@ what it was doing meanwhile. Two planners behind the same protocol:
 * :class:`ProcessPlanner` plans in a separate process (its own interpreter, so it never holds the
   controller's GIL), for real-time runs; ``poll`` is a non-blocking look at a pipe. Its worker says when it
   is ready (imports done, one plan made), so start-up waits for it off the beat rather than the first job's
-  admission timing out; it runs at a real-time priority (below the cycle's and the plant's hardware, above
-  the vision worker) on every CPU but the cycle's; and it answers the requests a robot waits on (an
-  approach, a place move) before the background refinements of a seal deadline (``background``), which on a
-  line of robots would otherwise queue ahead of another robot's admission.
+  admission timing out. It runs at a real-time priority, below the cycle's and the plant's hardware and
+  above the vision worker, on every CPU (on the cycle's only while the cycle sleeps). It answers the
+  requests a robot waits on (an approach, a place move) before the background refinements of a seal
+  deadline (``background``), which on a line of robots would otherwise queue ahead of another robot's
+  admission.
 """
 
 from __future__ import annotations
@@ -157,14 +158,11 @@ class ProcessPlanner:
         self.warnings: list[str] = []
 
     @classmethod
-    def started(cls, cfg: CellConfig, cycle_cpus: frozenset[int] | None = None, timeout_s: float = 60.0) -> Self:
-        """A planner whose worker is ready: at ``[cycle] planner_priority`` on every CPU but ``cycle_cpus``
-        (all CPUs when that leaves none). Blocks until ready (start-up only); :class:`PlannerStartError`
-        when the worker is not ready within ``timeout_s``."""
-        import os
-
-        cpus = frozenset(os.sched_getaffinity(0)) - (cycle_cpus or frozenset())
-        planner = cls(cfg, priority=cfg.cycle.planner_priority, cpus=cpus or None)
+    def started(cls, cfg: CellConfig, timeout_s: float = 60.0) -> Self:
+        """A planner whose worker is ready, at ``[cycle] planner_priority`` on every CPU (below the cycle's
+        priority it takes the cycle's CPU only while the cycle sleeps). Blocks until ready (start-up only);
+        :class:`PlannerStartError` when the worker is not ready within ``timeout_s``."""
+        planner = cls(cfg, priority=cfg.cycle.planner_priority)
         if not planner.wait_ready(timeout_s):
             planner.close()
             raise PlannerStartError(f"the motion planner's process was not ready within {timeout_s:.0f} s")
