@@ -99,15 +99,10 @@ class InlinePlanner:
         self._done.clear()
 
 
-def _worker(cfg: CellConfig, conn: Connection, priority: int, cpus: frozenset[int] | None) -> None:
+def _worker(cfg: CellConfig, conn: Connection, priority: int) -> None:
     import os
 
     warnings: list[str] = []
-    if cpus:
-        try:
-            os.sched_setaffinity(0, cpus)
-        except OSError as exc:
-            warnings.append(f"CPU affinity {sorted(cpus)} refused: {exc}")
     if priority:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -141,14 +136,14 @@ class PlannerStartError(RuntimeError):
 class ProcessPlanner:
     """Plans in a worker process; requests and answers travel over a pipe.
 
-    ``priority`` (SCHED_FIFO, 0: ordinary) and ``cpus`` (None: all) are the worker's; a refusal is a warning in
-    :attr:`warnings` once it is ready (:meth:`wait_ready`), never an error.
+    ``priority`` (SCHED_FIFO, 0: ordinary) is the worker's; a refusal is a warning in :attr:`warnings` once it
+    is ready (:meth:`wait_ready`), never an error.
     """
 
-    def __init__(self, cfg: CellConfig, *, priority: int = 0, cpus: frozenset[int] | None = None) -> None:
+    def __init__(self, cfg: CellConfig, *, priority: int = 0) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=_worker, args=(cfg, child, priority, cpus), daemon=True,
+        self._proc = ctx.Process(target=_worker, args=(cfg, child, priority), daemon=True,
                                  name="cell-planner")
         self._proc.start()
         child.close()
