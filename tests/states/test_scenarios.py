@@ -297,19 +297,24 @@ def test_a_place_move_that_comes_late_holds_the_cup_at_the_reach_s_end_instead_o
     assert rig.machine.cycles_in[State.LIFT] >= rig.machine.place_wait_cycles
 
 
+def _first_submit_only() -> Callable[[], bool]:
+    """A ``late`` predicate for :class:`_LatePlanner`: true for the first request only (the first approach)."""
+    submits = [0]
+
+    def first() -> bool:
+        submits[0] += 1
+        return submits[0] == 1
+
+    return first
+
+
 def test_a_planner_late_for_one_admission_misses_that_job_and_the_robot_goes_on() -> None:
     """On a loaded host the planner once answered an admission after 0.5 s and the robot faulted (a second
     of a line's robot lost, and an operator's reset in a plant). A late answer now costs its job only
     ("planner late", passed on along a line); three in a row are a fault."""
     cfg = CellConfig()
     devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-900.0, y_mm=300.0)]
-    submits = [0]
-
-    def first_only() -> bool:
-        submits[0] += 1
-        return submits[0] == 1  # the first job's approach
-
-    rig = Rig(devices, planner=_LatePlanner(cfg, 100_000, first_only))  # type: ignore[arg-type]
+    rig = Rig(devices, planner=_LatePlanner(cfg, 100_000, _first_submit_only()))  # type: ignore[arg-type]
     assert rig.run_until(lambda: len(rig.machine.ledger) == 2, 12.0), (rig.states_seen, rig.machine.fault_reason)
     assert "fault" not in rig.states_seen, rig.machine.fault_reason
     assert rig.picked() == [2]
@@ -331,13 +336,7 @@ def test_an_approach_planned_late_bends_to_meet_the_device_and_never_jumps_when_
     0.7 m/s, up to 35 m/s) when tracking began: the wall-clock arm then lagged and gripped off centre."""
     cfg = CellConfig()
     devices = [Device(1, x_mm=-300.0, y_mm=400.0)]
-    submits = [0]
-
-    def approach_only() -> bool:
-        submits[0] += 1
-        return submits[0] == 1
-
-    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 80, approach_only))  # type: ignore[arg-type]
+    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 80, _first_submit_only()))  # type: ignore[arg-type]
     steps: list[float] = []
     last: tuple[float, float, float] | None = None
     for _ in range(4000):
@@ -357,13 +356,7 @@ def test_an_approach_planned_late_bends_to_meet_the_device_and_never_jumps_when_
 def test_an_approach_answered_too_late_to_bend_that_far_is_asked_for_again() -> None:
     cfg = CellConfig()
     devices = [Device(1, x_mm=-300.0, y_mm=400.0)]
-    submits = [0]
-
-    def approach_only() -> bool:
-        submits[0] += 1
-        return submits[0] == 1
-
-    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 150, approach_only))  # type: ignore[arg-type]
+    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 150, _first_submit_only()))  # type: ignore[arg-type]
     assert rig.run_until(lambda: bool(rig.machine.ledger), 6.0)
     assert rig.machine.scheduler.replanned == 1  # 150 ms at 0.7 m/s: 105 mm, more than 60 mm to bend
     assert rig.picked() == [1], rig.missed()
