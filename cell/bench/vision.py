@@ -46,9 +46,9 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     jobs += pipe.finish()
     dt = time.perf_counter() - t0
     fast = pipe.stats
-    stages = _stages(pipe)
     pitch = cfg.detector.binned_pixel_mm
     line_rate = cfg.belt.speed_mm_s / pitch
+    stages = _stages(pipe, fast.rows / line_rate)
     rtf = len(lines) / dt / line_rate
     truth = truth_records(scene)
     score = score_jobs(jobs, truth, cfg.belt.encoder_counts_per_mm)
@@ -79,21 +79,21 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
             "latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
             "latency_max_ms": float(np.max(lat)), "jobs": len(jobs), "battery_devices": score.battery_devices,
             "found": score.found, "false_picks": score.false_picks, "centre_rms_mm": score.centre_rms_mm,
-            "models_ms_per_window": 1e3 * fast.models_s / max(fast.windows, 1),
             "acquisition_us_per_line": 1e6 * fast.acquisition_s / max(fast.lines, 1),
-            "fusion_ms_per_window": 1e3 * fast.fusion_s / max(fast.windows, 1),
+            "pieces": fast.windows, "bands": fast.bands,
             "networks_saw_share": fast.seen_share,
-            "stages_ms_per_window": stages,
+            "stages_ms_per_belt_s": stages,
             "backend": backend or v.backend, "threads": v.threads, "devices": devices}
 
 
-def _stages(pipe: Any) -> dict[str, float]:
-    """Milliseconds a window per stage of the worker's path (each window: 438 new lines of the belt)."""
-    n = max(pipe.stats.windows, 1)
+def _stages(pipe: Any, belt_s: float) -> dict[str, float]:
+    """Milliseconds of CPU per second of belt (at the configured speed and line rate) per stage of the
+    worker's path: a tenth of a percent of one core each."""
     acq, m = pipe.acquisition.stats, pipe.models.stats
-    return {k: round(1e3 * v / n, 2) for k, v in {
+    return {k: round(1e3 * v / max(belt_s, 1e-9), 2) for k, v in {
         "lines (checks, normalisation, binning, flat tracking)": pipe.stats.acquisition_s - acq.windows_s,
-        "8-bit map and windows": acq.windows_s,
+        "8-bit map and bands": acq.windows_s,
+        "cutting (bands into pieces)": pipe.stats.cutting_s,
         "finding the parts": m.parts_s,
         "detector": m.detector_s,
         "segmenter": m.segmenter_s,
@@ -120,10 +120,9 @@ def format_table(bv: dict[str, Any]) -> str:
         f"latency last line->job p50 {bv['latency_p50_ms']:7.1f} ms   p99 {bv['latency_p99_ms']:7.1f} ms   "
         f"max {bv['latency_max_ms']:7.1f} ms   (target p99 <= {LATENCY_P99_TARGET_MS:g} ms: "
         f"{'met' if bv['latency_p99_ms'] <= LATENCY_P99_TARGET_MS else 'NOT MET'})",
-        f"per stage              acquisition {bv['acquisition_us_per_line']:.1f} us a line, models "
-        f"{bv['models_ms_per_window']:.1f} ms and fusion {bv['fusion_ms_per_window']:.1f} ms a window; the "
-        f"networks saw {100 * bv['networks_saw_share']:.0f} % of the belt",
-        *(f"  {name:54s} {ms:6.2f} ms a window" for name, ms in bv["stages_ms_per_window"].items()),
+        f"per stage              ms of CPU per second of belt ({bv['bands']} bands cut into {bv['pieces']} pieces; "
+        f"the networks saw {100 * bv['networks_saw_share']:.0f} % of the belt)",
+        *(f"  {name:54s} {ms:6.1f}" for name, ms in bv["stages_ms_per_belt_s"].items()),
         f"battery devices found  {bv['found']}/{bv['battery_devices']}, false picks {bv['false_picks']}, "
         f"centre error RMS {bv['centre_rms_mm']:.2f} mm",
     ])

@@ -170,11 +170,12 @@ class Fusion:
 
     def add_window(self, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
                    encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64], window_id: int) -> list[Job]:
-        """Take one window (its first global row, device mask, detections, per-row encoder counts and times)
-        and return the jobs of the devices it completed."""
+        """Take one window of a stream of windows overlapping by half (its first global row, device mask,
+        detections, per-row encoder counts and times) and return the jobs of the devices it completed: it
+        writes its middle half (the first window of a strip also its first quarter) and takes detections
+        from its inner three quarters (:func:`detection_rows`)."""
         h = mask.shape[0]
         q, stride = h // 4, h // 2
-        self.stats.windows += 1
         if self._start is None or first_row > self._end:  # the first window, or a gap: start a new strip
             own0 = first_row
             if self._start is not None:
@@ -182,23 +183,48 @@ class Fusion:
             self._start, self._end, self._began = first_row, first_row, first_row
         else:
             own0 = max(self._end, first_row + q)
-        own1 = first_row + q + stride
-        self._write_rows(first_row, own0, own1, mask, encoder_counts, t_ns)
         lo, hi = detection_rows(h, first=own0 == first_row)
-        self._take_detections(first_row, detections, lo=first_row + lo, hi=first_row + hi)
         # rows before the next window's inner three quarters will get no more detections
-        return self._close(window_id, final=False, settled_row=first_row + stride + h // 8)
+        return self.add_piece(first_row, mask, detections, encoder_counts, t_ns, window_id,
+                              own=(own0, first_row + q + stride), detect=(first_row + lo, first_row + hi),
+                              settled_row=first_row + stride + h // 8)
 
     def flush(self, window_id: int, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
               encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64]) -> list[Job]:
         """The stream ended after this window: take the rest of it and close every open device."""
         jobs = self.add_window(first_row, mask, detections, encoder_counts, t_ns, window_id)
         h = mask.shape[0]
-        own0 = max(self._end, first_row)
-        self._write_rows(first_row, own0, first_row + h, mask, encoder_counts, t_ns)
-        lo, hi = detection_rows(h, first=True, last=True)
-        self._take_detections(first_row, detections, lo=first_row + lo, hi=first_row + hi)
-        return jobs + self._close(window_id, final=True, settled_row=self._end)
+        self.stats.windows -= 1  # the same window again
+        return jobs + self.add_piece(first_row, mask, detections, encoder_counts, t_ns, window_id,
+                                     own=(max(self._end, first_row), first_row + h),
+                                     detect=(first_row, first_row + h), closed=True)
+
+    def add_piece(self, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
+                  encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64], piece_id: int, *,
+                  own: tuple[int, int], detect: tuple[float, float], settled_row: int | None = None,
+                  closed: bool = False) -> list[Job]:
+        """Take one piece of the belt the models saw (its first global row, device mask, detections, per-row
+        encoder counts and times) and return the jobs of the devices it completed.
+
+        The piece writes its rows ``own`` = [own0, own1) (global) into the strip and gives the detections whose
+        centre lies in ``detect`` = [lo, hi); rows before ``settled_row`` get no more detections from later
+        pieces. ``closed``: nothing later joins a blob of this piece (its last rows are open belt, or the
+        stream ended): every blob closes. A piece that begins after the strip's end continues the strip
+        across open belt: the rows between hold nothing."""
+        own0, own1 = own
+        self.stats.windows += 1
+        if self._start is None:
+            self._start, self._end, self._began = own0, own0, min(own0, 0)
+        elif own0 > self._end:
+            if self._start == self._end:  # nothing open: the strip moves on
+                self._start = self._end = own0
+            else:
+                self._write_open_belt(own0, int(encoder_counts[0]), int(t_ns[0]))
+        self._write_rows(first_row, own0, own1, mask, encoder_counts, t_ns)
+        self._take_detections(first_row, detections, lo=detect[0], hi=detect[1])
+        if closed:
+            return self._close(piece_id, final=True, settled_row=self._end)
+        return self._close(piece_id, final=False, settled_row=self._end if settled_row is None else settled_row)
 
     def _take_detections(self, first_row: int, detections: list[BatteryBox], lo: float, hi: float) -> None:
         """Detections whose centre lies in [lo, hi) (global rows); one that overlaps a detection already taken
@@ -236,6 +262,20 @@ class Fusion:
         self._counts[a:b] = counts[own0 - first_row: own1 - first_row]
         self._times[a:b] = t_ns[own0 - first_row: own1 - first_row]
         self._end = own1
+
+    def _write_open_belt(self, row: int, count: int, t_ns: int) -> None:
+        """Rows from the strip's end to ``row`` hold nothing (open belt no piece covered)."""
+        assert self._start is not None
+        n = row - self._end
+        if self._end + n - self._start > self._cap:
+            self._drop_to(self._end)
+            self._start = self._end = row
+            return
+        a = self._end - self._start
+        self._mask[a:a + n] = 0
+        self._counts[a:a + n] = count
+        self._times[a:a + n] = t_ns
+        self._end = row
 
     def _drop_to(self, row: int) -> None:
         assert self._start is not None

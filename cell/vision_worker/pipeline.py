@@ -1,4 +1,8 @@
-"""The vision worker's pipeline, line in → jobs out: acquisition → models → fusion → belt-frame position.
+"""The vision worker's pipeline, line in → jobs out: acquisition → cutting → models → fusion → belt-frame position.
+
+The acquisition gives bands of 64 rows; the cutter (:mod:`cell.vision_worker.cutting`) cuts the belt into
+pieces at open belt, each row seen by the networks once (chunks overlapping by half only where devices lie
+end to end for longer than a window); each piece goes through the models and into the fusion.
 
 :class:`VisionPipeline` is the whole per-line path with no I/O and no clock: the worker process
 (:mod:`cell.vision_worker.worker`) feeds it lines from a line source and hands its jobs to the job ring or
@@ -20,23 +24,29 @@ from cell.config import CellConfig
 from cell.io.links.jobs import Job
 from cell.io.links.lines import Line
 from cell.io.links.scanner import FanBeam
-from cell.vision_worker.acquisition import Calibration, Window, acquisition_for
+from cell.vision_worker.acquisition import Calibration, Window, acquisition_for, window_rows
+from cell.vision_worker.cutting import BeltCutter, Cutting, Piece
 from cell.vision_worker.fusion import BatteryBox, DeviceDecision, Fusion, FusionSettings
 from cell.vision_worker.inference import WindowModels
+from cell.vision_worker.models.regions import BLOCK_PX, open_belt_skip
 
 
 @dataclass
 class PipelineStats:
-    """Time spent per stage (seconds of the process's own CPU-bound work, measured by perf_counter)."""
+    """Time spent per stage (seconds of the process's own CPU-bound work, measured by perf_counter);
+    ``windows``: the pieces the models ran on (:mod:`.cutting`), ``bands``: the bands cut so far."""
 
     lines: int = 0
+    rows: int = 0
+    bands: int = 0
     windows: int = 0
     jobs: int = 0
     acquisition_s: float = 0.0
+    cutting_s: float = 0.0
     models_s: float = 0.0
     fusion_s: float = 0.0
     window_ms: list[float] = field(default_factory=list)
-    seen_share: float = 1.0  # of the windows' pixels, the share the networks ran on (open belt skipped)
+    seen_share: float = 1.0  # of the belt's pixels, the share the networks ran on
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-able figures."""
@@ -47,14 +57,15 @@ class VisionPipeline:
     """Lines in, jobs out (see the module docstring).
 
     ``history``: jobs already sent (a restarted worker reads them from the job ring) — the same devices
-    are not sent again.
+    are not sent again. ``cutting``: how the belt is cut into pieces (default: the configured window and
+    ``[vision]``'s open-belt settings, :meth:`Cutting.of`).
     """
 
     def __init__(self, cfg: CellConfig, calibration: Calibration, models: WindowModels, *, score_threshold: float,
                  history: Sequence[Job] = (),
                  on_window: Callable[[Window, list[BatteryBox], NDArray[np.bool_], list[Job]], None] | None = None,
                  on_decisions: Callable[[list[tuple[DeviceDecision, bytes | None]]], None] | None = None,
-                 crop_px: int = 64) -> None:
+                 crop_px: int = 64, cutting: Cutting | None = None) -> None:
         det = cfg.detector
         binned_pixels = round(det.active_width_mm / det.binned_pixel_mm)
         if calibration.pixels % binned_pixels:
@@ -62,7 +73,8 @@ class VisionPipeline:
         binning = calibration.pixels // binned_pixels
         pitch = det.binned_pixel_mm
         self.cfg = cfg
-        self.acquisition = acquisition_for(cfg, calibration, binning=binning)
+        self.acquisition = acquisition_for(cfg, calibration, binning=binning, band_rows=BLOCK_PX)
+        self.cutter = BeltCutter(cutting or Cutting.of(window_rows(cfg), open_belt_skip(cfg.vision)))
         v = cfg.vision
         self.fusion = Fusion(FusionSettings(pitch, cfg.belt.encoder_counts_per_mm, score_threshold,
                                             v.min_device_area_mm2, v.battery_tolerance_mm, v.merge_distance_mm,
@@ -81,15 +93,21 @@ class VisionPipeline:
         self.binning = binning
         self.stats = PipelineStats()
         self._line0: int | None = None
-        self._last: Window | None = None
+        self._width_px = binned_pixels
 
     @property
     def restart_line(self) -> int:
-        """The detector line a restarted worker must begin at so that no device is lost (the first line this
-        pipeline saw until it has formed a window)."""
+        """The detector line a restarted worker must begin at so that no device is lost: the earliest row of
+        a device not yet sent, or of the piece still to come (the first line this pipeline saw until it has
+        cut a band)."""
         if self._line0 is None:
             return 0
-        return self._line0 + self.fusion.restart_row * self.binning if self._last is not None else self._line0
+        if not self.stats.bands:
+            return self._line0
+        row = self.cutter.restart_row
+        if self.stats.windows:
+            row = min(row, self.fusion.restart_row)
+        return self._line0 + row * self.binning
 
     def push(self, line: Line) -> list[Job]:
         """Take one detector line; the jobs it completed (usually none)."""
@@ -104,34 +122,45 @@ class VisionPipeline:
             self._line0 = lines[0].line_index
         self.stats.lines += len(lines)
         t0 = time.perf_counter()
-        windows = self.acquisition.push_lines([(ln.he, ln.te, ln.line_index, ln.encoder_count, ln.t_ns)
-                                               for ln in lines])
+        bands = self.acquisition.push_lines([(ln.he, ln.te, ln.line_index, ln.encoder_count, ln.t_ns)
+                                             for ln in lines])
         self.stats.acquisition_s += time.perf_counter() - t0
         jobs: list[Job] = []
-        for w in windows:
-            jobs += self._window(w, final=False)
+        for band in bands:
+            t0 = time.perf_counter()
+            pieces = self.cutter.push(band)
+            self.stats.cutting_s += time.perf_counter() - t0
+            jobs += self._pieces(pieces, band)
         return jobs
 
     def finish(self) -> list[Job]:
-        """The stream ended: close every device still open in the last window."""
-        if self._last is None:
-            return []
-        return self._window(self._last, final=True)
+        """The stream ended: the rows no band holds yet and the open piece, every device in it closed."""
+        tail = self.acquisition.tail()
+        t0 = time.perf_counter()
+        pieces = self.cutter.finish(tail)
+        self.stats.cutting_s += time.perf_counter() - t0
+        return self._pieces(pieces, tail)
 
-    def _window(self, w: Window, *, final: bool) -> list[Job]:
+    def _pieces(self, pieces: list[Piece], band: Window | None) -> list[Job]:
+        if band is not None:
+            self.stats.bands += 1
+            self.stats.rows += band.image.shape[0]
+        jobs: list[Job] = []
+        for p in pieces:
+            jobs += self._piece(p)
+        return jobs
+
+    def _piece(self, p: Piece) -> list[Job]:
+        w = p.window
         t0 = time.perf_counter()
         boxes, mask = self.models.run(w.image)
         t1 = time.perf_counter()
-        first = w.first_row
-        if final:
-            jobs = self.fusion.flush(w.index, first, mask, boxes, w.encoder_counts, w.t_ns)
-        else:
-            jobs = self.fusion.add_window(first, mask, boxes, w.encoder_counts, w.t_ns, w.index)
-            self._last = w
-            self.stats.windows += 1
+        jobs = self.fusion.add_piece(w.first_row, mask, boxes, w.encoder_counts, w.t_ns, w.index, own=p.own,
+                                     detect=p.detect, settled_row=p.settled_row, closed=p.closed)
+        self.stats.windows += 1
         t2 = time.perf_counter()
         self.stats.models_s += t1 - t0
-        self.stats.seen_share = self.models.stats.share
+        self.stats.seen_share = self.models.stats.seen_px / max(1, self.stats.rows * self._width_px)
         self.stats.fusion_s += t2 - t1
         self.stats.window_ms.append(1e3 * (t2 - t0))
         del self.stats.window_ms[:-1000]

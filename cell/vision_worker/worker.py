@@ -124,7 +124,7 @@ class VisionWorker:
         self._backlog: deque[Job] = deque()
         self._backlog_limit = backlog_limit
         self._next_seq = ring.head + 1 if ring is not None else first_seq
-        self._windows_seen = 0
+        self._bands_seen = 0
         self._waited: set[int] = set()
 
     def step(self, now_ns: int, max_lines: int = MAX_LINES_PER_STEP) -> int:
@@ -141,14 +141,14 @@ class VisionWorker:
             jobs = self.pipeline.push_lines(lines)
             if jobs:
                 self._backlog.extend(jobs)
-            if self.checkpoint is not None and self.pipeline.stats.windows != self._windows_seen:
+            if self.checkpoint is not None and self.pipeline.stats.bands != self._bands_seen:
                 # A restart begins at the checkpoint and skips the devices before it: it may pass a device
                 # only once that device's job is in the ring (a worker killed with jobs in its backlog would
                 # lose them). While the ring is full the checkpoint waits.
                 if self._backlog:
                     self._deliver(now_ns)
                 if not self._backlog:
-                    self._windows_seen = self.pipeline.stats.windows
+                    self._bands_seen = self.pipeline.stats.bands
                     self.checkpoint(self.pipeline.restart_line)
         self.stats.lines += n
         self._deliver(now_ns)

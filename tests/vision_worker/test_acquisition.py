@@ -7,7 +7,15 @@ import pytest
 
 from cell.sim.xray import materials as mt
 from cell.sim.xray import physics as ph
-from cell.vision_worker.acquisition import Acquisition, Calibration, LineFlag, calibrate, ratio_channel, to_8bit
+from cell.vision_worker.acquisition import (
+    Acquisition,
+    Calibration,
+    LineFlag,
+    calibrate,
+    channels,
+    ratio_channel,
+    to_8bit,
+)
 
 N = 400  # native pixels in these tests
 
@@ -96,6 +104,24 @@ def test_eight_bit_mapping_is_monotone_and_spans_the_range() -> None:
     assert v[0] == 0 and to_8bit(np.array([1.0], dtype=np.float32), 0.002)[0] == 255
     r = ratio_channel(np.array([0.9, 1.0], dtype=np.float32), np.array([0.5, 1.0], dtype=np.float32))
     assert r[1] == 0 and r[0] == round(255 * np.log(0.9) / np.log(0.5))
+
+
+def test_the_rows_of_a_band_map_to_the_levels_of_the_formula_in_float64() -> None:
+    rng = np.random.default_rng(3)
+    he = rng.uniform(0.001, 1.3, (96, 2000)).astype(np.float32)
+    te = rng.uniform(0.001, 1.3, (96, 2000)).astype(np.float32)
+    te[:, :300] = np.float32(0.995)  # open TE beam: no ratio there
+    planes = channels(he, te, 0.05, with_ratio=True)  # in cache-sized blocks, with OpenCV's logarithm
+    lhe, lte = (np.log(np.clip(t.astype(np.float64), 1e-6, 1.0)) for t in (he, te))
+    for got, log_t in zip(planes[:2], (lhe, lte), strict=True):
+        want = np.clip(np.rint(255.0 * (1.0 - np.maximum(log_t, np.log(0.05)) / np.log(0.05))), 0, 255)
+        off = np.abs(got.astype(int) - want)
+        assert off.max() <= 1 and np.count_nonzero(off) <= 1e-4 * off.size  # a level only at a rounding edge
+    with np.errstate(divide="ignore", invalid="ignore"):
+        want_r = np.where(lte < np.log(0.98), np.clip(np.rint(255.0 * lhe / lte), 0, 255), 0)
+    off = np.abs(planes[2].astype(int) - want_r)
+    assert off.max() <= 1 and np.count_nonzero(off) <= 1e-4 * off.size
+    assert np.all(planes[2][:, :300] == 0)
 
 
 @pytest.mark.parametrize(("make", "flag"), [

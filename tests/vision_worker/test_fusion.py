@@ -312,3 +312,26 @@ def test_two_battery_devices_joined_by_a_thread_become_two_jobs() -> None:
     belt.battery(1300.0, 350.0)
     jobs = belt.run(Fusion(_settings(**NECKS), W))
     assert sorted(round(belt_position_mm(j, CPM)[1]) for j in jobs) == [60, 140]
+
+
+def test_pieces_cut_at_open_belt_close_their_devices_at_once_with_the_same_centres_as_windows() -> None:
+    belt = Belt(4 * H)
+    devices = [(500.0, 120.0), (1500.0, 300.0), (2900.0, 200.0)]
+    for row, col in devices:
+        belt.rect(row, col, 200, 100)
+        belt.battery(row + 20, col)
+    windows = belt.run(Fusion(_settings(), W))
+    fusion = Fusion(_settings(), W)
+    pieces: list[Job] = []
+    for k, (row, _) in enumerate(devices):  # one closed piece round each device, open belt between them
+        a, b = int(row) - 228, int(row) + 228
+        dets = [BatteryBox(d.cls, d.score, d.x0, d.y0 - a, d.x1, d.y1 - a) for d in belt.batteries
+                if a <= d.y0 and d.y1 <= b]
+        got = fusion.add_piece(a, belt.mask[a:b].astype(bool), dets, belt.counts[a:b], np.zeros(b - a, np.int64), k,
+                               own=(a, b), detect=(a, b), closed=True)
+        assert len(got) == 1  # its job at once: nothing later can join it
+        pieces += got
+    assert len(windows) == len(pieces) == 3
+    for w, p in zip(windows, pieces, strict=True):
+        assert np.allclose(belt_position_mm(w, CPM), belt_position_mm(p, CPM), atol=1e-6)
+    assert fusion.restart_row == 2900 + 228  # nothing open: a restart need not see these rows again

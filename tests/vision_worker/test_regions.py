@@ -10,6 +10,8 @@ import pytest
 
 from cell.config import CellConfig
 from cell.config.loader import check_mapping
+from cell.vision_worker.acquisition import window_rows
+from cell.vision_worker.cutting import Cutting
 from cell.vision_worker.models.regions import (
     BLOCK_PX,
     HEAT_FLOOR,
@@ -125,7 +127,7 @@ def test_the_settings_are_checked_and_follow_the_vision_section() -> None:
 
 
 @pytest.mark.timeout(600)
-def test_the_shipped_models_find_the_same_devices_on_a_twin_belt_with_open_belt_skipped() -> None:
+def test_the_shipped_models_find_the_same_devices_on_a_belt_cut_at_open_belt_as_in_whole_windows() -> None:
     configured = open_belt_skip(CellConfig().vision)
     from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
     from cell.vision_worker.fusion import belt_position_mm
@@ -138,17 +140,20 @@ def test_the_shipped_models_find_the_same_devices_on_a_twin_belt_with_open_belt_
     lines = list(scene_lines(scene, cfg, seed))
     results = []
     for skip in (None, configured):
-        seen: list[float] = []  # the share of each window the networks saw
+        seen: list[int] = []  # the pixels of each window or piece the networks saw
 
         def on_window(w: Any, boxes: Any, mask: Any, jobs: Any, skip: OpenBeltSkip | None = skip,
-                      seen: list[float] = seen) -> None:
+                      seen: list[int] = seen) -> None:
             parts = whole_window(w.image) if skip is None else content_regions(w.image, skip)
-            seen.append(sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in parts) / w.image[..., 0].size)
+            seen.append(sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in parts))
 
+        # skipping off: the whole belt in windows overlapping by half, each seen whole (as before #20); on:
+        # the belt cut at open belt, the networks on the parts that hold something
         pipe = VisionPipeline(cfg, twin_calibration(cfg, seed), load_models("onnx", 1, skip=skip),
-                              score_threshold=device_threshold(), on_window=on_window)
+                              score_threshold=device_threshold(), on_window=on_window,
+                              cutting=Cutting.of(window_rows(cfg), skip))
         jobs = [j for line in lines for j in pipe.push(line)] + pipe.finish()
-        results.append((jobs, float(np.mean(seen))))
+        results.append((jobs, sum(seen)))
     (whole, seen_whole), (skipped, seen_skipped) = results
     truth = truth_records(scene)
     cpm = cfg.belt.encoder_counts_per_mm
@@ -158,7 +163,8 @@ def test_the_shipped_models_find_the_same_devices_on_a_twin_belt_with_open_belt_
     key = lambda j: belt_position_mm(j, cpm)  # noqa: E731
     for j, k in zip(sorted(whole, key=key), sorted(skipped, key=key), strict=True):
         assert np.hypot(*np.subtract(key(j), key(k))) <= 2.0
-    assert seen_whole == 1.0 and seen_skipped < 0.5  # the networks saw less than half of the belt
+    print(f"the networks saw {seen_skipped / seen_whole:.3f} of the pixels of whole windows")
+    assert seen_skipped < 0.25 * seen_whole  # under a quarter: every row once, and only what holds something
 
 
 @pytest.mark.timeout(600)
