@@ -35,7 +35,16 @@ from cell.states.commands import Action, Requests, decide
 from cell.states.ledger import Counters, Ledger, LedgerEntry, MissReason
 from cell.states.names import STATES, STOPPED, State
 from cell.states.planner import InlinePlanner, Planner, PlanRequest
-from cell.states.scheduler import PLANNER_TIMEOUTS_TO_FAULT, Active, Admission, PickModel, Planning, Scheduler
+from cell.states.scheduler import (
+    ADMIT_AHEAD_CYCLES,
+    PLANNER_TIMEOUT_NS,
+    PLANNER_TIMEOUTS_TO_FAULT,
+    Active,
+    Admission,
+    PickModel,
+    Planning,
+    Scheduler,
+)
 
 S = State
 TRANSITIONS: list[dict[str, Any]] = [
@@ -364,26 +373,58 @@ class PickCycle:
             home = self.pick.home_mm
             self._set((float(home[0]), float(home[1]), float(home[2])))
         sched = self.scheduler
+        if sched.admitted is not None and self.requests.pause:
+            sched.unadmit()  # asked for ahead, not begun: pending again when the robot resumes
+        if sched.admitted is not None:
+            self._begin_admitted()
+            return
         if sched.planning is not None:
-            admission = sched.collect(self.inputs.now_ns)
+            admission = self._admit()
             if admission is Admission.WAITING:
                 self.admission_wait_cycles += 1
-            if admission is Admission.TIMED_OUT:
-                # A late answer (a loaded host) loses this job, not the robot: it is passed on along a line;
-                # only a planner that stays silent is a fault.
-                sched.abandon(MissReason.PLANNER_LATE, self.inputs.now_ns)
-                self.planner_timeouts += 1
-                if self.planner_timeouts >= PLANNER_TIMEOUTS_TO_FAULT:
-                    self._fail(f"the planner did not answer within 0.5 s, {self.planner_timeouts} times in a row")
             elif admission is Admission.ADMITTED:
-                self.planner_timeouts = 0
-                self.active, sched.admitted = sched.admitted, None
-                self.begin()
+                self._begin_admitted()
             return
         if self.requests.pause:
             self.pause()
             return
         sched.choose(self.inputs.now_ns, self._last_setpoint)
+
+    def _admit(self) -> Admission:
+        """One step of the admission in progress: collect the planner's answers; a late answer (a loaded host)
+        loses this job, not the robot — it is passed on along a line; only a planner that stays silent is a
+        fault."""
+        sched = self.scheduler
+        admission = sched.collect(self.inputs.now_ns)
+        if admission is Admission.TIMED_OUT:
+            sched.abandon(MissReason.PLANNER_LATE, self.inputs.now_ns)
+            self.planner_timeouts += 1
+            if self.planner_timeouts >= PLANNER_TIMEOUTS_TO_FAULT:
+                self._fail(f"the planner did not answer within {PLANNER_TIMEOUT_NS * 1e-9:g} s, "
+                           f"{self.planner_timeouts} times in a row")
+        elif admission is Admission.ADMITTED:
+            self.planner_timeouts = 0
+        return admission
+
+    def _begin_admitted(self) -> None:
+        """Begin the admitted job's approach (or, where it was asked for ahead and the robot came free too
+        late for it to bend that far, choose again)."""
+        a = self.scheduler.take_admitted(self.inputs.now_ns)
+        if a is not None:
+            self.active = a
+            self.begin()
+
+    def _admit_ahead(self, cycles_left: int) -> None:
+        """While the place move ends (``cycles_left`` cycles from now) and the robot waits at the bin: choose
+        the next job, from the bin, and collect its plans, so that it begins as soon as the robot is free
+        (:data:`~cell.states.scheduler.ADMIT_AHEAD_CYCLES`). Not while a pause is asked for."""
+        sched = self.scheduler
+        if sched.admitted is not None or self.requests.pause:
+            return
+        if sched.planning is not None:
+            self._admit()
+        elif cycles_left <= ADMIT_AHEAD_CYCLES:
+            sched.choose(self.inputs.now_ns, self.pick.drop_point, ahead_cycles=cycles_left)
 
     def _tick_approach(self) -> None:
         a = self.active
@@ -517,6 +558,7 @@ class PickCycle:
         c = a.place_correction
         self._set((float(p[0]) + c[0] * fade, float(p[1]) + c[1] * fade, float(p[2]) + c[2] * fade))
         a.k += 1
+        self._admit_ahead(n - a.k)
         if a.k >= n:
             a.wait = 0
             self.placed()
@@ -527,6 +569,7 @@ class PickCycle:
         self.scheduler.refine_seal_deadline(a, ask_more=False)
         self.out.enable = True
         self._hold()
+        self._admit_ahead(0)
         if not self.inputs.vacuum:
             self.book.picked(a.job, self.inputs.now_ns, a.grip_error_mm)
             self.active = None

@@ -48,6 +48,11 @@ travel between the request and the approach's start); a later answer is asked fo
 PLANNER_TIMEOUTS_TO_FAULT = 3
 """Admissions timed out in a row that make a fault (a planner that has stopped answering, not a late one)."""
 
+ADMIT_AHEAD_CYCLES = 100
+"""How many cycles before the place move ends the next job is chosen and its approach asked for, from the
+bin, as it will be when the move ends: the planner's answers come while the robot is still busy, and the
+robot leaves the bin at once instead of waiting for them (on a loaded host tens of milliseconds a pick)."""
+
 
 @dataclass(frozen=True)
 class PickModel:
@@ -122,10 +127,10 @@ class Active:
 
     job: Job
     approach: PlannedMove
-    predicted_x0_mm: float  # device x (robot frame) at planning time
+    predicted_x0_mm: float  # device x (robot frame) at the plan's time 0
     planned_count: int  # encoder count at planning time
     speed_mm_s: float
-    lag: int = 0  # cycles between the plan's request and the approach's first sample
+    origin_ns: int = 0  # the plan's time 0 (its request, or the end of the place move it was asked ahead of)
     k: int = 0
     attempts: int = 0
     wait: int = 0
@@ -157,6 +162,7 @@ class Planning:
     count: int
     speed_mm_s: float
     requested_ns: int
+    origin_ns: int  # the plan's time 0: its request, or the end of the place move it was asked ahead of
     approach: PlannedMove | None = None  # answered; then the place move from the pick's nominal end is asked
     x_grip_mm: float = 0.0  # where the grip starts, robot frame
     place_ticket: int = 0
@@ -224,17 +230,43 @@ class Scheduler:
         self.pending.clear()
 
     def abandon(self, reason: MissReason, now_ns: int) -> None:
-        """The job being admitted, if any, is missed for ``reason`` (a fault, an e-stop)."""
+        """The job being admitted or admitted and not begun, if any, is missed for ``reason`` (a fault, an
+        e-stop)."""
         if self.planning is not None:
             self.ledger.missed(self.planning.job, reason, now_ns)
             self.planning = None
+        if self.admitted is not None:
+            self.ledger.missed(self.admitted.job, reason, now_ns)
+            self.admitted = None
+
+    def take_admitted(self, now_ns: int) -> Active | None:
+        """The admitted job, to begin now; None (the job pending again, :attr:`replanned` counted) when its
+        plan began so long ago that the approach would have to bend more than :data:`APPROACH_SHIFT_MAX_MM`
+        to meet its device (the previous pick ended later than predicted)."""
+        a, self.admitted = self.admitted, None
+        if a is None:
+            return None
+        late = max(0.0, (now_ns - a.origin_ns) * 1e-9)
+        if a.speed_mm_s * late > APPROACH_SHIFT_MAX_MM:
+            self.pending.append(a.job)
+            self.replanned += 1
+            return None
+        return a
+
+    def unadmit(self) -> None:
+        """The admitted job, not begun, is pending again (the robot pauses instead)."""
+        if self.admitted is not None:
+            self.pending.append(self.admitted.job)
+            self.admitted = None
 
     # --- choosing and admitting ----------------------------------------------------------------
-    def choose(self, now_ns: int, start_mm: tuple[float, float, float] | None) -> None:
+    def choose(self, now_ns: int, start_mm: tuple[float, float, float] | None, ahead_cycles: int = 0) -> None:
         """Earliest deadline first over the pending jobs; skip with a reason those that cannot be served.
 
         The first job whose grip would fall inside the window is chosen and its approach from ``start_mm``
-        (None: from home) asked of the planner; :meth:`collect` takes the answers.
+        (None: from home) asked of the planner; :meth:`collect` takes the answers. ``ahead_cycles``: the robot
+        will be at ``start_mm``, at rest, that many cycles from now (the place move's end); the devices are
+        judged where the belt will have carried them by then, and the approach begins then.
         """
         if not self.pending:
             return
@@ -243,13 +275,15 @@ class Scheduler:
         chosen: bool | None = None
         self.pending.sort(key=lambda j: -self.device_x_now(j))  # furthest downstream leaves first
         speed = max(0.0, self.tracker.velocity_mm_s)
+        ahead_mm = speed * ahead_cycles * pk.period_s
+        origin_ns = now_ns + round(ahead_cycles * pk.period_s * 1e9)
         start = np.asarray(start_mm if start_mm is not None else pk.home_mm)
         keep: list[Job] = []
         for job in self.pending:
             if chosen is not None:
                 keep.append(job)
                 continue
-            x_now = self.device_x_now(job)
+            x_now = self.device_x_now(job) + ahead_mm
             y = self.device_y(job)
             if x_now > x_max:
                 self.ledger.missed(job, MissReason.ALREADY_PAST, now_ns)
@@ -267,7 +301,7 @@ class Scheduler:
             hover_now = (x_now, y, pk.hover_z_mm)
             start_t = (float(start[0]), float(start[1]), float(start[2]))
             ticket = self.planner.submit(PlanRequest("approach", start_t, hover_now, speed))
-            self.planning = Planning(job, ticket, x_now, self.tracker.count, speed, now_ns)
+            self.planning = Planning(job, ticket, x_now, self.tracker.count, speed, now_ns, origin_ns)
             chosen = True
         self.pending = keep
 
@@ -296,7 +330,7 @@ class Scheduler:
                           else MissReason.TOO_CLOSE)
                 self.ledger.missed(pl.job, reason, now_ns)
                 return Admission.REJECTED
-            lag = round((now_ns - pl.requested_ns) * 1e-9 / pk.period_s)
+            lag = max(0, round((now_ns - pl.origin_ns) * 1e-9 / pk.period_s))
             if pl.speed_mm_s * lag * pk.period_s > APPROACH_SHIFT_MAX_MM:
                 # The answer came so late that the approach would have to bend too far to meet the device
                 # (its limits were checked without the bend): ask again, from now.
@@ -323,8 +357,7 @@ class Scheduler:
             # the device came too late after the previous one.
             self.ledger.missed(pl.job, MissReason.TOO_CLOSE, now_ns)
             return Admission.REJECTED
-        lag = round((now_ns - pl.requested_ns) * 1e-9 / pk.period_s)
-        a = Active(pl.job, pl.approach, pl.x0_mm, pl.count, pl.speed_mm_s, lag)
+        a = Active(pl.job, pl.approach, pl.x0_mm, pl.count, pl.speed_mm_s, pl.origin_ns)
         a.x_grip_mm, a.seal_ok_s, a.seal_ask_s = pl.x_grip_mm, pk.t_search_s, pk.t_seal_latest_s
         a.seal_ticket = self.ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s, background=True)
         self.admitted = a

@@ -360,3 +360,52 @@ def test_an_approach_answered_too_late_to_bend_that_far_is_asked_for_again() -> 
     assert rig.run_until(lambda: bool(rig.machine.ledger), 6.0)
     assert rig.machine.scheduler.replanned == 1  # 150 ms at 0.7 m/s: 105 mm, more than 60 mm to bend
     assert rig.picked() == [1], rig.missed()
+
+
+def test_the_next_job_is_admitted_during_the_place_move_and_begins_as_soon_as_the_robot_is_free() -> None:
+    """On the wall clock robot 1 of a line waited 1.6–2.6 s a run at the bin for its next admission's two
+    plans (a loaded host answers in tens of milliseconds). The next job is now chosen, from the bin, as the
+    place move ends, so only a robot with nothing to do waits for the planner."""
+    cfg = CellConfig()
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-700.0, y_mm=300.0),
+               Device(3, x_mm=-1200.0, y_mm=500.0)]
+    rig = Rig(devices, belt_speed_mm_s=700.0, planner=_LatePlanner(cfg, 30, lambda: True))  # type: ignore[arg-type]
+    idle_after_release: list[int] = []
+    prev = rig.state
+    for _ in range(12000):
+        rig.run(0.001)
+        if prev == "release" and rig.state == "idle":
+            idle_after_release.append(0)
+        if rig.state == "idle" and idle_after_release and prev == "idle":
+            idle_after_release[-1] += 1
+        prev = rig.state
+        if len(rig.machine.ledger) == 3:
+            break
+    assert rig.picked() == [1, 2, 3], (rig.missed(), rig.machine.fault_reason)
+    assert idle_after_release[:2] == [0, 0]  # devices 2 and 3: straight from the bin to their approach
+    assert rig.machine.admission_wait_cycles <= 2 * 31 + 5  # device 1 waited for its two answers, no other
+
+
+def test_a_pause_asked_for_during_the_place_move_returns_the_next_job_and_resume_picks_it() -> None:
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-450.0, y_mm=300.0)]
+    rig = Rig(devices)
+    assert rig.run_until(lambda: rig.state == "release", 12.0, step_s=0.001)
+    assert rig.machine.scheduler.admitted is not None  # device 2, asked for ahead
+    rig.machine.request_pause()
+    assert rig.run_until(lambda: rig.state == "paused", 2.0), rig.states_seen
+    assert rig.machine.scheduler.admitted is None and [j.device_id for j in rig.machine.scheduler.pending] == [2]
+    rig.machine.request_resume()
+    assert rig.run_until(lambda: len(rig.machine.ledger) == 2, 12.0)
+    assert rig.picked() == [1, 2], rig.missed()
+
+
+def test_an_e_stop_during_the_place_move_misses_the_job_admitted_ahead_once() -> None:
+    devices = [Device(1, x_mm=-200.0, y_mm=400.0), Device(2, x_mm=-450.0, y_mm=300.0)]
+    rig = Rig(devices)
+    assert rig.run_until(lambda: rig.machine.scheduler.admitted is not None, 12.0, step_s=0.001)
+    assert rig.state in ("place", "release")
+    rig.machine.request_estop()
+    rig.run(0.2)
+    assert rig.state == "estop"
+    assert rig.missed()[2] == MissReason.ESTOP.value and rig.machine.scheduler.admitted is None
+    _accounted(rig, [1, 2])
