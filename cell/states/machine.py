@@ -10,7 +10,9 @@ stays held). Every job ends in the ledger: picked, or missed with reason.
 
 The jobs around the current pick are the :class:`~cell.states.scheduler.Scheduler`'s (which one next, whether
 it can be served), the record of how each ended the :class:`~cell.states.ledger.Ledger`'s, and what an operator
-command means :func:`cell.states.commands.decide`'s.
+command means :func:`cell.states.commands.decide`'s. The next job is chosen and its plans collected while the
+place move ends and the cup releases at the bin (:data:`~cell.states.scheduler.ADMIT_AHEAD_CYCLES`), so the
+robot leaves the bin in the cycle it is free; an idle robot chooses in idle.
 
 Geometry: jobs are in the belt frame; the setpoint is in the robot frame. While tracking, the setpoint's
 x is the device's position measured through the encoder, so a belt that slows or stops is followed;

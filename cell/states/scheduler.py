@@ -9,6 +9,10 @@ the background refines how late the vacuum may seal so that a place move still l
 ends (:meth:`Scheduler.refine_seal_deadline`); the grip gives up at that point rather than follow the device
 out of reach.
 
+A robot still at the place move asks ahead (:data:`ADMIT_AHEAD_CYCLES`): the devices are judged where the belt will
+have carried them when the move ends, which is the approach's time 0; the admitted job waits for the robot
+(:meth:`Scheduler.take_admitted`).
+
 Nothing here raises or blocks; every method runs in the cycle. Positions are in the robot frame, from the belt
 travel the encoder measured since each job's acquisition (:class:`~cell.motion.belt.BeltTracker`).
 """
