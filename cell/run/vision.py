@@ -276,7 +276,7 @@ def vision_process(cfg: CellConfig, opts: VisionOptions) -> int:
         print(f"cell vision: {exc}", file=sys.stderr)
         return 2
     w = out["worker"]
-    print(f"{w['lines']} lines, {out['pipeline']['windows']} windows, {w['jobs_sent']} jobs sent, "
+    print(f"{w['lines']} lines, {out['pipeline']['windows']} pieces, {w['jobs_sent']} jobs sent, "
           f"{w['overflows']} overflows, {w['lost_jobs']} lost")
     if "score" in out:
         sc = out["score"]

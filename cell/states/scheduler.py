@@ -132,7 +132,6 @@ class Active:
     job: Job
     approach: PlannedMove
     predicted_x0_mm: float  # device x (robot frame) at the plan's time 0
-    planned_count: int  # encoder count at planning time
     speed_mm_s: float
     origin_ns: int = 0  # the plan's time 0 (its request, or the end of the place move it was asked ahead of)
     k: int = 0
@@ -162,8 +161,7 @@ class Planning:
 
     job: Job
     ticket: int
-    x0_mm: float
-    count: int
+    x0_mm: float  # device x (robot frame) at the plan's time 0
     speed_mm_s: float
     requested_ns: int
     origin_ns: int  # the plan's time 0: its request, or the end of the place move it was asked ahead of
@@ -305,7 +303,7 @@ class Scheduler:
             hover_now = (x_now, y, pk.hover_z_mm)
             start_t = (float(start[0]), float(start[1]), float(start[2]))
             ticket = self.planner.submit(PlanRequest("approach", start_t, hover_now, speed))
-            self.planning = Planning(job, ticket, x_now, self.tracker.count, speed, now_ns, origin_ns)
+            self.planning = Planning(job, ticket, x_now, speed, now_ns, origin_ns)
             chosen = True
         self.pending = keep
 
@@ -361,7 +359,7 @@ class Scheduler:
             # the device came too late after the previous one.
             self.ledger.missed(pl.job, MissReason.TOO_CLOSE, now_ns)
             return Admission.REJECTED
-        a = Active(pl.job, pl.approach, pl.x0_mm, pl.count, pl.speed_mm_s, pl.origin_ns)
+        a = Active(pl.job, pl.approach, pl.x0_mm, pl.speed_mm_s, pl.origin_ns)
         a.x_grip_mm, a.seal_ok_s, a.seal_ask_s = pl.x_grip_mm, pk.t_search_s, pk.t_seal_latest_s
         a.seal_ticket = self.ask_place(a.job, a.x_grip_mm, a.speed_mm_s, a.seal_ask_s, background=True)
         self.admitted = a
