@@ -48,7 +48,8 @@ class DetectorConfig:
     tube_power_w: float = setting(200.0, 1.0, 5000.0, "X-ray tube power")
     window_length_mm: float = setting(350.0, 10.0, 5000.0, "belt travel per analysis window "
                                       "(1 s at 0.35 m/s)")
-    window_overlap: float = setting(0.5, 0.0, 0.9, "fraction of a window shared with the next one")
+    window_overlap: float = setting(0.5, 0.25, 0.9, "fraction of a chunk of a long run of devices shared with "
+                                    "the next chunk (the worker's; dataset windows overlap by half)")
     open_beam_counts_te: float = setting(2000.0, 1.0, 60000.0, "twin: TE counts per native pixel per line, "
                                          "open beam, no belt, while exposure_counts is off (a free level)")
     exposure_counts: bool = setting(False, doc="twin: counts follow the exposure (tube current, line period "

@@ -14,10 +14,11 @@ fully convolutional, so the worker cuts the belt where nothing lies instead:
   its rows once, and a device's job waits for its last band and the margin only (about 150–220 ms at
   0.35 m/s with the default margin of 128 rows).
 * A segment longer than ``max_rows`` (devices touching end to end, or skipping off, where every band counts
-  as holding something) is cut into **chunks** of ``max_rows`` rows that overlap by half, as windows do: a
-  chunk writes its middle half (the segment's first chunk also its first quarter) and gives the detections
-  of its inner three quarters (:func:`~cell.vision_worker.fusion.detection_rows`); the segment's last piece
-  runs from the last chunk's middle to the segment's end and is closed.
+  as holding something) is cut into **chunks** of ``max_rows`` rows that overlap by half (``[detector]
+  window_overlap``), as windows do: a chunk writes its rows from where the chunk before stopped down to a
+  margin above its own end, and gives the detections of its inner three quarters
+  (:func:`~cell.vision_worker.fusion.detection_rows`); the segment's last piece runs from where the next
+  chunk would begin to the segment's end and is closed.
 
 The cutter only decides; it copies the bands of the open segment into each piece's image and never reads
 the clock.
@@ -53,11 +54,12 @@ class Piece:
 class Cutting:
     """How the belt is cut (:class:`BeltCutter`): ``margin_bands`` of open belt kept before and after what a
     segment holds, the longest piece ``max_rows`` (a multiple of two bands), and ``skip`` — what holds
-    something (None: every band, so the whole belt goes in chunks of ``max_rows`` overlapping by half)."""
+    something (None: every band, so the whole belt goes in chunks of ``max_rows``)."""
 
     margin_bands: int
     max_rows: int
     skip: OpenBeltSkip | None
+    stride_rows: int = 0  # from one chunk to the next (a multiple of a band); 0: half of max_rows
 
     def __post_init__(self) -> None:
         if self.margin_bands < 0:
@@ -65,14 +67,33 @@ class Cutting:
         if self.max_rows < 4 * BLOCK_PX or self.max_rows % (2 * BLOCK_PX):
             raise ValueError(f"max_rows must be a multiple of {2 * BLOCK_PX} rows, at least {4 * BLOCK_PX}: "
                              f"not {self.max_rows}")
+        top = self.max_rows - 2 * self.context_rows
+        if self.stride % BLOCK_PX or not BLOCK_PX <= self.stride <= top:
+            raise ValueError(f"stride_rows must be a multiple of {BLOCK_PX} rows from {BLOCK_PX} to {top} (a chunk "
+                             f"keeps a context above and below what it writes): not {self.stride}")
+
+    @property
+    def stride(self) -> int:
+        """Rows from one chunk to the next."""
+        return self.stride_rows or self.max_rows // 2
+
+    @property
+    def context_rows(self) -> int:
+        """Rows a chunk keeps below the rows it writes: one margin, at least a band."""
+        return max(self.margin_bands, 1) * BLOCK_PX
 
     @classmethod
-    def of(cls, window_rows: int, skip: OpenBeltSkip | None) -> Cutting:
+    def of(cls, window_rows: int, skip: OpenBeltSkip | None, overlap: float = 0.5) -> Cutting:
         """The cutting of a worker whose windows are ``window_rows`` long: pieces of at most that (rounded up
-        to two bands), the margin of ``skip`` rounded up to whole bands."""
+        to two bands), the margin of ``skip`` rounded up to whole bands, chunks that share ``overlap`` of their
+        rows with the next one (``[detector] window_overlap``; the stride rounded to whole bands and kept
+        where a chunk still has its context above and below what it writes)."""
         step = 2 * BLOCK_PX
         margin = 0 if skip is None else -(-skip.margin_px // BLOCK_PX)
-        return cls(margin, max(4 * BLOCK_PX, -(-window_rows // step) * step), skip)
+        rows = max(4 * BLOCK_PX, -(-window_rows // step) * step)
+        top = rows - 2 * max(margin, 1) * BLOCK_PX
+        stride = min(top, max(BLOCK_PX, round(rows * (1.0 - overlap) / BLOCK_PX) * BLOCK_PX))
+        return cls(margin, rows, skip, stride)
 
 
 class BeltCutter:
@@ -171,18 +192,17 @@ class BeltCutter:
 
     def _chunk_piece(self) -> Piece:
         """The segment's current chunk (``max_rows``) as a window of overlapping windows; the next chunk
-        begins half a chunk later."""
+        begins a stride later."""
         n = self.cutting.max_rows
         first = self._chunk_band
         w = self._rows(first, first + n // BLOCK_PX)
         start = w.first_row
         lo, hi = detection_rows(n, first=not self._chunked)
-        context = max(self.cutting.margin_bands, 1) * BLOCK_PX  # rows below what a chunk writes
-        own = (max(start, self._own_to), start + n - context)
+        own = (max(start, self._own_to), start + n - self.cutting.context_rows)
         lo = max(start + lo, self._own_to) if not self._chunked else start + lo
         self._own_to = own[1]
         self._chunked = True
-        self._chunk = first + n // (2 * BLOCK_PX)
+        self._chunk = first + self.cutting.stride // BLOCK_PX
         while self._bands and self._bands[0].first_row < self._chunk * BLOCK_PX:
             self._bands.popleft()
         return Piece(w, own, (lo, start + hi), own[1], False)

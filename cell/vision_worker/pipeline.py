@@ -74,7 +74,8 @@ class VisionPipeline:
         pitch = det.binned_pixel_mm
         self.cfg = cfg
         self.acquisition = acquisition_for(cfg, calibration, binning=binning, band_rows=BLOCK_PX)
-        self.cutter = BeltCutter(cutting or Cutting.of(window_rows(cfg), open_belt_skip(cfg.vision)))
+        self.cutter = BeltCutter(cutting or Cutting.of(window_rows(cfg), open_belt_skip(cfg.vision),
+                                                       cfg.detector.window_overlap))
         v = cfg.vision
         self.fusion = Fusion(FusionSettings(pitch, cfg.belt.encoder_counts_per_mm, score_threshold,
                                             v.min_device_area_mm2, v.battery_tolerance_mm, v.merge_distance_mm,

@@ -163,3 +163,18 @@ def test_bands_that_do_not_overlap_hold_every_row_once_and_the_tail_the_rest() -
     assert [w.first_row for w in bands] == [0, 64, 128] and tail.first_row == 192 and len(tail.t_ns) == 10
     with pytest.raises(ValueError):
         Acquisition(cal, binning=1, window_rows=64, stride_rows=65)
+
+
+def test_the_configured_overlap_sets_the_chunks_stride_within_what_keeps_their_context() -> None:
+    assert Cutting.of(876, SKIP).stride == 448  # half, the default
+    assert Cutting.of(876, SKIP, 0.75).stride == 256  # 224 rounded to whole bands
+    assert Cutting.of(876, SKIP, 0.25).stride == 640  # 672 would leave less than a margin above the rows it writes
+    cutting = Cutting.of(876, SKIP, 0.75)
+    pieces = [p for _, p in _cut(_belt(4000, [(200, 2600, 100, 300)]), cutting)]
+    _check_owned_once(pieces)
+    chunks = [p for p in pieces if not p.closed]
+    assert [b.window.first_row - a.window.first_row for a, b in itertools.pairwise(chunks)] == \
+        [256] * (len(chunks) - 1)
+    assert all(p.own[1] - p.own[0] == 256 for p in chunks[1:])
+    with pytest.raises(ValueError):
+        Cutting(2, 896, SKIP, stride_rows=700)
