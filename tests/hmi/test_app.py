@@ -128,6 +128,9 @@ def test_a_reset_right_after_the_estop_key_still_asks_first(live: LiveCell) -> N
         await wait_for_state(pilot, app, "running", "idle")
         await press(pilot, "e", "x")  # before any snapshot can show the e-stop
         await wait_for(pilot, lambda: isinstance(app.screen, ConfirmScreen), "the e-stop confirmation")
+        # the e-stop's reply ("estop: ok") comes on its own time: once it has come, the cancel's message is the
+        # last (in one CI run it came after the cancel and replaced its message)
+        await wait_for(pilot, lambda: app.last_reply is not None, "the e-stop's reply")
         await press(pilot, "escape")
         await wait_for_text(pilot, "reset cancelled")
         await wait_for_state(pilot, app, "E-STOP")
