@@ -175,29 +175,32 @@ class Fusion:
         writes its middle half (the first window of a strip also its first quarter) and takes detections
         from its inner three quarters (:func:`detection_rows`)."""
         h = mask.shape[0]
-        q, stride = h // 4, h // 2
-        if self._start is None or first_row > self._end:  # the first window, or a gap: start a new strip
-            own0 = first_row
-            if self._start is not None:
-                self._pending.clear()
-            self._start, self._end, self._began = first_row, first_row, first_row
-        else:
-            own0 = max(self._end, first_row + q)
+        own0 = self._window_start(first_row, h)
         lo, hi = detection_rows(h, first=own0 == first_row)
         # rows before the next window's inner three quarters will get no more detections
         return self.add_piece(first_row, mask, detections, encoder_counts, t_ns, window_id,
-                              own=(own0, first_row + q + stride), detect=(first_row + lo, first_row + hi),
-                              settled_row=first_row + stride + h // 8)
+                              own=(own0, first_row + h // 4 + h // 2), detect=(first_row + lo, first_row + hi),
+                              settled_row=first_row + h // 2 + h // 8)
 
     def flush(self, window_id: int, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
               encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64]) -> list[Job]:
-        """The stream ended after this window: take the rest of it and close every open device."""
-        jobs = self.add_window(first_row, mask, detections, encoder_counts, t_ns, window_id)
+        """The stream ended with this window: take it to its end, every detection in it, and close every open
+        device."""
         h = mask.shape[0]
-        self.stats.windows -= 1  # the same window again
-        return jobs + self.add_piece(first_row, mask, detections, encoder_counts, t_ns, window_id,
-                                     own=(max(self._end, first_row), first_row + h),
-                                     detect=(first_row, first_row + h), closed=True)
+        return self.add_piece(first_row, mask, detections, encoder_counts, t_ns, window_id,
+                              own=(self._window_start(first_row, h), first_row + h),
+                              detect=(first_row, first_row + h), closed=True)
+
+    def _window_start(self, first_row: int, rows: int) -> int:
+        """The first row a window of ``rows`` at ``first_row`` writes: after the strip's end and its own first
+        quarter, or its first row where it begins a strip (the first window, or one after a gap: the strip
+        begins again there)."""
+        if self._start is None or first_row > self._end:
+            if self._start is not None:
+                self._pending.clear()
+            self._start, self._end, self._began = first_row, first_row, first_row
+            return first_row
+        return max(self._end, first_row + rows // 4)
 
     def add_piece(self, first_row: int, mask: NDArray[np.bool_], detections: list[BatteryBox],
                   encoder_counts: NDArray[np.int64], t_ns: NDArray[np.int64], piece_id: int, *,
