@@ -375,6 +375,9 @@ class PickCycle:
             home = self.pick.home_mm
             self._set((float(home[0]), float(home[1]), float(home[2])))
         sched = self.scheduler
+        if self.planner_timeouts >= PLANNER_TIMEOUTS_TO_FAULT:  # the last timed out ahead, during a place move
+            self._planner_silent()
+            return
         if sched.admitted is not None and self.requests.pause:
             sched.unadmit()  # asked for ahead, not begun: pending again when the robot resumes
         if sched.admitted is not None:
@@ -401,12 +404,16 @@ class PickCycle:
         if admission is Admission.TIMED_OUT:
             sched.abandon(MissReason.PLANNER_LATE, self.inputs.now_ns)
             self.planner_timeouts += 1
-            if self.planner_timeouts >= PLANNER_TIMEOUTS_TO_FAULT:
-                self._fail(f"the planner did not answer within {PLANNER_TIMEOUT_NS * 1e-9:g} s, "
-                           f"{self.planner_timeouts} times in a row")
+            # the fault waits for the robot to be idle: a place move in progress ends at the bin first
+            if self.planner_timeouts >= PLANNER_TIMEOUTS_TO_FAULT and self.state == S.IDLE:
+                self._planner_silent()
         elif admission is Admission.ADMITTED:
             self.planner_timeouts = 0
         return admission
+
+    def _planner_silent(self) -> None:
+        self._fail(f"the planner did not answer within {PLANNER_TIMEOUT_NS * 1e-9:g} s, "
+                   f"{self.planner_timeouts} times in a row")
 
     def _begin_admitted(self) -> None:
         """Begin the admitted job's approach (or, where it was asked for ahead and the robot came free too
