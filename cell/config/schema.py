@@ -342,6 +342,10 @@ class VisionConfig:
                                   "the body a job's grip point is the centre of: the parts of its mask this "
                                   "wide (a cable lying against it, a charger's prongs, do not pull the grip "
                                   "point); 0: the whole mask")
+    waist_depth_mm: float = setting(12.0, 0.0, 200.0, "a device mask holding a battery is cut across a waist: "
+                                    "two concavities facing each other, the deeper this deep, that leave two "
+                                    "convex pieces (a key fob against a bracket: touching devices the "
+                                    "segmenter did not part); 0: never")
     flat_tracking_rows: int = setting(2048, 0, 1 << 20, "the flat field follows the detector's drift on the open "
                                       "belt between devices with this time constant, in binned rows (2048 = "
                                       "0.8 m of belt); 0: the calibration's flat only")

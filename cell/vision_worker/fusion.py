@@ -13,11 +13,12 @@ After each window, the strip's mask is split into connected blobs (OpenCV). A bl
 strip's newest row is a whole device: its rotated rectangle gives centre, size and angle; a battery
 belongs to it when the battery's centre lies on the blob (or within ``battery_tolerance_mm``). A device with
 a battery becomes a job — or, where its blob narrows to a neck (``neck_thread_mm``, ``neck_depth_mm``,
-:func:`neck_pieces`: touching devices the segmenter's contact output did not part), one job per piece that
-holds a battery, each the rectangle of its body (``neck_core_mm``: a cable lying against it does not pull
-the grip point). Its pixels are cleared, and rows no open blob needs are dropped. A battery on no
-device (the segmenter missed the device) still becomes a job, centred on the battery: a wasted pick costs
-less than a battery in the shredder. A blob still open after ``max_device_length_mm`` is closed as it is
+:func:`neck_pieces`) or is two convex shapes meeting at a waist (``waist_depth_mm``, :func:`waist_pieces`):
+touching devices the segmenter's contact output did not part — one job per piece that holds a battery,
+each the rectangle of its body (``neck_core_mm``: a cable lying against it does not pull the grip point).
+Its pixels are cleared, and rows no open blob needs are dropped. A battery on no device (the segmenter
+missed the device) still becomes a job, centred on the battery: a wasted pick costs less than a battery in
+the shredder. A blob still open after ``max_device_length_mm`` is closed as it is
 (counted). Every job is compared with the recent jobs (:meth:`Fusion.remember`, also fed with what a
 restarted worker finds in the job ring): one within ``merge_distance_mm`` of belt position is the same
 device and is not sent again.
@@ -39,6 +40,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -75,6 +77,7 @@ class FusionSettings:
     neck_depth_mm: float = 0.0  # ... and at necks this much narrower than both sides (0: never)
     neck_core_mm: float = 0.0  # a piece cut off at a neck is at least this wide (half-width); a job's rectangle
     # is fitted to the parts of its blob this wide (0: to the whole blob)
+    waist_depth_mm: float = 0.0  # cut a battery device's blob across a waist this deep (0: never; waist_pieces)
 
 
 BatteryBox = Detection
@@ -96,6 +99,7 @@ class FusionStats:
     cut_at_start: int = 0  # blobs that began before the strip did (at a start or restart)
     low_score: int = 0  # detections under the threshold
     neck_cuts: int = 0  # blobs with a battery cut at a neck into pieces (touching devices; :func:`neck_pieces`)
+    waist_cuts: int = 0  # ... cut across a waist into two convex pieces (:func:`waist_pieces`)
 
 
 @dataclass(frozen=True)
@@ -365,8 +369,8 @@ class Fusion:
 
     def _device_jobs(self, blob: NDArray[np.bool_], x: int, y: int, used: set[int], window_id: int) -> list[Job]:
         """The jobs of one closed blob: none without a battery; else one — or, where the blob narrows to a neck
-        (:func:`neck_pieces`: touching devices the segmenter left joined), one per piece that holds a battery,
-        each centred on its piece."""
+        (:func:`neck_pieces`) or meets itself at a waist (:func:`waist_pieces`: touching devices the segmenter
+        left joined), one per piece that holds a battery, each centred on its piece."""
         batteries = self._claim(blob, x, y, used)
         if not batteries:
             self._battery_free(blob, x, y, window_id)
@@ -374,10 +378,15 @@ class Fusion:
         s = self.settings
         pieces, n = neck_pieces(blob, s.neck_thread_mm / s.pitch_mm, s.neck_depth_mm / s.pitch_mm,
                                 s.neck_core_mm / s.pitch_mm)
+        if n > 1:
+            self.stats.neck_cuts += 1
+        else:
+            pieces, n = waist_pieces(blob, s.waist_depth_mm / s.pitch_mm, WAIST_NOTCH_MM / s.pitch_mm)
+            if n > 1:
+                self.stats.waist_cuts += 1
         if n == 1:
             job = self._blob_job(blob, x, y, batteries, window_id)
             return [] if job is None else [job]
-        self.stats.neck_cuts += 1
         assert self._start is not None
         by_piece: dict[int, list[_Pending]] = {}
         for p in batteries:  # a battery belongs to the piece under its centre, else to the nearest piece
@@ -548,6 +557,87 @@ def neck_pieces(blob: NDArray[np.bool_], thread_px: float, depth_px: float, core
                 return pieces, len(cores)
         t += 1.0
     return whole, 1
+
+
+WAIST_NOTCH_MM = 3.0
+"""The shallower of a waist's two concavities is at least this deep: less is the fringe of a mask."""
+
+WAIST_PIECE_SOLIDITY = 0.90
+"""A blob is cut across a waist only where both pieces are at least this convex (outline area / convex hull
+area): two convex devices that touch, not one device with a notch (a watch whose strap meets its face)."""
+
+WAIST_CHORD_INSIDE = 0.9
+"""... and where at least this share of the cut lies on the blob (a chord across belt is no waist)."""
+
+_WAIST_CONCAVITIES = 6  # the deepest concavities paired
+
+
+def _outline_solidity(blob: NDArray[np.bool_]) -> float:
+    """Area inside the outer outline of ``blob`` (its holes, a bracket's, count in) over its convex hull's."""
+    contours, _ = cv2.findContours(np.pad(blob, 1).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return 1.0
+    hull = cv2.contourArea(cv2.convexHull(np.concatenate(contours)))
+    return sum(cv2.contourArea(c) for c in contours) / hull if hull > 0 else 1.0
+
+
+def waist_pieces(blob: NDArray[np.bool_], depth_px: float, notch_px: float) -> tuple[NDArray[np.int32], int]:
+    """``blob`` (one 8-connected device mask) cut across its waist: (labels, n), labels 1..n on the blob's
+    pixels and 0 elsewhere; n = 1 (the blob whole) where it has none.
+
+    Two convex devices that touch side to side (a key fob against a bracket, a loose cell against a vape)
+    make one blob whose outline has two concavities facing each other, and no neck where the contact is as
+    wide as the thinner device. The concavities are the outline's convexity defects; a *waist* is a pair of
+    them, the deeper at least ``depth_px`` deep and the other at least ``notch_px``, whose chord lies on the
+    blob (:data:`WAIST_CHORD_INSIDE`) and cuts it into two pieces each at least
+    :data:`WAIST_PIECE_SOLIDITY` convex. Of several waists the one whose less convex piece is the more
+    convex is cut; the chord's pixels go to the nearer piece. One device with a notch (a watch whose strap
+    meets its face) leaves a piece as concave as itself and is not cut; nor is a convex blob
+    (:data:`NECK_CONVEX_SOLIDITY`). ``depth_px`` ≤ 0: never cut. Pure: the same blob gives the same pieces."""
+    whole = blob.astype(np.int32)
+    if depth_px <= 0 or not blob.any():
+        return whole, 1
+    u8 = np.pad(blob, 1).astype(np.uint8)
+    contours, _ = cv2.findContours(u8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    outline = max(contours, key=len)
+    if len(outline) < 8 or _outline_solidity(blob) >= NECK_CONVEX_SOLIDITY:
+        return whole, 1
+    hull = np.sort(cv2.convexHull(outline, returnPoints=False).ravel())  # sorted: convexityDefects wants order
+    if len(hull) < 3:
+        return whole, 1
+    order = hull.reshape(-1, 1).astype(np.int32)
+    defects: NDArray[np.integer[Any] | np.floating[Any]] | None = cv2.convexityDefects(outline, order)
+    if defects is None:  # OpenCV's answer where the outline has no concavity
+        return whole, 1
+    deep = sorted(((float(d[3]) / 256.0, int(d[2])) for d in defects.reshape(-1, 4)
+                   if float(d[3]) / 256.0 >= notch_px), reverse=True)[:_WAIST_CONCAVITIES]
+    best: tuple[float, NDArray[np.int32]] | None = None
+    from scipy import ndimage
+
+    for i, (d1, f1) in enumerate(deep):
+        if d1 < depth_px:
+            break
+        for _d2, f2 in deep[i + 1:]:
+            a = (int(outline[f1][0][0]) - 1, int(outline[f1][0][1]) - 1)  # back to the blob's own coordinates
+            b = (int(outline[f2][0][0]) - 1, int(outline[f2][0][1]) - 1)
+            steps = max(abs(a[0] - b[0]), abs(a[1] - b[1]), 1)
+            cols = np.clip(np.rint(np.linspace(a[0], b[0], steps + 1)).astype(np.intp), 0, blob.shape[1] - 1)
+            rows = np.clip(np.rint(np.linspace(a[1], b[1], steps + 1)).astype(np.intp), 0, blob.shape[0] - 1)
+            if float(blob[rows, cols].mean()) < WAIST_CHORD_INSIDE:
+                continue
+            cut = blob.astype(np.uint8)
+            cv2.line(cut, a, b, 0, 3)
+            n, lab, stats, _ = cv2.connectedComponentsWithStats(cut, connectivity=8)
+            if n < 3:
+                continue
+            two = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA])[:2]
+            markers = np.where(lab == two[0], 1, np.where(lab == two[1], 2, 0)).astype(np.int32)
+            nearest = ndimage.distance_transform_edt(markers == 0, return_distances=False, return_indices=True)
+            pieces: NDArray[np.int32] = np.where(blob, markers[nearest[0], nearest[1]], 0).astype(np.int32)
+            worst = min(_outline_solidity(pieces == 1), _outline_solidity(pieces == 2))
+            if worst >= WAIST_PIECE_SOLIDITY and (best is None or worst > best[0]):
+                best = (worst, pieces)
+    return (whole, 1) if best is None else (best[1], 2)
 
 
 def _iou(a: BatteryBox, b: BatteryBox) -> float:

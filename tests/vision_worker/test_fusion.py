@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from cell.io.links.jobs import Job
-from cell.vision_worker.fusion import BatteryBox, Fusion, FusionSettings, belt_position_mm, neck_pieces
+from cell.vision_worker.fusion import (
+    WAIST_NOTCH_MM,
+    BatteryBox,
+    Fusion,
+    FusionSettings,
+    belt_position_mm,
+    neck_pieces,
+    waist_pieces,
+)
 
 PITCH = 0.4
 CPM = 10.0
@@ -312,6 +320,54 @@ def test_two_battery_devices_joined_by_a_thread_become_two_jobs() -> None:
     belt.battery(1300.0, 350.0)
     jobs = belt.run(Fusion(_settings(**NECKS), W))
     assert sorted(round(belt_position_mm(j, CPM)[1]) for j in jobs) == [60, 140]
+
+
+# --- touching convex devices with a contact as wide as the thinner one: cut across the waist ---------------
+WAIST_PX, NOTCH_PX = 30.0, WAIST_NOTCH_MM / PITCH  # [vision] waist_depth_mm's default, 12 mm, at 0.4 mm a pixel
+
+
+def _fob_against_bracket(mask: np.ndarray) -> None:
+    mask[1200:1450, 200:250] = 1  # a bracket, 100 × 20 mm, along the belt
+    mask[1380:1500, 250:340] = 1  # a key fob, 48 × 36 mm, against its side for 28 mm: no neck between them
+
+
+def test_a_key_fob_against_a_bracket_is_cut_across_their_waist_and_gripped_at_its_own_centre() -> None:
+    belt = Belt(3000)
+    _fob_against_bracket(belt.mask)
+    assert neck_pieces(belt.mask > 0, THREAD_PX, DEPTH_PX, CORE_PX)[1] == 1  # the neck rule sees one device
+    labels, n = waist_pieces(belt.mask[1150:1550, 150:400] > 0, WAIST_PX, NOTCH_PX)
+    assert n == 2 and not labels[belt.mask[1150:1550, 150:400] == 0].any()
+    for rows, cols in (((1200, 1450), (200, 250)), ((1380, 1500), (250, 340))):  # each piece is one device
+        piece = labels == labels[(rows[0] + rows[1]) // 2 - 1150, (cols[0] + cols[1]) // 2 - 150]
+        truth = np.zeros_like(piece)
+        truth[rows[0] - 1150:rows[1] - 1150, cols[0] - 150:cols[1] - 150] = True
+        assert (piece & truth).sum() / (piece | truth).sum() > 0.97
+    belt.battery(1440.0, 295.0, size=40.0, cls=2)  # the fob's coin cell
+    fob_s, fob_y = _truth_s(1440.0), 295.0 * PITCH
+    (job,) = belt.run(Fusion(_settings(**NECKS, waist_depth_mm=12.0), W))
+    s, y = belt_position_mm(job, CPM)
+    assert math.hypot(s - fob_s, y - fob_y) < 1.5
+    (merged,) = belt.run(Fusion(_settings(**NECKS), W))  # without the cut: the pair's body, off the fob
+    s, y = belt_position_mm(merged, CPM)
+    assert math.hypot(s - fob_s, y - fob_y) > 10.0
+
+
+def test_one_device_with_notches_an_l_shaped_one_and_a_convex_one_are_not_cut_across_a_waist() -> None:
+    watch = np.zeros((500, 300), np.uint8)
+    cv2.rectangle(watch, (135, 10), (165, 490), 1, -1)  # straps 12 mm wide through a face 48 mm across
+    _disk(watch, 250, 150, 60)
+    assert waist_pieces(watch > 0, WAIST_PX, NOTCH_PX)[1] == 1  # every chord leaves a piece with a strap
+    ell = np.zeros((300, 300), np.uint8)
+    cv2.rectangle(ell, (20, 20), (70, 280), 1, -1)
+    cv2.rectangle(ell, (20, 230), (280, 280), 1, -1)
+    assert waist_pieces(ell > 0, WAIST_PX, NOTCH_PX)[1] == 1  # one concavity: no waist
+    rect = np.zeros((200, 400), np.uint8)
+    cv2.rectangle(rect, (20, 20), (380, 180), 1, -1)
+    assert waist_pieces(rect > 0, WAIST_PX, NOTCH_PX)[1] == 1
+    pair = np.zeros((1600, 400), np.uint8)
+    _fob_against_bracket(pair)
+    assert waist_pieces(pair > 0, 0.0, NOTCH_PX)[1] == 1  # the rule off: never cut
+    assert waist_pieces(np.zeros((5, 5), bool), WAIST_PX, NOTCH_PX)[1] == 1
 
 
 def test_pieces_cut_at_open_belt_close_their_devices_at_once_with_the_same_centres_as_windows() -> None:
