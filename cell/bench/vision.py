@@ -35,7 +35,8 @@ def bench_vision(cfg: CellConfig, devices: int = 30, seed: int = 77, backend: st
     lines = list(scene_lines(scene, cfg, seed))
     cal = twin_calibration(cfg, seed)
     v = cfg.vision
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v))
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v),
+                         precision=v.precision)
     thr = v.score_threshold or device_threshold()
     models.run(np.zeros((876, 2000, 3), dtype=np.uint8))  # warm up
     pipe = VisionPipeline(cfg, cal, models, score_threshold=thr)

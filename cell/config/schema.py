@@ -320,6 +320,9 @@ class VisionConfig:
     """The vision worker: models, fusion of detections with device masks, the queues to the controller."""
 
     backend: str = setting("onnx", doc="inference backend: onnx (ONNX Runtime) or torch", choices=("onnx", "torch"))
+    precision: str = setting("float", doc="the shipped detector's and segmenter's graphs: float, or int8 (static "
+                             "quantization calibrated on twin windows; ONNX Runtime only)",
+                             choices=("float", "int8"))
     threads: int = setting(2, 1, 64, "intra-op threads of the models")
     score_threshold: float = setting(0.0, 0.0, 1.0, "battery score (verified, where a verifier ships) from which "
                                      "a device becomes a job (0: the shipped models' own)")

@@ -314,7 +314,8 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     v = cfg.vision
     # the models first (seconds of CPU): a worker may be started before the controller that makes its job ring,
     # so that loading them never competes with the controller's start-up
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v))
+    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v),
+                         precision=v.precision)
     ring = None
     if jobs:
         ring = (JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs

@@ -213,21 +213,27 @@ def _model_key(model: Any) -> str:
 def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None = None,
                 detector: str | Path | None = None, segmenter: str | Path | None = None,
                 verifier: str | Path | None = None, use_verifier: bool = True,
-                skip: OpenBeltSkip | None = None) -> WindowModels:
+                skip: OpenBeltSkip | None = None, precision: str = "float") -> WindowModels:
     """The detector and segmenter (the shipped ones unless paths are given) on ``backend``, with the
     verifier ``verifier`` (checked against the detector) or, for the shipped detector, the shipped one where
     it ships (``use_verifier=False``: none); the score threshold defaults to the shipped device threshold
     (:func:`device_threshold`). ONNX with the shipped models runs their shipped graphs and needs no torch;
     other checkpoints (or stale graphs) are exported once, with torch, into :func:`onnx_cache_dir`. ``skip``:
     run the detector and segmenter only where the window holds something (:class:`OpenBeltSkip`; ignored,
-    the whole window seen, for shipped graphs exported before their graphs took any size)."""
+    the whole window seen, for shipped graphs exported before their graphs took any size). ``precision``
+    "int8": the shipped detector's and segmenter's int8 graphs (:mod:`.models.quantize`); ValueError where
+    they cannot be had (another backend or checkpoint, or none current ship)."""
     from cell.vision_worker.models.shipped import shipped_graphs
 
     thr = threshold if threshold else device_threshold()
     if backend not in ("onnx", "torch"):
         raise ValueError(f"unknown backend {backend!r} (onnx or torch)")
-    graphs = shipped_graphs() if backend == "onnx" and detector is None and segmenter is None and verifier is None \
-        else None
+    shipped = backend == "onnx" and detector is None and segmenter is None and verifier is None
+    graphs = shipped_graphs(precision) if shipped else None
+    if precision != "float" and graphs is None:
+        raise ValueError(f"precision {precision!r} needs the shipped models on ONNX Runtime and their current "
+                         f"{precision} graphs (python -m cell.vision_worker.models.quantize)" if shipped else
+                         f"precision {precision!r} is for the shipped models on ONNX Runtime only")
     if graphs is not None:
         ver_cfg = VerifierConfig(**graphs.verifier_config) if graphs.verifier_config else None
         return OnnxModels(graphs.detector, graphs.segmenter, graphs.stride, thr, threads,

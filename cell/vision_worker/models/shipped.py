@@ -46,10 +46,18 @@ class ShippedGraphs:
     any_size: bool = False  # the detector's and segmenter's graphs take a window part of any size
 
 
-def shipped_graphs() -> ShippedGraphs | None:
+PRECISIONS = ("float", "int8")
+"""The precisions the detector's and segmenter's shipped graphs come in (``[vision] precision``)."""
+
+
+def shipped_graphs(precision: str = "float") -> ShippedGraphs | None:
     """The shipped ONNX graphs, or None where none ship or one is stale: its checkpoint's SHA-256 is not the
     one ``onnx.manifest.json`` names (a new model shipped without ``python -m
-    cell.vision_worker.models.export``)."""
+    cell.vision_worker.models.export``). ``precision`` "int8": the detector and segmenter as their int8
+    graphs (:mod:`.quantize`), None where those do not ship or were quantized from other float graphs (after
+    a new export, without ``python -m cell.vision_worker.models.quantize``); the verifier stays float."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"unknown precision {precision!r} ({' or '.join(PRECISIONS)})")
     path = SHIPPED / "onnx.manifest.json"
     if not path.exists():
         return None
@@ -62,8 +70,17 @@ def shipped_graphs() -> ShippedGraphs | None:
             return None
     if verifier_ships() and "verifier" not in graphs:
         return None
+    nets = {kind: SHIPPED / graphs[kind]["file"] for kind in ("detector", "segmenter")}
+    if precision == "int8":
+        int8 = m.get("int8", {})
+        for kind in nets:
+            g = int8.get(kind)
+            if g is None or not (SHIPPED / g["file"]).exists() or g["from"] != graphs[kind]["file"] \
+                    or file_sha256(SHIPPED / g["from"]) != g["from_sha256"]:
+                return None
+            nets[kind] = SHIPPED / g["file"]
     ver = graphs.get("verifier")
-    return ShippedGraphs(SHIPPED / graphs["detector"]["file"], SHIPPED / graphs["segmenter"]["file"],
+    return ShippedGraphs(nets["detector"], nets["segmenter"],
                          SHIPPED / ver["file"] if ver else None, int(m["stride"]), (int(m["window"][0]),
                                                                                    int(m["window"][1])),
                          m.get("verifier"), bool(m.get("any_size", False)))
