@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.vision_worker.inference import ModelStats, OnnxModels, WindowModels
+from cell.vision_worker.inference import OnnxModels, WindowModels
 from cell.vision_worker.models.boxes import Detection, window_input
 from cell.vision_worker.models.decision import file_sha256
-from cell.vision_worker.models.regions import OpenBeltSkip, content_regions
+from cell.vision_worker.models.regions import ModelStats, OpenBeltSkip, content_regions
 
 CALIBRATION_SEED = 5150
 """The twin belt the activation ranges are calibrated on (:data:`CALIBRATION_DEVICES` devices, the default belt)."""
@@ -43,10 +43,10 @@ class _Recorder:
     models: OnnxModels
     skip: OpenBeltSkip
     inputs: list[F32] = field(default_factory=list)
+    stats: ModelStats = field(init=False)
 
-    @property
-    def stats(self) -> ModelStats:
-        return self.models.stats
+    def __post_init__(self) -> None:
+        self.stats = self.models.stats
 
     def run(self, image: NDArray[np.uint8]) -> tuple[list[Detection], NDArray[np.bool_]]:
         for r0, r1, c0, c1 in content_regions(image, self.skip):
@@ -70,6 +70,8 @@ def calibration_inputs(seed: int = CALIBRATION_SEED, devices: int = CALIBRATION_
     refuse_reserved(seed, "the int8 calibration")
     cfg = CellConfig()
     skip = open_belt_skip(cfg.vision)
+    if skip is None:
+        raise ValueError("the int8 calibration records the parts the networks see: [vision] skips open belt")
     float_models = load_models("onnx", cfg.vision.threads, skip=skip)
     assert isinstance(float_models, OnnxModels)
     recorder = _Recorder(float_models, skip)
@@ -106,7 +108,7 @@ def quantize_graph(float_graph: Path, out: Path, inputs: list[F32]) -> None:
         prepared = Path(tmp) / "prepared.onnx"
         quant_pre_process(str(float_graph), str(prepared), skip_symbolic_shape=True)
         heads = _head_nodes(onnx.load(str(prepared)).graph)
-        quantize_static(str(prepared), str(out), _Reader(inputs), quant_format=QuantFormat.QDQ,  # type: ignore[arg-type]
+        quantize_static(str(prepared), str(out), _Reader(inputs), quant_format=QuantFormat.QDQ,
                         per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                         nodes_to_exclude=heads)
 
