@@ -179,7 +179,9 @@ def write_plots(cfg: CellConfig, result: dict[str, Any], out: Path) -> dict[str,
         import cv2
 
         images = [cv2.imread(str(w)) for w in windows[:3]]
-        tiles = [cv2.resize(im, (1000, 438)) for im in images if im is not None]
+        # half size, each piece as tall as it is (pieces cut at open belt are of any length)
+        tiles = [cv2.resize(im, (1000, max(1, round(im.shape[0] * 1000 / im.shape[1])))) for im in images
+                 if im is not None]
         p = out / "xray_windows.png"
         cv2.imwrite(str(p), np.concatenate(tiles, axis=0))
         paths["xray_windows"] = str(p)

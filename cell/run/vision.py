@@ -422,7 +422,7 @@ def _decision_ledger(cfg: CellConfig, where: str | None, run_id: str | None) -> 
 
 class SampleWriter:
     """Writes the first ``limit`` windows that made jobs as PNGs (the paper's Fig. 3): HE channel, device mask
-    outline, battery boxes with class and score, job centres."""
+    outline, one box per battery with class and score (the fusion's: :func:`distinct_batteries`), job centres."""
 
     def __init__(self, out: str | Path, cfg: CellConfig, limit: int = 6) -> None:
         self.out = Path(out)
@@ -438,11 +438,12 @@ class SampleWriter:
         if not jobs or self.written >= self.limit:
             return
         from cell.io.links.jobs import BATTERY_CLASSES
+        from cell.vision_worker.fusion import distinct_batteries
 
         img = cv2.cvtColor(np.ascontiguousarray(window.image[..., 0]), cv2.COLOR_GRAY2BGR)
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(img, contours, -1, (255, 160, 0), 2)
-        for b in boxes:
+        for b in distinct_batteries(list(boxes)):  # one box per battery, the fusion's
             p0, p1 = (round(b.x0), round(b.y0)), (round(b.x1), round(b.y1))
             cv2.rectangle(img, p0, p1, (0, 0, 255), 2)
             cv2.putText(img, f"{BATTERY_CLASSES[b.cls] if 0 <= b.cls < len(BATTERY_CLASSES) else b.cls} {b.score:.2f}",

@@ -235,7 +235,7 @@ class Fusion:
 
     def _take_detections(self, first_row: int, detections: list[BatteryBox], lo: float, hi: float) -> None:
         """Detections whose centre lies in [lo, hi) (global rows); one that overlaps a detection already taken
-        from the previous window (IoU > 0.3) is the same battery: the higher score stays."""
+        from the previous window (IoU > :data:`SAME_BATTERY_IOU`) is the same battery: the higher score stays."""
         for d in detections:
             if d.score < self.settings.score_threshold:
                 self.stats.low_score += 1
@@ -246,7 +246,7 @@ class Fusion:
             box = BatteryBox(d.cls, d.score, d.x0, first_row + d.y0, d.x1, first_row + d.y1)
             new = _Pending(cy, (d.x0 + d.x1) / 2.0, box)
             for i, p in enumerate(self._pending):
-                if _iou(p.box, box) > 0.3:
+                if _iou(p.box, box) > SAME_BATTERY_IOU:
                     if box.score > p.box.score:
                         self._pending[i] = new
                     break
@@ -638,6 +638,20 @@ def waist_pieces(blob: NDArray[np.bool_], depth_px: float, notch_px: float) -> t
             if worst >= WAIST_PIECE_SOLIDITY and (best is None or worst > best[0]):
                 best = (worst, pieces)
     return (whole, 1) if best is None else (best[1], 2)
+
+
+SAME_BATTERY_IOU = 0.3
+"""Two detections whose boxes overlap by more than this IoU are one battery (the higher score stays)."""
+
+
+def distinct_batteries(boxes: list[BatteryBox]) -> list[BatteryBox]:
+    """One box per battery, as the fusion keeps them: of boxes overlapping by IoU > :data:`SAME_BATTERY_IOU`,
+    the one with the highest score (for drawing a window: the detector gives a battery several boxes)."""
+    kept: list[BatteryBox] = []
+    for b in sorted(boxes, key=lambda d: -d.score):
+        if all(_iou(b, k) <= SAME_BATTERY_IOU for k in kept):
+            kept.append(b)
+    return kept
 
 
 def _iou(a: BatteryBox, b: BatteryBox) -> float:

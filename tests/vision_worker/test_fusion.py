@@ -15,6 +15,7 @@ from cell.vision_worker.fusion import (
     Fusion,
     FusionSettings,
     belt_position_mm,
+    distinct_batteries,
     neck_pieces,
     waist_pieces,
 )
@@ -391,3 +392,11 @@ def test_pieces_cut_at_open_belt_close_their_devices_at_once_with_the_same_centr
     for w, p in zip(windows, pieces, strict=True):
         assert np.allclose(belt_position_mm(w, CPM), belt_position_mm(p, CPM), atol=1e-6)
     assert fusion.restart_row == 2900 + 228  # nothing open: a restart need not see these rows again
+
+
+def test_a_battery_seen_as_several_overlapping_boxes_is_drawn_once_with_its_best_score() -> None:
+    boxes = [BatteryBox(2, 0.47, 10, 10, 50, 50), BatteryBox(2, 0.60, 12, 8, 52, 48),
+             BatteryBox(3, 0.33, 5, 5, 55, 60), BatteryBox(1, 0.40, 100, 10, 140, 50)]
+    kept = distinct_batteries(boxes)
+    assert [(b.cls, b.score) for b in kept] == [(2, 0.60), (1, 0.40)]
+    assert distinct_batteries([]) == []
