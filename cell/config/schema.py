@@ -349,6 +349,10 @@ class VisionConfig:
                                     "two concavities facing each other, the deeper this deep, that leave two "
                                     "convex pieces (a key fob against a bracket: touching devices the "
                                     "segmenter did not part); 0: never")
+    material_calibration: bool = setting(False, doc="map this scanner's HE and TE attenuations onto the reference "
+                                         "scanner's ([detector] defaults of tube voltage and thresholds, which the "
+                                         "models were trained around) with a step wedge scanned at calibration "
+                                         "(the twin computes it; decision 0037)")
     flat_tracking_rows: int = setting(2048, 0, 1 << 20, "the flat field follows the detector's drift on the open "
                                       "belt between devices with this time constant, in binned rows (2048 = "
                                       "0.8 m of belt); 0: the calibration's flat only")

@@ -38,12 +38,14 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
+
+from cell.vision_worker.material import MaterialMap
 
 if TYPE_CHECKING:
     from cell.config.schema import CellConfig
@@ -74,6 +76,7 @@ class Calibration:
     flat_he: F32
     flat_te: F32
     bad: NDArray[np.bool_]
+    material: MaterialMap | None = None  # this scanner's logarithms onto the reference scanner's (None: as they are)
 
     @property
     def pixels(self) -> int:
@@ -82,16 +85,21 @@ class Calibration:
 
     def save(self, path: str | Path) -> None:
         """Store (``.npz``)."""
-        np.savez_compressed(Path(path), detector_id=self.detector_id, dark_he=self.dark_he, dark_te=self.dark_te,
-                            flat_he=self.flat_he, flat_te=self.flat_te, bad=self.bad)
+        arrays: dict[str, Any] = {"detector_id": self.detector_id, "dark_he": self.dark_he, "dark_te": self.dark_te,
+                                  "flat_he": self.flat_he, "flat_te": self.flat_te, "bad": self.bad}
+        if self.material is not None:
+            arrays["material"] = self.material.to_array()
+        np.savez_compressed(Path(path), **arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
         """Read what :meth:`save` wrote; raises ValueError for anything else."""
         try:
             with np.load(Path(path)) as z:
+                material = MaterialMap.from_array(z["material"]) if "material" in z.files else None
                 return cls(str(z["detector_id"]), z["dark_he"].astype(np.float32), z["dark_te"].astype(np.float32),
-                           z["flat_he"].astype(np.float32), z["flat_te"].astype(np.float32), z["bad"].astype(bool))
+                           z["flat_he"].astype(np.float32), z["flat_te"].astype(np.float32), z["bad"].astype(bool),
+                           material)
         except (OSError, KeyError, ValueError) as exc:
             raise ValueError(f"{path} is not a detector calibration: {exc}") from exc
 
@@ -192,21 +200,25 @@ def ratio_channel(t_he: F32, t_te: F32) -> NDArray[np.uint8]:
     return _ratio_of_logs(_log_t(t_he), _log_t(t_te))
 
 
-def channels(t_he: F32, t_te: F32, t_8bit: float, *, with_ratio: bool) -> list[NDArray[np.uint8]]:
+def channels(t_he: F32, t_te: F32, t_8bit: float, *, with_ratio: bool,
+             material: MaterialMap | None = None) -> list[NDArray[np.uint8]]:
     """``[to_8bit(t_he), to_8bit(t_te)]`` and, if ``with_ratio``, ``ratio_channel(t_he, t_te)``, each
-    logarithm taken once (the window's rows are mapped here as they arrive). Many rows are mapped in
-    blocks of about :data:`MAP_BLOCK_PIXELS`, whose temporaries stay in the CPU's cache: three times as fast
-    as one pass over 64 rows of 2000 pixels."""
+    logarithm taken once (the window's rows are mapped here as they arrive) and, with a ``material`` map,
+    carried onto the reference scanner's first (:mod:`.material`). Many rows are mapped in blocks of about
+    :data:`MAP_BLOCK_PIXELS`, whose temporaries stay in the CPU's cache: three times as fast as one pass
+    over 64 rows of 2000 pixels."""
     rows = t_he.shape[0] if t_he.ndim == 2 else 0
     step = max(1, MAP_BLOCK_PIXELS // max(1, t_he.shape[-1]))
     if rows > step:
         planes = [np.empty(t_he.shape, np.uint8) for _ in range(3 if with_ratio else 2)]
         for i in range(0, rows, step):
-            for plane, part in zip(planes, channels(t_he[i:i + step], t_te[i:i + step], t_8bit, with_ratio=with_ratio),
-                                   strict=True):
+            for plane, part in zip(planes, channels(t_he[i:i + step], t_te[i:i + step], t_8bit, with_ratio=with_ratio,
+                                                    material=material), strict=True):
                 plane[i:i + step] = part
         return planes
     lhe, lte = _log_t(t_he), _log_t(t_te)
+    if material is not None:
+        lhe, lte = material.apply(lhe, lte)
     out = [_8bit_of_log(lhe, t_8bit), _8bit_of_log(lte, t_8bit)]
     if with_ratio:
         out.append(_ratio_of_logs(lhe, lte))
@@ -577,7 +589,8 @@ class Acquisition:
         order = (np.arange(self.rows - first) + first) % self.window_rows
         t_he, t_te = self._buf_he[order], self._buf_te[order]
         new = np.arange(max(self._mapped, first), self.rows) % self.window_rows  # rows no window mapped yet
-        planes = channels(self._buf_he[new], self._buf_te[new], self.t_8bit, with_ratio=self.with_ratio)
+        planes = channels(self._buf_he[new], self._buf_te[new], self.t_8bit, with_ratio=self.with_ratio,
+                          material=self.cal.material)
         self._img[new] = cv2.merge(planes)  # interleaved at once: a third of three strided stores' time
         self._mapped = self.rows
         image = self._img[order]
