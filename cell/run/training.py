@@ -284,9 +284,10 @@ SCANNER_VARIANTS: tuple[tuple[str, str, float], ...] = (
 def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
     """`cell eval --robustness`: the models on the same belt (``opts.devices`` from ``opts.seed``, as hard
     as ``opts`` asks) seen by the scanners of :data:`SCANNER_VARIANTS` — each recalibrated (its own dark and
-    flat), the models not retrained; one line per scanner (Modified Recall, device TPR and FPR) and the JSON
-    of all where asked. 2 for a reserved seed, a checkpoint that cannot be loaded, or a scanner the
-    configuration check refuses (said on stderr)."""
+    flat, and with ``[vision] material_calibration`` its map onto the reference scanner), the models not
+    retrained; one line per scanner (Modified Recall, device TPR and FPR) and the JSON of all where asked.
+    2 for a reserved seed, a checkpoint that cannot be loaded, or a scanner the configuration check refuses
+    (said on stderr)."""
     from dataclasses import replace
 
     from cell.config.loader import check_mapping, to_mapping
@@ -314,6 +315,9 @@ def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
     detector, segmenter = load_detector(det_path), load_segmenter(seg_path)
     threshold = device_score_threshold(ver_path or det_path)
     rows: list[dict[str, Any]] = []
+    material = cfg.vision.material_calibration
+    print(f"recalibrated: dark and flat{', and the material map onto the reference scanner' if material else ''}"
+          f" ([vision] material_calibration = {str(material).lower()})")
     print(f"{'scanner':24s} {'kV':>5s} {'HE keV':>6s} | {'Mod. recall':>11s} | {'device TPR':>10s} | "
           f"{'device FPR':>10s}")
     for name, key, delta in SCANNER_VARIANTS:
@@ -339,6 +343,7 @@ def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
     if opts.json:
         Path(opts.json).write_text(json.dumps({"seed": opts.seed, "devices": opts.devices, "variety": opts.variety,
                                                "touching": opts.touching, "random_scanner": opts.random_scanner,
+                                               "material_calibration": material,
                                                "detector": str(det_path), "segmenter": str(seg_path),
                                                "verifier": None if ver_path is None else str(ver_path),
                                                "scanners": rows}, indent=1))

@@ -232,7 +232,7 @@ def load_models(backend: str = "onnx", threads: int = 2, threshold: float | None
     graphs = shipped_graphs(precision) if shipped else None
     if precision != "float" and graphs is None:
         raise ValueError(f"precision {precision!r} needs the shipped models on ONNX Runtime and their current "
-                         f"{precision} graphs (python -m cell.vision_worker.models.quantize)" if shipped else
+                         f"{precision} graphs (python -m cell.run.quantize)" if shipped else
                          f"precision {precision!r} is for the shipped models on ONNX Runtime only")
     if graphs is not None:
         ver_cfg = VerifierConfig(**graphs.verifier_config) if graphs.verifier_config else None

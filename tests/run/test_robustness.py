@@ -17,7 +17,9 @@ def test_the_same_belt_is_seen_by_each_scanner_and_each_line_is_reported(tmp_pat
     out = tmp_path / "robust.json"
     opts = EvalOptions(devices=3, seed=4301, json=str(out), robustness=True, variety=True, touching=0.3)
     assert robustness_command(CellConfig(), opts) == 0
-    rows = json.loads(out.read_text())["scanners"]
+    result = json.loads(out.read_text())
+    assert result["material_calibration"] is False  # the configuration's, said in the record and the table
+    rows = result["scanners"]
     assert [r["scanner"] for r in rows] == [name for name, _, _ in SCANNER_VARIANTS]
     kv = [r["tube_voltage_kv"] for r in rows]
     he = [r["he_threshold_kev"] for r in rows]
@@ -28,6 +30,7 @@ def test_the_same_belt_is_seen_by_each_scanner_and_each_line_is_reported(tmp_pat
             "fn"] + rows[0]["device_counts"]["fp"] + rows[0]["device_counts"]["tn"]
     printed = capsys.readouterr().out
     assert all(name in printed for name, _, _ in SCANNER_VARIANTS)
+    assert "material_calibration = false" in printed
 
 
 def test_a_reserved_seed_is_refused() -> None:

@@ -24,7 +24,7 @@ def test_the_int8_graphs_are_quantized_from_the_current_float_graphs_and_chosen_
     for kind in ("detector", "segmenter"):
         assert int8[kind]["from"] == manifest["graphs"][kind]["file"]
         assert int8[kind]["from_sha256"] == file_sha256(SHIPPED / int8[kind]["from"]), \
-            "stale: run python -m cell.vision_worker.models.quantize"
+            "stale: run python -m cell.run.quantize"
     graphs, floats = shipped_graphs("int8"), shipped_graphs()
     assert graphs is not None and floats is not None
     assert graphs.detector.name == "detector.int8.onnx" and graphs.segmenter.name == "segmenter.int8.onnx"

@@ -55,7 +55,7 @@ def shipped_graphs(precision: str = "float") -> ShippedGraphs | None:
     one ``onnx.manifest.json`` names (a new model shipped without ``python -m
     cell.vision_worker.models.export``). ``precision`` "int8": the detector and segmenter as their int8
     graphs (:mod:`.quantize`), None where those do not ship or were quantized from other float graphs (after
-    a new export, without ``python -m cell.vision_worker.models.quantize``); the verifier stays float."""
+    a new export, without ``python -m cell.run.quantize``); the verifier stays float."""
     if precision not in PRECISIONS:
         raise ValueError(f"unknown precision {precision!r} ({' or '.join(PRECISIONS)})")
     path = SHIPPED / "onnx.manifest.json"
