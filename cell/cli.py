@@ -116,7 +116,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_record(args: argparse.Namespace) -> int:
     from cell.run.vision import record_command
 
-    return record_command(load_config(args.config), args.out, args.devices, args.seed, args.battery_share)
+    return record_command(load_config(args.config), args.out, args.devices, args.seed, args.battery_share,
+                          args.scene, args.count)
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from cell.run.calibrate import CalibrateOptions, calibrate_command
+
+    return calibrate_command(load_config(args.config), _options(CalibrateOptions, args))
 
 
 def _cmd_vision(args: argparse.Namespace) -> int:
@@ -436,7 +443,23 @@ def build_parser() -> argparse.ArgumentParser:
     p_rec.add_argument("--devices", type=int, default=30)
     p_rec.add_argument("--seed", type=int, default=1)
     p_rec.add_argument("--battery-share", type=float, default=0.7)
+    p_rec.add_argument("--scene", choices=["belt", "dark", "open", "wedge"], default="belt",
+                       help="belt: a random belt of devices; the calibration scans for `cell calibrate`: dark "
+                            "(the source off), open (the empty belt), wedge (the step wedge)")
+    p_rec.add_argument("--count", type=int, default=512, help="--scene dark|open: lines (512)")
     p_rec.set_defaults(func=_cmd_record)
+
+    p_cal = sub.add_parser("calibrate", help="calibrate the scanner from its own lines, one step at a time: "
+                                             "dark (source off), flat (empty belt), wedge (the step wedge)")
+    p_cal.add_argument("step", choices=["dark", "flat", "wedge"])
+    p_cal.add_argument("--lines", required=True, help="shm:NAME (the scanner driver's line ring) or a file "
+                                                      "from `cell record`")
+    p_cal.add_argument("--out", required=True, help="the calibration file each step updates (.npz; "
+                                                    "`cell vision --calibration FILE`)")
+    p_cal.add_argument("--count", type=int, default=512, help="dark, flat: lines averaged (512)")
+    p_cal.add_argument("--timeout-s", type=float, default=30.0, help="give up when no line comes for this long")
+    p_cal.add_argument("--detector-id", help="dark: the scanner's name in the file (default: the source's)")
+    p_cal.set_defaults(func=_cmd_calibrate)
 
     p_train = sub.add_parser("train", help="train the battery detector, the device segmenter or the battery "
                                            "verifier on a dataset")
@@ -508,6 +531,8 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--epochs", type=int, default=40, help="--lofo: epochs per held-out detector (40)")
     p_eval.add_argument("--out-dir", default="runs/lofo", metavar="DIR", help="--lofo: where it all goes")
     p_eval.add_argument("--threads", type=int, default=None, help="--lofo: torch threads of the training")
+    p_eval.add_argument("--keep-sets", action="store_true", help="--lofo: keep each family's rendered belts "
+                                                                 "(4–5 GB a training belt of 400 devices)")
     p_eval.add_argument("--resume", action="store_true", help="--blind: go on with a blind look that stopped "
                         "half-way (the twin or the machine failed): only the sets it had not reached")
     p_eval.add_argument("--force-again", action="store_true", help="--blind: evaluate weights the record holds "

@@ -12,7 +12,8 @@ import numpy as np
 from cell.bench import BenchOptions
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import Job
-from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
+from cell.run.vision import score_jobs, truth_records, twin_calibration, twin_scene
+from cell.sim.xray.stream import scene_lines
 
 DEVICES = 30  # devices on the twin's belt unless --devices says otherwise
 RTF_TARGET = 8.0  # issue #20: eight times real time on two cores (2 before it)

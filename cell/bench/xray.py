@@ -13,7 +13,7 @@ import numpy as np
 
 from cell.bench import BenchOptions
 from cell.config.schema import CellConfig
-from cell.run.dataset import calibrate_twin
+from cell.run.wedge import calibrate_twin
 from cell.sim.xray.scene import Layout, random_scene
 from cell.sim.xray.stream import make_stream
 from cell.vision_worker.acquisition import acquisition_for

@@ -41,7 +41,8 @@ import numpy as np
 
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import BATTERY_CLASSES
-from cell.vision_worker.acquisition import Acquisition, Window, acquisition_for, calibrate
+from cell.run.wedge import calibrate_twin
+from cell.vision_worker.acquisition import Acquisition, Window, acquisition_for
 from cell.vision_worker.blind import ReservedSeedError, refuse_reserved
 from cell.vision_worker.progress import stderr_progress
 
@@ -98,60 +99,6 @@ def random_scanner(cfg: CellConfig, rng: np.random.Generator) -> CellConfig:
     detector = replace(cfg.detector, **det, fan_beam=fan,
                        source_detector_mm=max(cfg.detector.source_detector_mm, det["source_height_mm"] + 50.0))
     return replace(cfg, detector=detector, belt=replace(cfg.belt, **belt))
-
-
-def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
-    """Dark and flat of the twin's detector drawn from ``seed``: no photons, then an empty belt, at the
-    moment of the flat field (``flat_field_age_h`` before the scene's first line: the pixels have not
-    drifted yet); with ``[vision] material_calibration``, also the map of this scanner's attenuations onto
-    the reference scanner's, fitted on the step wedge (:func:`wedge_logs` of both)."""
-    from dataclasses import replace
-
-    from cell.sim.xray.scene import Scene
-    from cell.sim.xray.stream import make_stream
-    from cell.vision_worker.material import MaterialMap
-
-    at_flat = replace(cfg, detector=replace(cfg.detector, flat_field_age_h=0.0))
-    empty = make_stream(Scene((), cfg.belt.width_mm), at_flat, seed, binned=True)
-    flat_te, flat_he = empty.render(0, lines)
-    dark = np.zeros_like(flat_te)
-    cal = calibrate(f"twin-{seed}", dark, dark, flat_he, flat_te)
-    if not cfg.vision.material_calibration:
-        return cal
-    own, ref = wedge_logs(at_flat, seed), wedge_logs(reference_scanner(at_flat), seed)
-    return replace(cal, material=MaterialMap.fit(own[0], own[1], ref[0], ref[1]))
-
-
-def reference_scanner(cfg: CellConfig) -> CellConfig:
-    """``cfg`` with the reference scanner's tube voltage and thresholds (the defaults of ``[detector]``:
-    :data:`cell.vision_worker.material.REFERENCE_FIELDS`)."""
-    from dataclasses import replace
-
-    from cell.config.schema import DetectorConfig
-    from cell.vision_worker.material import REFERENCE_FIELDS
-
-    default = DetectorConfig()
-    return replace(cfg, detector=replace(cfg.detector, **{f: getattr(default, f) for f in REFERENCE_FIELDS}))
-
-
-def wedge_logs(cfg: CellConfig, seed: int) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
-    """ln T_HE and ln T_TE of each step of the step wedge (:data:`cell.vision_worker.material.WEDGE`) as the
-    twin's scanner of ``cfg`` (pixels drawn from ``seed``) expects them: the median over its live pixels of
-    the transmission through the step (the belt under it), as a long scan of the wedge averages its noise."""
-    from cell.sim.xray.physics import transmission
-    from cell.sim.xray.scene import Scene
-    from cell.sim.xray.stream import make_stream
-    from cell.vision_worker.material import WEDGE
-
-    response = make_stream(Scene((), cfg.belt.width_mm), cfg, seed, binned=True).response
-    names = [m.name for m in response.materials]
-    path = np.zeros((len(WEDGE), response.n_pixels, len(names)), np.float32)
-    for i, step in enumerate(WEDGE):
-        for material, mm in step:
-            path[i, :, names.index(material)] = mm
-    t_te, t_he = transmission(response, path)
-    live = ~response.dead
-    return (np.log(np.nanmedian(t_he[:, live], axis=1)), np.log(np.nanmedian(t_te[:, live], axis=1)))
 
 
 def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,

@@ -14,7 +14,9 @@ further families and the loose cell). For each family asked, in its own director
    family), the shipped segmenter (which saw the default families: the one part of the pipeline that is not
    held out, said in the table's note) —: device TPR for a battery family, device FPR for a battery-free one.
 
-Rows go to ``out/lofo.json`` as each family ends, and a family already there is not run again, so a long
+Each family's training and test belts are removed when its row is written (their seeds are in the row;
+``keep_sets`` keeps them): a training belt of 400 devices takes 4–5 GB. Rows go to ``out/lofo.json`` as each
+family ends, and a family already there is not run again, so a long
 table can be built over several sessions (or on a GPU machine: ``cell train`` uses one where it is). Seeds:
 family k of :data:`ALL_KINDS` trains on ``seed + 10·k`` and is tested on ``seed + 10·k + 1``.
 """
@@ -22,6 +24,7 @@ family k of :data:`ALL_KINDS` trains on ``seed + 10·k`` and is tested on ``seed
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -44,6 +47,7 @@ class LofoOptions:
     epochs: int = 40
     seed: int = 5000
     threads: int | None = None
+    keep_sets: bool = False  # keep each family's rendered sets (4–5 GB a training belt of 400 devices)
 
 
 def families_of(text: str) -> tuple[str, ...]:
@@ -124,6 +128,9 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
            "seconds": {"datasets_and_eval": round(time.perf_counter() - t0 - t_train, 1),
                        "training": round(t_train, 1)}}
     print(f"lofo: {family}: " + (f"TPR {d.tpr}" if battery else f"FPR {d.fpr}"), file=log)
+    if not opts.keep_sets:
+        for rendered in ("train", "test"):
+            shutil.rmtree(here / rendered, ignore_errors=True)
     return row
 
 

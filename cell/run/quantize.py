@@ -26,7 +26,8 @@ def calibration_inputs(seed: int = CALIBRATION_SEED, devices: int = CALIBRATION_
     devices drawn from ``seed`` (the default configuration's twin and cut). ReservedSeedError for a seed
     reserved for the blind evaluation."""
     from cell.config import CellConfig
-    from cell.run.vision import scene_lines, twin_calibration, twin_scene
+    from cell.run.vision import twin_calibration, twin_scene
+    from cell.sim.xray.stream import scene_lines
     from cell.vision_worker.acquisition import window_rows
     from cell.vision_worker.blind import refuse_reserved
     from cell.vision_worker.cutting import Cutting

@@ -166,6 +166,7 @@ class EvalOptions:
     epochs: int = 40  # --lofo: epochs of each held-out detector
     out_dir: str = "runs/lofo"  # --lofo: where each family's sets, detector and the table go
     threads: int | None = None  # --lofo: torch threads of the training
+    keep_sets: bool = False  # --lofo: keep each family's rendered belts
 
 
 def _refuse_reserved_data(dirs: list[str], what: str) -> int:
@@ -213,7 +214,7 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
             return 2
         base = 5000 if opts.seed == EvalOptions.seed else opts.seed  # not the fresh set's default seed
         return lofo_command(cfg, LofoOptions(families, opts.out_dir, opts.train_devices, opts.devices, opts.epochs,
-                                             base, opts.threads))
+                                             base, opts.threads, opts.keep_sets))
     if opts.force_again or opts.resume:
         print("cell eval: --force-again and --resume go with --blind", file=sys.stderr)
         return 2

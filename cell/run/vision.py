@@ -57,40 +57,47 @@ def truth_records(scene: Any) -> list[dict[str, Any]]:
             for d in scene.truth()]
 
 
-def scene_lines(scene: Any, cfg: CellConfig, seed: int, lead_out_mm: float = 200.0, block: int = 512) -> Any:
-    """Every binned line of the scene, in order, as :class:`Line` (rendered in blocks)."""
-    from cell.sim.xray.stream import make_stream
-
-    stream = make_stream(scene, cfg, seed)
-    n = math.ceil((scene.end_mm + lead_out_mm) / stream.pitch_mm)
-    period_ns = round(1e9 * stream.pitch_mm / cfg.belt.speed_mm_s)
-    for first in range(0, n, block):
-        te, he = stream.render(first, min(block, n - first))
-        for k in range(len(te)):
-            i = first + k
-            yield Line(he=he[k], te=te[k], line_index=i, encoder_count=stream.encoder_count_of(i),
-                       t_ns=(i + 1) * period_ns)
-
-
 def twin_calibration(cfg: CellConfig, seed: int) -> Any:
     """The calibration of the twin detector drawn from ``seed`` (dark: source off; flat: empty belt)."""
-    from cell.run.dataset import calibrate_twin
+    from cell.run.wedge import calibrate_twin
 
     return calibrate_twin(cfg, seed)
 
 
-def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float) -> int:
-    """`cell record`: :func:`record_twin`, and one line saying what it wrote; 2 for a seed reserved for the
-    blind evaluation (said on stderr)."""
+def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float,
+                   scene: str = "belt", count: int = 512) -> int:
+    """`cell record`: :func:`record_twin` (``scene`` "belt") or :func:`record_calibration_scan` (a
+    calibration scene of :mod:`cell.run.wedge`), and one line saying what it wrote; 2 for a seed reserved
+    for the blind evaluation (said on stderr)."""
     from cell.vision_worker.blind import refusal
 
     why = refusal(seed, "cell record")
     if why:
         print(why, file=sys.stderr)
         return 2
+    if scene != "belt":
+        n = record_calibration_scan(cfg, out, seed, scene, count)
+        print(f"{n} lines of the twin scanner (seed {seed}) over the {scene} scene -> {out}")
+        return 0
     r = record_twin(cfg, out, devices, seed, battery_share)
     print(f"{r['lines']} lines of {r['devices']} devices -> {r['out']} (calibration {r['calibration']})")
     return 0
+
+
+def record_calibration_scan(cfg: CellConfig, out: str | Path, seed: int, scene: str, count: int = 512) -> int:
+    """Write the twin scanner's lines over a calibration ``scene`` (dark, open, wedge:
+    :func:`cell.run.wedge.calibration_lines`) to ``out``, with no calibration beside them (what
+    ``cell calibrate`` makes of them); the number of lines."""
+    from cell.io.links.linefile import LineFileWriter
+    from cell.run.wedge import calibration_lines
+
+    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    meta = {"source": "twin", "seed": seed, "scene": scene, "detector_id": f"twin-{seed}",
+            "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
+    with LineFileWriter(out, pixels, meta) as w:
+        for line in calibration_lines(cfg, seed, scene, count):
+            w.write(line)
+        return w.lines
 
 
 def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
@@ -106,6 +113,8 @@ def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
             "calibration": cal_path.name, "truth": truth_records(scene),
             "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
     pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    from cell.sim.xray.stream import scene_lines
+
     with LineFileWriter(out, pixels, meta) as w:
         for line in scene_lines(scene, cfg, seed):
             w.write(line)
@@ -202,6 +211,8 @@ def open_source(spec: str, cfg: CellConfig, *, devices: int = 30, seed: int = 1,
     if spec == "twin":
         scene = twin_scene(devices, seed)
         period = round(1e9 * cfg.detector.binned_pixel_mm / cfg.belt.speed_mm_s)
+        from cell.sim.xray.stream import scene_lines
+
         lines = scene_lines(scene, cfg, seed)
         src: LineSource = PacedTwinSource(lines, period) if paced else _IterSource(lines)
         return src, twin_calibration(cfg, seed), {"truth": truth_records(scene), "seed": seed}, None

@@ -52,6 +52,7 @@ if TYPE_CHECKING:
 
 F32 = NDArray[np.float32]
 COUNT_MAX = 65535
+T_8BIT = 0.05  # the transmission the 8-bit map makes level 0 (step 5: 3 mean free paths)
 
 
 class LineFlag(enum.Enum):
@@ -93,7 +94,9 @@ class Calibration:
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
-        """Read what :meth:`save` wrote; raises ValueError for anything else."""
+        """Read what :meth:`save` wrote; raises ValueError for anything else (a dark field alone included)."""
+        if DarkField.holds_one(path):
+            raise ValueError(f"{path} holds a dark field only: take the flat field (`cell calibrate flat`)")
         try:
             with np.load(Path(path)) as z:
                 material = MaterialMap.from_array(z["material"]) if "material" in z.files else None
@@ -102,6 +105,38 @@ class Calibration:
                            material)
         except (OSError, KeyError, ValueError) as exc:
             raise ValueError(f"{path} is not a detector calibration: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class DarkField:
+    """A dark field on its own, per pixel: what ``cell calibrate dark`` stores until the flat field is taken
+    (the same ``.npz`` then holds the whole :class:`Calibration`)."""
+
+    detector_id: str
+    dark_he: F32
+    dark_te: F32
+
+    def save(self, path: str | Path) -> None:
+        """Store (``.npz``, marked as a dark field only)."""
+        np.savez_compressed(Path(path), detector_id=self.detector_id, dark_he=self.dark_he, dark_te=self.dark_te,
+                            stage="dark")
+
+    @staticmethod
+    def holds_one(path: str | Path) -> bool:
+        """Whether ``path`` holds a dark field alone (False for a calibration; ValueError for no ``.npz``)."""
+        try:
+            with np.load(Path(path)) as z:
+                return "stage" in z.files and str(z["stage"]) == "dark"
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{path} is not a detector calibration: {exc}") from exc
+
+    @classmethod
+    def load(cls, path: str | Path) -> DarkField:
+        """Read what :meth:`save` wrote; ValueError for anything else."""
+        if not cls.holds_one(path):
+            raise ValueError(f"{path} is not a dark field alone")
+        with np.load(Path(path)) as z:
+            return cls(str(z["detector_id"]), z["dark_he"].astype(np.float32), z["dark_te"].astype(np.float32))
 
 
 def calibrate(detector_id: str, dark_he: NDArray[np.uint16], dark_te: NDArray[np.uint16],
@@ -336,7 +371,7 @@ class Acquisition:
     """The line-by-line pipeline of the module docstring."""
 
     def __init__(self, calibration: Calibration, *, binning: int = 4, window_rows: int = 876, t_min: float = 0.002,
-                 t_8bit: float = 0.05, counts_per_line: int = 1, with_ratio: bool = False,
+                 t_8bit: float = T_8BIT, counts_per_line: int = 1, with_ratio: bool = False,
                  saturated_fraction: float = 0.05, tracking: FlatTracking | None = None,
                  stride_rows: int | None = None) -> None:
         """``stride_rows``: rows from one window to the next (default half a window: the 50 % overlap of
@@ -490,6 +525,11 @@ class Acquisition:
         if top == COUNT_MAX and np.count_nonzero(te == COUNT_MAX) > self.saturated_fraction * n:
             return LineFlag.SATURATED
         return None
+
+    def normalise(self, he: NDArray[np.uint16], te: NDArray[np.uint16]) -> tuple[F32, F32]:
+        """Lines (L, pixels) of counts → transmissions T_HE, T_TE as step 2 of the module docstring makes them
+        (dark, flat, bad pixels repaired, clipped): for a calibration that reads a scan whole."""
+        return self._normalise(np.asarray(he), np.asarray(te))
 
     def _normalise(self, he: NDArray[np.uint16], te: NDArray[np.uint16], t_he: F32 | None = None,
                    t_te: F32 | None = None) -> tuple[F32, F32]:

@@ -6,31 +6,27 @@ attenuations, and the ratio of the two, which tells the materials apart, moves m
 a HE threshold 10 keV higher). Dark and flat fields do not undo that. Dual-energy scanners are calibrated for
 it with a step wedge of basis materials. Any material's pair of attenuations is close to that of some
 combination of two or three basis materials, so a map fitted on the wedge's steps carries over to the
-materials between them. :data:`WEDGE` is a crossed wedge of plastic, aluminium and steel steps. The
-calibration scans it with this scanner and knows what the reference scanner gives through it. The
-reference is the scanner the models were trained around: ``[detector]``'s default tube voltage and
-thresholds (:data:`REFERENCE_FIELDS`). :meth:`MaterialMap.fit` fits, per channel, a polynomial without a
-constant term in both logarithms (open belt stays open). The acquisition applies it before the 8-bit map
-(``[vision] material_calibration``; :mod:`.acquisition`).
+materials between them. The wedge is a crossed wedge of plastic, aluminium and steel steps (the part:
+:mod:`cell.io.links.wedge`; reading a scan of it: :mod:`.wedge`). The calibration scans it with this scanner
+and knows what the reference scanner reads through it (the reading that ships with the models:
+:func:`cell.vision_worker.models.shipped.reference_wedge`). The reference is the scanner the models were
+trained around: ``[detector]``'s default tube voltage and thresholds (:data:`REFERENCE_FIELDS`).
+:meth:`MaterialMap.fit` fits, per channel, a polynomial without a constant term in both logarithms (open belt
+stays open). The acquisition applies the map of the calibration file before the 8-bit map (:mod:`.acquisition`;
+the twin fits one where ``[vision] material_calibration`` says so).
 
-Pure numpy; the twin computes the wedge's transmissions from its physics (:func:`cell.run.dataset.wedge_logs`).
+Pure numpy. ``cell calibrate wedge`` fits a plant's map (:mod:`cell.run.calibrate`); the twin scans its own
+wedge the same way (:mod:`cell.run.wedge`).
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 F32 = NDArray[np.float32]
-
-WEDGE: tuple[tuple[tuple[str, float], ...], ...] = tuple(
-    (("abs_pc", a), ("aluminium", b), ("steel", c))
-    for a, b, c in itertools.product((0.0, 10.0, 30.0, 60.0), (0.0, 2.0, 5.0, 10.0, 20.0), (0.0, 0.5, 1.0, 2.0, 4.0)))
-"""The steps of the crossed wedge: (material, thickness in mm) of plastic (ABS/PC), aluminium and steel, every
-combination of 4 × 5 × 5 (100 steps, open belt among them)."""
 
 REFERENCE_FIELDS = ("tube_voltage_kv", "te_threshold_kev", "he_threshold_kev")
 """The ``[detector]`` settings whose defaults make the reference scanner (the rest is this scanner's)."""

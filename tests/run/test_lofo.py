@@ -24,7 +24,7 @@ def test_families_are_kinds_or_all() -> None:
 @pytest.mark.timeout(600)
 def test_a_family_is_held_out_of_training_tested_alone_and_not_run_twice(tmp_path: Path) -> None:
     opts = LofoOptions(("key_fob",), str(tmp_path), train_devices=6, test_devices=3, epochs=1, seed=5100,
-                       threads=2)
+                       threads=2, keep_sets=True)
     log = io.StringIO()
     assert lofo_command(CellConfig(), opts, log) == 0
     rows = json.loads((tmp_path / "lofo.json").read_text())

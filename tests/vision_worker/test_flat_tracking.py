@@ -13,7 +13,7 @@ import pytest
 
 from cell.config import CellConfig, DetectorConfig
 from cell.config.schema import VisionConfig
-from cell.run.dataset import calibrate_twin
+from cell.run.wedge import calibrate_twin
 from cell.sim.xray import scene as sc
 from cell.sim.xray import stream as st
 from cell.sim.xray.devices import generate_device

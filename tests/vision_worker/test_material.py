@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from cell.config import CellConfig
+from cell.io.links.wedge import WEDGE_STEPS
 from cell.vision_worker.acquisition import Calibration
-from cell.vision_worker.material import TERMS, WEDGE, MaterialMap
+from cell.vision_worker.material import TERMS, MaterialMap
 
 LEVELS_PER_LN = 255.0 / -np.log(0.05)  # the 8-bit map's levels per unit of ln T (t_8bit 0.05)
 
@@ -42,16 +43,14 @@ HELD_OUT = ([{"copper": t} for t in (0.2, 0.5, 1.0, 2.0)] + [{"li_ion_pouch": t}
             + [{"jelly_roll_18650": t} for t in (5.0, 10.0, 18.0)] + [{"fr4": 1.6}, {"fr4": 5.0}]
             + [{"zinc": 1.0, "alkaline_cathode": 4.0}])
 """Materials of batteries and boards that are not among the wedge's plastic, aluminium and steel."""
+WEDGE = [dict(step) for step in WEDGE_STEPS]
 
 
 @pytest.mark.parametrize("moved", [{"he_threshold_kev": 10.0}, {"tube_voltage_kv": -30.0}])
 def test_a_map_fitted_on_the_wedge_carries_other_materials_onto_the_reference_scanner(moved: dict[str, float]
                                                                                        ) -> None:
-    from cell.run.dataset import reference_scanner, wedge_logs
-
     other = _scanner(**moved)
-    assert reference_scanner(other).detector == CellConfig().detector
-    own, ref = wedge_logs(other, 1), wedge_logs(CellConfig(), 1)
+    own, ref = _logs(other, WEDGE), _logs(CellConfig(), WEDGE)
     m = MaterialMap.fit(own[0], own[1], ref[0], ref[1])
     rh, rt = _logs(CellConfig(), HELD_OUT)
     oh, ot = _logs(other, HELD_OUT)
@@ -84,21 +83,24 @@ def test_open_belt_stays_open_and_a_map_survives_a_calibration_file(tmp_path: Pa
 
 def test_the_twin_calibration_fits_a_map_only_where_the_configuration_asks_and_the_reference_maps_to_itself(
 ) -> None:
-    from cell.run.dataset import calibrate_twin, wedge_logs
+    from cell.run.wedge import calibrate_twin
+    from cell.vision_worker.models.shipped import reference_wedge
 
     cfg = CellConfig()
     assert calibrate_twin(cfg, 5).material is None  # off by default: images as they were
     on = replace(cfg, vision=replace(cfg.vision, material_calibration=True))
     m = calibrate_twin(on, 5).material
     assert m is not None
-    h, t = wedge_logs(cfg, 5)
+    h, t = reference_wedge()
     mh, mt = m.apply(h.astype(np.float32), t.astype(np.float32))
-    assert len(WEDGE) == 100 and np.abs(mh - h).max() < 0.01 and np.abs(mt - t).max() < 0.01
+    assert len(WEDGE) == 100
+    assert np.abs(mh - h).max() * LEVELS_PER_LN < 1.0 and np.abs(mt - t).max() * LEVELS_PER_LN < 1.0
 
 
 def test_the_acquisition_of_a_scanner_with_a_higher_he_threshold_gives_the_reference_scanners_images() -> None:
-    from cell.run.dataset import calibrate_twin
-    from cell.run.vision import scene_lines, twin_scene
+    from cell.run.vision import twin_scene
+    from cell.run.wedge import calibrate_twin
+    from cell.sim.xray.stream import scene_lines
     from cell.vision_worker.acquisition import acquisition_for
 
     seed = 4303

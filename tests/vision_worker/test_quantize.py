@@ -65,7 +65,8 @@ def test_quantizing_a_graph_leaves_its_output_heads_float_and_keeps_its_outputs_
 
 @pytest.mark.timeout(600)
 def test_the_int8_models_find_the_battery_devices_the_float_models_find_on_a_twin_belt() -> None:
-    from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
+    from cell.run.vision import score_jobs, truth_records, twin_calibration, twin_scene
+    from cell.sim.xray.stream import scene_lines
     from cell.vision_worker.acquisition import window_rows
     from cell.vision_worker.cutting import Cutting
     from cell.vision_worker.fusion import belt_position_mm

@@ -129,7 +129,8 @@ def test_the_settings_are_checked_and_follow_the_vision_section() -> None:
 @pytest.mark.timeout(600)
 def test_the_shipped_models_find_the_same_devices_on_a_belt_cut_at_open_belt_as_in_whole_windows() -> None:
     configured = open_belt_skip(CellConfig().vision)
-    from cell.run.vision import scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
+    from cell.run.vision import score_jobs, truth_records, twin_calibration, twin_scene
+    from cell.sim.xray.stream import scene_lines
     from cell.vision_worker.fusion import belt_position_mm
     from cell.vision_worker.inference import device_threshold, load_models
     from cell.vision_worker.pipeline import VisionPipeline

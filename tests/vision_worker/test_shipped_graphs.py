@@ -19,7 +19,8 @@ ROOT = Path(__file__).resolve().parents[2]
 def _window(seed: int = 3) -> np.ndarray:
     """A window of the twin with devices on it (the first window of a short belt that holds a job)."""
     from cell.config import CellConfig
-    from cell.run.vision import scene_lines, twin_calibration, twin_scene
+    from cell.run.vision import twin_calibration, twin_scene
+    from cell.sim.xray.stream import scene_lines
     from cell.vision_worker.acquisition import acquisition_for
 
     cfg = CellConfig()

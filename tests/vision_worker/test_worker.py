@@ -19,7 +19,8 @@ from cell.io.links.joblink import JobLinkClient, JobLinkServer
 from cell.io.links.jobqueue import JobConsumer
 from cell.io.links.jobs import Job
 from cell.io.links.linering import LineRingWriter
-from cell.run.vision import record_twin, scene_lines, score_jobs, truth_records, twin_calibration, twin_scene
+from cell.run.vision import record_twin, score_jobs, truth_records, twin_calibration, twin_scene
+from cell.sim.xray.stream import scene_lines
 from cell.vision_worker.inference import device_threshold, load_models
 from cell.vision_worker.pipeline import VisionPipeline
 from cell.vision_worker.worker import VisionWorker

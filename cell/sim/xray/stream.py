@@ -501,3 +501,18 @@ def belt_wear(config: CellConfig, seed: int, belt: BeltLayer = DEFAULT_BELT) -> 
     return BeltWear.draw(np.random.default_rng([seed, 4]), b.width_mm, 2.0 * b.length_mm, b.dirt_per_m2,
                          b.scratches_per_m2, belt.thickness_mm)
 
+
+
+def scene_lines(scene: Scene, config: CellConfig, seed: int, lead_out_mm: float = 200.0, block: int = 512
+                ) -> Iterator[Line]:
+    """Every binned line of the scene through the scanner of ``config`` (:func:`make_stream`), in order, as
+    :class:`Line` (rendered in blocks), up to ``lead_out_mm`` of open belt past its end."""
+    stream = make_stream(scene, config, seed)
+    n = math.ceil((scene.end_mm + lead_out_mm) / stream.pitch_mm)
+    period_ns = round(1e9 * stream.pitch_mm / config.belt.speed_mm_s)
+    for first in range(0, n, block):
+        te, he = stream.render(first, min(block, n - first))
+        for k in range(len(te)):
+            i = first + k
+            yield Line(he=he[k], te=te[k], line_index=i, encoder_count=stream.encoder_count_of(i),
+                       t_ns=(i + 1) * period_ns)

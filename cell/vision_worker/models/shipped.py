@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from cell.vision_worker.models.boxes import Detection
 from cell.vision_worker.models.decision import DEFAULT_SCORE_THRESHOLD, file_sha256, holds_battery, manifest_threshold
@@ -84,6 +87,27 @@ def shipped_graphs(precision: str = "float") -> ShippedGraphs | None:
                          SHIPPED / ver["file"] if ver else None, int(m["stride"]), (int(m["window"][0]),
                                                                                    int(m["window"][1])),
                          m.get("verifier"), bool(m.get("any_size", False)))
+
+
+REFERENCE_WEDGE = SHIPPED / "reference_wedge.json"
+"""The reference scanner's reading of the calibration wedge (``python -m cell.run.wedge`` writes it)."""
+
+
+def reference_wedge(path: str | Path = REFERENCE_WEDGE) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """ln T_HE and ln T_TE per step of the wedge (:data:`cell.io.links.wedge.WEDGE_STEPS` order) as the
+    reference scanner — the one the shipped models were trained around — reads it: what ``cell calibrate
+    wedge`` maps a plant's scanner onto (decision 0038). ValueError for a file of another wedge."""
+    from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS
+
+    doc = json.loads(Path(path).read_text())
+    steps = tuple(tuple((m, float(mm)) for m, mm in s) for s in doc.get("steps", ()))
+    if steps != WEDGE_STEPS or doc.get("layout") != asdict(WEDGE_LAYOUT):
+        raise ValueError(f"{path} is the reading of another wedge than cell.io.links.wedge's: rewrite it "
+                         f"(`python -m cell.run.wedge`)")
+    he, te = np.asarray(doc["log_he"], np.float64), np.asarray(doc["log_te"], np.float64)
+    if he.shape != (len(WEDGE_STEPS),) or te.shape != he.shape or not np.all(np.isfinite(he) & np.isfinite(te)):
+        raise ValueError(f"{path}: a reading is {len(WEDGE_STEPS)} finite logarithms per channel")
+    return he, te
 
 
 def shipped_path(kind: str) -> Path:

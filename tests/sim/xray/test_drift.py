@@ -12,7 +12,7 @@ import pytest
 import xraydb  # type: ignore[import-untyped]
 
 from cell.config import CellConfig, DetectorConfig
-from cell.run.dataset import calibrate_twin
+from cell.run.wedge import calibrate_twin
 from cell.sim.xray import materials as mt
 from cell.sim.xray import physics as ph
 from cell.sim.xray import scene as sc

@@ -1,0 +1,65 @@
+"""The calibration step wedge: the one part that the X-ray twin renders and a plant's scanner scans, so that
+``cell calibrate wedge`` can map the scanner's attenuations onto the reference scanner's (decision 0038,
+:mod:`cell.vision_worker.material`).
+
+The wedge is a crossed step wedge of three basis materials (:data:`WEDGE_STEPS`: plastic, aluminium, steel;
+every combination of 4 × 5 × 5 thicknesses, open belt among them) laid out as a plate of strips
+(:class:`WedgeLayout`): step ``k`` is the ``k``-th strip along the plate's length, ``step_mm`` long and
+as wide as the plate's inside, its stack of the three materials (plastic at the bottom, steel on top), the
+strips held in a plastic frame. The plate lies lengthwise along the belt and spans most of it, so that
+every pixel but the outermost sees every step (the reading is the whole detector's, not a few columns',
+whose spectral responses differ), and a fan beam's oblique rays, which run across the belt, stay inside
+the strip they entered.
+
+Plate frame: ``u`` along the plate's length, ``v`` across, in mm from its centre; step ``k``'s strip is
+centred at ``u = (k + ½)·step − steps·step/2``, ``v = 0``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+WEDGE_STEPS: tuple[tuple[tuple[str, float], ...], ...] = tuple(
+    (("abs_pc", a), ("aluminium", b), ("steel", c))
+    for a, b, c in itertools.product((0.0, 10.0, 30.0, 60.0), (0.0, 2.0, 5.0, 10.0, 20.0), (0.0, 0.5, 1.0, 2.0, 4.0)))
+"""The steps: (material, thickness in mm) of plastic (ABS/PC), aluminium and steel, every combination of
+4 × 5 × 5 (100 steps, open belt the first). Material names are the twin's (:mod:`cell.sim.xray.materials`):
+ABS/PC, aluminium 1050, mild steel."""
+
+
+@dataclass(frozen=True)
+class WedgeLayout:
+    """The plate: one strip ``step_mm`` long per step, ``width_mm`` wide overall, in a frame ``frame_mm`` wide
+    of ``frame_material`` ``frame_thickness_mm`` thick. ValueError for sizes that are not positive or a frame
+    that leaves no inside."""
+
+    step_mm: float = 10.0
+    width_mm: float = 760.0
+    frame_mm: float = 10.0
+    frame_material: str = "abs_pc"
+    frame_thickness_mm: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not (self.step_mm > 0 and self.frame_mm > 0 and self.frame_thickness_mm > 0
+                and self.width_mm > 2 * self.frame_mm):
+            raise ValueError(f"a wedge of {self.step_mm} mm steps, {self.width_mm} mm wide in a {self.frame_mm} mm "
+                             f"frame {self.frame_thickness_mm} mm thick")
+
+    @property
+    def length_mm(self) -> float:
+        """The plate's outer length (along the belt), frame included."""
+        return len(WEDGE_STEPS) * self.step_mm + 2 * self.frame_mm
+
+    @property
+    def inside_mm(self) -> float:
+        """The strips' width, inside the frame."""
+        return self.width_mm - 2 * self.frame_mm
+
+    def step_centre_mm(self, step: int) -> float:
+        """u of step ``step``'s strip centre in the plate frame (module docstring)."""
+        return (step + 0.5) * self.step_mm - len(WEDGE_STEPS) * self.step_mm / 2
+
+
+WEDGE_LAYOUT = WedgeLayout()
+"""The wedge this project specifies: a plate of 1020 × 760 mm for the 800 mm belt, 84 mm at its thickest step."""

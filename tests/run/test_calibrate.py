@@ -1,0 +1,129 @@
+"""`cell calibrate dark|flat|wedge` (decision 0038): a scanner calibrated from its own lines — the twin's
+recorded scans stand in for a plant's — reads the step wedge as the twin's physics says it should, fits a
+material map that carries other materials onto the reference scanner's, and refuses what is not a
+calibration scan without touching the file."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cell.config import CellConfig
+from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS
+from cell.run.calibrate import CalibrateOptions, calibrate_command, calibrate_step
+from cell.run.vision import record_calibration_scan
+from cell.vision_worker.acquisition import Calibration
+from tests.vision_worker.test_material import HELD_OUT, LEVELS_PER_LN, _logs, _scanner  # the physics of the steps
+
+WEDGE = [dict(step) for step in WEDGE_STEPS]
+
+
+def _calibrated(cfg: CellConfig, where: Path, seed: int) -> Path:
+    """dark, flat and wedge of the twin scanner of ``cfg``, recorded and run through `cell calibrate`."""
+    out = where / "cal.npz"
+    for step, scene in (("dark", "dark"), ("flat", "open"), ("wedge", "wedge")):
+        lines = where / f"{scene}.lines"
+        record_calibration_scan(cfg, lines, seed, scene, 256)
+        assert calibrate_command(cfg, CalibrateOptions(step, str(lines), str(out))) == 0
+    return out
+
+
+@pytest.mark.parametrize("moved", [{"he_threshold_kev": 10.0}, {"tube_voltage_kv": -30.0}])
+def test_a_scanner_calibrated_from_its_own_wedge_scan_sees_other_materials_as_the_reference_scanner_does(
+        tmp_path: Path, moved: dict[str, float]) -> None:
+    other = _scanner(**moved)
+    cal = Calibration.load(_calibrated(other, tmp_path, 11))
+    assert cal.material is not None and not cal.bad.any()
+    rh, rt = _logs(CellConfig(), HELD_OUT)
+    oh, ot = _logs(other, HELD_OUT)
+    mh, mt = cal.material.apply(oh.astype(np.float32), ot.astype(np.float32))
+    raw = max(np.abs(oh - rh).max(), np.abs(ot - rt).max()) * LEVELS_PER_LN
+    mapped = max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * LEVELS_PER_LN
+    assert raw > 20.0
+    assert mapped < 0.1 * raw and mapped < 2.0  # measured 0.07 (HE +10 keV) and 0.95 (−30 kV) levels
+
+
+def test_the_twins_scan_of_the_wedge_reads_as_the_physics_of_its_steps_whichever_end_leads() -> None:
+    """The wedge as a part of the twin's belt, scanned and read, against the transmission of each step computed
+    from the twin's physics alone (no scene, no image: the mean over the pixels of the expected counts)."""
+    from cell.run.wedge import calibrate_twin, scan_twin_wedge
+
+    cfg = CellConfig()
+    cal = calibrate_twin(cfg, 4)
+    reading = scan_twin_wedge(cfg, 4, cal)
+    h, t = reading.arrays()
+    ph, pt = _logs(cfg, WEDGE)
+    assert reading.disorder == 0.0 and abs(reading.angle_rad) < 0.005
+    assert abs(reading.size_mm[0] - WEDGE_LAYOUT.length_mm) < 5 and abs(reading.size_mm[1] - WEDGE_LAYOUT.width_mm) < 5
+    assert np.abs(h - ph).max() * LEVELS_PER_LN < 0.5 and np.abs(t - pt).max() * LEVELS_PER_LN < 0.5
+
+    from cell.sim.xray.stream import scene_lines
+    from cell.sim.xray.wedge import wedge_scene
+    from cell.vision_worker.wedge import read_counts
+
+    turned = list(scene_lines(wedge_scene(cfg.belt.width_mm, 400.0, angle_rad=np.pi + 0.01), cfg, 4))
+    back = read_counts(np.stack([x.he for x in turned]), np.stack([x.te for x in turned]), cal,
+                       cfg.detector.binned_pixel_mm)
+    assert back.disorder == 0.0 and abs(abs(back.angle_rad) - (np.pi - 0.01)) < 0.005
+    bh, bt = back.arrays()
+    assert np.abs(bh - h).max() * LEVELS_PER_LN < 0.5 and np.abs(bt - t).max() * LEVELS_PER_LN < 0.5
+
+
+def test_a_fan_beam_scanners_reading_is_that_of_vertical_rays() -> None:
+    from cell.run.wedge import calibrate_twin, scan_twin_wedge
+    from cell.vision_worker.models.shipped import reference_wedge
+
+    cfg = CellConfig()
+    fan = replace(cfg, detector=replace(cfg.detector, fan_beam=True))
+    h, t = scan_twin_wedge(fan, 0, calibrate_twin(fan, 0)).arrays()
+    rh, rt = reference_wedge()
+    assert max(np.abs(h - rh).max(), np.abs(t - rt).max()) * LEVELS_PER_LN < 3.0  # measured 2.2; 5.3 uncorrected
+
+
+def test_the_shipped_reference_reading_is_the_twin_reference_scanners_reading_of_the_wedge() -> None:
+    """`python -m cell.run.wedge` rewrites it; a change to the twin's physics or to the wedge shows here."""
+    from cell.run.wedge import reference_reading
+    from cell.vision_worker.models.shipped import reference_wedge
+
+    doc = reference_reading()
+    h, t = reference_wedge()
+    assert np.abs(np.asarray(doc["log_he"]) - h).max() < 1e-5 and np.abs(np.asarray(doc["log_te"]) - t).max() < 1e-5
+
+
+def test_steps_out_of_order_or_scans_without_the_wedge_are_refused_and_leave_the_file_as_it_was(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = CellConfig()
+    out = tmp_path / "cal.npz"
+    dark, open_ = tmp_path / "dark.lines", tmp_path / "open.lines"
+    record_calibration_scan(cfg, dark, 2, "dark", 64)
+    record_calibration_scan(cfg, open_, 2, "open", 600)
+
+    assert calibrate_command(cfg, CalibrateOptions("flat", str(open_), str(out))) == 2  # no dark field yet
+    assert "take the dark field first" in capsys.readouterr().err and not out.exists()
+    assert calibrate_command(cfg, CalibrateOptions("dark", str(dark), str(out))) == 0
+    with pytest.raises(ValueError, match="dark field only"):
+        Calibration.load(out)  # what `cell vision --calibration` would read
+    assert calibrate_command(cfg, CalibrateOptions("wedge", str(open_), str(out))) == 2
+    assert "no flat field yet" in capsys.readouterr().err
+    assert calibrate_command(cfg, CalibrateOptions("flat", str(open_), str(out))) == 0
+    before = out.read_bytes()
+    assert calibrate_command(cfg, CalibrateOptions("wedge", str(open_), str(out))) == 2
+    assert "no wedge passed" in capsys.readouterr().err
+    assert calibrate_command(cfg, CalibrateOptions("wedge", str(tmp_path / "none.lines"), str(out))) == 2
+    assert out.read_bytes() == before and Calibration.load(out).material is None
+
+
+def test_a_random_belt_is_not_read_as_a_wedge(tmp_path: Path) -> None:
+    from cell.run.vision import record_twin
+    from cell.vision_worker.wedge import WedgeError
+
+    cfg = CellConfig()
+    belt = tmp_path / "belt.lines"
+    record_twin(cfg, belt, 6, 3)
+    cal = tmp_path / "cal.npz"
+    Calibration.load(belt.with_name(belt.name + ".calibration.npz")).save(cal)
+    with pytest.raises(WedgeError):
+        calibrate_step(cfg, CalibrateOptions("wedge", str(belt), str(cal)))
