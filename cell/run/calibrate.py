@@ -178,6 +178,8 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
     cal = Calibration.load(out)
     he, te = read_lines(source, round(WEDGE_MAX_BELT_MM / pitch), opts.timeout_s, until=_wedge_done(pitch),
                         ends=ends)
+    if te.shape[1] != cal.pixels:
+        raise CalibrationStepError(f"the wedge's lines have {te.shape[1]} pixels, the calibration {cal.pixels}")
     reading = read_counts(he, te, replace(cal, material=None), cfg.detector.binned_pixel_mm,
                           FanBeam.from_config(cfg.detector))
     m, residual = fit_to_reference(reading, reference_wedge())
