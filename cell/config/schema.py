@@ -345,6 +345,11 @@ class VisionConfig:
                                   "the body a job's grip point is the centre of: the parts of its mask this "
                                   "wide (a cable lying against it, a charger's prongs, do not pull the grip "
                                   "point); 0: the whole mask")
+    body_core_share: float = setting(0.6, 0.0, 1.0, "a job's grip point is the centre of its device's body: "
+                                     "the parts of its mask at least this share of its thickest part's "
+                                     "half-width wide (and neck_core_mm): a watch's strap stub, cut off at the "
+                                     "other lug by the segmenter's contact, does not pull the grip point; 0: "
+                                     "neck_core_mm alone")
     waist_depth_mm: float = setting(12.0, 0.0, 200.0, "a device mask holding a battery is cut across a waist: "
                                     "two concavities facing each other, the deeper this deep, that leave two "
                                     "convex pieces (a key fob against a bracket: touching devices the "

@@ -78,6 +78,8 @@ class FusionSettings:
     neck_core_mm: float = 0.0  # a piece cut off at a neck is at least this wide (half-width); a job's rectangle
     # is fitted to the parts of its blob this wide (0: to the whole blob)
     waist_depth_mm: float = 0.0  # cut a battery device's blob across a waist this deep (0: never; waist_pieces)
+    body_core_share: float = 0.0  # a job's rectangle is fitted to the parts this share of the blob's thickest
+    # part's half-width wide, where that is more than neck_core_mm (0: neck_core_mm alone; :func:`body_of`)
 
 
 BatteryBox = Detection
@@ -404,17 +406,10 @@ class Fusion:
     def _blob_job(self, blob: NDArray[np.bool_], x: int, y: int, batteries: list[_Pending],
                   window_id: int) -> Job | None:
         """The job of a device whose pixels are ``blob`` (at strip column ``x``, row ``y``): the centre, size
-        and angle of the smallest rotated rectangle round its body — the blob opened by a disk of radius
-        ``neck_core_mm``, so that parts thinner than a core (a cable lying against it, a charger's prongs, a
-        fringe of the mask) do not pull the grip point; the whole blob where nothing is that wide."""
+        and angle of the smallest rotated rectangle round its body (:func:`body_of`)."""
         assert self._start is not None
-        body = blob.astype(np.uint8)
-        r = round(self.settings.neck_core_mm / self.settings.pitch_mm)
-        if r > 0:  # the body: parts thinner than a core (a cable lying against it, prongs) do not pull the rectangle
-            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-            opened = cv2.morphologyEx(np.pad(body, r + 1), cv2.MORPH_OPEN, k)[r + 1:-r - 1, r + 1:-r - 1]
-            if opened.any():
-                body = np.ascontiguousarray(opened).astype(np.uint8)
+        s = self.settings
+        body = body_of(blob, s.neck_core_mm / s.pitch_mm, s.body_core_share)
         contours, _ = cv2.findContours(body, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         pts = np.concatenate(contours).reshape(-1, 2).astype(np.float32)
         (cc, cr), (a, b), _ang = cv2.minAreaRect(pts)
@@ -510,6 +505,25 @@ class Fusion:
 NECK_CONVEX_SOLIDITY = 0.97
 """A blob whose area is at least this share of its convex hull's is taken as convex: it has no neck (the
 half-width of a convex shape rises to one peak), and :func:`neck_pieces` does not look."""
+
+
+def body_of(blob: NDArray[np.bool_], core_px: float, core_share: float) -> NDArray[np.uint8]:
+    """A device's body, whose rotated rectangle gives its job: ``blob`` opened by a disk of radius the larger
+    of ``core_px`` and ``core_share`` × the half-width of its thickest part (the largest distance from
+    inside to its edge), so that parts narrower than that — a cable lying against it, a charger's prongs, a
+    fringe of the mask, a watch's strap stub that the segmenter's contact cut off the other lug — do not
+    pull the grip point; the whole blob where nothing survives the opening. uint8, 1 on the body."""
+    whole = blob.astype(np.uint8)
+    r_px = core_px
+    if core_share > 0.0 and whole.any():
+        inside = cv2.distanceTransform(np.pad(whole, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        r_px = max(r_px, core_share * float(inside.max()))
+    r = round(r_px)
+    if r <= 0:
+        return whole
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    opened = cv2.morphologyEx(np.pad(whole, r + 1), cv2.MORPH_OPEN, k)[r + 1:-r - 1, r + 1:-r - 1]
+    return np.ascontiguousarray(opened) if opened.any() else whole
 
 
 def neck_pieces(blob: NDArray[np.bool_], thread_px: float, depth_px: float, core_px: float

@@ -82,7 +82,8 @@ class VisionPipeline:
                                             v.max_device_length_mm, fan=FanBeam.from_config(det),
                                             parallax_height_mm=v.parallax_height_mm,
                                             neck_thread_mm=v.neck_thread_mm, neck_depth_mm=v.neck_depth_mm,
-                                            neck_core_mm=v.neck_core_mm, waist_depth_mm=v.waist_depth_mm),
+                                            neck_core_mm=v.neck_core_mm, waist_depth_mm=v.waist_depth_mm,
+                                            body_core_share=v.body_core_share),
                              binned_pixels)
         for job in history:
             self.fusion.remember(job)

@@ -400,3 +400,29 @@ def test_a_battery_seen_as_several_overlapping_boxes_is_drawn_once_with_its_best
     kept = distinct_batteries(boxes)
     assert [(b.cls, b.score) for b in kept] == [(2, 0.60), (1, 0.40)]
     assert distinct_batteries([]) == []
+
+
+def test_a_watch_whose_other_strap_stub_was_cut_off_is_gripped_at_its_face_and_a_power_bank_still_at_its_centre(
+) -> None:
+    """The segmenter's contact output can cut a watch's strap stub off at its lug, as if it were another
+    device: what is left is the face and one stub, and its rectangle's centre lies half a stub off the face.
+    The body of ``body_core_share`` leaves the stub out (it is half as wide as the face)."""
+    belt = Belt(3000)
+    _disk(belt.mask, 1300, 250, 50)  # the face, 40 mm across
+    belt.mask[1350:1415, 225:276] = 1  # one lug and strap stub, 20 mm wide, 26 mm long; the other cut off
+    belt.battery(1290.0, 250.0, size=30.0, cls=2)
+    (job,) = belt.run(Fusion(_settings(body_core_share=0.6), W))
+    s, y = belt_position_mm(job, CPM)
+    assert math.hypot(s - _truth_s(1300.0), y - 250 * PITCH) < 1.5
+    (pulled,) = belt.run(Fusion(_settings(), W))  # the rectangle round face and stub
+    s, y = belt_position_mm(pulled, CPM)
+    assert math.hypot(s - _truth_s(1300.0), y - 250 * PITCH) > 8.0
+
+    bank = Belt(3000)
+    bank.rect(1300.0, 250.0, 300.0, 140.0)  # a power bank, 120 × 56 mm, and a cable from its side
+    bank.battery(1300.0, 250.0, size=60.0)
+    cv2.line(bank.mask, (320, 1300), (420, 1300), 1, 3)
+    (job,) = bank.run(Fusion(_settings(body_core_share=0.6), W))
+    s, y = belt_position_mm(job, CPM)
+    assert math.hypot(s - _truth_s(1300.0), y - 250 * PITCH) < 1.0
+    assert job.size_mm == pytest.approx((120.0, 56.0), abs=1.5)
