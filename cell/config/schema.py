@@ -89,6 +89,11 @@ class DetectorConfig:
         """Pixel pitch after binning."""
         return self.native_pixel_mm * self.binning
 
+    @property
+    def binned_pixels(self) -> int:
+        """Pixels across the active width after binning (a binned line's length)."""
+        return round(self.active_width_mm / self.binned_pixel_mm)
+
 
 @dataclass(frozen=True)
 class LayoutConfig:

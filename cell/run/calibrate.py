@@ -102,15 +102,23 @@ def _wedge_done(pitch_mm: float) -> Any:
     line holds something where :data:`HELD_SHARE` of its pixels read below :data:`HELD_T` of them, far beyond
     photon noise)."""
     tail = max(1, round(WEDGE_TAIL_MM / pitch_mm))
+    ref: list[NDArray[np.float32]] = []  # the open beam of the first lines, once there are enough of them
+    seen = [False]  # whether a line has held something yet (every 16th line is looked at, each once)
+    looked = [0]
+
+    def holds(rows: NDArray[np.uint16]) -> NDArray[np.bool_]:
+        below: NDArray[np.bool_] = np.mean(rows.astype(np.float32) / ref[0] < HELD_T, axis=1) > HELD_SHARE
+        return below
 
     def done(_he: list[Any], te: list[NDArray[np.uint16]]) -> bool:
         if len(te) < 2 * tail:
             return False
-        ref = np.median(np.stack(te[:32]).astype(np.float32), axis=0) + 1.0
-        rows = np.stack(te[-2 * tail:]).astype(np.float32)
-        held = np.mean(rows / ref < HELD_T, axis=1) > HELD_SHARE
-        seen = np.mean(np.stack(te[::16]).astype(np.float32) / ref < HELD_T, axis=1) > HELD_SHARE
-        return bool(seen.any() and not held[tail:].any())
+        if not ref:
+            ref.append(np.median(np.stack(te[:32]).astype(np.float32), axis=0) + 1.0)
+        if not seen[0]:
+            seen[0] = bool(holds(np.stack(te[looked[0]::16])).any())
+            looked[0] = len(te) + (looked[0] - len(te)) % 16
+        return seen[0] and not holds(np.stack(te[-tail:])).any()
 
     return done
 

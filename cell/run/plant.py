@@ -54,7 +54,7 @@ def twin_process(cfg: CellConfig, opts: TwinOptions) -> int:
             from cell.io.links.linering import LineRingWriter
             from cell.sim.plantlink import PlantLink
 
-            pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+            pixels = cfg.detector.binned_pixels
             try:
                 owned.enter_context(PlantLink.create(opts.link, robots=cfg.robot_count))
                 owned.enter_context(LineRingWriter.create(opts.lines, pixels, cfg.vision.line_slots))

@@ -86,7 +86,7 @@ def run_sim(cfg: CellConfig, opts: SimOptions, *, log: Any = sys.stderr) -> dict
     out.mkdir(parents=True, exist_ok=True)
     uid = uuid.uuid4().hex[:8]
     line_name, job_name = f"cell-lines-{uid}", f"cell-jobs-{uid}"
-    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    pixels = cfg.detector.binned_pixels
     scene = make_scene(opts)
     state = RunState(run_id=new_run_id(cfg.ledger.cell_name), ledger=ledger_location(cfg.ledger.url, out))
     print(f"cell run --sim: ledger {state.ledger}, run {state.run_id}", file=log, flush=True)

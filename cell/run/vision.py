@@ -91,7 +91,7 @@ def record_calibration_scan(cfg: CellConfig, out: str | Path, seed: int, scene: 
     from cell.io.links.linefile import LineFileWriter
     from cell.run.wedge import calibration_lines
 
-    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    pixels = cfg.detector.binned_pixels
     meta = {"source": "twin", "seed": seed, "scene": scene, "detector_id": f"twin-{seed}",
             "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
     with LineFileWriter(out, pixels, meta) as w:
@@ -112,7 +112,7 @@ def record_twin(cfg: CellConfig, out: str | Path, devices: int, seed: int,
     meta = {"source": "twin", "seed": seed, "devices": devices, "battery_share": battery_share,
             "calibration": cal_path.name, "truth": truth_records(scene),
             "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
-    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    pixels = cfg.detector.binned_pixels
     from cell.sim.xray.stream import scene_lines
 
     with LineFileWriter(out, pixels, meta) as w:

@@ -24,7 +24,7 @@ from cell.config.schema import CellConfig, DetectorConfig
 from cell.io.links.lines import Line
 
 SCENES = ("dark", "open", "wedge")
-REFERENCE_SEED = 0  # the reference scanner's pixels (its reading is the median over them, near any seed's)
+REFERENCE_SEED = 0  # the reference scanner's pixels (its reading averages over them: near any seed's)
 
 
 def at_flat(cfg: CellConfig) -> CellConfig:
@@ -43,7 +43,7 @@ def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512) 
     if scene not in SCENES:
         raise ValueError(f"no calibration scene {scene!r}: {', '.join(SCENES)}")
     cfg = at_flat(cfg)
-    pixels = round(cfg.detector.active_width_mm / cfg.detector.binned_pixel_mm)
+    pixels = cfg.detector.binned_pixels
     if scene == "dark":
         period = round(1e9 * cfg.detector.binned_pixel_mm / cfg.belt.speed_mm_s)
         per_line = cfg.detector.binned_pixel_mm * cfg.belt.encoder_counts_per_mm

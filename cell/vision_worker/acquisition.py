@@ -53,6 +53,7 @@ if TYPE_CHECKING:
 F32 = NDArray[np.float32]
 COUNT_MAX = 65535
 T_8BIT = 0.05  # the transmission the 8-bit map makes level 0 (step 5: 3 mean free paths)
+ATTENUATED_LOG_TE = math.log(0.98)  # a pixel that lets less than this of the TE beam through holds something
 
 
 class LineFlag(enum.Enum):
@@ -218,7 +219,7 @@ def _ratio_of_logs(log_he: F32, log_te: F32) -> NDArray[np.uint8]:
     """ln T_HE / ln T_TE × 255 where ln T_TE < ln 0.98, else 0; clipped to 0..255."""
     if log_te.ndim != 2:
         return _ratio_of_logs(log_he.reshape(1, -1), log_te.reshape(1, -1)).reshape(log_te.shape)
-    c = float(np.float32(math.log(0.98)))
+    c = float(np.float32(ATTENUATED_LOG_TE))
     r = np.asarray(cv2.divide(log_he, cv2.min(log_te, c)), np.float32)  # finite; zeroed where the TE beam is open
     out = _to_u8(r, 255.0)
     np.multiply(out, (log_te < np.float32(c)).view(np.uint8), out=out)  # kept where attenuated by 2 % or more

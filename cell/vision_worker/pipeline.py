@@ -67,7 +67,7 @@ class VisionPipeline:
                  on_decisions: Callable[[list[tuple[DeviceDecision, bytes | None]]], None] | None = None,
                  crop_px: int = 64, cutting: Cutting | None = None) -> None:
         det = cfg.detector
-        binned_pixels = round(det.active_width_mm / det.binned_pixel_mm)
+        binned_pixels = det.binned_pixels
         if calibration.pixels % binned_pixels:
             raise ValueError(f"a calibration of {calibration.pixels} pixels does not bin to {binned_pixels}")
         binning = calibration.pixels // binned_pixels

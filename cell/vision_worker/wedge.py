@@ -30,12 +30,11 @@ from numpy.typing import NDArray
 
 from cell.io.links.scanner import FanBeam
 from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS, WedgeLayout
-from cell.vision_worker.acquisition import T_8BIT, Acquisition, Calibration
+from cell.vision_worker.acquisition import ATTENUATED_LOG_TE, T_8BIT, Acquisition, Calibration
 from cell.vision_worker.material import MaterialMap
 
 F32 = NDArray[np.float32]
 
-ATTENUATED_LOG_TE = math.log(0.98)  # a pixel that lets through less than this of the TE beam holds something
 SIZE_TOLERANCE = 0.08  # the plate found may be this much longer or wider than the layout's (relative)
 SAMPLE_SHARE = 0.5  # the share of a strip's length read, about its centre
 EDGE_MARGIN_MM = 50.0  # across, the strip is read up to this far from the frame
