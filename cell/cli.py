@@ -451,11 +451,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_cal = sub.add_parser("calibrate", help="calibrate the scanner from its own lines, one step at a time: "
                                              "dark (source off), flat (empty belt), wedge (the step wedge)")
-    p_cal.add_argument("step", choices=["dark", "flat", "wedge"],
+    p_cal.add_argument("step", choices=["dark", "flat", "wedge", "show"],
                        help="dark: the X-ray source off; flat: the source on, the belt empty; wedge: the step "
-                            "wedge (cell/io/links/wedge.py) lengthwise on the running belt, after dark and flat")
-    p_cal.add_argument("--lines", required=True, help="shm:NAME (the scanner driver's line ring) or a file "
-                                                      "from `cell record`")
+                            "wedge (cell/io/links/wedge.py) lengthwise on the running belt, after dark and flat; "
+                            "show: when each step was taken and how well the map fits")
+    p_cal.add_argument("--lines", help="dark, flat, wedge: shm:NAME (the scanner driver's line ring) or a file "
+                                       "from `cell record`")
     p_cal.add_argument("--out", required=True, help="the calibration file each step updates (.npz; "
                                                     "`cell vision --calibration FILE`)")
     p_cal.add_argument("--count", type=int, default=512, help="dark, flat: lines averaged (512)")

@@ -359,16 +359,19 @@ class VisionConfig:
                                     "two concavities facing each other, the deeper this deep, that leave two "
                                     "convex pieces (a key fob against a bracket: touching devices the "
                                     "segmenter did not part); 0: never")
-    material_calibration: bool = setting(False, doc="map this scanner's HE and TE attenuations onto the reference "
-                                         "scanner's ([detector] defaults of tube voltage and thresholds, which the "
-                                         "models were trained around) with a step wedge scanned at calibration "
-                                         "(the twin computes it; decision 0037)")
+    material_calibration: bool = setting(False, doc="the twin's calibration holds a map of its HE and TE "
+                                         "attenuations onto the reference scanner's ([detector] defaults of tube "
+                                         "voltage and thresholds, which the models were trained around), fitted on "
+                                         "its own scan of the step wedge as `cell calibrate wedge` fits a plant's "
+                                         "(decisions 0037, 0038); a calibration file's map is always applied")
     flat_tracking_rows: int = setting(2048, 0, 1 << 20, "the flat field follows the detector's drift on the open "
                                       "belt between devices with this time constant, in binned rows (2048 = "
                                       "0.8 m of belt); 0: the calibration's flat only")
     flat_tracking_margin: float = setting(0.06, 0.001, 0.5, "a pixel sees open belt when its neighbourhood reads "
                                           "within this share of the open beam (thinner objects than that "
                                           "leak into the tracked flat)")
+    flat_max_age_h: float = setting(24.0, 0.0, 1e5, "`cell vision` warns at start when the calibration file's "
+                                    "flat field was taken longer ago than this (`cell calibrate show`); 0: never")
     skip_open_belt: bool = setting(True, doc="run the detector and segmenter only on the parts of a window that "
                                    "hold something, with a margin of open belt (most of a belt is empty); "
                                    "false: every window whole")

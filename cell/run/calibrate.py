@@ -14,6 +14,12 @@ Each step reads lines from the scanner (``--lines shm:NAME``, the driver's line 
    scanner's attenuations onto the reference scanner's fitted (:mod:`cell.vision_worker.material`) on the
    reference reading that ships with the models (:func:`cell.vision_worker.models.shipped.reference_wedge`).
 
+Each step adds its record to the file (:class:`CalibrationStep`: UTC time, lines, the wedge's fit), and a
+dark field taken again over a calibration of the same detector keeps its material map and record for the
+next flat field: dark and flat every shift, the wedge when the tube or the thresholds change.
+``cell calibrate show --out FILE`` prints the record with each step's age; ``cell vision`` logs it at start
+and warns when the flat field is older than ``[vision] flat_max_age_h``.
+
 A step that cannot finish (no lines, a wedge not found, a fit that does not hold) leaves the file as it was
 and exits 2, saying why.
 """
@@ -24,6 +30,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, replace
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +38,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.config.schema import CellConfig
-from cell.vision_worker.acquisition import Calibration, DarkField, calibrate
+from cell.vision_worker.acquisition import CALIBRATION_STEPS as STEPS
+from cell.vision_worker.acquisition import (
+    Calibration,
+    CalibrationStep,
+    DarkField,
+    calibrate,
+    describe_calibration,
+)
 from cell.vision_worker.wedge import fit_to_reference, read_counts
 
-STEPS = ("dark", "flat", "wedge")
 WEDGE_MAX_BELT_MM = 3000.0  # belt read for the wedge before giving up
 WEDGE_TAIL_MM = 100.0  # open belt after the plate that ends the wedge's scan
 MAX_FIT_RESIDUAL_LEVELS = 2.0  # RMS of the fitted map on the wedge, in levels of the 8-bit map
@@ -55,15 +68,20 @@ def _stage(path: Path) -> str | None:
         raise CalibrationStepError(str(exc)) from exc
 
 
-def _dark_of(path: Path) -> tuple[str, NDArray[np.float32], NDArray[np.float32]]:
+def _dark_of(path: Path) -> DarkField:
+    """The dark field in ``path`` (alone or in a whole calibration, with its map and record)."""
     stage = _stage(path)
     if stage is None:
         raise CalibrationStepError(f"{path} does not exist: take the dark field first (`cell calibrate dark`)")
     if stage == "dark":
-        d = DarkField.load(path)
-        return d.detector_id, d.dark_he, d.dark_te
+        return DarkField.load(path)
     cal = Calibration.load(path)
-    return cal.detector_id, cal.dark_he, cal.dark_te
+    return DarkField(cal.detector_id, cal.dark_he, cal.dark_te, cal.material, cal.steps)
+
+
+def now_utc() -> str:
+    """The time a step is recorded at: UTC, ISO 8601, to the second."""
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 # --- reading lines ---------------------------------------------------------------------------------------
@@ -129,52 +147,74 @@ class CalibrateOptions:
     """What `cell calibrate` was asked."""
 
     step: str
-    lines: str
+    lines: str | None
     out: str
     count: int = 512
     timeout_s: float = 30.0
     detector_id: str | None = None
 
 
-def calibrate_step(cfg: CellConfig, opts: CalibrateOptions, log: Any = sys.stdout) -> dict[str, Any]:
+def calibrate_step(cfg: CellConfig, opts: CalibrateOptions, log: Any = None) -> dict[str, Any]:
     """Run one step (module docstring) and write ``opts.out``; what it did. CalibrationStepError (or a
     WedgeError, both ValueErrors) when it cannot, with the file untouched."""
     from cell.run.vision import open_source
 
-    if opts.step not in STEPS:
-        raise CalibrationStepError(f"no calibration step {opts.step!r}: {', '.join(STEPS)}")
+    log = log or sys.stdout
     out = Path(opts.out)
+    if opts.step == "show":
+        stage = _stage(out)
+        if stage is None:
+            raise CalibrationStepError(f"{out} does not exist")
+        held = _dark_of(out) if stage == "dark" else Calibration.load(out)
+        for line in describe_calibration(held, datetime.now(UTC)):
+            print(line, file=log)
+        return {"step": "show", "stage": stage, "steps": [vars(s) for s in held.steps]}
+    if opts.step not in STEPS:
+        raise CalibrationStepError(f"no calibration step {opts.step!r}: {', '.join(STEPS)}, show")
+    if not opts.lines:
+        raise CalibrationStepError(f"{opts.step} reads lines: give --lines shm:NAME or a file from `cell record`")
     if opts.lines == "twin":
         raise CalibrationStepError("the twin's calibration scans are files: `cell record --scene dark|open|wedge`")
     source, _, meta, _ = open_source(opts.lines, cfg, paced=False)
     try:
-        return _step(cfg, opts, source, meta, out, log)
+        return _step(cfg, opts, source, meta, out, log, ends=not opts.lines.startswith("shm:"))
     finally:
         close = getattr(source, "close", None)  # a file and a ring reader have one
         if close is not None:
             close()
 
 
-def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, Any], out: Path, log: Any
-          ) -> dict[str, Any]:
+def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, Any], out: Path, log: Any, *,
+          ends: bool) -> dict[str, Any]:
     pitch = cfg.detector.binned_pixel_mm
-    ends = not opts.lines.startswith("shm:")
     if opts.step == "dark":
         he, te = read_lines(source, opts.count, opts.timeout_s, ends=ends)
-        ident = opts.detector_id or str(meta.get("detector_id", "scanner"))
-        DarkField(ident, he.astype(np.float32).mean(0), te.astype(np.float32).mean(0)).save(out)
-        print(f"dark field of {len(te)} lines, {te.shape[1]} pixels -> {out} (take the flat field next: "
+        replaced = ""
+        try:
+            before = _dark_of(out) if out.exists() else None
+        except ValueError:  # an unreadable file: the dark field starts it again
+            before, replaced = None, " (an unreadable file replaced)"
+        ident = opts.detector_id or (before.detector_id if before is not None else
+                                     str(meta.get("detector_id", "scanner")))
+        same = before is not None and before.detector_id == ident and len(before.dark_te) == te.shape[1]
+        if before is not None and not same:
+            replaced = f" (detector {before.detector_id}'s calibration replaced)"
+        kept, record = (before.material, before.steps) if same and before is not None else (None, ())
+        DarkField(ident, he.astype(np.float32).mean(0), te.astype(np.float32).mean(0), kept,
+                  (*record, CalibrationStep("dark", now_utc(), len(te)))).save(out)
+        print(f"dark field of {len(te)} lines, {te.shape[1]} pixels{replaced} -> {out} (take the flat field next: "
               f"`cell calibrate flat`)", file=log)
-        return {"step": "dark", "lines": len(te), "pixels": int(te.shape[1])}
+        return {"step": "dark", "lines": len(te), "pixels": int(te.shape[1]), "material_kept": kept is not None}
     if opts.step == "flat":
-        ident, dark_he, dark_te = _dark_of(out)
-        old = Calibration.load(out) if _stage(out) == "full" else None
+        dark = _dark_of(out)
         he, te = read_lines(source, opts.count, opts.timeout_s, ends=ends)
-        if te.shape[1] != dark_te.shape[0]:
-            raise CalibrationStepError(f"the flat's lines have {te.shape[1]} pixels, the dark field {dark_te.shape[0]}")
-        cal = calibrate(opts.detector_id or ident, dark_he[None], dark_te[None], he, te)  # type: ignore[arg-type]
-        kept = old.material if old is not None else None
-        replace(cal, material=kept).save(out)
+        if te.shape[1] != dark.dark_te.shape[0]:
+            raise CalibrationStepError(f"the flat's lines have {te.shape[1]} pixels, the dark field "
+                                       f"{dark.dark_te.shape[0]}")
+        cal = calibrate(opts.detector_id or dark.detector_id, dark.dark_he[None], dark.dark_te[None],  # type: ignore[arg-type]
+                        he, te)
+        kept = dark.material
+        replace(cal, material=kept, steps=(*dark.steps, CalibrationStep("flat", now_utc(), len(te)))).save(out)
         print(f"flat field of {len(te)} lines: {int(cal.bad.sum())} of {cal.pixels} pixels bad"
               + ("; the material map kept" if kept is not None else "") + f" -> {out}", file=log)
         return {"step": "flat", "lines": len(te), "bad_pixels": int(cal.bad.sum()), "material_kept": kept is not None}
@@ -194,7 +234,8 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
     if residual > MAX_FIT_RESIDUAL_LEVELS:
         raise CalibrationStepError(f"the map fits the wedge to {residual:.2f} levels RMS (at most "
                                    f"{MAX_FIT_RESIDUAL_LEVELS}): scan it again on a clean, empty belt")
-    replace(cal, material=m).save(out)
+    replace(cal, material=m, steps=(*cal.steps, CalibrationStep("wedge", now_utc(), len(te), round(residual, 4)))
+            ).save(out)
     print(f"wedge read in {len(te)} lines (plate {reading.size_mm[0]:.0f} × {reading.size_mm[1]:.0f} mm at "
           f"{reading.centre_mm[1]:.0f} mm across, {math.degrees(reading.angle_rad):.1f}°; {reading.disorder:.1%} of "
           f"its ordered steps out of order): material map fitted to {residual:.2f} levels RMS -> {out}", file=log)

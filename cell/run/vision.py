@@ -297,6 +297,29 @@ def vision_process(cfg: CellConfig, opts: VisionOptions) -> int:
     return 0
 
 
+def _log_calibration(cal: Any, path: str | None, max_age_h: float) -> None:
+    """Log what the calibration holds (``cell calibrate show``) and warn when its flat field is older than
+    ``max_age_h`` (0: never) or its age is not recorded."""
+    from datetime import UTC, datetime
+
+    from cell.vision_worker.acquisition import describe_calibration
+
+    now = datetime.now(UTC)
+    log.info("calibration %s: %s", path or "of the source", "; ".join(describe_calibration(cal, now)))
+    flat = cal.last("flat")
+    if path and max_age_h > 0:
+        try:
+            age = flat.age_h(now) if flat is not None else None
+        except ValueError:
+            age = None
+        if age is None:
+            log.warning("calibration %s: when its flat field was taken is not recorded ([vision] flat_max_age_h "
+                        "= %g h): take it with `cell calibrate dark` and `flat`", path, max_age_h)
+        elif age > max_age_h:
+            log.warning("calibration %s: its flat field is %.1f h old, more than [vision] flat_max_age_h = %g h: "
+                        "take it again (`cell calibrate dark`, then `flat`)", path, age, max_age_h)
+
+
 def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: str | None = None,
                 jobs_out: str | None = None, link: bool = False, link_token: str | None = None,
                 backend: str | None = None, until_end: bool | None = None, stats: str | None = None,
@@ -323,6 +346,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     if cal is None:
         raise ValueError(f"no calibration for {lines}: give --calibration FILE")
     v = cfg.vision
+    _log_calibration(cal, calibration, v.flat_max_age_h)
     # the models first (seconds of CPU): a worker may be started before the controller that makes its job ring,
     # so that loading them never competes with the controller's start-up
     models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v),

@@ -33,10 +33,12 @@ Nothing here raises on bad data; everything is counted in :class:`AcquisitionSta
 from __future__ import annotations
 
 import enum
+import json
 import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -68,9 +70,42 @@ class LineFlag(enum.Enum):
     BACKWARDS = "line index went backwards"
 
 
+CALIBRATION_STEPS = ("dark", "flat", "wedge")  # `cell calibrate`, in the order a scanner takes them
+
+
+@dataclass(frozen=True)
+class CalibrationStep:
+    """One step of ``cell calibrate`` as the calibration file records it: which (dark, flat, wedge), when
+    (UTC, ISO 8601), from how many lines, and for the wedge how closely the material map fits it (levels of
+    the 8-bit map, RMS)."""
+
+    step: str
+    taken_utc: str
+    lines: int
+    residual_levels: float | None = None
+
+    def age_h(self, now: datetime) -> float:
+        """Hours from the step to ``now`` (an aware datetime); ValueError for a time the file cannot hold."""
+        return (now - datetime.fromisoformat(self.taken_utc)).total_seconds() / 3600.0
+
+
+def _steps_to_json(steps: tuple[CalibrationStep, ...]) -> str:
+    return json.dumps([{k: v for k, v in vars(s).items() if v is not None} for s in steps])
+
+
+def _steps_of(z: Any) -> tuple[CalibrationStep, ...]:
+    """The record of an open ``.npz`` (none for a file written before it was kept)."""
+    if "steps" not in z.files:
+        return ()
+    return tuple(CalibrationStep(str(d["step"]), str(d["taken_utc"]), int(d["lines"]), d.get("residual_levels"))
+                 for d in json.loads(str(z["steps"])))
+
+
 @dataclass(frozen=True)
 class Calibration:
-    """Dark and flat of one detector, per native pixel, and the pixels that cannot be trusted."""
+    """Dark and flat of one detector, per native pixel, the pixels that cannot be trusted, the map onto the
+    reference scanner, and the record of the steps that made them (oldest first; empty for a calibration
+    not made by ``cell calibrate``)."""
 
     detector_id: str
     dark_he: F32
@@ -79,16 +114,22 @@ class Calibration:
     flat_te: F32
     bad: NDArray[np.bool_]
     material: MaterialMap | None = None  # this scanner's logarithms onto the reference scanner's (None: as they are)
+    steps: tuple[CalibrationStep, ...] = ()
 
     @property
     def pixels(self) -> int:
         """Native pixels."""
         return len(self.dark_he)
 
+    def last(self, step: str) -> CalibrationStep | None:
+        """The latest record of ``step`` (None: never recorded)."""
+        return next((s for s in reversed(self.steps) if s.step == step), None)
+
     def save(self, path: str | Path) -> None:
         """Store (``.npz``)."""
         arrays: dict[str, Any] = {"detector_id": self.detector_id, "dark_he": self.dark_he, "dark_te": self.dark_te,
-                                  "flat_he": self.flat_he, "flat_te": self.flat_te, "bad": self.bad}
+                                  "flat_he": self.flat_he, "flat_te": self.flat_te, "bad": self.bad,
+                                  "steps": _steps_to_json(self.steps)}
         if self.material is not None:
             arrays["material"] = self.material.to_array()
         np.savez_compressed(Path(path), **arrays)
@@ -103,24 +144,30 @@ class Calibration:
                 material = MaterialMap.from_array(z["material"]) if "material" in z.files else None
                 return cls(str(z["detector_id"]), z["dark_he"].astype(np.float32), z["dark_te"].astype(np.float32),
                            z["flat_he"].astype(np.float32), z["flat_te"].astype(np.float32), z["bad"].astype(bool),
-                           material)
-        except (OSError, KeyError, ValueError) as exc:
+                           material, _steps_of(z))
+        except (OSError, KeyError, ValueError, TypeError) as exc:
             raise ValueError(f"{path} is not a detector calibration: {exc}") from exc
 
 
 @dataclass(frozen=True)
 class DarkField:
     """A dark field on its own, per pixel: what ``cell calibrate dark`` stores until the flat field is taken
-    (the same ``.npz`` then holds the whole :class:`Calibration`)."""
+    (the same ``.npz`` then holds the whole :class:`Calibration`). A dark field taken again over a whole
+    calibration of the same detector carries its material map and record along to the next flat field."""
 
     detector_id: str
     dark_he: F32
     dark_te: F32
+    material: MaterialMap | None = None
+    steps: tuple[CalibrationStep, ...] = ()
 
     def save(self, path: str | Path) -> None:
         """Store (``.npz``, marked as a dark field only)."""
-        np.savez_compressed(Path(path), detector_id=self.detector_id, dark_he=self.dark_he, dark_te=self.dark_te,
-                            stage="dark")
+        arrays: dict[str, Any] = {"detector_id": self.detector_id, "dark_he": self.dark_he, "dark_te": self.dark_te,
+                                  "stage": "dark", "steps": _steps_to_json(self.steps)}
+        if self.material is not None:
+            arrays["material"] = self.material.to_array()
+        np.savez_compressed(Path(path), **arrays)
 
     @staticmethod
     def holds_one(path: str | Path) -> bool:
@@ -136,8 +183,33 @@ class DarkField:
         """Read what :meth:`save` wrote; ValueError for anything else."""
         if not cls.holds_one(path):
             raise ValueError(f"{path} is not a dark field alone")
-        with np.load(Path(path)) as z:
-            return cls(str(z["detector_id"]), z["dark_he"].astype(np.float32), z["dark_te"].astype(np.float32))
+        try:
+            with np.load(Path(path)) as z:
+                material = MaterialMap.from_array(z["material"]) if "material" in z.files else None
+                return cls(str(z["detector_id"]), z["dark_he"].astype(np.float32), z["dark_te"].astype(np.float32),
+                           material, _steps_of(z))
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"{path} is not a dark field: {exc}") from exc
+
+
+def describe_calibration(cal: Calibration | DarkField, now: datetime) -> list[str]:
+    """What a calibration file holds, a line each: the detector, the latest of each step with its age at
+    ``now`` (an aware datetime), the material map."""
+    out = [f"detector {cal.detector_id}: {len(cal.dark_te)} pixels"
+           + (f", {int(cal.bad.sum())} bad" if isinstance(cal, Calibration) else ", a dark field only")]
+    latest = {s.step: s for s in cal.steps}
+    for step in CALIBRATION_STEPS:
+        rec = latest.get(step)
+        if rec is None:
+            held = step == "dark" or (step == "flat" and isinstance(cal, Calibration)) or (
+                step == "wedge" and cal.material is not None)
+            out.append(f"{step}: " + ("held, when not recorded" if held else "not taken"))
+            continue
+        fit = f", map fitted to {rec.residual_levels:.2f} levels RMS" if rec.residual_levels is not None else ""
+        out.append(f"{step}: {rec.taken_utc} ({rec.age_h(now):.1f} h ago), {rec.lines} lines{fit}")
+    if cal.material is None:
+        out.append("no material map: the scanner's attenuations are read as the reference scanner's")
+    return out
 
 
 def calibrate(detector_id: str, dark_he: NDArray[np.uint16], dark_te: NDArray[np.uint16],

@@ -127,3 +127,64 @@ def test_a_random_belt_is_not_read_as_a_wedge(tmp_path: Path) -> None:
     Calibration.load(belt.with_name(belt.name + ".calibration.npz")).save(cal)
     with pytest.raises(WedgeError):
         calibrate_step(cfg, CalibrateOptions("wedge", str(belt), str(cal)))
+
+
+def test_the_file_records_each_step_and_keeps_the_wedges_map_through_the_next_dark_and_flat(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from datetime import UTC, datetime
+
+    cfg = CellConfig()
+    t0 = datetime.now(UTC).replace(microsecond=0)
+    out = _calibrated(cfg, tmp_path, 3)
+    first = Calibration.load(out)
+    assert first.material is not None and [s.step for s in first.steps] == ["dark", "flat", "wedge"]
+    wedge = first.last("wedge")
+    assert wedge is not None and wedge.residual_levels is not None and wedge.residual_levels < 2.0
+    assert all(t0 <= datetime.fromisoformat(s.taken_utc) <= datetime.now(UTC) for s in first.steps)
+    assert [s.lines for s in first.steps[:2]] == [256, 256]
+
+    dark, open_ = tmp_path / "dark.lines", tmp_path / "open.lines"  # the next shift: dark and flat again
+    assert calibrate_command(cfg, CalibrateOptions("dark", str(dark), str(out))) == 0
+    assert calibrate_command(cfg, CalibrateOptions("flat", str(open_), str(out))) == 0
+    again = Calibration.load(out)
+    assert again.material == first.material
+    assert [s.step for s in again.steps] == ["dark", "flat", "wedge", "dark", "flat"]
+    capsys.readouterr()
+    assert calibrate_command(cfg, CalibrateOptions("show", None, str(out))) == 0
+    shown = capsys.readouterr().out
+    assert f"wedge: {wedge.taken_utc}" in shown and "map fitted to" in shown and "h ago" in shown
+
+    # another detector's dark field starts the file again: its map and record are not this detector's
+    assert calibrate_command(cfg, CalibrateOptions("dark", str(dark), str(out), detector_id="spare")) == 0
+    assert "calibration replaced" in capsys.readouterr().out
+    assert calibrate_command(cfg, CalibrateOptions("flat", str(open_), str(out))) == 0
+    spare = Calibration.load(out)
+    assert spare.detector_id == "spare" and spare.material is None
+    assert [s.step for s in spare.steps] == ["dark", "flat"]
+    # an unreadable file does not stop the dark field that starts it again
+    out.write_bytes(b"not a calibration")
+    assert calibrate_command(cfg, CalibrateOptions("show", None, str(out))) == 2
+    assert calibrate_command(cfg, CalibrateOptions("dark", str(dark), str(out))) == 0
+    assert "unreadable file replaced" in capsys.readouterr().out
+
+
+def test_the_vision_worker_warns_at_start_when_the_flat_field_is_older_than_configured(
+        caplog: pytest.LogCaptureFixture) -> None:
+    from datetime import UTC, datetime, timedelta
+
+    from cell.run.vision import _log_calibration
+    from cell.vision_worker.acquisition import CalibrationStep
+
+    ones = np.ones(8, np.float32)
+    cal = Calibration("x", 0 * ones, 0 * ones, ones, ones, np.zeros(8, bool))
+    hours_ago = (datetime.now(UTC) - timedelta(hours=30)).isoformat(timespec="seconds")
+    old = replace(cal, steps=(CalibrationStep("dark", hours_ago, 512), CalibrationStep("flat", hours_ago, 512)))
+    with caplog.at_level("INFO", logger="cell.vision"):
+        _log_calibration(old, "cal.npz", 24.0)
+    assert "30.0 h old" in caplog.text and "flat_max_age_h = 24 h" in caplog.text
+    caplog.clear()
+    with caplog.at_level("INFO", logger="cell.vision"):
+        _log_calibration(old, "cal.npz", 48.0)
+        assert not [r for r in caplog.records if r.levelname == "WARNING"]
+        _log_calibration(cal, "cal.npz", 48.0)  # a file that does not say when
+    assert "is not recorded" in caplog.text
