@@ -219,6 +219,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
               + ("; the material map kept" if kept is not None else "") + f" -> {out}", file=log)
         return {"step": "flat", "lines": len(te), "bad_pixels": int(cal.bad.sum()), "material_kept": kept is not None}
     from cell.io.links.scanner import FanBeam
+    from cell.io.links.wedge import wedge_layout
     from cell.vision_worker.models.shipped import reference_wedge
 
     if _stage(out) != "full":
@@ -229,7 +230,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
     if te.shape[1] != cal.pixels:
         raise CalibrationStepError(f"the wedge's lines have {te.shape[1]} pixels, the calibration {cal.pixels}")
     reading = read_counts(he, te, replace(cal, material=None), cfg.detector.binned_pixel_mm,
-                          FanBeam.from_config(cfg.detector))
+                          FanBeam.from_config(cfg.detector), wedge_layout(cfg.belt.width_mm))
     m, residual = fit_to_reference(reading, reference_wedge())
     if residual > MAX_FIT_RESIDUAL_LEVELS:
         raise CalibrationStepError(f"the map fits the wedge to {residual:.2f} levels RMS (at most "

@@ -2,7 +2,9 @@
 its calibration scans — the source off, the open belt, the step wedge — as lines, the same lines a
 plant's scanner gives ``cell calibrate`` (:mod:`cell.run.calibrate`), and the reference scanner's reading of
 the wedge that ships with the models (``python -m cell.run.wedge`` rewrites
-``cell/vision_worker/models/shipped/reference_wedge.json``; decision 0038).
+``cell/vision_worker/models/shipped/reference_wedge.json``; decision 0038); ``python -m cell.run.wedge check
+[--belt-width-mm W] [--fan-beam]`` measures how well the maps fitted that way carry other materials
+(:func:`check_maps`).
 
 The twin's pixels count no photons with the source off (it models no dark counts, as a photon-counting
 detector's threshold above the noise keeps them near zero), so its dark lines are zeros.
@@ -36,6 +38,7 @@ def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512) 
     """The twin scanner of ``cfg`` (pixels drawn from ``seed``) over ``scene``: ``dark`` (the source off,
     ``lines`` lines), ``open`` (the empty belt, ``lines`` lines) or ``wedge`` (the wedge lengthwise on the
     belt under the beam's centre, with open belt before and after it, as long as it takes)."""
+    from cell.io.links.wedge import wedge_layout
     from cell.sim.xray.scene import Scene
     from cell.sim.xray.stream import scene_lines
     from cell.sim.xray.wedge import wedge_scene
@@ -58,7 +61,8 @@ def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512) 
                 return
             yield line
         return
-    yield from scene_lines(wedge_scene(cfg.belt.width_mm, cfg.detector.beam_centre_mm), cfg, seed)
+    yield from scene_lines(wedge_scene(cfg.belt.width_mm, cfg.detector.beam_centre_mm,
+                                       layout=wedge_layout(cfg.belt.width_mm)), cfg, seed)
 
 
 def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
@@ -88,12 +92,13 @@ def scan_twin_wedge(cfg: CellConfig, seed: int, cal: Any) -> Any:
     """The wedge as the twin scanner of ``cfg`` (pixels from ``seed``, calibrated by ``cal``, its material
     map not applied) reads it: a :class:`cell.vision_worker.wedge.WedgeReading`."""
     from cell.io.links.scanner import FanBeam
+    from cell.io.links.wedge import wedge_layout
     from cell.vision_worker.wedge import read_counts
 
     lines = list(calibration_lines(cfg, seed, "wedge"))
     he, te = np.stack([x.he for x in lines]), np.stack([x.te for x in lines])
     return read_counts(he, te, replace(cal, material=None), cfg.detector.binned_pixel_mm,
-                       FanBeam.from_config(cfg.detector))
+                       FanBeam.from_config(cfg.detector), wedge_layout(cfg.belt.width_mm))
 
 
 def reference_reading() -> dict[str, Any]:
@@ -116,12 +121,92 @@ def reference_reading() -> dict[str, Any]:
             "disorder": r.disorder}
 
 
+HELD_OUT_STEPS: tuple[tuple[tuple[str, float], ...], ...] = (
+    *((("copper", t),) for t in (0.2, 0.5, 1.0, 2.0)), *((("li_ion_pouch", t),) for t in (2.0, 5.0, 8.0)),
+    *((("jelly_roll_18650", t),) for t in (5.0, 10.0, 18.0)), (("fr4", 1.6),), (("fr4", 5.0),),
+    (("zinc", 1.0), ("alkaline_cathode", 4.0)))
+"""Materials of batteries and boards that are not among the wedge's plastic, aluminium and steel: what a map
+fitted on the wedge is checked on."""
+OTHER_SCANNERS: tuple[dict[str, float], ...] = ({"he_threshold_kev": 10.0}, {"he_threshold_kev": -10.0},
+                                                 {"tube_voltage_kv": -30.0}, {"tube_voltage_kv": 30.0})
+"""Issue #17's scanners: the reference scanner's tube voltage and HE threshold moved by these."""
+
+
+def physics_logs(cfg: CellConfig, steps: Any) -> tuple[np.ndarray, np.ndarray]:
+    """ln T_HE, ln T_TE through each of ``steps`` ((material, mm) pairs each) from the twin's physics alone,
+    the median over the live pixels of the scanner of ``cfg`` (pixels of seed 1): no scene, no image, no
+    reader — the independent calculation a wedge reading and a map are checked against."""
+    from cell.sim.xray.physics import transmission
+    from cell.sim.xray.scene import Scene
+    from cell.sim.xray.stream import make_stream
+
+    r = make_stream(Scene((), cfg.belt.width_mm), cfg, 1, binned=True).response
+    names = [m.name for m in r.materials]
+    path = np.zeros((len(steps), r.n_pixels, len(names)), np.float32)
+    for i, step in enumerate(steps):
+        for material, mm in dict(step).items():
+            path[i, :, names.index(material)] = mm
+    t_te, t_he = transmission(r, path)
+    return np.log(np.median(t_he[:, ~r.dead], axis=1)), np.log(np.median(t_te[:, ~r.dead], axis=1))
+
+
+def moved_scanner(cfg: CellConfig, moved: dict[str, float]) -> CellConfig:
+    """``cfg`` with its ``[detector]`` settings moved by ``moved`` (added to each)."""
+    return replace(cfg, detector=replace(cfg.detector, **{k: getattr(cfg.detector, k) + v for k, v in moved.items()}))
+
+
+def of_width(cfg: CellConfig, width_mm: float, *, fan_beam: bool = False) -> CellConfig:
+    """``cfg`` for a belt ``width_mm`` wide: the detector as wide, the beam's centre over the belt's middle,
+    its rays vertical or from a point source (``fan_beam``)."""
+    return replace(cfg, belt=replace(cfg.belt, width_mm=width_mm),
+                   detector=replace(cfg.detector, active_width_mm=width_mm, beam_centre_mm=width_mm / 2,
+                                    fan_beam=fan_beam))
+
+
+def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None) -> list[dict[str, Any]]:
+    """For each of :data:`OTHER_SCANNERS` moved from ``cfg`` and each twin seed: the twin calibrated as a
+    plant is (its own wedge scan, the map fitted on the shipped reading) and the largest error on
+    :data:`HELD_OUT_STEPS` against the reference scanner's physics, in levels of the 8-bit map, as measured
+    and mapped; a line each on ``log``."""
+    from cell.vision_worker.acquisition import T_8BIT
+
+    levels = 255.0 / -math.log(T_8BIT)
+    rh, rt = physics_logs(CellConfig(), HELD_OUT_STEPS)
+    rows = []
+    for moved in OTHER_SCANNERS:
+        other = moved_scanner(replace(cfg, vision=replace(cfg.vision, material_calibration=True)), moved)
+        oh, ot = physics_logs(other, HELD_OUT_STEPS)
+        raw = float(max(np.abs(oh - rh).max(), np.abs(ot - rt).max()) * levels)
+        for seed in seeds:
+            m = calibrate_twin(other, seed).material
+            mh, mt = m.apply(oh.astype(np.float32), ot.astype(np.float32))
+            mapped = float(max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * levels)
+            rows.append({"moved": moved, "seed": seed, "raw_levels": raw, "mapped_levels": mapped})
+            if log is not None:
+                print(f"{moved} seed {seed}: largest error {raw:.2f} levels as measured, {mapped:.2f} mapped",
+                      file=log, flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Rewrite the shipped reference reading (or write it to the path given)."""
+    """Rewrite the shipped reference reading (or write it to the path given); with ``check``, measure the
+    maps of :func:`check_maps` on a belt of the width given (and a fan beam)."""
+    import argparse
+
     from cell.vision_worker.models.shipped import REFERENCE_WEDGE
 
-    args = sys.argv[1:] if argv is None else argv
-    path = Path(args[0]) if args else REFERENCE_WEDGE
+    p = argparse.ArgumentParser(prog="python -m cell.run.wedge")
+    p.add_argument("path", nargs="?", help="where the reference reading goes (default: the shipped file), or "
+                                           "`check`")
+    p.add_argument("--belt-width-mm", type=float, default=800.0, help="check: the belt (and detector) width")
+    p.add_argument("--fan-beam", action="store_true", help="check: the scanners have a fan beam")
+    p.add_argument("--seeds", default="1,7", help="check: the twin seeds of the scanners' pixels")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.path == "check":
+        cfg = of_width(CellConfig(), args.belt_width_mm, fan_beam=args.fan_beam)
+        check_maps(cfg, tuple(int(x) for x in args.seeds.split(",")), sys.stdout)
+        return 0
+    path = Path(args.path) if args.path else REFERENCE_WEDGE
     doc = reference_reading()
     path.write_text(json.dumps(doc, indent=1) + "\n")
     he = np.asarray(doc["log_he"])

@@ -14,7 +14,13 @@ each of its steps, as this scanner measures them — what ``cell calibrate wedge
 3. **Read each step**: ln of the mean transmission (trimmed by :data:`TRIM_SHARE` at either end) over the
    middle of its strip along the belt (:data:`SAMPLE_SHARE` of its length, away from its neighbours) and
    all of it across but :data:`EDGE_MARGIN_MM` inside the frame at either end (where a fan beam's oblique
-   rays pass through the frame's wall).
+   rays pass through the frame's wall). Under a fan beam, only where the rays are near vertical (their
+   secant at most :data:`FAN_MAX_SECANT`, a band about the beam's centre), each column's ln T divided by
+   its secant: ln T is not quite proportional to the path where the beam hardens, so the oblique rays at
+   the belt's edges would read the steps as a vertical ray does not.
+
+A plate about as wide as it is long (a belt of about 1060 mm) has two ways to be laid; both are read and
+the one that obeys the physics kept, as for which end leads.
 
 Pure numpy and OpenCV; nothing here knows the twin.
 """
@@ -40,6 +46,8 @@ SAMPLE_SHARE = 0.5  # the share of a strip's length read, about its centre
 EDGE_MARGIN_MM = 50.0  # across, the strip is read up to this far from the frame
 TRIM_SHARE = 0.1  # the share of a strip's samples left out at either end before the mean
 MAX_DISORDER = 0.05  # the share of ordered step pairs that may read out of order
+FAN_MAX_SECANT = 1.01  # under a fan beam, a strip is read only where the rays are this near vertical
+FAN_MIN_BAND_MM = 100.0  # ... and at least this much of it across, or the plate lies too far off the beam
 
 
 class WedgeError(ValueError):
@@ -87,9 +95,10 @@ def disorder(log_he: NDArray[np.floating], log_te: NDArray[np.floating]) -> floa
 
 
 def _plate(log_te: F32, pitch_mm: float, layout: WedgeLayout, fan: FanBeam | None
-           ) -> tuple[tuple[float, float], float, tuple[float, float]]:
+           ) -> list[tuple[tuple[float, float], float, tuple[float, float]]]:
     """Centre (row, column in pixels), length-axis angle (from +rows towards +columns) and size (length,
-    width in mm) of the largest attenuating object; WedgeError when it is not the plate's size."""
+    width in mm) of the largest attenuating object, for each way its sides can be the plate's length and
+    width (one, or two for a plate about as wide as long); WedgeError when it is not the plate's size."""
     smooth = cv2.blur(np.ascontiguousarray(log_te, np.float32), (5, 5))
     mask = (smooth < np.float32(ATTENUATED_LOG_TE)).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
@@ -100,20 +109,20 @@ def _plate(log_te: F32, pitch_mm: float, layout: WedgeLayout, fan: FanBeam | Non
     (cx, cy), (w, h), angle_deg = cv2.minAreaRect(max(contours, key=len))  # x: columns, y: rows
     theta = math.radians(angle_deg)
     ax_w = (math.cos(theta), math.sin(theta))  # the side of length w, in (column, row)
-    if w >= h:
-        length, width, axis = w, h, ax_w
-    else:
-        length, width, axis = h, w, (-ax_w[1], ax_w[0])
-    length_mm, width_mm = length * pitch_mm, width * pitch_mm
     tallest = max(sum(mm for _, mm in step) for step in WEDGE_STEPS)
     grown = 1.0 if fan is None else fan.magnification(tallest)  # a fan beam images the top wider
     widest = (1 + SIZE_TOLERANCE) * grown * layout.width_mm
-    if (abs(length_mm / layout.length_mm - 1) > SIZE_TOLERANCE
-            or not (1 - SIZE_TOLERANCE) * layout.width_mm <= width_mm <= widest):
-        raise WedgeError(f"the largest object on the belt is {length_mm:.0f} × {width_mm:.0f} mm; the wedge is "
-                         f"{layout.length_mm:.0f} × {layout.width_mm:.0f} mm (lay it flat, lengthwise along the belt, "
-                         f"on its own)")
-    return (cy, cx), math.atan2(axis[0], axis[1]), (length_mm, width_mm)
+    found = []
+    for length, width, axis in ((w, h, ax_w), (h, w, (-ax_w[1], ax_w[0]))):
+        length_mm, width_mm = length * pitch_mm, width * pitch_mm
+        if (abs(length_mm / layout.length_mm - 1) <= SIZE_TOLERANCE
+                and (1 - SIZE_TOLERANCE) * layout.width_mm <= width_mm <= widest):
+            found.append(((cy, cx), math.atan2(axis[0], axis[1]), (length_mm, width_mm)))
+    if not found:
+        raise WedgeError(f"the largest object on the belt is {max(w, h) * pitch_mm:.0f} × {min(w, h) * pitch_mm:.0f} "
+                         f"mm; the wedge is {layout.length_mm:.0f} × {layout.width_mm:.0f} mm (lay it flat, "
+                         f"lengthwise along the belt, on its own)")
+    return found
 
 
 def _log_mean_t(log_t: F32) -> float:
@@ -124,12 +133,30 @@ def _log_mean_t(log_t: F32) -> float:
     return float(np.log(t[cut:len(t) - cut].mean()))
 
 
-def _read_steps(log_he: F32, log_te: F32, centre_px: tuple[float, float], angle_rad: float, pitch_mm: float,
-                layout: WedgeLayout, flip: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    half_u = SAMPLE_SHARE * layout.step_mm / 2
+def _across(centre_px: tuple[float, float], angle_rad: float, pitch_mm: float, layout: WedgeLayout,
+            fan: FanBeam | None) -> tuple[float, float]:
+    """The range of v (across the plate, mm) its strips are read over: all of the inside but
+    :data:`EDGE_MARGIN_MM`, and under a fan beam only where the rays' secant is at most
+    :data:`FAN_MAX_SECANT`; WedgeError when that leaves less than :data:`FAN_MIN_BAND_MM`."""
     half_v = max(layout.inside_mm / 2 - EDGE_MARGIN_MM, layout.inside_mm / 4)
+    if fan is None:
+        return -half_v, half_v
+    band = fan.source_height_mm * math.sqrt(FAN_MAX_SECANT ** 2 - 1)  # half-width of the near-vertical rays
+    c = abs(math.cos(angle_rad)) or 1e-9  # columns per mm of v
+    mid = (fan.centre_mm - centre_px[1] * pitch_mm) / c
+    lo, hi = max(-half_v, mid - band / c), min(half_v, mid + band / c)
+    if hi - lo < FAN_MIN_BAND_MM:
+        raise WedgeError(f"the plate lies {abs(mid):.0f} mm across from the beam's centre: lay it under the "
+                         f"centre, where the rays are near vertical")
+    return lo, hi
+
+
+def _read_steps(log_he: F32, log_te: F32, centre_px: tuple[float, float], angle_rad: float, pitch_mm: float,
+                layout: WedgeLayout, flip: int, across: tuple[float, float]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    half_u = SAMPLE_SHARE * layout.step_mm / 2
     gu = np.linspace(-half_u, half_u, max(3, int(2 * half_u / pitch_mm)))
-    gv = np.linspace(-half_v, half_v, max(3, int(2 * half_v / pitch_mm)))
+    gv = np.linspace(across[0], across[1], max(3, int((across[1] - across[0]) / pitch_mm)))
     du, dv = (g.ravel() for g in np.meshgrid(gu, gv, indexing="ij"))
     e_u = np.array([math.cos(angle_rad), math.sin(angle_rad)])  # (row, column) per mm along the plate
     e_v = np.array([-math.sin(angle_rad), math.cos(angle_rad)])
@@ -154,24 +181,26 @@ def read_wedge(log_he: F32, log_te: F32, pitch_mm: float, layout: WedgeLayout = 
     if log_te.ndim != 2 or log_te.shape != log_he.shape or min(log_te.shape) < 8:
         raise WedgeError(f"a wedge scan is rows × pixels of ln T in both channels, got {log_he.shape} and "
                          f"{log_te.shape}")
-    centre_px, angle, size = _plate(log_te, pitch_mm, layout, fan)
+    plates = _plate(log_te, pitch_mm, layout, fan)
     if fan is not None:
         sec = np.asarray(fan.secant((np.arange(log_te.shape[1]) + 0.5) * pitch_mm), np.float32)
         log_he, log_te = log_he / sec, log_te / sec
     rows_mm = log_te.shape[0] * pitch_mm
-    ends = (centre_px[0] * pitch_mm - layout.length_mm / 2 * abs(math.cos(angle)),
-            centre_px[0] * pitch_mm + layout.length_mm / 2 * abs(math.cos(angle)))
-    if ends[0] < 0 or ends[1] > rows_mm:
-        raise WedgeError("the wedge runs off the scan's first or last line: scan it whole, with open belt before "
-                         "and after it")
-    best: tuple[float, int, NDArray[np.float64], NDArray[np.float64]] | None = None
-    for flip in (1, -1):
-        he, te = _read_steps(log_he, log_te, centre_px, angle, pitch_mm, layout, flip)
-        d = disorder(he, te)
-        if best is None or d < best[0]:
-            best = (d, flip, he, te)
+    best: tuple[float, int, int, NDArray[np.float64], NDArray[np.float64]] | None = None
+    for i, (centre_px, angle, _) in enumerate(plates):
+        along = (abs(math.cos(angle)) * layout.length_mm + abs(math.sin(angle)) * layout.width_mm) / 2  # rows' way
+        if centre_px[0] * pitch_mm - along < 0 or centre_px[0] * pitch_mm + along > rows_mm:
+            raise WedgeError("the wedge runs off the scan's first or last line: scan it whole, with open belt "
+                             "before and after it")
+        across = _across(centre_px, angle, pitch_mm, layout, fan)
+        for flip in (1, -1):
+            he, te = _read_steps(log_he, log_te, centre_px, angle, pitch_mm, layout, flip, across)
+            d = disorder(he, te)
+            if best is None or d < best[0]:
+                best = (d, i, flip, he, te)
     assert best is not None
-    d, flip, he, te = best
+    d, i, flip, he, te = best
+    centre_px, angle, size = plates[i]
     if d > MAX_DISORDER:
         raise WedgeError(f"the plate found does not read as the wedge: {d:.0%} of its ordered steps are out of "
                          f"order (at most {MAX_DISORDER:.0%})")
@@ -182,11 +211,11 @@ def read_wedge(log_he: F32, log_te: F32, pitch_mm: float, layout: WedgeLayout = 
 
 
 def read_counts(he: NDArray[np.uint16], te: NDArray[np.uint16], cal: Calibration, pitch_mm: float,
-                fan: FanBeam | None = None) -> WedgeReading:
+                fan: FanBeam | None = None, layout: WedgeLayout = WEDGE_LAYOUT) -> WedgeReading:
     """:func:`read_wedge` of lines of counts (lines × pixels), normalised as the acquisition normalises them
     (dark, flat, bad pixels: :meth:`Acquisition.normalise`; a material map in ``cal`` is not applied)."""
     t_he, t_te = Acquisition(cal, binning=1, window_rows=2).normalise(he, te)
-    return read_wedge(np.log(t_he), np.log(t_te), pitch_mm, fan=fan)
+    return read_wedge(np.log(t_he), np.log(t_te), pitch_mm, layout, fan)
 
 
 def fit_to_reference(reading: WedgeReading, reference: tuple[NDArray[np.float64], NDArray[np.float64]]

@@ -80,7 +80,47 @@ def test_a_fan_beam_scanners_reading_is_that_of_vertical_rays() -> None:
     fan = replace(cfg, detector=replace(cfg.detector, fan_beam=True))
     h, t = scan_twin_wedge(fan, 0, calibrate_twin(fan, 0)).arrays()
     rh, rt = reference_wedge()
-    assert max(np.abs(h - rh).max(), np.abs(t - rt).max()) * LEVELS_PER_LN < 3.0  # measured 2.2; 5.3 uncorrected
+    # measured 0.48 reading the near-vertical rays only; 2.2 over the whole plate, 5.3 with no secant either
+    assert max(np.abs(h - rh).max(), np.abs(t - rt).max()) * LEVELS_PER_LN < 1.0
+
+
+@pytest.mark.parametrize(("width_mm", "fan_beam", "moved"), [(600.0, False, {"he_threshold_kev": 10.0}),
+                                                             (1200.0, True, {"tube_voltage_kv": -30.0})])
+def test_a_scanner_of_another_belt_width_calibrates_on_its_own_plate_as_the_reference_scanner_reads(
+        tmp_path: Path, width_mm: float, fan_beam: bool, moved: dict[str, float]) -> None:
+    """The plate follows the belt (1160 mm wide for the 1200 mm belt: wider than it is long); its steps read
+    as the 800 mm reference plate's, so one shipped reading serves every belt."""
+    from cell.io.links.wedge import wedge_layout
+    from cell.run.wedge import of_width
+
+    other = of_width(_scanner(**moved), width_mm, fan_beam=fan_beam)
+    out = _calibrated(other, tmp_path, 5)
+    cal = Calibration.load(out)
+    assert cal.material is not None
+    rh, rt = _logs(CellConfig(), HELD_OUT)
+    oh, ot = _logs(other, HELD_OUT)
+    mh, mt = cal.material.apply(oh.astype(np.float32), ot.astype(np.float32))
+    mapped = max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * LEVELS_PER_LN
+    assert mapped < 2.0  # measured 0.06-0.07 (600 mm, HE +10 keV), 0.91-0.93 (1200 mm fan beam, -30 kV)
+    assert wedge_layout(width_mm).width_mm == width_mm - 40.0
+    with pytest.raises(ValueError, match="200 mm or more"):
+        wedge_layout(150.0)
+
+
+def test_under_a_fan_beam_a_plate_far_from_the_beams_centre_is_refused() -> None:
+    from cell.io.links.scanner import FanBeam
+    from cell.io.links.wedge import WEDGE_LAYOUT
+    from cell.vision_worker.wedge import EDGE_MARGIN_MM, FAN_MAX_SECANT, WedgeError, _across
+
+    fan = FanBeam.from_config(replace(CellConfig().detector, fan_beam=True))
+    assert fan is not None
+    pitch = 0.8
+    lo, hi = _across((0.0, 400.0 / pitch), 0.0, pitch, WEDGE_LAYOUT, fan)  # under the centre: the band
+    assert abs(-lo - hi) < 1e-9 and fan.secant(np.float64(400.0 + hi)) <= FAN_MAX_SECANT + 1e-9
+    edge = WEDGE_LAYOUT.inside_mm / 2 - EDGE_MARGIN_MM
+    assert _across((0.0, 400.0 / pitch), 0.0, pitch, WEDGE_LAYOUT, None) == (-edge, edge)  # no fan: all of it
+    with pytest.raises(WedgeError, match="lay it under the centre"):
+        _across((0.0, 900.0 / pitch), 0.0, pitch, WEDGE_LAYOUT, fan)
 
 
 def test_the_shipped_reference_reading_is_the_twin_reference_scanners_reading_of_the_wedge() -> None:

@@ -12,37 +12,19 @@ import pytest
 
 from cell.config import CellConfig
 from cell.io.links.wedge import WEDGE_STEPS
+from cell.run.wedge import HELD_OUT_STEPS, moved_scanner, physics_logs
 from cell.vision_worker.acquisition import Calibration
 from cell.vision_worker.material import TERMS, MaterialMap
 
 LEVELS_PER_LN = 255.0 / -np.log(0.05)  # the 8-bit map's levels per unit of ln T (t_8bit 0.05)
+HELD_OUT = HELD_OUT_STEPS
+_logs = physics_logs  # the twin's physics alone: the independent calculation
 
 
 def _scanner(**moved: float) -> CellConfig:
-    cfg = CellConfig()
-    return replace(cfg, detector=replace(cfg.detector, **{k: getattr(cfg.detector, k) + v for k, v in moved.items()}))
+    return moved_scanner(CellConfig(), moved)
 
 
-def _logs(cfg: CellConfig, steps: list[dict[str, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """ln T_HE, ln T_TE through each step, from the twin's physics (median over the live pixels)."""
-    from cell.sim.xray.physics import transmission
-    from cell.sim.xray.scene import Scene
-    from cell.sim.xray.stream import make_stream
-
-    r = make_stream(Scene((), cfg.belt.width_mm), cfg, 1, binned=True).response
-    names = [m.name for m in r.materials]
-    path = np.zeros((len(steps), r.n_pixels, len(names)), np.float32)
-    for i, step in enumerate(steps):
-        for material, mm in step.items():
-            path[i, :, names.index(material)] = mm
-    t_te, t_he = transmission(r, path)
-    return np.log(np.median(t_he[:, ~r.dead], axis=1)), np.log(np.median(t_te[:, ~r.dead], axis=1))
-
-
-HELD_OUT = ([{"copper": t} for t in (0.2, 0.5, 1.0, 2.0)] + [{"li_ion_pouch": t} for t in (2.0, 5.0, 8.0)]
-            + [{"jelly_roll_18650": t} for t in (5.0, 10.0, 18.0)] + [{"fr4": 1.6}, {"fr4": 5.0}]
-            + [{"zinc": 1.0, "alkaline_cathode": 4.0}])
-"""Materials of batteries and boards that are not among the wedge's plastic, aluminium and steel."""
 WEDGE = [dict(step) for step in WEDGE_STEPS]
 
 

@@ -13,6 +13,11 @@ the strip they entered.
 
 Plate frame: ``u`` along the plate's length, ``v`` across, in mm from its centre; step ``k``'s strip is
 centred at ``u = (k + ½)·step − steps·step/2``, ``v = 0``.
+
+The plate is as wide as the belt less :data:`BELT_MARGIN_MM` on each side (:func:`wedge_layout`): 760 mm
+for the 800 mm belt (:data:`WEDGE_LAYOUT`, the plate the reference reading was taken on). Its steps and
+their length along the belt are the same for every belt, so a narrower or wider plate reads the same
+transmission per step, over fewer or more pixels.
 """
 
 from __future__ import annotations
@@ -61,5 +66,20 @@ class WedgeLayout:
         return (step + 0.5) * self.step_mm - len(WEDGE_STEPS) * self.step_mm / 2
 
 
-WEDGE_LAYOUT = WedgeLayout()
-"""The wedge this project specifies: a plate of 1020 × 760 mm for the 800 mm belt, 84 mm at its thickest step."""
+BELT_MARGIN_MM = 20.0  # open belt beside the plate on each side: it is laid on by hand, and a pixel or two at
+# the detector's edge may be bad
+MIN_BELT_MM = 200.0  # the narrowest belt a plate is specified for: 160 mm wide, 140 mm of strips
+
+
+def wedge_layout(belt_width_mm: float) -> WedgeLayout:
+    """The plate for a belt ``belt_width_mm`` wide (module docstring); ValueError for a belt narrower than
+    :data:`MIN_BELT_MM`."""
+    if not belt_width_mm >= MIN_BELT_MM:
+        raise ValueError(f"a step wedge is specified for belts of {MIN_BELT_MM:.0f} mm or more, not "
+                         f"{belt_width_mm} mm")
+    return WedgeLayout(width_mm=belt_width_mm - 2 * BELT_MARGIN_MM)
+
+
+WEDGE_LAYOUT = wedge_layout(800.0)
+"""The wedge for the 800 mm belt, on which the reference reading was taken: a plate of 1020 × 760 mm, 84 mm
+at its thickest step."""
