@@ -372,7 +372,8 @@ class Fusion:
     def _device_jobs(self, blob: NDArray[np.bool_], x: int, y: int, used: set[int], window_id: int) -> list[Job]:
         """The jobs of one closed blob: none without a battery; else one — or, where the blob narrows to a neck
         (:func:`neck_pieces`) or meets itself at a waist (:func:`waist_pieces`: touching devices the segmenter
-        left joined), one per piece that holds a battery, each centred on its piece."""
+        left joined; looked for in each piece the necks leave, :func:`cut_waists`), one per piece that holds a
+        battery, each centred on its piece."""
         batteries = self._claim(blob, x, y, used)
         if not batteries:
             self._battery_free(blob, x, y, window_id)
@@ -382,10 +383,8 @@ class Fusion:
                                 s.neck_core_mm / s.pitch_mm)
         if n > 1:
             self.stats.neck_cuts += 1
-        else:
-            pieces, n = waist_pieces(blob, s.waist_depth_mm / s.pitch_mm, WAIST_NOTCH_MM / s.pitch_mm)
-            if n > 1:
-                self.stats.waist_cuts += 1
+        pieces, n, waists = cut_waists(pieces, n, s.waist_depth_mm / s.pitch_mm, WAIST_NOTCH_MM / s.pitch_mm)
+        self.stats.waist_cuts += waists
         if n == 1:
             job = self._blob_job(blob, x, y, batteries, window_id)
             return [] if job is None else [job]
@@ -652,6 +651,24 @@ def waist_pieces(blob: NDArray[np.bool_], depth_px: float, notch_px: float) -> t
             if worst >= WAIST_PIECE_SOLIDITY and (best is None or worst > best[0]):
                 best = (worst, pieces)
     return (whole, 1) if best is None else (best[1], 2)
+
+
+def cut_waists(labels: NDArray[np.int32], n: int, depth_px: float, notch_px: float
+               ) -> tuple[NDArray[np.int32], int, int]:
+    """Each of the ``n`` pieces of ``labels`` (1..n; 0 off the blob) cut across its waist
+    (:func:`waist_pieces`), so that touching devices the neck rule left joined in one piece are parted too:
+    (labels, pieces, waists cut), the second piece of a cut numbered after the others. Pure."""
+    out, count, cuts = labels, n, 0
+    for k in range(1, n + 1):
+        piece = labels == k
+        halves, m = waist_pieces(piece, depth_px, notch_px)
+        if m > 1:
+            if cuts == 0:
+                out = labels.copy()
+            count += 1
+            cuts += 1
+            out[piece & (halves == 2)] = count
+    return out, count, cuts
 
 
 SAME_BATTERY_IOU = 0.3

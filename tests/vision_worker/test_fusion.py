@@ -15,6 +15,7 @@ from cell.vision_worker.fusion import (
     Fusion,
     FusionSettings,
     belt_position_mm,
+    cut_waists,
     distinct_batteries,
     neck_pieces,
     waist_pieces,
@@ -351,6 +352,27 @@ def test_a_key_fob_against_a_bracket_is_cut_across_their_waist_and_gripped_at_it
     (merged,) = belt.run(Fusion(_settings(**NECKS), W))  # without the cut: the pair's body, off the fob
     s, y = belt_position_mm(merged, CPM)
     assert math.hypot(s - fob_s, y - fob_y) > 10.0
+
+
+def test_touching_devices_in_a_piece_the_neck_rule_cut_off_are_cut_across_their_waist_too() -> None:
+    """A key fob against a bracket, and a third device that the fob touches at one corner: the neck rule
+    parts the third device off, and the fob and the bracket, one piece of that, are parted across their
+    waist (seed 11's phone, whose grip was 50 mm off, lay so)."""
+    belt = Belt(3000)
+    _fob_against_bracket(belt.mask)
+    belt.mask[1250:1450, 352:452] = 1  # the third device, 80 × 40 mm, battery-free, 5 mm beside the fob
+    belt.mask[1436:1444, 338:354] = 1  # where they touch: 3 mm across
+    belt.battery(1440.0, 295.0, size=40.0, cls=2)  # the fob's coin cell
+    fob_s, fob_y = _truth_s(1440.0), 295.0 * PITCH
+    fusion = Fusion(_settings(**NECKS, waist_depth_mm=12.0), W)
+    (job,) = belt.run(fusion)
+    s, y = belt_position_mm(job, CPM)
+    assert math.hypot(s - fob_s, y - fob_y) < 1.5
+    assert fusion.stats.neck_cuts >= 1 and fusion.stats.waist_cuts >= 1
+    labels = np.zeros((3, 3), np.int32)
+    labels[:, 2] = 1
+    same, n, cuts = cut_waists(labels, 1, 30.0, NOTCH_PX)
+    assert same is labels and (n, cuts) == (1, 0)  # nothing to cut: the same pieces
 
 
 def test_one_device_with_notches_an_l_shaped_one_and_a_convex_one_are_not_cut_across_a_waist() -> None:
