@@ -25,24 +25,26 @@ from cell.ledger.store import Store, open_store, rows_of
 
 def record_truth(store: Store, run_id: str, devices: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Write the twin's truth into the ledger's ``twin_devices``: each device that entered the scanner, the job
-    that named it (the vision worker's decision whose belt position lies on the device's box) and, for a
-    battery device not in the bin, why — the controller's reason for that job, "not detected" when no job
-    named it, "still queued" / "never taken" when its job has no end, "dropped" when it was gripped but did
-    not reach the bin. Returns the missed battery devices."""
+    that named it (the vision worker's decision whose belt position lies on the device's box: of several
+    such boxes, a cable's lying over a key fob, the device whose centre is nearest) and, for a battery
+    device not in the bin, why — the controller's reason for that job, "not detected" when no job named it,
+    "still queued" / "never taken" when its job has no end, "another device lifted" when its job was picked
+    but the gripper never held it (a device lying on it took the suction), "dropped" when it was gripped but
+    did not reach the bin. Returns the missed battery devices."""
     decided = [r for r in rows_of(store, "devices", run_id, order=("acquired_ns", "worker", "seq"))
                if r["job_id"] is not None]
     ends = {int(r["job_id"]): r for r in rows_of(store, "job_ends", run_id) if r["outcome"] != "passed"}
     job_of_device: dict[int, int] = {}
     for r in decided:
         s, y = float(r["belt_s_mm"]), float(r["belt_y_mm"])
-        for d in devices:
-            half = 0.5 * max(d["length_mm"], d["width_mm"])
-            if abs(s - d["scene_s_mm"]) <= half and abs(y - d["y_mm"]) <= half:
-                prior = job_of_device.get(d["device_id"])
-                # a device named twice (a restarted worker): the job that reached the controller counts
-                if prior is None or (prior not in ends and int(r["job_id"]) in ends):
-                    job_of_device[d["device_id"]] = int(r["job_id"])
-                break
+        under = [d for d in devices if abs(s - d["scene_s_mm"]) <= 0.5 * max(d["length_mm"], d["width_mm"])
+                 and abs(y - d["y_mm"]) <= 0.5 * max(d["length_mm"], d["width_mm"])]
+        if under:
+            d = min(under, key=lambda d: math.hypot(s - d["scene_s_mm"], y - d["y_mm"]))
+            prior = job_of_device.get(d["device_id"])
+            # a device named twice (a restarted worker): the job that reached the controller counts
+            if prior is None or (prior not in ends and int(r["job_id"]) in ends):
+                job_of_device[d["device_id"]] = int(r["job_id"])
     rows, missed_devices = [], []
     for d in devices:
         job_id = job_of_device.get(d["device_id"])
@@ -54,6 +56,8 @@ def record_truth(store: Store, run_id: str, devices: list[dict[str, Any]]) -> li
                 reason = "still queued" if d["outcome"] != "passed" else "never taken"
             elif ends[job_id]["outcome"] == "missed":
                 reason = str(ends[job_id]["reason"])
+            elif d.get("gripped_at_s") is None:
+                reason = "another device lifted"
             else:
                 reason = "dropped"
             missed_devices.append({"device_id": d["device_id"], "kind": d["kind"], "reason": reason,
