@@ -17,7 +17,10 @@ further families and the loose cell). For each family asked, in its own director
 Each family's training and test belts are removed when its row is written (their seeds are in the row;
 ``keep_sets`` keeps them): a training belt of 400 devices takes 4–5 GB. Rows go to ``out/lofo.json`` as each
 family ends, and a family already there is not run again, so a long
-table can be built over several sessions (or on a GPU machine: ``cell train`` uses one where it is). Seeds:
+table can be built over several sessions (or on a GPU machine: ``cell train`` uses one where it is). Within
+a family, a stage that finished before a stop is not run again either: a belt whose manifest says it was
+rendered from the family's seed, a detector whose manifest holds its chosen threshold (the row's
+``resumed`` lists them; its ``seconds`` are this run's). Seeds:
 family k of :data:`ALL_KINDS` trains on ``seed + 10·k`` and is tested on ``seed + 10·k + 1``.
 """
 
@@ -103,17 +106,28 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
     variety = Variety(layout_variants=True, empty_share=0.25, upside_down_share=0.5,
                       loose_cell_share=0.0 if family == LOOSE_CELL else 0.1)
     t0 = time.perf_counter()
-    print(f"lofo: {family}: training belt of {opts.train_devices} devices without it (seed {train_seed})",
-          file=log)
-    make_dataset(random_scanner(cfg, np.random.default_rng([train_seed, 7])), opts.train_devices, train_seed,
-                 here / "train", kinds=[x for x in others if x != LOOSE_CELL], variety=variety, progress=None)
+    resumed = []
+    if _rendered(here / "train", train_seed, opts.train_devices):
+        resumed.append("train")
+    else:
+        print(f"lofo: {family}: training belt of {opts.train_devices} devices without it (seed {train_seed})",
+              file=log)
+        make_dataset(random_scanner(cfg, np.random.default_rng([train_seed, 7])), opts.train_devices, train_seed,
+                     here / "train", kinds=[x for x in others if x != LOOSE_CELL], variety=variety, progress=None)
     t_data = time.perf_counter() - t0
-    train_detector(here / "train", here / "det", TrainConfig(epochs=opts.epochs, patience=max(5, opts.epochs // 4),
-                                                             lr=4e-3, threads=opts.threads), progress=None)
+    if _trained(here / "det"):
+        resumed.append("det")
+    else:
+        train_detector(here / "train", here / "det", TrainConfig(epochs=opts.epochs,
+                                                                 patience=max(5, opts.epochs // 4), lr=4e-3,
+                                                                 threads=opts.threads), progress=None)
     t_train = time.perf_counter() - t0 - t_data
-    make_dataset(random_scanner(cfg, np.random.default_rng([test_seed, 7])), opts.test_devices, test_seed,
-                 here / "test", kinds=[family], variety=Variety(layout_variants=True, upside_down_share=0.5),
-                 progress=None)
+    if _rendered(here / "test", test_seed, opts.test_devices):
+        resumed.append("test")
+    else:
+        make_dataset(random_scanner(cfg, np.random.default_rng([test_seed, 7])), opts.test_devices, test_seed,
+                     here / "test", kinds=[family], variety=Variety(layout_variants=True, upside_down_share=0.5),
+                     progress=None)
     _, segmenter = load_shipped()
     det_path = here / "det" / "best.pt"
     m = evaluate_models(load_detector(det_path), segmenter, here / "test",
@@ -126,12 +140,31 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
            "counts": {"tp": d.tp, "fn": d.fn, "fp": d.fp, "tn": d.tn},
            "modified_recall": m.modified_recall["all"] if battery else None,
            "seconds": {"datasets_and_eval": round(time.perf_counter() - t0 - t_train, 1),
-                       "training": round(t_train, 1)}}
+                       "training": round(t_train, 1)}, "resumed": resumed}
     print(f"lofo: {family}: " + (f"TPR {d.tpr}" if battery else f"FPR {d.fpr}"), file=log)
     if not opts.keep_sets:
         for rendered in ("train", "test"):
             shutil.rmtree(here / rendered, ignore_errors=True)
     return row
+
+
+def _rendered(belt: Path, seed: int, devices: int) -> bool:
+    """Whether ``belt`` holds a finished rendering of ``devices`` devices from ``seed`` (the dataset's
+    manifest is written when its windows, labels and masks are)."""
+    try:
+        m = json.loads((belt / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return bool(m.get("seed") == seed and m.get("devices") == devices)
+
+
+def _trained(run: Path) -> bool:
+    """Whether ``run`` holds a finished detector training (its manifest holds the threshold chosen after the
+    last epoch)."""
+    try:
+        return "device_threshold" in json.loads((run / "manifest.json").read_text()) and (run / "best.pt").exists()
+    except (OSError, ValueError):
+        return False
 
 
 def format_table(rows: dict[str, dict[str, Any]]) -> str:

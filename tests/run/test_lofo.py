@@ -38,3 +38,10 @@ def test_a_family_is_held_out_of_training_tested_alone_and_not_run_twice(tmp_pat
     assert (tmp_path / "key_fob" / "det" / "best.pt").exists()
     assert lofo_command(CellConfig(), opts, log) == 0                # resumed: nothing run again
     assert "key_fob: in" in log.getvalue()
+    assert row["resumed"] == []
+    (tmp_path / "lofo.json").write_text("{}")  # stopped before the row was written: its stages are not redone
+    trained = (tmp_path / "key_fob" / "det" / "best.pt").stat().st_mtime_ns
+    assert lofo_command(CellConfig(), opts, log) == 0
+    again = json.loads((tmp_path / "lofo.json").read_text())["key_fob"]
+    assert again["resumed"] == ["train", "det", "test"] and again["counts"] == row["counts"]
+    assert (tmp_path / "key_fob" / "det" / "best.pt").stat().st_mtime_ns == trained
