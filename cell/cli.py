@@ -117,7 +117,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from cell.run.vision import record_command
 
     return record_command(load_config(args.config), args.out, args.devices, args.seed, args.battery_share,
-                          args.scene, args.count)
+                          args.scene, args.count, args.plate)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -447,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="belt: a random belt of devices; the calibration scans for `cell calibrate`: dark "
                             "(the source off), open (the empty belt), wedge (the step wedge)")
     p_rec.add_argument("--count", type=int, default=512, help="--scene dark|open: lines (512)")
+    p_rec.add_argument("--plate", help="--scene wedge: the plate built as this certificate says (JSON: plate, "
+                                       "steps as measured); default: the nominal plate")
     p_rec.set_defaults(func=_cmd_record)
 
     p_cal = sub.add_parser("calibrate", help="calibrate the scanner from its own lines, one step at a time: "
@@ -462,6 +464,9 @@ def build_parser() -> argparse.ArgumentParser:
     p_cal.add_argument("--count", type=int, default=512, help="dark, flat: lines averaged (512)")
     p_cal.add_argument("--timeout-s", type=float, default=30.0, help="give up when no line comes for this long")
     p_cal.add_argument("--detector-id", help="dark: the scanner's name in the file (default: the source's)")
+    p_cal.add_argument("--reference", help="wedge: the reference reading of the plate on the belt (`python -m "
+                                           "cell.run.wedge FILE --plate CERT`; default: the shipped reading of "
+                                           "the nominal plate)")
     p_cal.set_defaults(func=_cmd_calibrate)
 
     p_train = sub.add_parser("train", help="train the battery detector, the device segmenter or the battery "

@@ -152,6 +152,7 @@ class CalibrateOptions:
     count: int = 512
     timeout_s: float = 30.0
     detector_id: str | None = None
+    reference: str | None = None  # wedge: the reference reading of the plate scanned (None: the shipped one)
 
 
 def calibrate_step(cfg: CellConfig, opts: CalibrateOptions, log: Any = None) -> dict[str, Any]:
@@ -231,10 +232,12 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
         raise CalibrationStepError(f"the wedge's lines have {te.shape[1]} pixels, the calibration {cal.pixels}")
     reading = read_counts(he, te, replace(cal, material=None), cfg.detector.binned_pixel_mm,
                           FanBeam.from_config(cfg.detector), wedge_layout(cfg.belt.width_mm))
-    m, residual = fit_to_reference(reading, reference_wedge())
+    m, residual = fit_to_reference(reading, reference_wedge(opts.reference) if opts.reference else reference_wedge())
     if residual > MAX_FIT_RESIDUAL_LEVELS:
         raise CalibrationStepError(f"the map fits the wedge to {residual:.2f} levels RMS (at most "
-                                   f"{MAX_FIT_RESIDUAL_LEVELS}): scan it again on a clean, empty belt")
+                                   f"{MAX_FIT_RESIDUAL_LEVELS}): scan it again on a clean, empty belt; a plate "
+                                   f"whose steps are off their nominal thicknesses needs the reference reading "
+                                   f"of its certificate (--reference)")
     replace(cal, material=m, steps=(*cal.steps, CalibrationStep("wedge", now_utc(), len(te), round(residual, 4)))
             ).save(out)
     print(f"wedge read in {len(te)} lines (plate {reading.size_mm[0]:.0f} × {reading.size_mm[1]:.0f} mm at "

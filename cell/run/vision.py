@@ -65,10 +65,12 @@ def twin_calibration(cfg: CellConfig, seed: int) -> Any:
 
 
 def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float,
-                   scene: str = "belt", count: int = 512) -> int:
+                   scene: str = "belt", count: int = 512, plate: str | None = None) -> int:
     """`cell record`: :func:`record_twin` (``scene`` "belt") or :func:`record_calibration_scan` (a
-    calibration scene of :mod:`cell.run.wedge`), and one line saying what it wrote; 2 for a seed reserved
-    for the blind evaluation (said on stderr)."""
+    calibration scene of :mod:`cell.run.wedge`; the wedge built as the certificate ``plate`` says, if
+    given), and one line saying what it wrote; 2 for a seed reserved for the blind evaluation or a file that
+    is no plate's certificate (said on stderr)."""
+    from cell.io.links.wedge import WEDGE_STEPS, load_plate
     from cell.vision_worker.blind import refusal
 
     why = refusal(seed, "cell record")
@@ -76,7 +78,12 @@ def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_s
         print(why, file=sys.stderr)
         return 2
     if scene != "belt":
-        n = record_calibration_scan(cfg, out, seed, scene, count)
+        try:
+            steps = load_plate(plate)[1] if plate else WEDGE_STEPS
+        except ValueError as exc:
+            print(f"cell record: {exc}", file=sys.stderr)
+            return 2
+        n = record_calibration_scan(cfg, out, seed, scene, count, steps)
         print(f"{n} lines of the twin scanner (seed {seed}) over the {scene} scene -> {out}")
         return 0
     r = record_twin(cfg, out, devices, seed, battery_share)
@@ -84,10 +91,11 @@ def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_s
     return 0
 
 
-def record_calibration_scan(cfg: CellConfig, out: str | Path, seed: int, scene: str, count: int = 512) -> int:
+def record_calibration_scan(cfg: CellConfig, out: str | Path, seed: int, scene: str, count: int = 512,
+                            steps: Any = None) -> int:
     """Write the twin scanner's lines over a calibration ``scene`` (dark, open, wedge:
-    :func:`cell.run.wedge.calibration_lines`) to ``out``, with no calibration beside them (what
-    ``cell calibrate`` makes of them); the number of lines."""
+    :func:`cell.run.wedge.calibration_lines`; the wedge built with ``steps``, None: nominal) to ``out``, with
+    no calibration beside them (what ``cell calibrate`` makes of them); the number of lines."""
     from cell.io.links.linefile import LineFileWriter
     from cell.run.wedge import calibration_lines
 
@@ -95,7 +103,7 @@ def record_calibration_scan(cfg: CellConfig, out: str | Path, seed: int, scene: 
     meta = {"source": "twin", "seed": seed, "scene": scene, "detector_id": f"twin-{seed}",
             "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
     with LineFileWriter(out, pixels, meta) as w:
-        for line in calibration_lines(cfg, seed, scene, count):
+        for line in calibration_lines(cfg, seed, scene, count, **({} if steps is None else {"steps": steps})):
             w.write(line)
         return w.lines
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from cell.config.schema import CellConfig, DetectorConfig
 from cell.io.links.lines import Line
+from cell.io.links.wedge import WEDGE_STEPS, Steps
 
 SCENES = ("dark", "open", "wedge")
 REFERENCE_SEED = 0  # the reference scanner's pixels (its reading averages over them: near any seed's)
@@ -34,10 +35,12 @@ def at_flat(cfg: CellConfig) -> CellConfig:
     return replace(cfg, detector=replace(cfg.detector, flat_field_age_h=0.0))
 
 
-def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512) -> Iterator[Line]:
+def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512, *, steps: Steps = WEDGE_STEPS
+                      ) -> Iterator[Line]:
     """The twin scanner of ``cfg`` (pixels drawn from ``seed``) over ``scene``: ``dark`` (the source off,
     ``lines`` lines), ``open`` (the empty belt, ``lines`` lines) or ``wedge`` (the wedge lengthwise on the
-    belt under the beam's centre, with open belt before and after it, as long as it takes)."""
+    belt under the beam's centre, with open belt before and after it, as long as it takes; a plate built
+    with ``steps``, nominal by default)."""
     from cell.io.links.wedge import wedge_layout
     from cell.sim.xray.scene import Scene
     from cell.sim.xray.stream import scene_lines
@@ -62,7 +65,7 @@ def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512) 
             yield line
         return
     yield from scene_lines(wedge_scene(cfg.belt.width_mm, cfg.detector.beam_centre_mm,
-                                       layout=wedge_layout(cfg.belt.width_mm)), cfg, seed)
+                                       layout=wedge_layout(cfg.belt.width_mm), steps=steps), cfg, seed)
 
 
 def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
@@ -88,35 +91,37 @@ def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
     return replace(cal, material=material)
 
 
-def scan_twin_wedge(cfg: CellConfig, seed: int, cal: Any) -> Any:
-    """The wedge as the twin scanner of ``cfg`` (pixels from ``seed``, calibrated by ``cal``, its material
-    map not applied) reads it: a :class:`cell.vision_worker.wedge.WedgeReading`."""
+def scan_twin_wedge(cfg: CellConfig, seed: int, cal: Any, steps: Steps = WEDGE_STEPS) -> Any:
+    """The wedge (built with ``steps``) as the twin scanner of ``cfg`` (pixels from ``seed``, calibrated by
+    ``cal``, its material map not applied) reads it: a :class:`cell.vision_worker.wedge.WedgeReading`."""
     from cell.io.links.scanner import FanBeam
     from cell.io.links.wedge import wedge_layout
     from cell.vision_worker.wedge import read_counts
 
-    lines = list(calibration_lines(cfg, seed, "wedge"))
+    lines = list(calibration_lines(cfg, seed, "wedge", steps=steps))
     he, te = np.stack([x.he for x in lines]), np.stack([x.te for x in lines])
     return read_counts(he, te, replace(cal, material=None), cfg.detector.binned_pixel_mm,
                        FanBeam.from_config(cfg.detector), wedge_layout(cfg.belt.width_mm))
 
 
-def reference_reading() -> dict[str, Any]:
+def reference_reading(steps: Steps = WEDGE_STEPS, plate: str | None = None) -> dict[str, Any]:
     """The reference scanner (``[detector]``'s defaults, the rest of the configuration's defaults) reading
-    the wedge, as the shipped file holds it."""
-    from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS
+    the wedge, as the shipped file holds it; for a plate built with ``steps`` (its certificate's, serial
+    ``plate``), the reading ``cell calibrate wedge --reference`` takes for that plate."""
+    from cell.io.links.wedge import WEDGE_LAYOUT
     from cell.vision_worker.material import REFERENCE_FIELDS
 
     cfg = CellConfig()
     cal = calibrate_twin(cfg, REFERENCE_SEED)
-    r = scan_twin_wedge(cfg, REFERENCE_SEED, cal)
+    r = scan_twin_wedge(cfg, REFERENCE_SEED, cal, steps)
     d = DetectorConfig()
     scanner: dict[str, Any] = {f: getattr(d, f) for f in REFERENCE_FIELDS}
     return {"about": "ln T_HE and ln T_TE of each step of cell.io.links.wedge's step wedge as the reference "
                      "scanner reads it (cell calibrate wedge maps a scanner onto these; decision 0038)",
             "made_by": "python -m cell.run.wedge",
             "scanner": {**scanner, "twin_seed": REFERENCE_SEED},
-            "layout": asdict(WEDGE_LAYOUT), "steps": [list(map(list, s)) for s in WEDGE_STEPS],
+            **({} if plate is None else {"plate": plate}),
+            "layout": asdict(WEDGE_LAYOUT), "steps": [list(map(list, s)) for s in steps],
             "log_he": [round(v, 6) for v in r.log_he], "log_te": [round(v, 6) for v in r.log_te],
             "disorder": r.disorder}
 
@@ -193,11 +198,14 @@ def main(argv: list[str] | None = None) -> int:
     maps of :func:`check_maps` on a belt of the width given (and a fan beam)."""
     import argparse
 
+    from cell.io.links.wedge import load_plate
     from cell.vision_worker.models.shipped import REFERENCE_WEDGE
 
     p = argparse.ArgumentParser(prog="python -m cell.run.wedge")
     p.add_argument("path", nargs="?", help="where the reference reading goes (default: the shipped file), or "
                                            "`check`")
+    p.add_argument("--plate", help="a plate's certificate (JSON: plate, steps as measured): the reference "
+                                   "reading of that plate, for `cell calibrate wedge --reference`")
     p.add_argument("--belt-width-mm", type=float, default=800.0, help="check: the belt (and detector) width")
     p.add_argument("--fan-beam", action="store_true", help="check: the scanners have a fan beam")
     p.add_argument("--seeds", default="1,7", help="check: the twin seeds of the scanners' pixels")
@@ -206,8 +214,17 @@ def main(argv: list[str] | None = None) -> int:
         cfg = of_width(CellConfig(), args.belt_width_mm, fan_beam=args.fan_beam)
         check_maps(cfg, tuple(int(x) for x in args.seeds.split(",")), sys.stdout)
         return 0
+    if args.plate:
+        if not args.path:
+            p.error("--plate: give the path its reference reading goes to (the shipped one is the nominal plate's)")
+        try:
+            serial, steps = load_plate(args.plate)
+        except ValueError as exc:
+            p.error(str(exc))
+        doc = reference_reading(steps, serial)
+    else:
+        doc = reference_reading()
     path = Path(args.path) if args.path else REFERENCE_WEDGE
-    doc = reference_reading()
     path.write_text(json.dumps(doc, indent=1) + "\n")
     he = np.asarray(doc["log_he"])
     print(f"{len(he)} steps, ln T_HE {he.min():.3f}..{he.max():.3f} ({math.exp(he.min()):.3f} at the densest) "

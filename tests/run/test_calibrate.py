@@ -228,3 +228,49 @@ def test_the_vision_worker_warns_at_start_when_the_flat_field_is_older_than_conf
         assert not [r for r in caplog.records if r.levelname == "WARNING"]
         _log_calibration(cal, "cal.npz", 48.0)  # a file that does not say when
     assert "is not recorded" in caplog.text
+
+
+def test_a_plate_built_off_its_nominal_thicknesses_calibrates_on_the_reading_of_its_certificate(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Sheets and plates are made to tolerances (here 3 % plastic, 4.5 % aluminium, 8 % steel, one draw): the
+    shipped reading is the nominal plate's, so a scanner fitted onto it from such a plate is off by levels
+    (measured 10.5 at most, 6.6 RMS on the wedge: refused). The reference reading of the plate as its
+    certificate measures it (`python -m cell.run.wedge FILE --plate CERT`) brings it back to an exact plate's."""
+    import json
+
+    from cell.run.wedge import main as wedge_main
+    from cell.run.vision import record_command
+
+    rng = np.random.default_rng(2)
+    sigma = {"abs_pc": 0.03, "aluminium": 0.045, "steel": 0.08}
+    steps = [[[m, round(mm * (1 + sigma[m] * rng.standard_normal()), 3) if mm > 0 else 0.0] for m, mm in s]
+             for s in WEDGE_STEPS]
+    cert = tmp_path / "plate.json"
+    cert.write_text(json.dumps({"plate": "W-0002", "steps": steps}))
+    other = _scanner(he_threshold_kev=10.0)
+    out = tmp_path / "cal.npz"
+    for step, scene in (("dark", "dark"), ("flat", "open"), ("wedge", "wedge")):
+        lines = tmp_path / f"{scene}.lines"
+        assert record_command(other, str(lines), 0, 11, 0.7, scene, 256, str(cert)) == 0
+        if step != "wedge":
+            assert calibrate_command(other, CalibrateOptions(step, str(lines), str(out))) == 0
+    wedge = str(tmp_path / "wedge.lines")
+    capsys.readouterr()
+    assert calibrate_command(other, CalibrateOptions("wedge", wedge, str(out))) == 2
+    assert "--reference" in capsys.readouterr().err and Calibration.load(out).material is None
+    reference = tmp_path / "reference.json"
+    assert wedge_main([str(reference), "--plate", str(cert)]) == 0
+    assert json.loads(reference.read_text())["plate"] == "W-0002"
+    assert calibrate_command(other, CalibrateOptions("wedge", wedge, str(out), reference=str(reference))) == 0
+    cal = Calibration.load(out)
+    assert cal.material is not None
+    rh, rt = _logs(CellConfig(), HELD_OUT)
+    oh, ot = _logs(other, HELD_OUT)
+    mh, mt = cal.material.apply(oh.astype(np.float32), ot.astype(np.float32))
+    assert max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * LEVELS_PER_LN < 0.5  # measured 0.06
+
+    bad = [list(map(list, s)) for s in WEDGE_STEPS]
+    bad[7][2][1] = 9.0  # steel 9 mm where the wedge has 1 mm: another plate
+    cert.write_text(json.dumps({"plate": "W-0003", "steps": bad}))
+    assert record_command(other, str(tmp_path / "x.lines"), 0, 11, 0.7, "wedge", 256, str(cert)) == 2
+    assert "step 7" in capsys.readouterr().err

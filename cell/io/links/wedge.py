@@ -23,9 +23,13 @@ transmission per step, over fewer or more pixels.
 from __future__ import annotations
 
 import itertools
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
-WEDGE_STEPS: tuple[tuple[tuple[str, float], ...], ...] = tuple(
+Steps = tuple[tuple[tuple[str, float], ...], ...]
+
+WEDGE_STEPS: Steps = tuple(
     (("abs_pc", a), ("aluminium", b), ("steel", c))
     for a, b, c in itertools.product((0.0, 10.0, 30.0, 60.0), (0.0, 2.0, 5.0, 10.0, 20.0), (0.0, 0.5, 1.0, 2.0, 4.0)))
 """The steps: (material, thickness in mm) of plastic (ABS/PC), aluminium and steel, every combination of
@@ -83,3 +87,37 @@ def wedge_layout(belt_width_mm: float) -> WedgeLayout:
 WEDGE_LAYOUT = wedge_layout(800.0)
 """The wedge for the 800 mm belt, on which the reference reading was taken: a plate of 1020 × 760 mm, 84 mm
 at its thickest step."""
+
+
+MAX_PLATE_DEVIATION = 0.25  # a plate's measured thickness may be this far from the nominal one (relative)
+
+
+def plate_steps(steps: object) -> Steps:
+    """A plate's measured steps (a certificate's: per step, the (material, mm) of :data:`WEDGE_STEPS`, in its
+    order, each thickness as measured on the plate built) as :data:`Steps`; ValueError for steps of another
+    wedge: other materials or order, a step that should be open holding something, or a thickness more than
+    :data:`MAX_PLATE_DEVIATION` off the nominal one."""
+    try:
+        got = tuple(tuple((str(m), float(mm)) for m, mm in step) for step in steps)  # type: ignore[attr-defined]
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"a plate's steps are {len(WEDGE_STEPS)} lists of [material, mm] pairs: {exc}") from exc
+    if len(got) != len(WEDGE_STEPS):
+        raise ValueError(f"a plate has {len(WEDGE_STEPS)} steps, not {len(got)}")
+    for k, (step, nominal) in enumerate(zip(got, WEDGE_STEPS, strict=True)):
+        if [m for m, _ in step] != [m for m, _ in nominal]:
+            raise ValueError(f"step {k}: materials {[m for m, _ in step]}, not the wedge's {[m for m, _ in nominal]}")
+        for (m, mm), (_, want) in zip(step, nominal, strict=True):
+            if (want == 0.0 and mm != 0.0) or (want > 0.0 and not abs(mm / want - 1.0) <= MAX_PLATE_DEVIATION):
+                raise ValueError(f"step {k}: {mm} mm of {m} where the wedge has {want} mm (at most "
+                                 f"{MAX_PLATE_DEVIATION:.0%} off)")
+    return got
+
+
+def load_plate(path: str | Path) -> tuple[str, Steps]:
+    """A plate's certificate (JSON: ``plate``, its serial; ``steps``, as :func:`plate_steps` takes them): the
+    serial and the measured steps. ValueError for a file that is not one (said why)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+        return str(doc["plate"]), plate_steps(doc["steps"])
+    except (OSError, KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path} is not a wedge plate's certificate (plate, steps): {exc}") from exc

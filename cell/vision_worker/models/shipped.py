@@ -96,12 +96,18 @@ REFERENCE_WEDGE = SHIPPED / "reference_wedge.json"
 def reference_wedge(path: str | Path = REFERENCE_WEDGE) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """ln T_HE and ln T_TE per step of the wedge (:data:`cell.io.links.wedge.WEDGE_STEPS` order) as the
     reference scanner — the one the shipped models were trained around — reads it: what ``cell calibrate
-    wedge`` maps a plant's scanner onto (decision 0038). ValueError for a file of another wedge."""
-    from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS
+    wedge`` maps a plant's scanner onto (decision 0038); the shipped file is the nominal plate's, and
+    ``python -m cell.run.wedge FILE --plate CERT`` writes one for a plate as measured. ValueError for a file
+    of another wedge."""
+    from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS, plate_steps
 
-    doc = json.loads(Path(path).read_text())
-    steps = tuple(tuple((m, float(mm)) for m, mm in s) for s in doc.get("steps", ()))
-    if steps != WEDGE_STEPS or doc.get("layout") != asdict(WEDGE_LAYOUT):
+    try:
+        doc = json.loads(Path(path).read_text())
+        plate_steps(doc.get("steps", ()))
+    except (OSError, json.JSONDecodeError, ValueError) as exc:
+        raise ValueError(f"{path} is no reading of cell.io.links.wedge's wedge ({exc}): rewrite it "
+                         f"(`python -m cell.run.wedge`)") from exc
+    if doc.get("layout") != asdict(WEDGE_LAYOUT):
         raise ValueError(f"{path} is the reading of another wedge than cell.io.links.wedge's: rewrite it "
                          f"(`python -m cell.run.wedge`)")
     he, te = np.asarray(doc["log_he"], np.float64), np.asarray(doc["log_te"], np.float64)
