@@ -168,28 +168,49 @@ def of_width(cfg: CellConfig, width_mm: float, *, fan_beam: bool = False) -> Cel
                                     fan_beam=fan_beam))
 
 
-def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None) -> list[dict[str, Any]]:
+def plate_as_built(tolerance: dict[str, float], seed: int) -> Steps:
+    """A plate built to ``tolerance`` (material → relative σ of each sheet's thickness; others exact): each
+    step's thickness of each material drawn once from ``seed``, to a thousandth of a mm."""
+    rng = np.random.default_rng(seed)
+    return tuple(tuple((m, round(mm * (1 + tolerance.get(m, 0.0) * rng.standard_normal()), 3) if mm > 0 else 0.0)
+                       for m, mm in step) for step in WEDGE_STEPS)
+
+
+def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None, steps: Steps = WEDGE_STEPS
+               ) -> list[dict[str, Any]]:
     """For each of :data:`OTHER_SCANNERS` moved from ``cfg`` and each twin seed: the twin calibrated as a
-    plant is (its own wedge scan, the map fitted on the shipped reading) and the largest error on
-    :data:`HELD_OUT_STEPS` against the reference scanner's physics, in levels of the 8-bit map, as measured
-    and mapped; a line each on ``log``."""
+    plant is (its scan of the wedge built with ``steps``, the map fitted on the shipped reading and, for a
+    plate off the nominal one, on that plate's own reading) and the largest error on :data:`HELD_OUT_STEPS`
+    against the reference scanner's physics, in levels of the 8-bit map, as measured and mapped; a line each
+    on ``log``."""
     from cell.vision_worker.acquisition import T_8BIT
+    from cell.vision_worker.models.shipped import reference_wedge
+    from cell.vision_worker.wedge import fit_to_reference
 
     levels = 255.0 / -math.log(T_8BIT)
     rh, rt = physics_logs(CellConfig(), HELD_OUT_STEPS)
+    references = {"shipped": reference_wedge()}
+    if steps != WEDGE_STEPS:
+        doc = reference_reading(steps)
+        references["plate"] = (np.asarray(doc["log_he"]), np.asarray(doc["log_te"]))
     rows = []
     for moved in OTHER_SCANNERS:
-        other = moved_scanner(replace(cfg, vision=replace(cfg.vision, material_calibration=True)), moved)
+        other = moved_scanner(cfg, moved)
         oh, ot = physics_logs(other, HELD_OUT_STEPS)
         raw = float(max(np.abs(oh - rh).max(), np.abs(ot - rt).max()) * levels)
         for seed in seeds:
-            m = calibrate_twin(other, seed).material
-            mh, mt = m.apply(oh.astype(np.float32), ot.astype(np.float32))
-            mapped = float(max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * levels)
-            rows.append({"moved": moved, "seed": seed, "raw_levels": raw, "mapped_levels": mapped})
+            reading = scan_twin_wedge(at_flat(other), seed, calibrate_twin(other, seed), steps)
+            row: dict[str, Any] = {"moved": moved, "seed": seed, "raw_levels": raw}
+            for name, ref in references.items():
+                m, residual = fit_to_reference(reading, ref)
+                mh, mt = m.apply(oh.astype(np.float32), ot.astype(np.float32))
+                row[name] = {"mapped_levels": float(max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * levels),
+                             "fit_rms_levels": residual}
+            rows.append(row)
             if log is not None:
-                print(f"{moved} seed {seed}: largest error {raw:.2f} levels as measured, {mapped:.2f} mapped",
-                      file=log, flush=True)
+                print(f"{moved} seed {seed}: largest error {raw:.2f} levels as measured; mapped "
+                      + ", ".join(f"onto the {k} reading {row[k]['mapped_levels']:.2f} (fit "
+                                  f"{row[k]['fit_rms_levels']:.2f} RMS)" for k in references), file=log, flush=True)
     return rows
 
 
@@ -209,10 +230,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--belt-width-mm", type=float, default=800.0, help="check: the belt (and detector) width")
     p.add_argument("--fan-beam", action="store_true", help="check: the scanners have a fan beam")
     p.add_argument("--seeds", default="1,7", help="check: the twin seeds of the scanners' pixels")
+    p.add_argument("--tolerance", help="check: a plate built to these relative tolerances of plastic, "
+                                       "aluminium and steel (e.g. 0.03,0.045,0.08), drawn from --plate-seed")
+    p.add_argument("--plate-seed", type=int, default=1, help="check --tolerance: the draw of the plate")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if args.path == "check":
         cfg = of_width(CellConfig(), args.belt_width_mm, fan_beam=args.fan_beam)
-        check_maps(cfg, tuple(int(x) for x in args.seeds.split(",")), sys.stdout)
+        steps = WEDGE_STEPS
+        if args.tolerance:
+            sigma = [float(x) for x in args.tolerance.split(",")]
+            steps = plate_as_built(dict(zip(("abs_pc", "aluminium", "steel"), sigma, strict=True)), args.plate_seed)
+        check_maps(cfg, tuple(int(x) for x in args.seeds.split(",")), sys.stdout, steps)
         return 0
     if args.plate:
         if not args.path:

@@ -238,13 +238,11 @@ def test_a_plate_built_off_its_nominal_thicknesses_calibrates_on_the_reading_of_
     certificate measures it (`python -m cell.run.wedge FILE --plate CERT`) brings it back to an exact plate's."""
     import json
 
-    from cell.run.wedge import main as wedge_main
     from cell.run.vision import record_command
+    from cell.run.wedge import main as wedge_main
+    from cell.run.wedge import plate_as_built
 
-    rng = np.random.default_rng(2)
-    sigma = {"abs_pc": 0.03, "aluminium": 0.045, "steel": 0.08}
-    steps = [[[m, round(mm * (1 + sigma[m] * rng.standard_normal()), 3) if mm > 0 else 0.0] for m, mm in s]
-             for s in WEDGE_STEPS]
+    steps = plate_as_built({"abs_pc": 0.03, "aluminium": 0.045, "steel": 0.08}, 2)
     cert = tmp_path / "plate.json"
     cert.write_text(json.dumps({"plate": "W-0002", "steps": steps}))
     other = _scanner(he_threshold_kev=10.0)
