@@ -16,11 +16,11 @@ further families and the loose cell). For each family asked, in its own director
 
 Each family's training and test belts are removed when its row is written (their seeds are in the row;
 ``keep_sets`` keeps them): a training belt of 400 devices takes 4–5 GB. Rows go to ``out/lofo.json`` as each
-family ends, and a family already there is not run again, so a long
-table can be built over several sessions (or on a GPU machine: ``cell train`` uses one where it is). Within
-a family, a stage that finished before a stop is not run again either: a belt whose manifest says it was
-rendered from the family's seed, a detector whose manifest holds its chosen threshold (the row's
-``resumed`` lists them; its ``seconds`` are this run's). Seeds:
+family ends, and a family already there is not run again, so a long table can be built over several
+sessions (or on a GPU machine: ``cell train`` uses one where it is). Within a family, a stage that finished
+before a stop is not run again either: a belt whose manifest says it was rendered from the family's seed, a
+detector of as many epochs whose manifest holds its chosen threshold (the row's ``resumed`` lists them; its
+``seconds`` are this run's). Seeds:
 family k of :data:`ALL_KINDS` trains on ``seed + 10·k`` and is tested on ``seed + 10·k + 1``.
 """
 
@@ -115,7 +115,7 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
         make_dataset(random_scanner(cfg, np.random.default_rng([train_seed, 7])), opts.train_devices, train_seed,
                      here / "train", kinds=[x for x in others if x != LOOSE_CELL], variety=variety, progress=None)
     t_data = time.perf_counter() - t0
-    if _trained(here / "det"):
+    if _trained(here / "det", opts.epochs):
         resumed.append("det")
     else:
         train_detector(here / "train", here / "det", TrainConfig(epochs=opts.epochs,
@@ -158,13 +158,14 @@ def _rendered(belt: Path, seed: int, devices: int) -> bool:
     return bool(m.get("seed") == seed and m.get("devices") == devices)
 
 
-def _trained(run: Path) -> bool:
-    """Whether ``run`` holds a finished detector training (its manifest holds the threshold chosen after the
-    last epoch)."""
+def _trained(run: Path, epochs: int) -> bool:
+    """Whether ``run`` holds a finished detector training of ``epochs`` epochs at most (its manifest holds
+    the threshold chosen after the last epoch)."""
     try:
-        return "device_threshold" in json.loads((run / "manifest.json").read_text()) and (run / "best.pt").exists()
+        m = json.loads((run / "manifest.json").read_text())
     except (OSError, ValueError):
         return False
+    return "device_threshold" in m and m.get("config", {}).get("epochs") == epochs and (run / "best.pt").exists()
 
 
 def format_table(rows: dict[str, dict[str, Any]]) -> str:
