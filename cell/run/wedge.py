@@ -126,7 +126,7 @@ def reference_reading(steps: Steps = WEDGE_STEPS, plate: str | None = None) -> d
             "disorder": r.disorder}
 
 
-HELD_OUT_STEPS: tuple[tuple[tuple[str, float], ...], ...] = (
+HELD_OUT_STEPS: Steps = (
     *((("copper", t),) for t in (0.2, 0.5, 1.0, 2.0)), *((("li_ion_pouch", t),) for t in (2.0, 5.0, 8.0)),
     *((("jelly_roll_18650", t),) for t in (5.0, 10.0, 18.0)), (("fr4", 1.6),), (("fr4", 5.0),),
     (("zinc", 1.0), ("alkaline_cathode", 4.0)))

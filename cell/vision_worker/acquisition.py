@@ -85,8 +85,12 @@ class CalibrationStep:
     residual_levels: float | None = None
 
     def age_h(self, now: datetime) -> float:
-        """Hours from the step to ``now`` (an aware datetime); ValueError for a time the file cannot hold."""
-        return (now - datetime.fromisoformat(self.taken_utc)).total_seconds() / 3600.0
+        """Hours from the step to ``now`` (an aware datetime); ValueError for a time that is not an ISO 8601
+        one with its offset."""
+        try:
+            return (now - datetime.fromisoformat(self.taken_utc)).total_seconds() / 3600.0
+        except TypeError as exc:  # a time without its offset
+            raise ValueError(f"{self.taken_utc!r} has no UTC offset") from exc
 
 
 def _steps_to_json(steps: tuple[CalibrationStep, ...]) -> str:
@@ -94,11 +98,16 @@ def _steps_to_json(steps: tuple[CalibrationStep, ...]) -> str:
 
 
 def _steps_of(z: Any) -> tuple[CalibrationStep, ...]:
-    """The record of an open ``.npz`` (none for a file written before it was kept)."""
+    """The record of an open ``.npz``: none for a file written before it was kept, or one whose record
+    cannot be read (the record says when, not what: the fields and the map are still good)."""
     if "steps" not in z.files:
         return ()
-    return tuple(CalibrationStep(str(d["step"]), str(d["taken_utc"]), int(d["lines"]), d.get("residual_levels"))
-                 for d in json.loads(str(z["steps"])))
+    try:
+        return tuple(CalibrationStep(str(d["step"]), str(d["taken_utc"]), int(d["lines"]),
+                                     None if d.get("residual_levels") is None else float(d["residual_levels"]))
+                     for d in json.loads(str(z["steps"])))
+    except (ValueError, TypeError, KeyError):
+        return ()
 
 
 @dataclass(frozen=True)
@@ -206,7 +215,11 @@ def describe_calibration(cal: Calibration | DarkField, now: datetime) -> list[st
             out.append(f"{step}: " + ("held, when not recorded" if held else "not taken"))
             continue
         fit = f", map fitted to {rec.residual_levels:.2f} levels RMS" if rec.residual_levels is not None else ""
-        out.append(f"{step}: {rec.taken_utc} ({rec.age_h(now):.1f} h ago), {rec.lines} lines{fit}")
+        try:
+            age = f"{rec.age_h(now):.1f} h ago"
+        except ValueError:
+            age = "age unknown"
+        out.append(f"{step}: {rec.taken_utc} ({age}), {rec.lines} lines{fit}")
     if cal.material is None:
         out.append("no material map: the scanner's attenuations are read as the reference scanner's")
     return out

@@ -228,6 +228,12 @@ def test_the_vision_worker_warns_at_start_when_the_flat_field_is_older_than_conf
         assert not [r for r in caplog.records if r.levelname == "WARNING"]
         _log_calibration(cal, "cal.npz", 48.0)  # a file that does not say when
     assert "is not recorded" in caplog.text
+    caplog.clear()
+    garbled = replace(cal, steps=(CalibrationStep("flat", "yesterday", 512),
+                                  CalibrationStep("flat", "2026-12-24T08:00", 1)))  # no UTC offset
+    with caplog.at_level("INFO", logger="cell.vision"):
+        _log_calibration(garbled, "cal.npz", 48.0)  # a time it cannot read: said, the worker starts
+    assert "age unknown" in caplog.text and "is not recorded" in caplog.text
 
 
 def test_a_plate_built_off_its_nominal_thicknesses_calibrates_on_the_reading_of_its_certificate(
