@@ -51,6 +51,7 @@ were). ``DetectorSettings.exposure_mas_cm2`` > 0 derives the level instead: flue
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -127,14 +128,27 @@ def tube_spectrum(kvp_kv: float = DEFAULT_KVP_KV, filtration_mm_al: float = DEFA
         problems.append(f"bin_width_kev {bin_width_kev} must be > 0")
     if problems:
         raise ValueError("; ".join(problems))
+    energy, fluence = _spekpy_spectrum(float(kvp_kv), float(filtration_mm_al), float(anode_angle_deg),
+                                       float(bin_width_kev))
+    return TubeSpectrum(energy, fluence, float(bin_width_kev), float(kvp_kv), float(filtration_mm_al),
+                        float(anode_angle_deg))
+
+
+@functools.lru_cache(maxsize=64)
+def _spekpy_spectrum(kvp_kv: float, filtration_mm_al: float, anode_angle_deg: float,
+                     bin_width_kev: float) -> tuple[FloatArray, FloatArray]:
+    """spekpy's bins and fluence for these arguments, computed once per process (about 0.8 s each: every
+    stream and calibration of the same tube shares them); read-only arrays, so no caller can change them."""
     import spekpy  # type: ignore[import-untyped]  # heavy (its tables load on first use): only when asked
 
     spek = spekpy.Spek(kvp=kvp_kv, th=anode_angle_deg, targ="W", dk=bin_width_kev)
     if filtration_mm_al > 0.0:
         spek.filter("Al", filtration_mm_al)
     energy, fluence = spek.get_spectrum(diff=False)
-    return TubeSpectrum(np.asarray(energy, dtype=np.float64), np.asarray(fluence, dtype=np.float64),
-                        float(bin_width_kev), float(kvp_kv), float(filtration_mm_al), float(anode_angle_deg))
+    out = np.array(energy, dtype=np.float64), np.array(fluence, dtype=np.float64)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def photons_per_pixel_line(spectrum: TubeSpectrum, tube_power_w: float = 200.0,
@@ -173,10 +187,19 @@ def line_exposure_mas_cm2(current_ma: float, line_period_s: float, source_detect
 # --- attenuation ---------------------------------------------------------------------------------------
 
 def attenuation_per_mm(material: Material, energy_kev: ArrayLike) -> FloatArray:
-    """Linear attenuation coefficient μ (1/mm) of the material at the energies (keV), from xraydb."""
-    energy_ev = np.asarray(energy_kev, dtype=np.float64) * 1000.0
-    mu_cm: FloatArray = np.asarray(
-        xraydb.material_mu(material.formula, energy_ev, material.density_g_cm3), dtype=np.float64)
+    """Linear attenuation coefficient μ (1/mm) of the material at the energies (keV), from xraydb; a new
+    array of the energies' shape."""
+    energy = np.asarray(energy_kev, dtype=np.float64)
+    mu = _mu_per_mm(material.formula, material.density_g_cm3, energy.shape, energy.tobytes())
+    return mu.copy()
+
+
+@functools.lru_cache(maxsize=512)
+def _mu_per_mm(formula: str, density_g_cm3: float, shape: tuple[int, ...], energy_kev: bytes) -> FloatArray:
+    """xraydb's μ (1/mm) of ``formula`` at ``density_g_cm3`` at the energies (keV, float64 bytes of
+    ``shape``), computed once per process: every stream of the same scanner asks for the same bins."""
+    energy_ev = np.frombuffer(energy_kev, dtype=np.float64).reshape(shape) * 1000.0
+    mu_cm: FloatArray = np.asarray(xraydb.material_mu(formula, energy_ev, density_g_cm3), dtype=np.float64)
     return mu_cm / 10.0
 
 
@@ -551,19 +574,22 @@ def build_response(spectrum: TubeSpectrum, settings: DetectorSettings, pixels: P
     energy = spectrum.energy_kev[first:]
     fluence = spectrum.fluence_per_mas_cm2[first:]
 
+    def mu_of(material: Material) -> FloatArray:  # on the spectrum's whole grid: one xraydb call per tube
+        return attenuation_per_mm(material, spectrum.energy_kev)[first:]
+
     efficiency = np.ones_like(energy)
     if settings.sensor_cdte_mm > 0.0:
-        efficiency = 1.0 - np.exp(-attenuation_per_mm(CDTE, energy) * settings.sensor_cdte_mm)
+        efficiency = 1.0 - np.exp(-mu_of(CDTE) * settings.sensor_cdte_mm)
     detected = fluence * efficiency  # photons per bin that the sensor absorbs, open beam
     nominal_te = _above_fraction(np.array([settings.te_threshold_kev]), edges)[0]
     if settings.exposure_mas_cm2 > 0.0:
         scale = settings.exposure_mas_cm2
     else:
         scale = settings.open_beam_counts_te / float(np.sum(detected * nominal_te))
-    belt_transmission = np.exp(-attenuation_per_mm(belt.material, energy) * belt.thickness_mm)
+    belt_transmission = np.exp(-mu_of(belt.material) * belt.thickness_mm)
     through_belt = detected * belt_transmission
 
-    mu = np.stack([attenuation_per_mm(m, energy) for m in materials])  # (materials, fine bins)
+    mu = np.stack([mu_of(m) for m in materials])  # (materials, fine bins)
     if n_bins is None:
         starts = list(range(len(energy)))
     else:
