@@ -89,11 +89,13 @@ def render_state(s: StatusSnapshot) -> Text:
     t.append(f"  valve {'on' if s.valve else 'off'}  vacuum {'on' if s.vacuum else 'off'}")
     vision = s.vision
     if vision is not None:
+        flat = f" (flat field {vision.flat_age_h:.1f} h old)" if vision.flat_age_h is not None else ""
         if vision.alive:
-            t.append("  vision ok")
+            t.append("  vision ok" + flat)
         else:
             silent = vision.silent_s
             t.append("  vision LOST", style="bold red")
+            t.append(flat)
             t.append("\nvision: ", style="bold red")
             t.append("no heartbeat " + (f"for {silent:.1f} s" if silent is not None else "yet")
                      + ": devices scanned now get no decision", style="red")

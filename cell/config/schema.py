@@ -370,8 +370,9 @@ class VisionConfig:
     flat_tracking_margin: float = setting(0.06, 0.001, 0.5, "a pixel sees open belt when its neighbourhood reads "
                                           "within this share of the open beam (thinner objects than that "
                                           "leak into the tracked flat)")
-    flat_max_age_h: float = setting(24.0, 0.0, 1e5, "`cell vision` warns at start when the calibration file's "
-                                    "flat field was taken longer ago than this (`cell calibrate show`); 0: never")
+    flat_max_age_h: float = setting(24.0, 0.0, 1e5, "`cell vision` warns at start, and the controller raises "
+                                    "the alarm \"calibration stale\", while the calibration file's flat field "
+                                    "was taken longer ago than this (`cell calibrate show`); 0: never")
     skip_open_belt: bool = setting(True, doc="run the detector and segmenter only on the parts of a window that "
                                    "hold something, with a margin of open belt (most of a belt is empty); "
                                    "false: every window whole")

@@ -120,9 +120,10 @@ def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] 
                     ) -> Callable[[], dict[str, Any]]:
     """A function saying whether the vision worker beat on ``job_ring`` within ``vision.silence_alarm_ms``.
 
-    It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first) and ``restarts``
-    (of the worker, by this run); the worker beats on the host's monotonic clock, read here (the snapshot
-    is made outside the hot path, every ``snapshot_every_cycles``).
+    It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first), ``restarts``
+    (of the worker, by this run) and ``flat_age_h`` (:func:`flat_age_h` of what the worker wrote in the
+    ring); the worker beats on the host's monotonic clock, read here (the snapshot is made outside the hot
+    path, every ``snapshot_every_cycles``).
     """
     timeout_ns = round(cfg.vision.silence_alarm_ms * 1e6)
 
@@ -130,9 +131,16 @@ def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] 
         now = time.monotonic_ns()
         beat = int(job_ring.producer_heartbeat_ns)
         return {"alive": bool(job_ring.producer_alive(now, timeout_ns)),
-                "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts())}
+                "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts()),
+                "flat_age_h": flat_age_h(int(job_ring.flat_taken_s), time.time())}
 
     return status
+
+
+def flat_age_h(taken_s: int, now_s: float) -> float | None:
+    """Hours since the vision worker's flat field was taken (``taken_s``: seconds since 1970, UTC, as the
+    job ring or the link says it) at ``now_s`` (the host's wall clock); None where the worker does not say."""
+    return round((now_s - taken_s) / 3600.0, 2) if taken_s > 0 else None
 
 
 def line_outcome(machines: Sequence[PickCycle]) -> dict[str, Any]:

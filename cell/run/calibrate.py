@@ -79,11 +79,6 @@ def _dark_of(path: Path) -> DarkField:
     return DarkField(cal.detector_id, cal.dark_he, cal.dark_te, cal.material, cal.steps)
 
 
-def now_utc() -> str:
-    """The time a step is recorded at: UTC, ISO 8601, to the second."""
-    return datetime.now(UTC).isoformat(timespec="seconds")
-
-
 # --- reading lines ---------------------------------------------------------------------------------------
 def read_lines(source: Any, count: int, timeout_s: float, *, until: Any = None, ends: bool = False
                ) -> tuple[NDArray[np.uint16], NDArray[np.uint16]]:
@@ -202,7 +197,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
             replaced = f" (detector {before.detector_id}'s calibration replaced)"
         kept, record = (before.material, before.steps) if same and before is not None else (None, ())
         DarkField(ident, he.astype(np.float32).mean(0), te.astype(np.float32).mean(0), kept,
-                  (*record, CalibrationStep("dark", now_utc(), len(te)))).save(out)
+                  (*record, CalibrationStep.taken("dark", len(te)))).save(out)
         print(f"dark field of {len(te)} lines, {te.shape[1]} pixels{replaced} -> {out} (take the flat field next: "
               f"`cell calibrate flat`)", file=log)
         return {"step": "dark", "lines": len(te), "pixels": int(te.shape[1]), "material_kept": kept is not None}
@@ -215,7 +210,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
         cal = calibrate(opts.detector_id or dark.detector_id, dark.dark_he[None], dark.dark_te[None],  # type: ignore[arg-type]
                         he, te)
         kept = dark.material
-        replace(cal, material=kept, steps=(*dark.steps, CalibrationStep("flat", now_utc(), len(te)))).save(out)
+        replace(cal, material=kept, steps=(*dark.steps, CalibrationStep.taken("flat", len(te)))).save(out)
         print(f"flat field of {len(te)} lines: {int(cal.bad.sum())} of {cal.pixels} pixels bad"
               + ("; the material map kept" if kept is not None else "") + f" -> {out}", file=log)
         return {"step": "flat", "lines": len(te), "bad_pixels": int(cal.bad.sum()), "material_kept": kept is not None}
@@ -238,7 +233,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
                                    f"{MAX_FIT_RESIDUAL_LEVELS}): scan it again on a clean, empty belt; a plate "
                                    f"whose steps are off their nominal thicknesses needs the reference reading "
                                    f"of its certificate (--reference)")
-    replace(cal, material=m, steps=(*cal.steps, CalibrationStep("wedge", now_utc(), len(te), round(residual, 4)))
+    replace(cal, material=m, steps=(*cal.steps, CalibrationStep.taken("wedge", len(te), round(residual, 4)))
             ).save(out)
     print(f"wedge read in {len(te)} lines (plate {reading.size_mm[0]:.0f} × {reading.size_mm[1]:.0f} mm at "
           f"{reading.centre_mm[1]:.0f} mm across, {math.degrees(reading.angle_rad):.1f}°; {reading.disorder:.1%} of "

@@ -48,6 +48,7 @@ from cell.run.assemble import (
     ControllerParts,
     build_controller,
     controller_ledger,
+    flat_age_h,
     line_outcome,
     start_endpoint,
     vision_liveness,
@@ -128,7 +129,8 @@ def _job_source(cfg: CellConfig, opts: ControllerOptions) -> tuple[Any, Any, Any
         raise StartError(f"the job link needs its token in ${cfg.vision.link_token_env}")
     client = JobLinkClient(opts.link, token)
     client.start()
-    return client, client.stop, lambda: {"alive": client.connected, "silent_s": None, "restarts": 0}
+    return client, client.stop, lambda: {"alive": client.connected, "silent_s": None, "restarts": 0,
+                                         "flat_age_h": flat_age_h(client.flat_taken_s, time.time())}
 
 
 def _bring_up(cfg: CellConfig, iface: str) -> Any:

@@ -20,7 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,10 +58,19 @@ def truth_records(scene: Any) -> list[dict[str, Any]]:
 
 
 def twin_calibration(cfg: CellConfig, seed: int) -> Any:
-    """The calibration of the twin detector drawn from ``seed`` (dark: source off; flat: empty belt)."""
-    from cell.run.wedge import calibrate_twin
+    """The calibration of the twin detector drawn from ``seed`` (dark: source off; flat: empty belt; with
+    ``[vision] material_calibration`` the wedge's map, its step unrecorded), recorded as taken ``[detector]
+    flat_field_age_h`` before now: when the twin's first line comes, its flat field is as old as its drift
+    says."""
+    from datetime import UTC, datetime, timedelta
 
-    return calibrate_twin(cfg, seed)
+    from cell.run.wedge import calibrate_twin
+    from cell.vision_worker.acquisition import CalibrationStep
+
+    lines = 256
+    cal = calibrate_twin(cfg, seed, lines)
+    at = datetime.now(UTC) - timedelta(hours=cfg.detector.flat_field_age_h)
+    return replace(cal, steps=tuple(CalibrationStep.taken(step, lines, at=at) for step in ("dark", "flat")))
 
 
 def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float,
@@ -363,6 +372,8 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
     if jobs:
         ring = (JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs
                 else _attach_when_made(jobs, JOB_RING_WAIT_S, stop))
+    if ring is not None:
+        ring.set_flat_taken(cal.flat_taken_s())  # the controller's "calibration stale" alarm reads it
     history = [j for _, j in ring.history()] if ring is not None else []
     threshold = v.score_threshold or device_threshold()
     writer = _decision_ledger(cfg, ledger or cfg.ledger.url or None, run_id)
@@ -391,6 +402,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
         if not token:
             raise ValueError(f"the job link needs a token: set {v.link_token_env}")
         server = JobLinkServer(token, v.link_host, v.link_port)
+        server.flat_taken_s = cal.flat_taken_s()
         for seq, job in (ring.history() if ring is not None else []):
             server.publish(seq, job)
         server.start()
@@ -410,6 +422,8 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
             ring.close()
         if ring_reader is not None:
             ring_reader.close()
+        elif callable(getattr(source, "close", None)):
+            source.close()  # type: ignore[attr-defined]  # a recorded file
         if writer is not None:
             writer.close()
     out = {"worker": result.as_dict(), "pipeline": pipeline.stats.as_dict(), "fusion": pipeline.fusion.stats.__dict__,

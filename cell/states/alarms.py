@@ -21,6 +21,7 @@ class AlarmCode(enum.Enum):
     DRIVE_FAULT = "drive fault"
     VACUUM_NEVER_SEALED = "vacuum never sealed"
     VISION_LOST = "vision lost"
+    CALIBRATION_STALE = "calibration stale"
     QUEUE_OVERFLOW = "queue overflow"
     WATCHDOG = "watchdog"
 
@@ -53,14 +54,16 @@ class Conditions:
 
     ``bus_fault`` / ``drive_fault``: the fault's text while it lasts ("" without one); ``vacuum_misses_in_row``:
     the latest job ends that were "vacuum never sealed", counted back to the last other end; ``vision_alive``:
-    None where no vision worker is watched; ``overflows``: the job queue's overflow count so far;
-    ``watchdog_trips``: the executive's count so far.
+    None where no vision worker is watched; ``flat_age_h``: how old the vision worker's flat field is (None:
+    not said); ``overflows``: the job queue's overflow count so far; ``watchdog_trips``: the executive's
+    count so far.
     """
 
     bus_fault: str = ""
     drive_fault: str = ""
     vacuum_misses_in_row: int = 0
     vision_alive: bool | None = None
+    flat_age_h: float | None = None
     overflows: int = 0
     watchdog_trips: int = 0
     watchdog_reason: str = ""
@@ -68,10 +71,12 @@ class Conditions:
 
 class Alarms:
     """The alarm list and its history (see the module docstring); ``vacuum_after`` misses in a row raise
-    :attr:`AlarmCode.VACUUM_NEVER_SEALED`."""
+    :attr:`AlarmCode.VACUUM_NEVER_SEALED`, a flat field older than ``flat_max_age_h`` (0: never)
+    :attr:`AlarmCode.CALIBRATION_STALE`."""
 
-    def __init__(self, vacuum_after: int = 3) -> None:
+    def __init__(self, vacuum_after: int = 3, flat_max_age_h: float = 0.0) -> None:
         self.vacuum_after = vacuum_after
+        self.flat_max_age_h = flat_max_age_h
         self.listed: dict[AlarmCode, Alarm] = {}
         self.events: list[AlarmEvent] = []
         self._overflows = 0
@@ -86,6 +91,9 @@ class Alarms:
                    now_ns)
         self._hold(AlarmCode.VISION_LOST, "no heartbeat from the vision worker" if c.vision_alive is False else "",
                    now_ns)
+        stale = self.flat_max_age_h > 0 and c.flat_age_h is not None and c.flat_age_h > self.flat_max_age_h
+        self._hold(AlarmCode.CALIBRATION_STALE, f"the scanner's flat field is over {self.flat_max_age_h:g} h old: "
+                   "take dark and flat again (`cell calibrate`)" if stale else "", now_ns)
         if c.overflows > self._overflows:
             self._momentary(AlarmCode.QUEUE_OVERFLOW, f"{c.overflows - self._overflows} jobs not queued "
                             f"({c.overflows} in all)", now_ns)

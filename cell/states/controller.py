@@ -119,7 +119,7 @@ class Controller:
         self.inputs = self.units[0].inputs
         self.last_result = ExchangeResult.OK
         self.audit: list[CommandRecord] = []
-        self.alarms = Alarms(cfg.pick.vacuum_alarm_after)
+        self.alarms = Alarms(cfg.pick.vacuum_alarm_after, cfg.vision.flat_max_age_h)
         self._watchdog_trips = 0
         self._watchdog_reason = ""
 
@@ -360,6 +360,7 @@ class Controller:
             bus_fault=f"bus {bus.value}" if bus is BusState.FAULT else "", drive_fault=drive_fault,
             vacuum_misses_in_row=streak,
             vision_alive=None if vision is None else bool(vision["alive"]),
+            flat_age_h=None if vision is None else vision.get("flat_age_h"),
             overflows=int(self.machine.jobs.overflows), watchdog_trips=self._watchdog_trips,
             watchdog_reason=self._watchdog_reason), now_ns)
 

@@ -38,7 +38,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -84,13 +84,25 @@ class CalibrationStep:
     lines: int
     residual_levels: float | None = None
 
+    @classmethod
+    def taken(cls, step: str, lines: int, residual_levels: float | None = None, *,
+              at: datetime | None = None) -> CalibrationStep:
+        """The record of ``step`` taken ``at`` (an aware datetime; None: now), to the second."""
+        when = (at or datetime.now(UTC)).astimezone(UTC)
+        return cls(step, when.isoformat(timespec="seconds"), lines, residual_levels)
+
     def age_h(self, now: datetime) -> float:
         """Hours from the step to ``now`` (an aware datetime); ValueError for a time that is not an ISO 8601
         one with its offset."""
-        try:
-            return (now - datetime.fromisoformat(self.taken_utc)).total_seconds() / 3600.0
-        except TypeError as exc:  # a time without its offset
-            raise ValueError(f"{self.taken_utc!r} has no UTC offset") from exc
+        return (now.timestamp() - self.taken_unix_s()) / 3600.0
+
+    def taken_unix_s(self) -> float:
+        """When the step was taken, in seconds since 1970 (UTC); ValueError for a time that is not an ISO
+        8601 one with its offset."""
+        t = datetime.fromisoformat(self.taken_utc)
+        if t.utcoffset() is None:
+            raise ValueError(f"{self.taken_utc!r} has no UTC offset")
+        return t.timestamp()
 
 
 def _steps_to_json(steps: tuple[CalibrationStep, ...]) -> str:
@@ -133,6 +145,15 @@ class Calibration:
     def last(self, step: str) -> CalibrationStep | None:
         """The latest record of ``step`` (None: never recorded)."""
         return next((s for s in reversed(self.steps) if s.step == step), None)
+
+    def flat_taken_s(self) -> int:
+        """When the flat field was taken (whole seconds since 1970, UTC): 0 where the record does not say,
+        or says it in a form that cannot be read (what the vision worker tells the controller)."""
+        flat = self.last("flat")
+        try:
+            return max(int(flat.taken_unix_s()), 0) if flat is not None else 0
+        except ValueError:
+            return 0
 
     def save(self, path: str | Path) -> None:
         """Store (``.npz``)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -99,6 +100,12 @@ def test_snapshots_arrive_and_commands_change_the_state_or_say_why_not(
         await client.close()
 
     asyncio.run(go())
+    # The reply says the e-stop was accepted; the cell's thread takes it at the tick right after the reply,
+    # which a loaded host may run after this thread reads the state: wait for it (a second at most).
+    for _ in range(100):
+        if cell.machine.state == "estop":
+            break
+        time.sleep(0.01)
     assert cell.machine.state == "estop"
     assert cell.plant.belt_speed_mm_s == 200.0
 

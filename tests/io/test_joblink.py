@@ -201,6 +201,24 @@ def test_jobs_arrive_in_order_with_all_fields_intact(
         server.publish(50, make_job(50))
 
 
+def test_the_client_learns_when_the_workers_flat_field_was_taken_and_an_older_client_just_skips_the_message(
+        server: JobLinkServer, clients: Callable[..., JobLinkClient]) -> None:
+    server.flat_taken_s = 1_766_570_400
+    client = clients(server.url)
+    wait_until(lambda: client.flat_taken_s == 1_766_570_400, what="the calibration message")
+    server.flat_taken_s = 1_766_600_000  # a worker that took its flat field again says so
+    server.publish(1, make_job(1))
+    wait_until(lambda: client.flat_taken_s == 1_766_600_000 and len(client) == 1, what="the new time and a job")
+    assert client.rejected == {}
+
+    async def old_client() -> list[str]:  # what a client that predates the message sees: one more type
+        async with connect(server.url) as ws:
+            await ws.send(json.dumps({"v": 1, "type": "hello", "token": TOKEN, "resume_after": 0}))
+            return [json.loads(await asyncio.wait_for(ws.recv(), 3.0))["type"] for _ in range(3)]
+
+    assert asyncio.run(old_client()) == ["welcome", "calibration", "job"]
+
+
 @pytest.mark.parametrize("drop", ["abort", "restart"])
 def test_a_dropped_connection_resumes_without_loss_or_doubling(
         drop: str, server: JobLinkServer, clients: Callable[..., JobLinkClient]) -> None:

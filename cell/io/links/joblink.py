@@ -27,7 +27,13 @@ and reject anything else with a logged reason (logger
     ← {"v": 1, "type": "job", "seq": 42, "job": JOB}               42, 43, … 57, then live ones
     ← {"v": 1, "type": "stats", "instance": "9f…", "last_seq": 57, "oldest_seq": 1, "published": 57,
        "overflows": 0, "clients": 1}                               every heartbeat_s, and at once on an overflow
+    ← {"v": 1, "type": "calibration", "flat_taken_s": 1766570400}   first of all, and again when it changes
     ← {"v": 1, "type": "error", "reason": "…"}                      answer to anything a client sends after hello
+
+``calibration`` says when the worker's scanner calibration took its flat field, in seconds since 1970 (UTC;
+0 where the calibration's record does not say): the controller raises its "calibration stale" alarm from
+it. It is a message of its own, not a field of ``welcome`` or ``stats``, so that a client older than it
+counts it as a message of a type it does not know and goes on taking jobs.
 
 After ``hello`` a client sends nothing; anything it does send is answered with an ``error`` and otherwise
 ignored. ``instance`` names one server object (it keeps history and counters across stop/start), so the
@@ -207,6 +213,7 @@ _MESSAGES: dict[str, dict[str, _Check]] = {
     "job": {"seq": _seq1, "job": v.obj},
     "stats": {"instance": _text(64), "last_seq": _seq0, "oldest_seq": _seq1, "published": _seq0,
               "overflows": _seq0, "clients": _seq0},
+    "calibration": {"flat_taken_s": _seq0},
     "error": {"reason": _text(_MAX_TEXT_CHARS)},
 }
 
@@ -280,6 +287,10 @@ class JobLinkServer:
         self._evicted_seq = 0  # the newest sequence number that has left the history
         self._published = 0
         self._overflows = 0
+        self.flat_taken_s = 0
+        """When the worker's scanner calibration took its flat field (s since 1970, UTC; 0: not recorded): sent
+        to every client first, and again when it changes, so the controller can raise the alarm for a stale
+        one."""
         self._clients: set[ServerConnection] = set()
         self._lt: LoopThread | None = None  # while serving
         self._server: Server | None = None
@@ -487,10 +498,15 @@ class JobLinkServer:
         """The only writer of jobs and stats to ``conn``: history after ``cursor``, then live jobs."""
         loop = asyncio.get_running_loop()
         next_beat = loop.time() + self.heartbeat_s
+        told_flat: int | None = None
         try:
             while True:
                 tick = self._tick
                 now = loop.time()
+                if told_flat != self.flat_taken_s:
+                    told_flat = int(self.flat_taken_s)
+                    await conn.send(_dumps({"v": VERSION, "type": "calibration", "flat_taken_s": told_flat}))
+                    continue
                 if now >= next_beat or self._overflows != told_overflows:
                     state = self._state()
                     told_overflows = state["overflows"]
@@ -545,6 +561,7 @@ class JobLinkClient:
         self.connections = 0  # successful handshakes
         self.last_refusal = ""
         self.server_stats: dict[str, Any] | None = None
+        self._flat_taken_s = 0
         self._jobs: deque[Job] = deque()
         self._last_seq = resume_after_seq
         self._instance: str | None = None
@@ -575,6 +592,12 @@ class JobLinkClient:
     def last_seq(self) -> int:
         """The newest sequence number received or counted as lost; a reconnect resumes after it."""
         return self._last_seq
+
+    @property
+    def flat_taken_s(self) -> int:
+        """The server's latest word on when its calibration took the flat field (0: not recorded, or no word
+        yet: a server older than the ``calibration`` message)."""
+        return self._flat_taken_s
 
     @property
     def connected(self) -> bool:
@@ -667,9 +690,11 @@ class JobLinkClient:
                     log.warning("job link: %s silent for %.1f s; reconnecting", self.url, silence_s)
                     return
                 try:
-                    msg = parse_link_message(raw, ("job", "stats", "error"), self.max_message_bytes)
+                    msg = parse_link_message(raw, ("job", "stats", "calibration", "error"), self.max_message_bytes)
                     if msg["type"] == "job":
                         await self._on_job(msg["seq"], job_from_dict(msg["job"]))
+                    elif msg["type"] == "calibration":
+                        self._flat_taken_s = int(msg["flat_taken_s"])
                     elif msg["type"] == "stats":
                         if msg["instance"] == self._instance:
                             self._on_counts(msg["instance"], msg["overflows"])

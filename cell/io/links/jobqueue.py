@@ -11,6 +11,7 @@ Header (little-endian, 128 bytes)::
     tail u64        jobs taken so far (consumer)
     overflows u64   jobs the producer could not enqueue because the ring was full (producer)
     producer pid u64 | producer heartbeat ns u64 | producer attaches u64 | consumer pid u64
+    flat taken s u64 when the producer's calibration took its flat field (s since 1970, UTC; 0: not recorded)
 
 Slot: ``seq u64`` (the job's number, 0 while being written) | ``crc32 u32`` of the payload | payload.
 
@@ -47,7 +48,7 @@ MAX_BATTERIES = 8  # per job in a slot; more are cut to the most confident eight
 
 _HEADER = struct.Struct("<8sIIII8Q")
 HEADER_BYTES = 128
-_H_HEAD, _H_TAIL, _H_OVERFLOWS, _H_PID, _H_BEAT, _H_ATTACHES, _H_CONSUMER = (24 + 8 * i for i in range(7))
+_H_HEAD, _H_TAIL, _H_OVERFLOWS, _H_PID, _H_BEAT, _H_ATTACHES, _H_CONSUMER, _H_FLAT = (24 + 8 * i for i in range(8))
 _SLOT_HEAD = struct.Struct("<QI4x")
 _JOB = struct.Struct("<qqdddddqqqII")  # id, device, cx, cy, length, width, angle, count, ns, window, n, n_total
 _BATTERY = struct.Struct("<B7xddddd")  # class index, cx, cy, length, width, confidence
@@ -163,6 +164,12 @@ class JobRing(segments.Segment):
         return self._get(_H_ATTACHES)
 
     @property
+    def flat_taken_s(self) -> int:
+        """When the producer's scanner calibration took its flat field (s since 1970, UTC; 0: not recorded,
+        or a producer that does not say)."""
+        return self._get(_H_FLAT)
+
+    @property
     def producer_pid(self) -> int:
         """The process id of the producer that attached last."""
         return self._get(_H_PID)
@@ -235,6 +242,10 @@ class JobProducer(JobRing):
     def beat(self, now_ns: int) -> None:
         """Say the producer is alive at ``now_ns``."""
         self._set(_H_BEAT, now_ns)
+
+    def set_flat_taken(self, unix_s: int) -> None:
+        """Say when this producer's calibration took its flat field (:attr:`flat_taken_s`; 0: unknown)."""
+        self._set(_H_FLAT, max(int(unix_s), 0))
 
     def history(self) -> list[tuple[int, Job]]:
         """The committed jobs still in the slots (the last ``capacity`` at most), oldest first, with their seq."""

@@ -87,11 +87,13 @@ class Event:
 @dataclass(frozen=True)
 class VisionStatus:
     """Whether the vision worker beats: alive, seconds since its last heartbeat (None before the first),
-    restarts by this run."""
+    restarts by this run; how old its scanner's flat field is (hours; None where its calibration does not
+    say)."""
 
     alive: bool
     silent_s: float | None
     restarts: int = dataclasses.field(metadata=_COUNT)
+    flat_age_h: float | None
 
 
 @dataclass(frozen=True)
