@@ -85,7 +85,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     if args.dataset_command == "make":
         return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching,
                             random_scanner_draw=args.random_scanner, variety=args.variety, workers=args.workers,
-                            empty_share=args.empty_share)
+                            empty_share=args.empty_share, raw=not args.no_raw)
     return kinds_command(cfg, args.out, args.seed)
 
 
@@ -572,6 +572,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "(decision 0025; the manifest records the draw)")
     p_make.add_argument("--workers", type=int, default=None, metavar="N",
                         help="processes that render the lines (default: one per CPU; the same dataset however many)")
+    p_make.add_argument("--no-raw", action="store_true",
+                        help="leave out raw/, the 16-bit counts of every window (training and evaluation read the "
+                             "8-bit images; the counts are about three quarters of the bytes)")
     p_make.set_defaults(func=_cmd_dataset)
     p_export = ds_sub.add_parser("export", help="write a dataset directory as COCO or YOLO, for a labelling tool "
                                                 "(decision 0020)")

@@ -7,7 +7,9 @@ acquisition, which runtime code must not do (DESIGN.md §2).
 line stream, calibrates the twin's detector (dark: the source off; flat: an empty belt), runs the
 acquisition, and writes for every window:
 
-* ``raw/NNNNN_he.png``, ``raw/NNNNN_te.png``: the 16-bit counts (16-bit PNG, lossless);
+* ``raw/NNNNN_he.png``, ``raw/NNNNN_te.png``: the 16-bit counts (16-bit PNG, lossless; ``--no-raw`` leaves
+  them out: nothing in training or evaluation reads them, and they are most of the time spent writing and
+  about three quarters of the bytes);
 * ``images/NNNNN.png``: the 8-bit composite as a 3-channel PNG (R = HE, G = TE, B = dual-energy ratio),
   which every image tool and training library reads;
 * ``masks/NNNNN.png``: 16-bit device-id mask (0 = belt);
@@ -125,7 +127,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
                  kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress,
                  blind: bool = False, touching: float = 0.0, variety: Variety | None = None,
-                 workers: int | None = None) -> DatasetSummary:
+                 workers: int | None = None, raw: bool = True) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
     both sorts); None draws from the default kinds, as before, and the manifest then has no ``kinds`` entry.
@@ -134,7 +136,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     devices upside down, loose cells), recorded in the manifest's ``variety``; None draws today's belt and
     writes no such entry. The manifest records the twin's detector and belt configuration (its physical
     effects). ``workers`` processes render the lines (None: one per CPU; the counts are the same however
-    many render them).
+    many render them). ``raw`` False writes no ``raw/`` counts (the manifest's ``raw`` says so).
 
     A seed reserved for the blind evaluation (:mod:`cell.vision_worker.blind`, decision 0019) raises
     :class:`~cell.vision_worker.blind.ReservedSeedError` before anything is written, unless ``blind`` (only
@@ -146,7 +148,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     if not blind:
         refuse_reserved(seed, "a development dataset")
     out = Path(out)
-    for sub in ("raw", "images", "masks", "labels"):
+    for sub in ("raw", "images", "masks", "labels") if raw else ("images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     scene = random_scene(seed, n_devices, Layout(touching_probability=touching), kinds=kinds, variety=variety)
     stream = make_stream(scene, cfg, seed, binned=True)
@@ -173,7 +175,8 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
         te, he = stream.render(first, min(block, n_lines - first))
         for k in range(len(te)):
             i = first + k
-            raw_rows[i] = (he[k], te[k])
+            if raw:
+                raw_rows[i] = (he[k], te[k])
             for w in acq.push(he[k], te[k], i, stream.encoder_count_of(i), 0):
                 windows.append(w)
         done = min(n_lines, first + block)
@@ -184,10 +187,9 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     for n, w in enumerate(windows):
         name = f"{n:05d}"
         rows = range(w.first_row, w.first_row + w.t_he.shape[0])
-        he16 = np.stack([raw_rows[r][0] for r in rows])
-        te16 = np.stack([raw_rows[r][1] for r in rows])
-        cv2.imwrite(str(out / "raw" / f"{name}_he.png"), he16)
-        cv2.imwrite(str(out / "raw" / f"{name}_te.png"), te16)
+        if raw:
+            cv2.imwrite(str(out / "raw" / f"{name}_he.png"), np.stack([raw_rows[r][0] for r in rows]))
+            cv2.imwrite(str(out / "raw" / f"{name}_te.png"), np.stack([raw_rows[r][1] for r in rows]))
         bgr = np.ascontiguousarray(w.image[..., ::-1])  # OpenCV writes BGR: R = HE, G = TE, B = ratio
         cv2.imwrite(str(out / "images" / f"{name}.png"), bgr)
         masks = scene.masks(w.first_row, w.t_he.shape[0], pitch, width, stream.fan)
@@ -224,6 +226,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     if variety is not None:
         extra["variety"] = asdict(variety)
     (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **extra, **summary.__dict__,
+                                                   "raw": raw,
                                                    "acquisition": acq.stats.__dict__,
                                                    "twin": {"detector": to_mapping(cfg.detector),
                                                             "belt": to_mapping(cfg.belt)}}))
@@ -259,7 +262,7 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
                  touching: float = 0.0, random_scanner_draw: bool = False, variety: bool = False,
-                 workers: int | None = None, empty_share: float | None = None) -> int:
+                 workers: int | None = None, empty_share: float | None = None, raw: bool = True) -> int:
     """`cell dataset make`: :func:`make_dataset` (``variety``: with everything of
     :meth:`cell.sim.xray.devices.Variety.harder` on, ``empty_share`` replacing its share of emptied battery
     devices among the battery-free draws: hard negatives), and one line of its figures; 2 for a reserved
@@ -277,7 +280,7 @@ def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequ
             cfg = random_scanner(cfg, np.random.default_rng([seed, 7]))
         harder = Variety.harder() if empty_share is None else replace(Variety.harder(), empty_share=empty_share)
         s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching,
-                         variety=harder if variety else None, workers=workers)
+                         variety=harder if variety else None, workers=workers, raw=raw)
     except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)
         return 2

@@ -113,7 +113,8 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
         print(f"lofo: {family}: training belt of {opts.train_devices} devices without it (seed {train_seed})",
               file=log)
         make_dataset(random_scanner(cfg, np.random.default_rng([train_seed, 7])), opts.train_devices, train_seed,
-                     here / "train", kinds=[x for x in others if x != LOOSE_CELL], variety=variety, progress=None)
+                     here / "train", kinds=[x for x in others if x != LOOSE_CELL], variety=variety, progress=None,
+                     raw=False)
     t_data = time.perf_counter() - t0
     if _trained(here / "det", opts.epochs):
         resumed.append("det")
@@ -127,7 +128,7 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
     else:
         make_dataset(random_scanner(cfg, np.random.default_rng([test_seed, 7])), opts.test_devices, test_seed,
                      here / "test", kinds=[family], variety=Variety(layout_variants=True, upside_down_share=0.5),
-                     progress=None)
+                     progress=None, raw=False)
     _, segmenter = load_shipped()
     det_path = here / "det" / "best.pt"
     m = evaluate_models(load_detector(det_path), segmenter, here / "test",

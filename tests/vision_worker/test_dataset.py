@@ -114,7 +114,8 @@ def test_dataset_make_variety_draws_the_harder_belt_and_records_it(tmp_path: Pat
     assert not build_parser().parse_args(["dataset", "make", "--out", "x"]).variety
 
 
-def test_a_dataset_rendered_on_two_processes_is_the_one_rendered_on_one(tmp_path: Path) -> None:
+def test_a_dataset_rendered_on_two_processes_is_the_one_rendered_on_one_and_without_raw_the_same_less_raw(
+        tmp_path: Path) -> None:
     import hashlib
 
     def digest(root: Path) -> dict[str, str]:
@@ -123,6 +124,8 @@ def test_a_dataset_rendered_on_two_processes_is_the_one_rendered_on_one(tmp_path
                 and p.name != "manifest.json"}
 
     make_dataset(CellConfig(), 3, 41, tmp_path / "one", progress=None, workers=1)
-    make_dataset(CellConfig(), 3, 41, tmp_path / "two", progress=None, workers=2)
+    make_dataset(CellConfig(), 3, 41, tmp_path / "two", progress=None, workers=2, raw=False)
     one, two = digest(tmp_path / "one"), digest(tmp_path / "two")
-    assert len(one) > 10 and one == two
+    assert len(one) > 10 and {k: v for k, v in one.items() if not k.startswith("raw/")} == two
+    assert any(k.startswith("raw/") for k in one) and not (tmp_path / "two" / "raw").exists()
+    assert json.loads((tmp_path / "two" / "manifest.json").read_text())["raw"] is False
