@@ -82,6 +82,8 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, 
         fig = figures(store, run_id)
         picked_t = sorted(int(r[0]) for r in store.query(
             "SELECT t_ns FROM job_ends WHERE run_id = ? AND outcome = 'picked'", [run_id]))
+        alarms = [{"t_s": round(int(t) * 1e-9, 3), "alarm": a, "event": e, "detail": d} for t, a, e, d in store.query(
+            "SELECT t_ns, alarm, event, detail FROM alarm_events WHERE run_id = ? ORDER BY t_ns", [run_id])]
     finally:
         store.close()
     ppm = None
@@ -112,6 +114,7 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, 
         "missed_devices": missed_devices,
         "jobs": len(jobs),
         "job_overflows": result["overflows"],
+        "alarms": alarms,  # every raise, clear and acknowledgement of the run, from the ledger
         "controller": {"counters": result["counters"], "final_state": result["final_state"],
                        "fault": result["fault"], "time": result.get("time", [])},
         "vision": {k: vision.get(k) for k in ("worker", "fusion", "acquisition")},
@@ -223,6 +226,8 @@ def format_report(report: dict[str, Any]) -> str:
     if report.get("cpu_share"):
         lines.append("CPU (share of one core)      " + ", ".join(
             f"{name} {100 * share:.0f} %" for name, share in report["cpu_share"].items()))
+    for a in report.get("alarms", []):
+        lines.append(f"alarm {a['event']:<22} {a['alarm']} at {a['t_s']:.1f} s: {a['detail']}")
     if c.get("operator_resets"):
         lines.append(f"faults reset by the simulated operator: {len(c['operator_resets'])} "
                      f"({'; '.join(sorted(set(c['operator_resets'])))})")

@@ -3,6 +3,7 @@ twin, the vision worker process and the controller — every battery device remo
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from cell.cli import main
 from cell.config import CellConfig
 from cell.ledger import open_store
 from cell.ledger.store import rows_of
+from cell.run.report import format_report
 from cell.run.sim import run_sim
 from cell.run.twin import SimOptions
 from cell.sim.ethercat.netns import can_make_networks
@@ -31,6 +33,7 @@ def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_ba
     assert report["battery_devices"] >= 4
     assert report["removed"] == report["battery_devices"], report["missed_devices"]
     assert report["false_picks"] == 0
+    assert report["alarms"] == []  # a clean run raises none
     assert report["grip_error_rms_mm"] is not None and report["grip_error_rms_mm"] < 10.0
     assert report["tracking_error_rms_mm"] < 5.0
     on_disk = json.loads((tmp_path / "run" / "report.json").read_text())
@@ -57,16 +60,21 @@ def test_a_lockstep_run_through_the_emulated_network_and_mujoco_removes_every_ba
 
 
 @pytest.mark.timeout(600)
-def test_without_a_network_the_same_cell_runs_behind_the_fake_bus_and_says_so(tmp_path: Path, onnx_cache: None
-                                                                                ) -> None:
+def test_without_a_network_the_same_cell_runs_behind_the_fake_bus_says_so_and_reports_its_alarms(
+        tmp_path: Path, onnx_cache: None) -> None:
     import io
 
     log = io.StringIO()
     opts = SimOptions(devices=4, seed=3, lockstep=True, out=str(tmp_path / "run"), progress=False, hmi=False,
                       network=False)
-    report = run_sim(CellConfig(), opts, log=log)
+    base = CellConfig()  # a twin whose flat field is 30 h old (it does not drift: the images are the same)
+    cfg = dataclasses.replace(base, detector=dataclasses.replace(base.detector, flat_field_age_h=30.0))
+    report = run_sim(cfg, opts, log=log)
     assert report["run"]["transport"] == "fake bus"
     assert "in-process fake bus" in log.getvalue()
     assert report["devices"] == 4
     assert report["removed"] == report["battery_devices"] > 0
     assert report["false_picks"] == 0
+    # the worker said how old its flat field is; the controller raised the alarm, and the report lists it
+    assert [(a["alarm"], a["event"]) for a in report["alarms"]] == [("calibration stale", "raised")]
+    assert "alarm raised                 calibration stale at" in format_report(report)
