@@ -11,6 +11,8 @@ under ``Objects/Cell`` (namespace :data:`NAMESPACE`):
 - ``Status``: ``CellState``, ``Fault``, ``BeltSpeed_mm_s``, ``Vacuum``, ``Connected`` (False while the
   controller cannot be reached: then ``StateCurrent`` is 0, Undefined);
 - ``Counters``: ``JobsSeen``, ``Picked``, ``Missed``, ``QueueOverflows`` (UInt64), ``MissedByReason`` (JSON);
+- ``Vision``: ``Watched`` (whether the controller watches a vision worker), ``Alive``, ``Restarts``
+  (UInt32), ``FlatFieldAge_h`` (Double: how old the worker's flat field is, −1 where it does not say);
 - ``Alarms``: ``Active`` (one text per listed alarm), ``Unacknowledged``; the method ``AcknowledgeAlarms``;
 - ``LastDevices``: the last jobs' ends as texts;
 - ``Robots``: one object per robot of the line (``Robot1`` upstream …), each with ``State``, ``Fault``,
@@ -142,6 +144,11 @@ class Gateway:
         await var(status, "BeltSpeed_mm_s", 0.0, ua.VariantType.Double)
         await var(status, "Vacuum", False, ua.VariantType.Boolean)
         await var(status, "Connected", False, ua.VariantType.Boolean)
+        vision = await cell.add_object(idx, "Vision")
+        await var(vision, "Watched", False, ua.VariantType.Boolean)
+        await var(vision, "Alive", False, ua.VariantType.Boolean)
+        await var(vision, "Restarts", 0, ua.VariantType.UInt32)
+        await var(vision, "FlatFieldAge_h", -1.0, ua.VariantType.Double)
         counters = await cell.add_object(idx, "Counters")
         for name in ("JobsSeen", "Picked", "Missed", "QueueOverflows"):
             await var(counters, name, 0, ua.VariantType.UInt64)
@@ -226,6 +233,12 @@ class Gateway:
             "LastDevices": ([f"job {e.job} device {e.device} {e.outcome}" + (f": {e.reason}" if e.reason else "")
                              for e in s.recent], ua.VariantType.String),
         }
+        v = s.vision
+        values.update({"Watched": (v is not None, ua.VariantType.Boolean),
+                       "Alive": (v is not None and v.alive, ua.VariantType.Boolean),
+                       "Restarts": (v.restarts if v is not None else 0, ua.VariantType.UInt32),
+                       "FlatFieldAge_h": (float(v.flat_age_h) if v is not None and v.flat_age_h is not None else -1.0,
+                                          ua.VariantType.Double)})
         for k, r in enumerate(s.robots):
             key = f"Robot{k + 1}."
             if key + "State" not in n:
