@@ -504,6 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="detector, segmenter: where to train (default: a GPU where torch sees one); "
                               "`torchrun --nproc_per_node N $(which cell) train ...` trains on N processes "
                               "(N GPUs, or N CPU processes), the same command")
+    p_train.add_argument("--resume", action="store_true",
+                         help="detector, segmenter: go on from the last finished epoch of a run stopped in --out "
+                              "(its resume.pt), with the same data and options; it ends as the run would have")
     p_train.set_defaults(func=_cmd_train)
 
     p_eval = sub.add_parser("eval", help="the models on a held-out set from the twin (Table I and device level)")

@@ -40,6 +40,7 @@ class TrainOptions:
     stem: str | None = None
     channels: int | None = None  # detector: window channels it reads (2: HE, TE; 3: and the ratio)
     device: str | None = None  # "cpu" or "cuda"; None: a GPU where there is one
+    resume: bool = False  # detector, segmenter: go on from --out's resume.pt
 
 
 @contextmanager
@@ -108,11 +109,14 @@ def _train(opts: TrainOptions) -> int:
                       patience=opts.patience, seed=opts.seed, max_images=opts.max_images,
                       threads=opts.threads, lr=2e-3 if opts.lr is None else opts.lr,
                       repeat_threshold=opts.repeat_threshold, init=opts.init, stem=opts.stem, channels=opts.channels,
-                      small_box_cells=opts.small_box_cells, device=opts.device)
+                      small_box_cells=opts.small_box_cells, device=opts.device, resume=opts.resume)
     fn = train_detector if opts.model == "detector" else train_segmenter
     where = placement(opts.device)  # under torchrun: joins the process group (distributed.py)
     try:
         result = fn(opts.data[0] if len(opts.data) == 1 else opts.data, opts.out, cfg)
+    except ValueError as exc:  # a resume that cannot go on (no resume.pt, another recipe): said, not a traceback
+        print(f"cell train {opts.model}: {exc}", file=sys.stderr)
+        return 2
     finally:
         close(where)
     if where.main:

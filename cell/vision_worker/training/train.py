@@ -8,7 +8,11 @@ stop early after ``patience`` epochs without a better val loss, and write to ``o
 * ``last.pt``, ``best.pt``: checkpoints (``model``: state dict, ``config``: the model's config, ``epoch``), which
   :mod:`cell.vision_worker.models.checkpoint` loads;
 * ``manifest.json``: the training config, the dataset (directory, seed, windows), the code version
-  (``git rev-parse HEAD``, with ``dirty``), torch's version, the per-epoch history and the best val loss.
+  (``git rev-parse HEAD``, with ``dirty``), torch's version, the per-epoch history and the best val loss;
+* ``resume.pt``: what ``resume`` needs to go on after the last finished epoch of a run that was stopped
+  (the optimizer, the learning-rate schedule, both random generators, the history), written every epoch.
+  A resumed run ends where the run would have ended had it never stopped: the same weights, bit for bit,
+  where the thread count is the same.
 
 The paper's recipe is the default (150 epochs, batch 10, patience 20); ``epochs``, ``crop``, ``scale`` and
 ``max_images`` shrink it. Two options beyond it, off by default: ``repeat_threshold`` samples windows by
@@ -26,6 +30,7 @@ device-disjoint and two directories made with different seeds hold different dev
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -79,6 +84,11 @@ class TrainConfig:
     # the init's, or 3
     stem: str | None = None  # detector stem ("area", "patch"); None: the init's, or "area" (an area init with
     # "patch" becomes a patch-stem model that starts computing what the init does: detector.patch_from_area)
+    resume: bool = False  # go on from ``out``'s resume.pt (the same recipe and windows), not from epoch 1
+
+
+RESUME_FREE = ("resume", "threads", "device")
+"""TrainConfig fields a resumed run may change (the rest, with the windows, must be the stopped run's)."""
 
 
 SMALL_BOX_PX = 32.0
@@ -268,7 +278,23 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
         data_info["repeat_factors"] = {"windows_repeated": int(np.count_nonzero(rf > 1.0)),
                                        "max": float(rf.max()), "windows_per_epoch": per_epoch}
     result = TrainResult(str(out), 0, 0, best, 0.0)
-    for epoch in range(1, cfg.epochs + 1):
+    key = _resume_key(cfg, tr, va)
+    first, before_s, resumed = 1, 0.0, []
+    if cfg.resume:
+        saved = _resume_state(out, key)
+        unwrap(model).load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        sched.load_state_dict(saved["scheduler"])
+        rng.bit_generator.state = saved["numpy_rng"]
+        torch.set_rng_state(saved["torch_rng"])
+        best, best_epoch, history = saved["best"], saved["best_epoch"], saved["history"]
+        first, before_s = saved["epoch"] + 1, float(saved["seconds"])
+        resumed = [*saved["resumed"], saved["epoch"]]
+        if saved["epoch"] >= cfg.epochs or saved["epoch"] - best_epoch >= cfg.patience:
+            val_parts = [list(v.names if len(va) else t.names) for t, v in parts]
+            return TrainResult(str(out), len(history), best_epoch, best, before_s, history,
+                               list(va.names if len(va) else tr.names), val_parts)
+    for epoch in range(first, cfg.epochs + 1):
         t0 = time.perf_counter()
         model.train()
         if rf is None:
@@ -307,18 +333,47 @@ def _fit(kind: str, model: nn.Module, step_loss: Callable[[nn.Module, Tensor, li
             sys.stderr.write(f"{kind} epoch {epoch}: train {history[-1]['train_loss']:.4f} val {val_loss:.4f} "
                              f"({seconds:.1f} s)\n")
         val_parts = [list(v.names if len(va) else t.names) for t, v in parts]
-        result = TrainResult(str(out), len(history), best_epoch, best, time.perf_counter() - t_start, history,
-                             list(va.names if len(va) else tr.names), val_parts)
+        result = TrainResult(str(out), len(history), best_epoch, best, before_s + time.perf_counter() - t_start,
+                             history, list(va.names if len(va) else tr.names), val_parts)
         manifest = {"kind": kind, "config": asdict(cfg), "model_config": model_cfg, "data": data_info,
                     "code_version": version, "torch": torch.__version__, "epochs_run": result.epochs_run,
                     "best_epoch": best_epoch,
                     "metrics": {"best_val_loss": best, "last_train_loss": history[-1]["train_loss"]},
-                    "seconds": result.seconds, "history": history, "placement": where.describe()}
-        if where.main:  # every epoch: a killed run has one
+                    "seconds": result.seconds, "history": history, "placement": where.describe(),
+                    **({"resumed_after_epochs": resumed} if resumed else {})}
+        if where.main:  # every epoch: a killed run has one, and can go on from it
             (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
+            torch.save({"key": key, "epoch": epoch, "model": state, "optimizer": opt.state_dict(),
+                        "scheduler": sched.state_dict(), "numpy_rng": rng.bit_generator.state,
+                        "torch_rng": torch.get_rng_state(), "best": best, "best_epoch": best_epoch,
+                        "history": history, "seconds": result.seconds, "resumed": resumed}, out / "resume.tmp")
+            os.replace(out / "resume.tmp", out / "resume.pt")  # a run killed while writing keeps the one before
         if epoch - best_epoch >= cfg.patience:
             break
     return result
+
+
+def _resume_key(cfg: TrainConfig, tr: Windows, va: Windows) -> str:
+    """What a resumed run must share with the stopped one: the recipe (less :data:`RESUME_FREE`) and the
+    names of its training and validation windows (so a dataset converted afresh from COCO still matches)."""
+    recipe = {k: v for k, v in asdict(cfg).items() if k not in RESUME_FREE}
+    text = json.dumps([recipe, list(tr.names), list(va.names)], sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _resume_state(out: Path, key: str) -> dict[str, Any]:
+    """``out``'s resume.pt, or ValueError saying why a run cannot go on from it."""
+    path = out / "resume.pt"
+    if not path.exists():
+        raise ValueError(f"{out}: no resume.pt to go on from (a run writes one after each epoch)")
+    try:
+        saved: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a file cut short or not torch's: say which, do not start over silently
+        raise ValueError(f"{path}: unreadable ({exc})") from exc
+    if saved.get("key") != key:
+        raise ValueError(f"{path}: another recipe or other windows than this run's; a run resumes with the "
+                         f"same data and options (only {', '.join(RESUME_FREE[1:])} may change)")
+    return saved
 
 
 @torch.no_grad()
