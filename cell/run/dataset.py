@@ -163,33 +163,22 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
                             "categories": [{"id": k, "name": c} for k, c in enumerate(BATTERY_CLASSES)]}
     split: dict[str, list[str]] = {"train": [], "val": []}
     block = 512
-    windows: list[Window] = []
+    sheet: list[Window] = []  # the first windows, for the contact sheet
     raw_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    done = 0
-    n_workers = workers if workers is not None else (os.cpu_count() or 1)
-    if n_workers > 1:  # every core renders its share of the blocks at once (the same counts: stream docstring)
-        if progress:
-            progress(0, n_lines, f"rendering on {n_workers} processes")
-        stream.prerender(n_lines, n_workers)
-    for first in range(0, n_lines, block):
-        te, he = stream.render(first, min(block, n_lines - first))
-        for k in range(len(te)):
-            i = first + k
-            if raw:
-                raw_rows[i] = (he[k], te[k])
-            for w in acq.push(he[k], te[k], i, stream.encoder_count_of(i), 0):
-                windows.append(w)
-        done = min(n_lines, first + block)
-        if progress:
-            progress(done, n_lines, "rendering")
     width = stream.n_pixels
-    labelled = 0
-    for n, w in enumerate(windows):
-        name = f"{n:05d}"
+    written = labelled = 0
+
+    def write(w: Window) -> None:
+        """Window number ``written``, its mask, labels and raw counts, to disk as soon as it is made: a long
+        belt's windows are never all held at once (a 400-device belt's were 11 GB)."""
+        nonlocal written, labelled
+        n, name = written, f"{written:05d}"
         rows = range(w.first_row, w.first_row + w.t_he.shape[0])
         if raw:
             cv2.imwrite(str(out / "raw" / f"{name}_he.png"), np.stack([raw_rows[r][0] for r in rows]))
             cv2.imwrite(str(out / "raw" / f"{name}_te.png"), np.stack([raw_rows[r][1] for r in rows]))
+            for r in [r for r in raw_rows if r < w.first_row]:  # windows come in order: no later one starts before
+                del raw_rows[r]
         bgr = np.ascontiguousarray(w.image[..., ::-1])  # OpenCV writes BGR: R = HE, G = TE, B = ratio
         cv2.imwrite(str(out / "images" / f"{name}.png"), bgr)
         masks = scene.masks(w.first_row, w.t_he.shape[0], pitch, width, stream.fan)
@@ -211,14 +200,31 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
                                         "iscrowd": 0, "device_id": dev})
         shown = {int(d) - 1 for d in np.unique(mask) if d}
         split["val" if shown & val_devices else "train"].append(name)
+        if len(sheet) < 12:
+            sheet.append(w)
+        written += 1
+
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    if n_workers > 1:  # every core renders its share of the blocks at once (the same counts: stream docstring)
         if progress:
-            progress(n + 1, len(windows), "writing")
+            progress(0, n_lines, f"rendering on {n_workers} processes")
+        stream.prerender(n_lines, n_workers)
+    for first in range(0, n_lines, block):
+        te, he = stream.render(first, min(block, n_lines - first))
+        for k in range(len(te)):
+            i = first + k
+            if raw:
+                raw_rows[i] = (he[k], te[k])
+            for w in acq.push(he[k], te[k], i, stream.encoder_count_of(i), 0):
+                write(w)
+        if progress:
+            progress(min(n_lines, first + block), n_lines, f"rendering and writing ({written} windows)")
     (out / "coco.json").write_text(json.dumps(coco))
     (out / "devices.json").write_text(json.dumps([{"device_id": d.device_id, "mask_value": d.device_id + 1,
                                                    "kind": d.kind, "contains_battery": d.contains_battery}
                                                   for d in truth]))
     (out / "split.json").write_text(json.dumps({**split, "val_devices": sorted(val_devices)}))
-    summary = DatasetSummary(len(windows), len(truth), sum(d.contains_battery for d in truth), labelled,
+    summary = DatasetSummary(written, len(truth), sum(d.contains_battery for d in truth), labelled,
                              len(split["train"]), len(split["val"]), str(out))
     extra: dict[str, Any] = {} if kinds is None else {"kinds": list(kinds)}
     if touching:
@@ -230,7 +236,7 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
                                                    "acquisition": acq.stats.__dict__,
                                                    "twin": {"detector": to_mapping(cfg.detector),
                                                             "belt": to_mapping(cfg.belt)}}))
-    contact_sheet(out, windows[:12], truth, pitch, width)
+    contact_sheet(out, sheet, truth, pitch, width)
     return summary
 
 
