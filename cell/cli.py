@@ -448,7 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "(the source off), open (the empty belt), wedge (the step wedge)")
     p_rec.add_argument("--count", type=int, default=512, help="--scene dark|open: lines (512)")
     p_rec.add_argument("--plate", help="--scene wedge: the plate built as this certificate says (JSON: plate, "
-                                       "steps as measured); default: the nominal plate")
+                                       "steps as measured, materials as certified); default: the nominal plate")
     p_rec.set_defaults(func=_cmd_record)
 
     p_cal = sub.add_parser("calibrate", help="calibrate the scanner from its own lines, one step at a time: "

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import math
@@ -79,7 +80,7 @@ def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_s
     calibration scene of :mod:`cell.run.wedge`; the wedge built as the certificate ``plate`` says, if
     given), and one line saying what it wrote; 2 for a seed reserved for the blind evaluation or a file that
     is no plate's certificate (said on stderr)."""
-    from cell.io.links.wedge import WEDGE_STEPS, load_plate
+    from cell.io.links.wedge import NOMINAL_PLATE, load_plate
     from cell.vision_worker.blind import refusal
 
     why = refusal(seed, "cell record")
@@ -88,11 +89,10 @@ def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_s
         return 2
     if scene != "belt":
         try:
-            steps = load_plate(plate)[1] if plate else WEDGE_STEPS
+            n = record_calibration_scan(cfg, out, seed, scene, count, load_plate(plate) if plate else NOMINAL_PLATE)
         except ValueError as exc:
             print(f"cell record: {exc}", file=sys.stderr)
             return 2
-        n = record_calibration_scan(cfg, out, seed, scene, count, steps)
         print(f"{n} lines of the twin scanner (seed {seed}) over the {scene} scene -> {out}")
         return 0
     r = record_twin(cfg, out, devices, seed, battery_share)
@@ -101,18 +101,21 @@ def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_s
 
 
 def record_calibration_scan(cfg: CellConfig, out: str | Path, seed: int, scene: str, count: int = 512,
-                            steps: Any = None) -> int:
+                            plate: Any = None) -> int:
     """Write the twin scanner's lines over a calibration ``scene`` (dark, open, wedge:
-    :func:`cell.run.wedge.calibration_lines`; the wedge built with ``steps``, None: nominal) to ``out``, with
-    no calibration beside them (what ``cell calibrate`` makes of them); the number of lines."""
+    :func:`cell.run.wedge.calibration_lines`; the wedge ``plate`` as built, None: the nominal plate) to
+    ``out``, with no calibration beside them (what ``cell calibrate`` makes of them); the number of lines.
+    ValueError (before anything is written) for a certified formula the physics cannot read."""
     from cell.io.links.linefile import LineFileWriter
     from cell.run.wedge import calibration_lines
 
     pixels = cfg.detector.binned_pixels
     meta = {"source": "twin", "seed": seed, "scene": scene, "detector_id": f"twin-{seed}",
             "pitch_mm": cfg.detector.binned_pixel_mm, "counts_per_mm": cfg.belt.encoder_counts_per_mm}
+    lines = calibration_lines(cfg, seed, scene, count, **({} if plate is None else {"plate": plate}))
+    first = next(lines, None)  # the plate's materials are checked here, before the file is opened
     with LineFileWriter(out, pixels, meta) as w:
-        for line in calibration_lines(cfg, seed, scene, count, **({} if steps is None else {"steps": steps})):
+        for line in itertools.chain(() if first is None else (first,), lines):
             w.write(line)
         return w.lines
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from cell.config.schema import CellConfig, DetectorConfig
 from cell.io.links.lines import Line
-from cell.io.links.wedge import WEDGE_STEPS, Steps
+from cell.io.links.wedge import NOMINAL_PLATE, WEDGE_MATERIALS, WEDGE_STEPS, Plate, Steps
 
 SCENES = ("dark", "open", "wedge")
 REFERENCE_SEED = 0  # the reference scanner's pixels (its reading averages over them: near any seed's)
@@ -35,19 +35,21 @@ def at_flat(cfg: CellConfig) -> CellConfig:
     return replace(cfg, detector=replace(cfg.detector, flat_field_age_h=0.0))
 
 
-def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512, *, steps: Steps = WEDGE_STEPS
+def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512, *, plate: Plate = NOMINAL_PLATE
                       ) -> Iterator[Line]:
     """The twin scanner of ``cfg`` (pixels drawn from ``seed``) over ``scene``: ``dark`` (the source off,
     ``lines`` lines), ``open`` (the empty belt, ``lines`` lines) or ``wedge`` (the wedge lengthwise on the
-    belt under the beam's centre, with open belt before and after it, as long as it takes; a plate built
-    with ``steps``, nominal by default)."""
+    belt under the beam's centre, with open belt before and after it, as long as it takes; ``plate`` as
+    built: its steps and its certified materials, nominal by default). ValueError for another scene or a
+    certified formula the physics cannot read."""
     from cell.io.links.wedge import wedge_layout
     from cell.sim.xray.scene import Scene
     from cell.sim.xray.stream import scene_lines
-    from cell.sim.xray.wedge import wedge_scene
+    from cell.sim.xray.wedge import plate_library, wedge_scene
 
     if scene not in SCENES:
         raise ValueError(f"no calibration scene {scene!r}: {', '.join(SCENES)}")
+    library = plate_library(plate)  # before the first line: a bad certificate is refused at once
     cfg = at_flat(cfg)
     pixels = cfg.detector.binned_pixels
     if scene == "dark":
@@ -65,7 +67,8 @@ def calibration_lines(cfg: CellConfig, seed: int, scene: str, lines: int = 512, 
             yield line
         return
     yield from scene_lines(wedge_scene(cfg.belt.width_mm, cfg.detector.beam_centre_mm,
-                                       layout=wedge_layout(cfg.belt.width_mm), steps=steps), cfg, seed)
+                                       layout=wedge_layout(cfg.belt.width_mm), steps=plate.steps), cfg, seed,
+                           library=library)
 
 
 def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
@@ -91,37 +94,40 @@ def calibrate_twin(cfg: CellConfig, seed: int, lines: int = 256) -> Any:
     return replace(cal, material=material)
 
 
-def scan_twin_wedge(cfg: CellConfig, seed: int, cal: Any, steps: Steps = WEDGE_STEPS) -> Any:
-    """The wedge (built with ``steps``) as the twin scanner of ``cfg`` (pixels from ``seed``, calibrated by
+def scan_twin_wedge(cfg: CellConfig, seed: int, cal: Any, plate: Plate = NOMINAL_PLATE) -> Any:
+    """The wedge (``plate`` as built) as the twin scanner of ``cfg`` (pixels from ``seed``, calibrated by
     ``cal``, its material map not applied) reads it: a :class:`cell.vision_worker.wedge.WedgeReading`."""
     from cell.io.links.scanner import FanBeam
     from cell.io.links.wedge import wedge_layout
     from cell.vision_worker.wedge import read_counts
 
-    lines = list(calibration_lines(cfg, seed, "wedge", steps=steps))
+    lines = list(calibration_lines(cfg, seed, "wedge", plate=plate))
     he, te = np.stack([x.he for x in lines]), np.stack([x.te for x in lines])
     return read_counts(he, te, replace(cal, material=None), cfg.detector.binned_pixel_mm,
                        FanBeam.from_config(cfg.detector), wedge_layout(cfg.belt.width_mm))
 
 
-def reference_reading(steps: Steps = WEDGE_STEPS, plate: str | None = None) -> dict[str, Any]:
+def reference_reading(plate: Plate = NOMINAL_PLATE) -> dict[str, Any]:
     """The reference scanner (``[detector]``'s defaults, the rest of the configuration's defaults) reading
-    the wedge, as the shipped file holds it; for a plate built with ``steps`` (its certificate's, serial
-    ``plate``), the reading ``cell calibrate wedge --reference`` takes for that plate."""
+    the wedge, as the shipped file holds it; for another plate (its certificate's steps and materials), the
+    reading ``cell calibrate wedge --reference`` takes for that plate."""
     from cell.io.links.wedge import WEDGE_LAYOUT
     from cell.vision_worker.material import REFERENCE_FIELDS
 
     cfg = CellConfig()
     cal = calibrate_twin(cfg, REFERENCE_SEED)
-    r = scan_twin_wedge(cfg, REFERENCE_SEED, cal, steps)
+    r = scan_twin_wedge(cfg, REFERENCE_SEED, cal, plate)
     d = DetectorConfig()
     scanner: dict[str, Any] = {f: getattr(d, f) for f in REFERENCE_FIELDS}
     return {"about": "ln T_HE and ln T_TE of each step of cell.io.links.wedge's step wedge as the reference "
                      "scanner reads it (cell calibrate wedge maps a scanner onto these; decision 0038)",
             "made_by": "python -m cell.run.wedge",
             "scanner": {**scanner, "twin_seed": REFERENCE_SEED},
-            **({} if plate is None else {"plate": plate}),
-            "layout": asdict(WEDGE_LAYOUT), "steps": [list(map(list, s)) for s in steps],
+            **({} if plate.serial is None else {"plate": plate.serial}),
+            **({} if not plate.materials else {"materials": {m.name: {"mass_percent": dict(m.mass_percent),
+                                                                      "density_g_cm3": m.density_g_cm3}
+                                                             for m in plate.materials}}),
+            "layout": asdict(WEDGE_LAYOUT), "steps": [list(map(list, s)) for s in plate.steps],
             "log_he": [round(v, 6) for v in r.log_he], "log_te": [round(v, 6) for v in r.log_te],
             "disorder": r.disorder}
 
@@ -176,11 +182,11 @@ def plate_as_built(tolerance: dict[str, float], seed: int) -> Steps:
                        for m, mm in step) for step in WEDGE_STEPS)
 
 
-def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None, steps: Steps = WEDGE_STEPS
+def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None, plate: Plate = NOMINAL_PLATE
                ) -> list[dict[str, Any]]:
     """For each of :data:`OTHER_SCANNERS` moved from ``cfg`` and each twin seed: the twin calibrated as a
-    plant is (its scan of the wedge built with ``steps``, the map fitted on the shipped reading and, for a
-    plate off the nominal one, on that plate's own reading) and the largest error on :data:`HELD_OUT_STEPS`
+    plant is (its scan of ``plate`` as built, the map fitted on the shipped reading and, for a plate off the
+    nominal one, on that plate's own reading) and the largest error on :data:`HELD_OUT_STEPS`
     against the reference scanner's physics, in levels of the 8-bit map, as measured and mapped; a line each
     on ``log``."""
     from cell.vision_worker.acquisition import T_8BIT
@@ -190,8 +196,8 @@ def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None, steps: 
     levels = 255.0 / -math.log(T_8BIT)
     rh, rt = physics_logs(CellConfig(), HELD_OUT_STEPS)
     references = {"shipped": reference_wedge()}
-    if steps != WEDGE_STEPS:
-        doc = reference_reading(steps)
+    if plate.steps != WEDGE_STEPS or plate.materials:
+        doc = reference_reading(plate)
         references["plate"] = (np.asarray(doc["log_he"]), np.asarray(doc["log_te"]))
     rows = []
     for moved in OTHER_SCANNERS:
@@ -199,7 +205,7 @@ def check_maps(cfg: CellConfig, seeds: tuple[int, ...], log: Any = None, steps: 
         oh, ot = physics_logs(other, HELD_OUT_STEPS)
         raw = float(max(np.abs(oh - rh).max(), np.abs(ot - rt).max()) * levels)
         for seed in seeds:
-            reading = scan_twin_wedge(at_flat(other), seed, calibrate_twin(other, seed), steps)
+            reading = scan_twin_wedge(at_flat(other), seed, calibrate_twin(other, seed), plate)
             row: dict[str, Any] = {"moved": moved, "seed": seed, "raw_levels": raw}
             for name, ref in references.items():
                 m, residual = fit_to_reference(reading, ref)
@@ -220,13 +226,15 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
 
     from cell.io.links.wedge import load_plate
+    from cell.sim.xray.wedge import plate_library
     from cell.vision_worker.models.shipped import REFERENCE_WEDGE
 
     p = argparse.ArgumentParser(prog="python -m cell.run.wedge")
     p.add_argument("path", nargs="?", help="where the reference reading goes (default: the shipped file), or "
                                            "`check`")
-    p.add_argument("--plate", help="a plate's certificate (JSON: plate, steps as measured): the reference "
-                                   "reading of that plate, for `cell calibrate wedge --reference`")
+    p.add_argument("--plate", help="a plate's certificate (JSON: plate, steps as measured, materials as "
+                                   "certified): the reference reading of that plate, for `cell calibrate wedge "
+                                   "--reference`; with check, the plate the twin scanners scan")
     p.add_argument("--belt-width-mm", type=float, default=800.0, help="check: the belt (and detector) width")
     p.add_argument("--fan-beam", action="store_true", help="check: the scanners have a fan beam")
     p.add_argument("--seeds", default="1,7", help="check: the twin seeds of the scanners' pixels")
@@ -234,24 +242,24 @@ def main(argv: list[str] | None = None) -> int:
                                        "aluminium and steel (e.g. 0.03,0.045,0.08), drawn from --plate-seed")
     p.add_argument("--plate-seed", type=int, default=1, help="check --tolerance: the draw of the plate")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    if args.path == "check":
-        cfg = of_width(CellConfig(), args.belt_width_mm, fan_beam=args.fan_beam)
-        steps = WEDGE_STEPS
-        if args.tolerance:
-            sigma = [float(x) for x in args.tolerance.split(",")]
-            steps = plate_as_built(dict(zip(("abs_pc", "aluminium", "steel"), sigma, strict=True)), args.plate_seed)
-        check_maps(cfg, tuple(int(x) for x in args.seeds.split(",")), sys.stdout, steps)
-        return 0
+    plate = NOMINAL_PLATE
     if args.plate:
-        if not args.path:
-            p.error("--plate: give the path its reference reading goes to (the shipped one is the nominal plate's)")
         try:
-            serial, steps = load_plate(args.plate)
+            plate = load_plate(args.plate)
+            plate_library(plate)
         except ValueError as exc:
             p.error(str(exc))
-        doc = reference_reading(steps, serial)
-    else:
-        doc = reference_reading()
+    if args.path == "check":
+        cfg = of_width(CellConfig(), args.belt_width_mm, fan_beam=args.fan_beam)
+        if args.tolerance:
+            sigma = [float(x) for x in args.tolerance.split(",")]
+            plate = replace(plate, serial=plate.serial or "as built", steps=plate_as_built(
+                dict(zip(WEDGE_MATERIALS, sigma, strict=True)), args.plate_seed))
+        check_maps(cfg, tuple(int(x) for x in args.seeds.split(",")), sys.stdout, plate)
+        return 0
+    if args.plate and not args.path:
+        p.error("--plate: give the path its reference reading goes to (the shipped one is the nominal plate's)")
+    doc = reference_reading(plate)
     path = Path(args.path) if args.path else REFERENCE_WEDGE
     path.write_text(json.dumps(doc, indent=1) + "\n")
     he = np.asarray(doc["log_he"])

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from cell.config import CellConfig
-from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS
+from cell.io.links.wedge import NOMINAL_PLATE, WEDGE_LAYOUT, WEDGE_STEPS, Plate
 from cell.run.calibrate import CalibrateOptions, calibrate_command, calibrate_step
 from cell.run.vision import record_calibration_scan
 from cell.vision_worker.acquisition import Calibration
@@ -278,3 +278,88 @@ def test_a_plate_built_off_its_nominal_thicknesses_calibrates_on_the_reading_of_
     cert.write_text(json.dumps({"plate": "W-0003", "steps": bad}))
     assert record_command(other, str(tmp_path / "x.lines"), 0, 11, 0.7, "wedge", 256, str(cert)) == 2
     assert "step 7" in capsys.readouterr().err
+
+
+CERTIFIED = {  # a plate of polycarbonate, 6061 alloy and S235-like steel (decision 0038, "Left")
+    "abs_pc": {"mass_percent": {"C16H14O3": 100.0}, "density_g_cm3": 1.20},
+    "aluminium": {"mass_percent": {"Al": 97.2, "Mg": 1.0, "Si": 0.6, "Fe": 0.5, "Cu": 0.28, "Cr": 0.2, "Zn": 0.15,
+                                   "Mn": 0.1}, "density_g_cm3": 2.70},
+    "steel": {"mass_percent": {"Fe": 98.3, "Mn": 1.4, "C": 0.17, "Si": 0.13}, "density_g_cm3": 7.85},
+}
+
+
+def test_a_certified_material_attenuates_as_the_mixture_rule_of_its_elements_says() -> None:
+    """The twin builds a certified plate of the certificate's compositions: each material's μ is ρ Σ wᵢ (μ/ρ)ᵢ
+    over its elements' mass attenuation coefficients (xraydb's Elam tables, element by element: not the
+    formula route the twin takes), and the nominal materials stay where the certificate names none."""
+    import xraydb  # type: ignore[import-untyped]
+
+    from cell.io.links.wedge import plate_materials
+    from cell.sim.xray.materials import LIBRARY
+    from cell.sim.xray.physics import attenuation_per_mm
+    from cell.sim.xray.wedge import plate_library
+
+    plate = Plate("W-1", WEDGE_STEPS, plate_materials({k: CERTIFIED[k] for k in ("aluminium", "steel")}))
+    library = plate_library(plate)
+    energy_kev = np.array([30.0, 60.0, 100.0])
+    for name in ("aluminium", "steel"):
+        cert = CERTIFIED[name]
+        fractions = {el: w / 100.0 for el, w in cert["mass_percent"].items()}  # type: ignore[attr-defined]
+        rule = cert["density_g_cm3"] * sum(w * xraydb.mu_elam(el, 1e3 * energy_kev) for el, w in fractions.items())
+        got = attenuation_per_mm(library[name], energy_kev) * 10.0  # per cm
+        assert np.allclose(got, rule, rtol=2e-3), (name, got, rule)
+        assert not np.allclose(got, attenuation_per_mm(LIBRARY[name], energy_kev) * 10.0, rtol=5e-3)
+    assert library["abs_pc"] == LIBRARY["abs_pc"] and plate_library(NOMINAL_PLATE) is LIBRARY
+
+
+def test_a_plate_of_other_alloys_calibrates_on_the_reading_of_its_certified_compositions(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A plate of 6061, polycarbonate and S235 (each energy-dependently off the twin's pure aluminium, ABS/PC
+    and iron, so no thickness can stand for it) scanned by a scanner 10 keV off: fitted onto the shipped
+    reading (the nominal plate's) it carries other materials about 1.8 levels off; onto the reading of its
+    certificate's compositions (`python -m cell.run.wedge FILE --plate CERT`), to an exact plate's 0.06. A
+    certificate with a material the wedge lacks, percentages that do not add up, or a formula that is none is
+    refused by `cell record` and `python -m cell.run.wedge`, saying which."""
+    import json
+
+    from cell.run.vision import record_command
+    from cell.run.wedge import main as wedge_main
+
+    cert = tmp_path / "plate.json"
+    cert.write_text(json.dumps({"plate": "W-6061", "steps": WEDGE_STEPS, "materials": CERTIFIED}))
+    other = _scanner(he_threshold_kev=10.0)
+    out = tmp_path / "cal.npz"
+    for step, scene in (("dark", "dark"), ("flat", "open"), ("wedge", "wedge")):
+        lines = tmp_path / f"{scene}.lines"
+        assert record_command(other, str(lines), 0, 11, 0.7, scene, 256, str(cert)) == 0
+        if step != "wedge":
+            assert calibrate_command(other, CalibrateOptions(step, str(lines), str(out))) == 0
+    wedge = str(tmp_path / "wedge.lines")
+    rh, rt = _logs(CellConfig(), HELD_OUT)
+    oh, ot = _logs(other, HELD_OUT)
+
+    def error_levels() -> float:
+        cal = Calibration.load(out)
+        assert cal.material is not None
+        mh, mt = cal.material.apply(oh.astype(np.float32), ot.astype(np.float32))
+        return float(max(np.abs(mh - rh).max(), np.abs(mt - rt).max()) * LEVELS_PER_LN)
+
+    assert calibrate_command(other, CalibrateOptions("wedge", wedge, str(out))) == 0
+    assert error_levels() > 1.0  # measured 1.75: the compositions, not the scanner
+    reference = tmp_path / "reference.json"
+    assert wedge_main([str(reference), "--plate", str(cert)]) == 0
+    doc = json.loads(reference.read_text())
+    assert doc["plate"] == "W-6061" and doc["materials"]["aluminium"]["density_g_cm3"] == 2.70
+    assert calibrate_command(other, CalibrateOptions("wedge", wedge, str(out), reference=str(reference))) == 0
+    assert error_levels() < 0.5  # measured 0.06
+
+    for materials, says in (({"copper": CERTIFIED["aluminium"]}, "copper"),
+                            ({"steel": {"mass_percent": {"Fe": 90.0}, "density_g_cm3": 7.85}}, "sum to 90"),
+                            ({"steel": {"mass_percent": {"Fx": 100.0}, "density_g_cm3": 7.85}}, "material steel")):
+        cert.write_text(json.dumps({"plate": "W-bad", "steps": WEDGE_STEPS, "materials": materials}))
+        capsys.readouterr()
+        assert record_command(other, str(tmp_path / "x.lines"), 0, 11, 0.7, "wedge", 256, str(cert)) == 2
+        assert says in capsys.readouterr().err and not (tmp_path / "x.lines").exists()
+        with pytest.raises(SystemExit):
+            wedge_main([str(tmp_path / "r.json"), "--plate", str(cert)])
+        assert says in capsys.readouterr().err

@@ -113,11 +113,75 @@ def plate_steps(steps: object) -> Steps:
     return got
 
 
-def load_plate(path: str | Path) -> tuple[str, Steps]:
-    """A plate's certificate (JSON: ``plate``, its serial; ``steps``, as :func:`plate_steps` takes them): the
-    serial and the measured steps. ValueError for a file that is not one (said why)."""
+WEDGE_MATERIALS: tuple[str, ...] = tuple(m for m, _ in WEDGE_STEPS[0])
+"""The wedge's three materials in stacking order (plastic, aluminium, steel): the names a certificate's
+compositions are given under."""
+MASS_PERCENT_SLACK = 2.0  # a certificate's mass percentages may sum to 100 ± this (rounding, unlisted traces)
+
+
+@dataclass(frozen=True)
+class PlateMaterial:
+    """One of the plate's materials as its certificate gives it: ``name``, which of :data:`WEDGE_MATERIALS`
+    it is; ``mass_percent``, (formula, mass %) pairs of elements or compounds (formulas as xraydb reads
+    them: "Al", "Mg", "C16H14O3"), as a mill certificate reports an alloy or a sheet's supplier a polymer;
+    ``density_g_cm3``, its bulk density as measured or specified."""
+
+    name: str
+    mass_percent: tuple[tuple[str, float], ...]
+    density_g_cm3: float
+
+
+@dataclass(frozen=True)
+class Plate:
+    """A step wedge as built: its serial (None for the nominal plate), its measured ``steps`` and the
+    compositions of those of its materials that its certificate gives (each other material is the twin's
+    nominal one: ABS/PC, aluminium, mild steel)."""
+
+    serial: str | None
+    steps: Steps = WEDGE_STEPS
+    materials: tuple[PlateMaterial, ...] = ()
+
+
+NOMINAL_PLATE = Plate(None)
+"""The plate the shipped reference reading was taken on: nominal thicknesses, the twin's own materials."""
+
+
+def plate_materials(doc: object) -> tuple[PlateMaterial, ...]:
+    """A certificate's ``materials`` (``{name: {"mass_percent": {formula: %}, "density_g_cm3": ρ}}``, each
+    name one of :data:`WEDGE_MATERIALS`) in :data:`WEDGE_MATERIALS` order; ValueError (saying which and why)
+    for another material, an empty or negative composition, percentages that do not sum to 100 within
+    :data:`MASS_PERCENT_SLACK`, or a density that is not positive. Whether each formula is one is the
+    physics' to say (:func:`cell.sim.xray.wedge.plate_library`)."""
+    if not isinstance(doc, dict):
+        raise ValueError("a certificate's materials are an object of {name: {mass_percent, density_g_cm3}}")
+    unknown = sorted(set(doc) - set(WEDGE_MATERIALS))
+    if unknown:
+        raise ValueError(f"materials {unknown}: the wedge is made of {list(WEDGE_MATERIALS)} only")
+    out = []
+    for name in (m for m in WEDGE_MATERIALS if m in doc):
+        entry = doc[name]
+        try:
+            parts = tuple((str(f), float(w)) for f, w in dict(entry["mass_percent"]).items())
+            density = float(entry["density_g_cm3"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ValueError(f"material {name}: mass_percent {{formula: %}} and density_g_cm3 are needed: "
+                             f"{exc}") from exc
+        total = sum(w for _, w in parts)
+        if not parts or any(not w > 0.0 for _, w in parts) or not abs(total - 100.0) <= MASS_PERCENT_SLACK:
+            raise ValueError(f"material {name}: mass percentages {dict(parts)} must be positive and sum to "
+                             f"100 ± {MASS_PERCENT_SLACK:g} (they sum to {total:g})")
+        if not 0.0 < density < 30.0:
+            raise ValueError(f"material {name}: density {density} g/cm³")
+        out.append(PlateMaterial(name, parts, density))
+    return tuple(out)
+
+
+def load_plate(path: str | Path) -> Plate:
+    """A plate's certificate (JSON: ``plate``, its serial; ``steps``, as :func:`plate_steps` takes them;
+    optionally ``materials``, as :func:`plate_materials` takes them) as a :class:`Plate`. ValueError for a
+    file that is not one (said why)."""
     try:
         doc = json.loads(Path(path).read_text())
-        return str(doc["plate"]), plate_steps(doc["steps"])
-    except (OSError, KeyError, TypeError, json.JSONDecodeError) as exc:
+        return Plate(str(doc["plate"]), plate_steps(doc["steps"]), plate_materials(doc.get("materials", {})))
+    except (OSError, KeyError, TypeError, AttributeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path} is not a wedge plate's certificate (plate, steps): {exc}") from exc

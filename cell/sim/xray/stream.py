@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
 from typing import Protocol
 
@@ -60,7 +60,7 @@ from cell.config import CellConfig
 from cell.io.links.lines import Line
 from cell.io.links.scanner import FanBeam
 from cell.sim.xray.belt import BeltWear, merged
-from cell.sim.xray.materials import LIBRARY
+from cell.sim.xray.materials import LIBRARY, Material
 from cell.sim.xray.physics import (
     COUNT_MAX,
     DEFAULT_BELT,
@@ -468,7 +468,8 @@ def detector_settings(config: CellConfig) -> DetectorSettings:
 def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = True,
                 spectrum: TubeSpectrum | None = None, detector: DetectorSettings | None = None,
                 belt: BeltLayer = DEFAULT_BELT, start_encoder_count: int = 0, start_ns: int = 0,
-                block_lines: int = 64, supersample: int = 1) -> XrayLineStream:
+                block_lines: int = 64, supersample: int = 1, library: Mapping[str, Material] = LIBRARY
+                ) -> XrayLineStream:
     """The twin's stream for a configured cell: tube voltage, thresholds, pixel count, pitch, binning and
     encoder resolution from ``config``; one detector drawn from ``seed`` (its pixel map from
     ``default_rng([seed, 1])``; line noise from ``seed``). ``spectrum`` (spekpy, ≈ 1 s) may be passed in to
@@ -476,12 +477,13 @@ def make_stream(scene: Scene, config: CellConfig, seed: int, *, binned: bool = T
     :func:`detector_settings` (the drift rates from ``default_rng([seed, 3])``); the rays: the configured
     fan beam (:meth:`FanBeam.from_config`); the belt's dirt and scratches at the configured densities
     (:meth:`BeltWear.draw` from ``default_rng([seed, 4])``, a loop twice the belt's length); the image's
-    blur across the line, ``blur_mm``."""
+    blur across the line, ``blur_mm``; the scene's parts made of ``library``'s materials (the twin's own by
+    default; a wedge plate's certified ones: :func:`cell.sim.xray.wedge.plate_library`)."""
     det = config.detector
     settings = detector or detector_settings(config)
     spec = spectrum or tube_spectrum(det.tube_voltage_kv)
     pixels = draw_pixel_map(settings, np.random.default_rng([seed, 1]))
-    response = build_response(spec, settings, pixels, tuple(LIBRARY.values()), belt)
+    response = build_response(spec, settings, pixels, tuple(library.values()), belt)
     factor = det.binning if binned else 1
     if factor > 1:
         response = bin_response(response, factor)
@@ -503,11 +505,12 @@ def belt_wear(config: CellConfig, seed: int, belt: BeltLayer = DEFAULT_BELT) -> 
 
 
 
-def scene_lines(scene: Scene, config: CellConfig, seed: int, lead_out_mm: float = 200.0, block: int = 512
-                ) -> Iterator[Line]:
-    """Every binned line of the scene through the scanner of ``config`` (:func:`make_stream`), in order, as
-    :class:`Line` (rendered in blocks), up to ``lead_out_mm`` of open belt past its end."""
-    stream = make_stream(scene, config, seed)
+def scene_lines(scene: Scene, config: CellConfig, seed: int, lead_out_mm: float = 200.0, block: int = 512,
+                library: Mapping[str, Material] = LIBRARY) -> Iterator[Line]:
+    """Every binned line of the scene through the scanner of ``config`` (:func:`make_stream`, its parts made
+    of ``library``'s materials), in order, as :class:`Line` (rendered in blocks), up to ``lead_out_mm`` of
+    open belt past its end."""
+    stream = make_stream(scene, config, seed, library=library)
     n = math.ceil((scene.end_mm + lead_out_mm) / stream.pitch_mm)
     period_ns = round(1e9 * stream.pitch_mm / config.belt.speed_mm_s)
     for first in range(0, n, block):

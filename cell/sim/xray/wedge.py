@@ -4,7 +4,10 @@ of its step's plastic, aluminium and steel (in that order from the belt up), in 
 
 from __future__ import annotations
 
-from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS, Steps, WedgeLayout
+from collections.abc import Mapping
+
+from cell.io.links.wedge import WEDGE_LAYOUT, WEDGE_STEPS, Plate, Steps, WedgeLayout
+from cell.sim.xray.materials import LIBRARY, Material, mixture_formula
 from cell.sim.xray.parts import Device, Part, Rect
 from cell.sim.xray.scene import Scene, device_scene
 
@@ -33,3 +36,18 @@ def wedge_scene(belt_width_mm: float, y_mm: float, *, lead_mm: float = 200.0, an
     built with ``steps`` (:func:`wedge_device`)."""
     plate = wedge_device(layout, steps)
     return device_scene([(plate, (lead_mm + layout.length_mm / 2, y_mm), angle_rad)], belt_width_mm)
+
+
+def plate_library(plate: Plate) -> Mapping[str, Material]:
+    """The twin's material library with the materials of ``plate``'s certificate in place of its nominal
+    ones (under the same names, so the plate's parts, frame included, are made of them); the library itself
+    for a plate that certifies none. ValueError for a formula xraydb cannot read (said which material)."""
+    if not plate.materials:
+        return LIBRARY
+    out = dict(LIBRARY)
+    for m in plate.materials:
+        try:
+            out[m.name] = Material(m.name, mixture_formula(dict(m.mass_percent)), m.density_g_cm3)
+        except ValueError as exc:
+            raise ValueError(f"material {m.name}: {exc}") from exc
+    return out
