@@ -44,7 +44,9 @@ from cell.vision_worker.acquisition import (
     CalibrationStep,
     DarkField,
     calibrate,
+    calibration_mismatches,
     describe_calibration,
+    scanner_settings,
 )
 from cell.vision_worker.wedge import fit_to_reference, read_counts
 
@@ -183,6 +185,7 @@ def calibrate_step(cfg: CellConfig, opts: CalibrateOptions, log: Any = None) -> 
 def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, Any], out: Path, log: Any, *,
           ends: bool) -> dict[str, Any]:
     pitch = cfg.detector.binned_pixel_mm
+    at = scanner_settings(cfg.detector)  # every step records the settings it was taken at
     if opts.step == "dark":
         he, te = read_lines(source, opts.count, opts.timeout_s, ends=ends)
         replaced = ""
@@ -197,7 +200,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
             replaced = f" (detector {before.detector_id}'s calibration replaced)"
         kept, record = (before.material, before.steps) if same and before is not None else (None, ())
         DarkField(ident, he.astype(np.float32).mean(0), te.astype(np.float32).mean(0), kept,
-                  (*record, CalibrationStep.taken("dark", len(te)))).save(out)
+                  (*record, CalibrationStep.taken("dark", len(te), scanner=at))).save(out)
         print(f"dark field of {len(te)} lines, {te.shape[1]} pixels{replaced} -> {out} (take the flat field next: "
               f"`cell calibrate flat`)", file=log)
         return {"step": "dark", "lines": len(te), "pixels": int(te.shape[1]), "material_kept": kept is not None}
@@ -210,7 +213,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
         cal = calibrate(opts.detector_id or dark.detector_id, dark.dark_he[None], dark.dark_te[None],  # type: ignore[arg-type]
                         he, te)
         kept = dark.material
-        replace(cal, material=kept, steps=(*dark.steps, CalibrationStep.taken("flat", len(te)))).save(out)
+        replace(cal, material=kept, steps=(*dark.steps, CalibrationStep.taken("flat", len(te), scanner=at))).save(out)
         print(f"flat field of {len(te)} lines: {int(cal.bad.sum())} of {cal.pixels} pixels bad"
               + ("; the material map kept" if kept is not None else "") + f" -> {out}", file=log)
         return {"step": "flat", "lines": len(te), "bad_pixels": int(cal.bad.sum()), "material_kept": kept is not None}
@@ -221,6 +224,10 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
     if _stage(out) != "full":
         raise CalibrationStepError(f"{out} holds no flat field yet: take the dark and flat fields first")
     cal = Calibration.load(out)
+    moved = [m for m in calibration_mismatches(cal, cfg.detector) if m.startswith("its flat")]
+    if moved:
+        raise CalibrationStepError(f"{out}: {moved[0]}: take the flat field again at these settings first "
+                                   f"(`cell calibrate flat`)")
     he, te = read_lines(source, round(WEDGE_MAX_BELT_MM / pitch), opts.timeout_s, until=_wedge_done(pitch),
                         ends=ends)
     if te.shape[1] != cal.pixels:
@@ -233,7 +240,7 @@ def _step(cfg: CellConfig, opts: CalibrateOptions, source: Any, meta: dict[str, 
                                    f"{MAX_FIT_RESIDUAL_LEVELS}): scan it again on a clean, empty belt; a plate "
                                    f"whose steps are off their nominal thicknesses needs the reference reading "
                                    f"of its certificate (--reference)")
-    replace(cal, material=m, steps=(*cal.steps, CalibrationStep.taken("wedge", len(te), round(residual, 4)))
+    replace(cal, material=m, steps=(*cal.steps, CalibrationStep.taken("wedge", len(te), round(residual, 4), scanner=at))
             ).save(out)
     print(f"wedge read in {len(te)} lines (plate {reading.size_mm[0]:.0f} × {reading.size_mm[1]:.0f} mm at "
           f"{reading.centre_mm[1]:.0f} mm across, {math.degrees(reading.angle_rad):.1f}°; {reading.disorder:.1%} of "

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import logging
@@ -66,12 +67,13 @@ def twin_calibration(cfg: CellConfig, seed: int) -> Any:
     from datetime import UTC, datetime, timedelta
 
     from cell.run.wedge import calibrate_twin
-    from cell.vision_worker.acquisition import CalibrationStep
+    from cell.vision_worker.acquisition import CalibrationStep, scanner_settings
 
     lines = 256
     cal = calibrate_twin(cfg, seed, lines)
     at = datetime.now(UTC) - timedelta(hours=cfg.detector.flat_field_age_h)
-    return replace(cal, steps=tuple(CalibrationStep.taken(step, lines, at=at) for step in ("dark", "flat")))
+    return replace(cal, steps=tuple(CalibrationStep.taken(step, lines, at=at, scanner=scanner_settings(cfg.detector))
+                                    for step in ("dark", "flat")))
 
 
 def record_command(cfg: CellConfig, out: str, devices: int, seed: int, battery_share: float,
@@ -358,77 +360,78 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
         load_models,
         run_worker,
     )
+    from cell.vision_worker.acquisition import calibration_mismatches
     from cell.vision_worker.models.regions import open_belt_skip
 
-    source, cal, meta, ring_reader = open_source(lines, cfg, devices=devices, seed=seed)
-    if calibration:
-        cal = Calibration.load(calibration)
-    if cal is None:
-        raise ValueError(f"no calibration for {lines}: give --calibration FILE")
-    v = cfg.vision
-    _log_calibration(cal, calibration, v.flat_max_age_h)
-    # the models first (seconds of CPU): a worker may be started before the controller that makes its job ring,
-    # so that loading them never competes with the controller's start-up
-    models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v),
-                         precision=v.precision)
-    ring = None
-    if jobs:
-        ring = (JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs
-                else _attach_when_made(jobs, JOB_RING_WAIT_S, stop))
-    if ring is not None:
-        ring.set_flat_taken(cal.flat_taken_s())  # the controller's "calibration stale" alarm reads it
-    history = [j for _, j in ring.history()] if ring is not None else []
-    threshold = v.score_threshold or device_threshold()
-    writer = _decision_ledger(cfg, ledger or cfg.ledger.url or None, run_id)
-    pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history,
-                              on_window=SampleWriter(samples, cfg) if samples else None,
-                              on_decisions=writer.decisions if writer is not None else None,
-                              crop_px=cfg.ledger.crop_px)
-    checkpoint = None
-    if ring_reader is not None:
-        cp = ring_reader.stored_checkpoint()
-        if cp is not None and history:
-            first = ring_reader.seek(cp)
-            log.warning("vision worker resumes at line %d (checkpoint %d), %d jobs already sent", first, cp,
-                        len(history))
-        else:
-            ring_reader.seek(0)
-        checkpoint = ring_reader.checkpoint
-    sinks: list[JobSink] = []
-    server = None
-    if jobs_out:
-        sinks.append(JsonLinesSink(jobs_out))
-    if link:
-        from cell.io.links.joblink import JobLinkServer
+    with contextlib.ExitStack() as stack:  # whatever was opened is closed, however the start-up ends
+        source, cal, meta, ring_reader = open_source(lines, cfg, devices=devices, seed=seed)
+        stack.callback(ring_reader.close if ring_reader is not None else getattr(source, "close", lambda: None))
+        if calibration:
+            cal = Calibration.load(calibration)
+        if cal is None:
+            raise ValueError(f"no calibration for {lines}: give --calibration FILE")
+        v = cfg.vision
+        _log_calibration(cal, calibration, v.flat_max_age_h)
+        moved = calibration_mismatches(cal, cfg.detector)
+        if moved:  # a flat field or a map of other tube or threshold settings reads every device wrong
+            raise ValueError(f"calibration {calibration or 'of the source'}: {'; '.join(moved)}: calibrate the scanner "
+                             f"at its settings again (`cell calibrate flat`, then `wedge`), or set [detector] to the "
+                             f"settings it runs at")
+        # the models first (seconds of CPU): a worker may be started before the controller that makes its job ring,
+        # so that loading them never competes with the controller's start-up
+        models = load_models(backend or v.backend, v.threads, v.score_threshold or None, skip=open_belt_skip(v),
+                             precision=v.precision)
+        ring = None
+        if jobs:
+            ring = (JobProducer.create(jobs, cfg.vision.job_slots) if create_jobs
+                    else _attach_when_made(jobs, JOB_RING_WAIT_S, stop))
+            if ring is not None:
+                stack.callback(ring.close)
+        if ring is not None:
+            ring.set_flat_taken(cal.flat_taken_s())  # the controller's "calibration stale" alarm reads it
+        history = [j for _, j in ring.history()] if ring is not None else []
+        threshold = v.score_threshold or device_threshold()
+        writer = _decision_ledger(cfg, ledger or cfg.ledger.url or None, run_id)
+        if writer is not None:
+            stack.callback(writer.close)
+        pipeline = VisionPipeline(cfg, cal, models, score_threshold=threshold, history=history,
+                                  on_window=SampleWriter(samples, cfg) if samples else None,
+                                  on_decisions=writer.decisions if writer is not None else None,
+                                  crop_px=cfg.ledger.crop_px)
+        checkpoint = None
+        if ring_reader is not None:
+            cp = ring_reader.stored_checkpoint()
+            if cp is not None and history:
+                first = ring_reader.seek(cp)
+                log.warning("vision worker resumes at line %d (checkpoint %d), %d jobs already sent", first, cp,
+                            len(history))
+            else:
+                ring_reader.seek(0)
+            checkpoint = ring_reader.checkpoint
+        sinks: list[JobSink] = []
+        server = None
+        if jobs_out:
+            file_sink = JsonLinesSink(jobs_out)
+            stack.callback(file_sink.close)
+            sinks.append(file_sink)
+        if link:
+            from cell.io.links.joblink import JobLinkServer
 
-        token = link_token or os.environ.get(v.link_token_env)
-        if not token:
-            raise ValueError(f"the job link needs a token: set {v.link_token_env}")
-        server = JobLinkServer(token, v.link_host, v.link_port)
-        server.flat_taken_s = cal.flat_taken_s()
-        for seq, job in (ring.history() if ring is not None else []):
-            server.publish(seq, job)
-        server.start()
-        log.info("job link on %s", server.url)
-        sinks.append(server)
-    if until_end is None:
-        until_end = not lines.startswith("shm:")
-    try:
+            token = link_token or os.environ.get(v.link_token_env)
+            if not token:
+                raise ValueError(f"the job link needs a token: set {v.link_token_env}")
+            server = JobLinkServer(token, v.link_host, v.link_port)
+            stack.callback(server.stop)
+            server.flat_taken_s = cal.flat_taken_s()
+            for seq, job in (ring.history() if ring is not None else []):
+                server.publish(seq, job)
+            server.start()
+            log.info("job link on %s", server.url)
+            sinks.append(server)
+        if until_end is None:
+            until_end = not lines.startswith("shm:")
         result = run_worker(cfg, source, pipeline, ring, sinks, until_end=until_end, checkpoint=checkpoint,
                             stats_path=stats, stop=stop)
-    finally:
-        for s in sinks:
-            close = getattr(s, "close", None) or getattr(s, "stop", None)
-            if close is not None:
-                close()
-        if ring is not None:
-            ring.close()
-        if ring_reader is not None:
-            ring_reader.close()
-        elif callable(getattr(source, "close", None)):
-            source.close()  # type: ignore[attr-defined]  # a recorded file
-        if writer is not None:
-            writer.close()
     out = {"worker": result.as_dict(), "pipeline": pipeline.stats.as_dict(), "fusion": pipeline.fusion.stats.__dict__,
            "acquisition": pipeline.acquisition.stats.__dict__}
     if "truth" in meta and jobs_out:

@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
 
-from cell.vision_worker.material import MaterialMap
+from cell.vision_worker.material import REFERENCE_FIELDS, MaterialMap
 
 if TYPE_CHECKING:
     from cell.config.schema import CellConfig
@@ -76,20 +76,23 @@ CALIBRATION_STEPS = ("dark", "flat", "wedge")  # `cell calibrate`, in the order 
 @dataclass(frozen=True)
 class CalibrationStep:
     """One step of ``cell calibrate`` as the calibration file records it: which (dark, flat, wedge), when
-    (UTC, ISO 8601), from how many lines, and for the wedge how closely the material map fits it (levels of
-    the 8-bit map, RMS)."""
+    (UTC, ISO 8601), from how many lines, for the wedge how closely the material map fits it (levels of
+    the 8-bit map, RMS), and the scanner's settings it was taken at (:data:`SCANNER_FIELDS` of ``[detector]``;
+    empty in a file from before they were recorded)."""
 
     step: str
     taken_utc: str
     lines: int
     residual_levels: float | None = None
+    scanner: tuple[tuple[str, float], ...] = ()
 
     @classmethod
     def taken(cls, step: str, lines: int, residual_levels: float | None = None, *,
-              at: datetime | None = None) -> CalibrationStep:
-        """The record of ``step`` taken ``at`` (an aware datetime; None: now), to the second."""
+              at: datetime | None = None, scanner: tuple[tuple[str, float], ...] = ()) -> CalibrationStep:
+        """The record of ``step`` taken ``at`` (an aware datetime; None: now), to the second, with the
+        scanner at ``scanner`` (:func:`scanner_settings`)."""
         when = (at or datetime.now(UTC)).astimezone(UTC)
-        return cls(step, when.isoformat(timespec="seconds"), lines, residual_levels)
+        return cls(step, when.isoformat(timespec="seconds"), lines, residual_levels, scanner)
 
     def age_h(self, now: datetime) -> float:
         """Hours from the step to ``now`` (an aware datetime); ValueError for a time that is not an ISO 8601
@@ -105,8 +108,19 @@ class CalibrationStep:
         return t.timestamp()
 
 
+SCANNER_FIELDS = REFERENCE_FIELDS
+"""The ``[detector]`` settings that change what a flat field and a material map are (the tube voltage, the
+two thresholds): each calibration step records them, and the worker refuses a calibration taken at others."""
+
+
+def scanner_settings(detector: Any) -> tuple[tuple[str, float], ...]:
+    """The :data:`SCANNER_FIELDS` of a ``[detector]`` configuration, as a step records them."""
+    return tuple((f, float(getattr(detector, f))) for f in SCANNER_FIELDS)
+
+
 def _steps_to_json(steps: tuple[CalibrationStep, ...]) -> str:
-    return json.dumps([{k: v for k, v in vars(s).items() if v is not None} for s in steps])
+    return json.dumps([{k: (dict(v) if k == "scanner" else v) for k, v in vars(s).items()
+                        if v is not None and v != ()} for s in steps])
 
 
 def _steps_of(z: Any) -> tuple[CalibrationStep, ...]:
@@ -116,7 +130,8 @@ def _steps_of(z: Any) -> tuple[CalibrationStep, ...]:
         return ()
     try:
         return tuple(CalibrationStep(str(d["step"]), str(d["taken_utc"]), int(d["lines"]),
-                                     None if d.get("residual_levels") is None else float(d["residual_levels"]))
+                                     None if d.get("residual_levels") is None else float(d["residual_levels"]),
+                                     tuple((str(k), float(v)) for k, v in dict(d.get("scanner", {})).items()))
                      for d in json.loads(str(z["steps"])))
     except (ValueError, TypeError, KeyError):
         return ()
@@ -240,9 +255,31 @@ def describe_calibration(cal: Calibration | DarkField, now: datetime) -> list[st
             age = f"{rec.age_h(now):.1f} h ago"
         except ValueError:
             age = "age unknown"
-        out.append(f"{step}: {rec.taken_utc} ({age}), {rec.lines} lines{fit}")
+        at = f", scanner at {_settings_text(rec.scanner)}" if rec.scanner else ""
+        out.append(f"{step}: {rec.taken_utc} ({age}), {rec.lines} lines{fit}{at}")
     if cal.material is None:
         out.append("no material map: the scanner's attenuations are read as the reference scanner's")
+    return out
+
+
+def _settings_text(settings: tuple[tuple[str, float], ...]) -> str:
+    return ", ".join(f"{k} {v:g}" for k, v in settings)
+
+
+def calibration_mismatches(cal: Calibration, detector: Any) -> list[str]:
+    """Each step of ``cal`` that a scanner configured as ``detector`` cannot use, a line each: the latest
+    flat field, and the latest wedge where the file holds its map, recorded at :data:`SCANNER_FIELDS` other
+    than the configured ones (a step that recorded none is not judged: the file predates the record)."""
+    now = dict(scanner_settings(detector))
+    out = []
+    for step in ("flat", "wedge"):
+        rec = cal.last(step)
+        if rec is None or not rec.scanner or (step == "wedge" and cal.material is None):
+            continue
+        moved = [(k, v, now[k]) for k, v in rec.scanner if k in now and abs(v - now[k]) > 1e-6]
+        if moved:
+            out.append(f"its {step} was taken at " + ", ".join(f"{k} {v:g}" for k, v, _ in moved)
+                       + ", [detector] says " + ", ".join(f"{k} {w:g}" for k, _, w in moved))
     return out
 
 

@@ -236,6 +236,46 @@ def test_the_vision_worker_warns_at_start_when_the_flat_field_is_older_than_conf
     assert "age unknown" in caplog.text and "is not recorded" in caplog.text
 
 
+def test_a_calibration_taken_at_other_tube_or_threshold_settings_is_refused_until_taken_again(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Every step records the scanner's tube voltage and thresholds. After a tube change (160 → 130 kV) the
+    wedge step refuses to fit onto the old flat field, and the vision worker refuses to start on the file
+    (a flat field or map of another spectrum reads every device wrong); a flat taken again at the new
+    settings, and the wedge after it, make the file good for them, and for them only."""
+    from cell.run.vision import VisionOptions, vision_process
+    from cell.vision_worker.acquisition import calibration_mismatches
+
+    cfg = CellConfig()
+    out = _calibrated(cfg, tmp_path, 5)
+    first = Calibration.load(out)
+    assert dict(first.last("flat").scanner) == {"tube_voltage_kv": 160.0, "te_threshold_kev": 10.0,  # type: ignore[union-attr]
+                                                "he_threshold_kev": 60.0}
+    assert calibration_mismatches(first, cfg.detector) == []
+    serviced = _scanner(tube_voltage_kv=-30.0)
+    moved = calibration_mismatches(first, serviced.detector)
+    assert len(moved) == 2 and "tube_voltage_kv 160, [detector] says tube_voltage_kv 130" in moved[0]
+
+    capsys.readouterr()
+    assert calibrate_command(serviced, CalibrateOptions("show", None, str(out))) == 0
+    assert "scanner at tube_voltage_kv 160" in capsys.readouterr().out
+    wedge = tmp_path / "wedge.lines"
+    record_calibration_scan(serviced, wedge, 5, "wedge")
+    assert calibrate_command(serviced, CalibrateOptions("wedge", str(wedge), str(out))) == 2
+    assert "take the flat field again" in capsys.readouterr().err
+    assert Calibration.load(out).steps == first.steps  # the file as it was
+    assert vision_process(serviced, VisionOptions(lines=str(tmp_path / "dark.lines"), calibration=str(out))) == 2
+    assert "its flat was taken at tube_voltage_kv 160" in capsys.readouterr().err
+
+    open_ = tmp_path / "open.lines"
+    record_calibration_scan(serviced, open_, 5, "open", 256)
+    assert calibrate_command(serviced, CalibrateOptions("flat", str(open_), str(out))) == 0
+    moved = calibration_mismatches(Calibration.load(out), serviced.detector)
+    assert len(moved) == 1 and moved[0].startswith("its wedge")  # the map is the old tube's still
+    assert calibrate_command(serviced, CalibrateOptions("wedge", str(wedge), str(out))) == 0
+    assert calibration_mismatches(Calibration.load(out), serviced.detector) == []
+    assert len(calibration_mismatches(Calibration.load(out), cfg.detector)) == 2
+
+
 def test_a_plate_built_off_its_nominal_thicknesses_calibrates_on_the_reading_of_its_certificate(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Sheets and plates are made to tolerances (here 3 % plastic, 4.5 % aluminium, 8 % steel, one draw): the
