@@ -84,6 +84,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.dataset_command == "make":
         return make_command(cfg, args.devices, args.seed, args.out, kinds=args.kinds, touching=args.touching,
+                            overlap=args.overlap,
                             random_scanner_draw=args.random_scanner, variety=args.variety, workers=args.workers,
                             empty_share=args.empty_share, raw=not args.no_raw)
     return kinds_command(cfg, args.out, args.seed)
@@ -137,6 +138,7 @@ def _sim_options(args: argparse.Namespace) -> SimOptions:
     from cell.run.twin import SimOptions
 
     return SimOptions(devices=args.devices, battery_share=args.battery_share, touching_share=args.touching,
+                      overlap_share=args.overlap,
                       variety=args.variety, belt_speed_m_s=args.belt_speed,
                       spacing_mm=args.spacing, seed=args.seed, lockstep=getattr(args, "lockstep", False),
                       out=getattr(args, "out", None) or "runs/sim", backend=getattr(args, "backend", None),
@@ -219,9 +221,12 @@ def _cmd_plant_report(args: argparse.Namespace) -> int:
 
 
 def _add_harder_belt_args(p: argparse.ArgumentParser) -> None:
-    """--touching and --variety: how much harder than the default the twin's belt is (decision 0024)."""
+    """--touching, --overlap and --variety: how much harder than the default the twin's belt is (decision 0024)."""
     p.add_argument("--touching", type=float, default=0.0, metavar="SHARE",
                    help="share of devices laid against the previous one, touching it (0)")
+    p.add_argument("--overlap", type=float, default=0.0, metavar="SHARE",
+                   help="share of devices laid partly on top of the previous one, 5-40 mm over it (0); "
+                        "with --touching the two shares sum to at most 1")
     p.add_argument("--variety", action="store_true",
                    help="the harder belt: further device families, layout variants, emptied battery devices, "
                         "devices upside down, loose cells (which must be picked too)")

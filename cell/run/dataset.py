@@ -126,12 +126,14 @@ def window_labels(window: Window, truth: Any, pitch_mm: float, width_px: int,
 def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *, val_fraction: float = 0.2,
                  kinds: Sequence[str] | None = None,
                  progress: Callable[[int, int, str], None] | None = stderr_progress,
-                 blind: bool = False, touching: float = 0.0, variety: Variety | None = None,
+                 blind: bool = False, touching: float = 0.0, overlap: float = 0.0,
+                 variety: Variety | None = None,
                  workers: int | None = None, raw: bool = True) -> DatasetSummary:
     """Render, acquire and write a dataset (see the module docstring). ``kinds`` restricts the device kinds
     drawn (:func:`cell.sim.xray.devices.random_kind`: still about 70 % battery devices when ``kinds`` holds
     both sorts); None draws from the default kinds, as before, and the manifest then has no ``kinds`` entry.
-    ``touching`` is the share of devices laid against the previous one (:class:`Layout`). ``variety`` makes
+    ``touching`` is the share of devices laid against the previous one, ``overlap`` the share laid partly on
+    top of it (:class:`Layout`; a ValueError when they are no shares summing to at most 1). ``variety`` makes
     the belt harder (:class:`cell.sim.xray.devices.Variety`: new kinds, layout variants, emptied devices,
     devices upside down, loose cells), recorded in the manifest's ``variety``; None draws today's belt and
     writes no such entry. The manifest records the twin's detector and belt configuration (its physical
@@ -147,10 +149,11 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
 
     if not blind:
         refuse_reserved(seed, "a development dataset")
+    layout = Layout(touching_probability=touching, overlap_probability=overlap)  # its ValueError before any file
+    scene = random_scene(seed, n_devices, layout, kinds=kinds, variety=variety)
     out = Path(out)
     for sub in ("raw", "images", "masks", "labels") if raw else ("images", "masks", "labels"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    scene = random_scene(seed, n_devices, Layout(touching_probability=touching), kinds=kinds, variety=variety)
     stream = make_stream(scene, cfg, seed, binned=True)
     pitch = stream.pitch_mm
     n_lines = int(np.ceil((scene.end_mm + 200.0) / pitch))
@@ -229,6 +232,8 @@ def make_dataset(cfg: CellConfig, n_devices: int, seed: int, out: str | Path, *,
     extra: dict[str, Any] = {} if kinds is None else {"kinds": list(kinds)}
     if touching:
         extra["touching"] = touching
+    if overlap:
+        extra["overlap"] = overlap
     if variety is not None:
         extra["variety"] = asdict(variety)
     (out / "manifest.json").write_text(json.dumps({"seed": seed, "devices": n_devices, **extra, **summary.__dict__,
@@ -267,12 +272,14 @@ def contact_sheet(out: Path, windows: list[Window], truth: Any, pitch_mm: float,
 
 
 def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequence[str] | None = None,
-                 touching: float = 0.0, random_scanner_draw: bool = False, variety: bool = False,
+                 touching: float = 0.0, overlap: float = 0.0, random_scanner_draw: bool = False,
+                 variety: bool = False,
                  workers: int | None = None, empty_share: float | None = None, raw: bool = True) -> int:
     """`cell dataset make`: :func:`make_dataset` (``variety``: with everything of
     :meth:`cell.sim.xray.devices.Variety.harder` on, ``empty_share`` replacing its share of emptied battery
     devices among the battery-free draws: hard negatives), and one line of its figures; 2 for a reserved
-    seed, a touching or empty share outside 0 … 1, or an empty share without ``variety`` (said on stderr).
+    seed, a touching, overlap or empty share outside 0 … 1 (or touching and overlap summing to more than 1),
+    or an empty share without ``variety`` (said on stderr).
     ``random_scanner_draw``: the scanner and belt drawn by :func:`random_scanner` from ``default_rng([seed,
     7])`` (the manifest's ``twin`` says which)."""
     from dataclasses import replace
@@ -285,7 +292,7 @@ def make_command(cfg: CellConfig, devices: int, seed: int, out: str, kinds: Sequ
         if random_scanner_draw:
             cfg = random_scanner(cfg, np.random.default_rng([seed, 7]))
         harder = Variety.harder() if empty_share is None else replace(Variety.harder(), empty_share=empty_share)
-        s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching,
+        s = make_dataset(cfg, devices, seed, out, kinds=kinds, touching=touching, overlap=overlap,
                          variety=harder if variety else None, workers=workers, raw=raw)
     except (ReservedSeedError, ValueError) as exc:
         print(f"cell dataset make: {exc}", file=sys.stderr)

@@ -38,12 +38,11 @@ class TwinOptions:
 
 def twin_process(cfg: CellConfig, opts: TwinOptions) -> int:
     """`cell plant twin`: the twin until SIGTERM (:func:`cell.run.twin.twin_main`), with ``create`` the owner
-    of the link and the ring; 2 when they exist already or the seed is reserved for the blind evaluation
-    (said on stderr)."""
-    from cell.run.twin import twin_main
-    from cell.vision_worker.blind import refusal
+    of the link and the ring; 2 when they exist already, the seed is reserved for the blind evaluation or
+    the touching and overlap shares are none (said on stderr)."""
+    from cell.run.twin import scene_refusal, twin_main
 
-    why = refusal(opts.scene.seed, "cell plant twin")
+    why = scene_refusal(opts.scene, "cell plant twin")
     if why:
         print(why, file=sys.stderr)
         return 2

@@ -44,6 +44,7 @@ from cell.run.twin import (
     end_travel_mm,
     make_scene,
     progress_of,
+    scene_refusal,
     write_plant_report,
 )
 
@@ -119,16 +120,14 @@ def sim_command(cfg: CellConfig, opts: SimOptions, *, realtime: bool = False, lo
     """`cell run --sim`: :func:`run_sim`, then the report's table and where it lies. Without ``realtime`` it
     runs in lockstep where the wall clock cannot hold (fewer than :data:`REALTIME_MIN_CPUS` CPUs, or no
     emulated network: said in one line on ``log``); 2 when another run holds the network, the seed is
-    reserved for the blind evaluation (decision 0019) or the touching share is not one."""
+    reserved for the blind evaluation (decision 0019) or the touching and overlap shares are not
+    shares summing to at most 1."""
     from dataclasses import replace
 
     from cell.run.report import format_report
     from cell.sim.ethercat.netns import NetworkInUseError, can_make_networks
-    from cell.vision_worker.blind import refusal
 
-    why = refusal(opts.seed, "cell run --sim")
-    if not 0.0 <= opts.touching_share <= 1.0:
-        why = f"cell run --sim: --touching {opts.touching_share} is not a share between 0 and 1"
+    why = scene_refusal(opts, "cell run --sim")
     if why:
         print(why, file=sys.stderr)
         return 2

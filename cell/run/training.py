@@ -163,6 +163,7 @@ class EvalOptions:
     resume: bool = False  # --blind: go on with a look that stopped half-way (the sets it had not reached)
     variety: bool = False  # the fresh set: the harder belt (Variety.harder())
     touching: float = 0.0  # the fresh set: share of devices laid against the previous one
+    overlap: float = 0.0  # the fresh set: share of devices laid partly on top of the previous one
     random_scanner: bool = False  # the fresh set: a scanner and belt drawn from the seed (decision 0025)
     robustness: bool = False  # the models on scanners at ±30 kV and ±10 keV HE threshold, recalibrated
     lofo: str | None = None  # leave one family out: "all" or kinds (cell.run.lofo)
@@ -273,6 +274,7 @@ def _fresh_set(cfg: CellConfig, opts: EvalOptions, out: str) -> None:
     if opts.random_scanner:
         cfg = random_scanner(cfg, np.random.default_rng([opts.seed, 7]))
     make_dataset(cfg, opts.devices, opts.seed, out, progress=None, touching=opts.touching,
+                 overlap=opts.overlap,
                  variety=Variety.harder() if opts.variety else None)
 
 
@@ -347,7 +349,8 @@ def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
               f"{d.fpr or 0.0:6.3f} {d.fp:>2d}/{d.fp + d.tn:<2d}", flush=True)
     if opts.json:
         Path(opts.json).write_text(json.dumps({"seed": opts.seed, "devices": opts.devices, "variety": opts.variety,
-                                               "touching": opts.touching, "random_scanner": opts.random_scanner,
+                                               "touching": opts.touching,
+                                               "overlap": opts.overlap, "random_scanner": opts.random_scanner,
                                                "material_calibration": material,
                                                "detector": str(det_path), "segmenter": str(seg_path),
                                                "verifier": None if ver_path is None else str(ver_path),

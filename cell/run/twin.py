@@ -13,6 +13,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ class SimOptions:
     devices: int = 120
     battery_share: float = 0.7
     touching_share: float = 0.0  # share of devices laid against the previous one (touching it)
+    overlap_share: float = 0.0  # share of devices laid partly on top of the previous one
     variety: bool = False  # the harder belt: Variety.harder() (further families, loose cells, upside down, ...)
     belt_speed_m_s: float = 0.35
     spacing_mm: float | None = None  # mean pitch between device starts (mm); drawn from 0.5–1.5 × this
@@ -63,6 +65,20 @@ class SimOptions:
         return FEED_PITCH_MM * self.belt_speed_m_s / FEED_BELT_SPEED_M_S
 
 
+def scene_refusal(opts: SimOptions, what: str) -> str | None:
+    """Why ``what`` cannot make the belt ``opts`` asks for (its seed reserved for the blind evaluation,
+    decision 0019; touching and overlap shares that are no shares summing to at most 1), as the line a
+    command says on stderr before it exits 2; None where it can."""
+    from cell.vision_worker.blind import refusal
+
+    why = refusal(opts.seed, what)
+    if why is None and not (opts.touching_share >= 0.0 and opts.overlap_share >= 0.0
+                            and opts.touching_share + opts.overlap_share <= 1.0):
+        why = (f"{what}: --touching {opts.touching_share} and --overlap {opts.overlap_share} are not shares "
+               "between 0 and 1 that sum to at most 1")
+    return why
+
+
 def make_scene(opts: SimOptions) -> Any:
     """The belt of devices the run uses (the plant and the report build the same one from the options);
     ReservedSeedError for a seed reserved for the blind evaluation (decision 0019)."""
@@ -74,7 +90,8 @@ def make_scene(opts: SimOptions) -> Any:
     lo, hi = 0.5 * opts.pitch_mm, 1.5 * opts.pitch_mm
     from cell.sim.xray.devices import Variety
 
-    layout = Layout(pitch_mm=(lo, hi), touching_probability=opts.touching_share)
+    layout = Layout(pitch_mm=(lo, hi), touching_probability=opts.touching_share,
+                    overlap_probability=opts.overlap_share)
     return random_scene(opts.seed, opts.devices, layout, battery_fraction=opts.battery_share,
                         variety=Variety.harder() if opts.variety else None)
 
@@ -98,6 +115,24 @@ def live_zone_x_mm(cfg: CellConfig, upstream_mm: float = 400.0, downstream_mm: f
     return x + lo - upstream_mm, end
 
 
+def stacked_heights_mm(devices: Sequence[Any]) -> dict[int, float]:
+    """The height of each device's box in the robot twin, by id: its own height, and for a device laid
+    partly on top of others (``lies_on``, the scene's overlap) theirs below it too, so that its top face
+    stands where it lies and a cup that comes down where it covers the device beneath seals on it first (the
+    twin's boxes do not collide with each other, so a box laid on another would sink through it). The top
+    is taken level: its tilt where it overhangs is left out."""
+    by_id = {d.device_id: d for d in devices}
+    out = {}
+    for d in devices:
+        height, seen, below = d.height_mm, {d.device_id}, d.lies_on
+        while below is not None and below in by_id and below not in seen:
+            seen.add(below)
+            height += by_id[below].height_mm
+            below = by_id[below].lies_on
+        out[d.device_id] = float(height)
+    return out
+
+
 def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) -> Any:
     """The plant twin behind ``models`` (the slave models, or the ports of those at the far end of a plant
     link), with the MuJoCo robot and the X-ray line stream."""
@@ -118,8 +153,9 @@ def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) 
         print(f"plant: {lines} X-ray lines are more than {PRERENDER_LIMIT_BYTES >> 20} MiB; rendered as the belt "
               "runs", flush=True)
     devices = devices_from_scene(scene)
-    bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, d.height_mm, d.mass_kg, d.start_x_mm, d.y_mm,
-                         d.angle_rad) for d in devices]
+    heights = stacked_heights_mm(devices)
+    bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, heights[d.device_id], d.mass_kg, d.start_x_mm,
+                         d.y_mm, d.angle_rad) for d in devices]
     home = np.array([sc.to_rad(c) for sc, c in zip(PositionScaling.for_arms(cfg.robot.drive), home_counts(cfg)[:3],
                                                    strict=True)])
     robots = []

@@ -91,6 +91,7 @@ class DeviceTruth:
     y_mm: float
     angle_rad: float  # belt frame
     scene_s_mm: float = 0.0  # the X-ray scene's coordinate of its centre
+    lies_on: int | None = None  # the device it was laid partly on top of (the scene's overlap), or None
     scanned: bool = False
     gripped_at_s: float | None = None
     grip_error_mm: float | None = None
@@ -375,7 +376,8 @@ class SimPlant:
 
 def devices_from_scene(scene: Any, device_height: Callable[[Any], float] | None = None) -> list[DeviceTruth]:
     """The X-ray scene's devices as plant devices: footprint (the device frame's box), height and mass from
-    its parts, placed where the scene puts them (belt x = travel − s; yaw mirrored, as x runs against s)."""
+    its parts, placed where the scene puts them (belt x = travel − s; yaw mirrored, as x runs against s), and
+    which device each lies partly on top of."""
     out = []
     for placed in scene.devices:
         dev = placed.device
@@ -387,7 +389,7 @@ def devices_from_scene(scene: Any, device_height: Callable[[Any], float] | None 
         s, y = placed.centre_mm
         out.append(DeviceTruth(placed.device_id, dev.kind, dev.contains_battery, length, width,
                                max(height, 2.0), mass, -float(s), float(y), -float(placed.angle_rad),
-                               scene_s_mm=float(s)))
+                               scene_s_mm=float(s), lies_on=placed.lies_on))
     return out
 
 

@@ -119,12 +119,15 @@ class _PlacedPart:
 
 @dataclass(frozen=True)
 class PlacedDevice:
-    """A device at ``centre_mm`` = (s, y), turned by ``angle_rad``, with its id on this belt."""
+    """A device at ``centre_mm`` = (s, y), turned by ``angle_rad``, with its id on this belt; ``lies_on`` is
+    the id of the device it was laid partly on top of (``overlap_probability``), None when it lies on the
+    belt alone."""
 
     device_id: int
     device: Device
     centre_mm: tuple[float, float]
     angle_rad: float
+    lies_on: int | None = None
 
     def to_scene(self, points: FloatArray) -> FloatArray:
         """Device-frame points (n, 2) in the scene frame."""
@@ -445,6 +448,7 @@ def place_devices(devices: Sequence[Device], rng: np.random.Generator, layout: L
             shared = np.isfinite(p_hi) & np.isfinite(s_min)
             if not np.any(shared):
                 s_c = prev_lead - lead_rel
+                mode = "beside"  # no column in common: it lies beside the previous one, on nothing
             else:
                 need = np.where(shared, p_hi - s_min, -np.inf)
                 c_star = int(np.argmax(need))
@@ -457,7 +461,8 @@ def place_devices(devices: Sequence[Device], rng: np.random.Generator, layout: L
         covered = np.isfinite(s_min)
         prev_reach[0, cols[covered]] = s_c + s_min[covered]
         prev_reach[1, cols[covered]] = s_c + s_max[covered]
-        placed.append(PlacedDevice(first_id + k, device, (s_c, centre_col * g), angle))
+        placed.append(PlacedDevice(first_id + k, device, (s_c, centre_col * g), angle,
+                                   lies_on=placed[-1].device_id if mode == "overlap" else None))
         prev_lead = s_c + lead_rel
         prev = (centre_col, width)
     return Scene(tuple(placed), layout.belt_width_mm)

@@ -264,6 +264,30 @@ def test_valve_on_away_from_every_device_holds_nothing(cfg: CellConfig, geometry
     assert not tw.vacuum_ok and tw.held_device is None
 
 
+@pytest.mark.parametrize("zone", POOLED)
+def test_a_cup_brought_down_where_a_device_lies_on_another_lifts_the_one_on_top(
+        cfg: CellConfig, geometry: DeltaGeometry, zone: tuple[float, float] | None) -> None:
+    # Device 2 was laid partly on device 1 (the scene's overlap): its box stands as high as both, so the cup
+    # meets its face first where it covers device 1; where device 1 lies bare the cup seals on device 1.
+    from cell.run.twin import stacked_heights_mm
+    from cell.sim.plant import DeviceTruth
+
+    lay = cfg.layout
+    x, y = lay.robot_x_mm, lay.robot_y_mm
+    under = DeviceTruth(1, "phone", True, 140.0, 70.0, 8.0, 0.3, x, y, 0.0)
+    top = DeviceTruth(2, "remote", False, 120.0, 60.0, 5.0, 0.1, x - 100.0, y, 0.0, lies_on=1)
+    heights = stacked_heights_mm([under, top])
+    assert heights == {1: 8.0, 2: 13.0}
+    bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, heights[d.device_id], d.mass_kg, d.start_x_mm,
+                         d.y_mm) for d in (under, top)]
+    for at_x_mm, held in ((-55.0, 2), (30.0, 1)):  # over both (robot frame), over device 1 alone
+        tw = RobotTwin(cfg, bodies, live_zone_x_mm=zone)
+        _move(tw, geometry, (at_x_mm, 0.0, lay.belt_z_robot_mm + 45.0), 0.4, hold_s=0.05)
+        tw.set_valve(True)
+        _move(tw, geometry, (at_x_mm, 0.0, lay.belt_z_robot_mm + cfg.pick.grip_height_mm), 0.2, hold_s=0.05)
+        assert tw.vacuum_ok and tw.held_device == held, (at_x_mm, tw.held_device)
+
+
 def test_a_device_the_cup_cannot_seal_on_is_not_held(cfg: CellConfig, geometry: DeltaGeometry) -> None:
     dev = DeviceBody(7, 140.0, 70.0, 8.0, 0.3, cfg.layout.robot_x_mm, cfg.layout.robot_y_mm, sealable=False)
     tw = RobotTwin(cfg, [dev])

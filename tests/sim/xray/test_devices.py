@@ -126,7 +126,7 @@ def test_separate_devices_keep_their_gap_and_stay_on_the_belt() -> None:
             assert not np.any(grown & mb), (devs[i].device.kind, devs[j].device.kind)
 
 
-def test_touching_devices_touch_and_overlapping_devices_overlap() -> None:
+def test_touching_devices_touch_and_overlapping_devices_lie_partly_on_the_one_before() -> None:
     near = ndimage.generate_binary_structure(2, 2)
     touching = _in_placement_order(sc.random_scene(11, 10, sc.Layout(belt_width_mm=500.0,
                                                                      touching_probability=1.0)))
@@ -140,6 +140,8 @@ def test_touching_devices_touch_and_overlapping_devices_overlap() -> None:
     for a, b in itertools.pairwise(overlapping):
         ma, mb = _pair_masks(a, b, 500.0)
         assert np.sum(ma & mb) > 0.005 * min(ma.sum(), mb.sum())
+        assert b.lies_on == a.device_id  # the later one lies on the earlier: the robot twin stacks them
+    assert overlapping[0].lies_on is None and all(d.lies_on is None for d in touching)
 
 
 def _centre_attenuation(cell: str, energy_kev: float) -> float:
