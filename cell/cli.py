@@ -549,6 +549,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_eval.add_argument("--threads", type=int, default=None, help="--lofo: torch threads of the training")
     p_eval.add_argument("--keep-sets", action="store_true", help="--lofo: keep each family's rendered belts "
                                                                  "(4–5 GB a training belt of 400 devices)")
+    p_eval.add_argument("--folds", type=int, default=0, metavar="K",
+                        help="--lofo: deal the kinds into K groups and train one detector without each group, "
+                             "tested on each of its kinds alone (K trainings instead of one per kind; rows to "
+                             "DIR/lofo-folds-K.json); 0, the default: one kind at a time")
     p_eval.add_argument("--resume", action="store_true", help="--blind: go on with a blind look that stopped "
                         "half-way (the twin or the machine failed): only the sets it had not reached")
     p_eval.add_argument("--force-again", action="store_true", help="--blind: evaluate weights the record holds "

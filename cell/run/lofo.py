@@ -22,6 +22,14 @@ before a stop is not run again either: a belt whose manifest says it was rendere
 detector of as many epochs whose manifest holds its chosen threshold (the row's ``resumed`` lists them; its
 ``seconds`` are this run's). Seeds:
 family k of :data:`ALL_KINDS` trains on ``seed + 10·k`` and is tested on ``seed + 10·k + 1``.
+
+**Folds** (``folds`` K ≥ 2): a detector per family costs 23 trainings. With folds the kinds are dealt into K
+groups (:func:`fold_groups`: every K-th kind of :data:`ALL_KINDS`), and one detector is trained without all
+the kinds of a group, then tested on each of them alone — on the same test belt (seed ``seed + 10·k + 1``)
+as its own leave-one-out row. A family so held out was trained without it and without the others of its
+group: a stricter test of it than leaving it out alone. Every fold that holds a family asked is run, and all
+its families are tested; rows go to ``out/lofo-folds-K.json`` (each says its fold and the kinds held out with
+it), a fold's belts and detector to ``out/fold-i-of-K/``; fold i trains on ``seed + 1000 + 100·K + 10·i``.
 """
 
 from __future__ import annotations
@@ -51,6 +59,7 @@ class LofoOptions:
     seed: int = 5000
     threads: int | None = None
     keep_sets: bool = False  # keep each family's rendered sets (4–5 GB a training belt of 400 devices)
+    folds: int = 0  # ≥ 2: one detector per group of kinds held out together (module docstring); 0: per kind
 
 
 def families_of(text: str) -> tuple[str, ...]:
@@ -66,21 +75,43 @@ def families_of(text: str) -> tuple[str, ...]:
     return names
 
 
+def fold_groups(folds: int) -> tuple[tuple[str, ...], ...]:
+    """The kinds of :data:`ALL_KINDS` dealt into ``folds`` groups (group i: every ``folds``-th kind from the
+    i-th), so that battery and battery-free kinds spread over them; ValueError for fewer than 2 folds or more
+    than there are kinds."""
+    from cell.sim.xray.devices import ALL_KINDS
+
+    if not 2 <= folds <= len(ALL_KINDS):
+        raise ValueError(f"--folds {folds}: between 2 and {len(ALL_KINDS)} (or 0: one family at a time)")
+    return tuple(tuple(ALL_KINDS[i::folds]) for i in range(folds))
+
+
 def lofo_command(cfg: CellConfig, opts: LofoOptions, log: Any = sys.stderr) -> int:
-    """Run the families of ``opts`` not yet in ``out/lofo.json`` (module docstring), print the table of all;
-    2 when a seed is reserved for the blind evaluation (said on ``log``)."""
+    """Run the families of ``opts`` not yet in the record (``out/lofo.json``, or ``out/lofo-folds-K.json``
+    with folds: module docstring), print the table of all; 2 when a seed is reserved for the blind
+    evaluation or the folds are none (said on ``log``)."""
     from cell.vision_worker.blind import ReservedSeedError
 
     out = Path(opts.out)
+    try:
+        groups = fold_groups(opts.folds) if opts.folds else tuple((f,) for f in opts.families)
+    except ValueError as exc:
+        print(f"cell eval --lofo: {exc}", file=log)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
-    record = out / "lofo.json"
+    record = out / (f"lofo-folds-{opts.folds}.json" if opts.folds else "lofo.json")
     rows: dict[str, dict[str, Any]] = json.loads(record.read_text()) if record.exists() else {}
-    for family in opts.families:
-        if family in rows:
-            print(f"lofo: {family}: in {record} already", file=log)
+    for i, group in enumerate(groups):
+        if not set(group) & set(opts.families):
+            continue
+        if all(family in rows for family in group):
+            print(f"lofo: {', '.join(group)}: in {record} already", file=log)
             continue
         try:
-            rows[family] = run_family(cfg, family, opts, log)
+            if opts.folds:
+                rows.update(run_fold(cfg, i, group, opts, log))
+            else:
+                rows[group[0]] = run_family(cfg, group[0], opts, log)
         except ReservedSeedError as exc:
             print(f"cell eval --lofo: {exc}", file=log)
             return 2
@@ -91,47 +122,93 @@ def lofo_command(cfg: CellConfig, opts: LofoOptions, log: Any = sys.stderr) -> i
 
 def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.stderr) -> dict[str, Any]:
     """Train without ``family`` and test on it (module docstring); the row of the table."""
-    from cell.run.dataset import make_dataset, random_scanner
-    from cell.sim.xray.devices import ALL_KINDS, LOOSE_CELL, Variety, holds_battery
-    from cell.vision_worker.evaluate import evaluate_models
-    from cell.vision_worker.models.checkpoint import load_detector
-    from cell.vision_worker.models.regions import open_belt_skip
-    from cell.vision_worker.models.shipped import device_score_threshold, load_shipped
-    from cell.vision_worker.training.train import TrainConfig, train_detector
+    from cell.sim.xray.devices import ALL_KINDS
 
     k = ALL_KINDS.index(family)
-    train_seed, test_seed = opts.seed + 10 * k, opts.seed + 10 * k + 1
     here = Path(opts.out) / family
-    others = [x for x in ALL_KINDS if x != family]
-    variety = Variety(layout_variants=True, empty_share=0.25, upside_down_share=0.5,
-                      loose_cell_share=0.0 if family == LOOSE_CELL else 0.1)
     t0 = time.perf_counter()
+    det_path, resumed, t_train = _train_without(cfg, (family,), here, opts.seed + 10 * k, opts, log)
+    row = _test_on(cfg, family, det_path, here / "test", opts, opts.seed + 10 * k, resumed, log)
+    row["seconds"] = {"datasets_and_eval": round(time.perf_counter() - t0 - t_train, 1),
+                      "training": round(t_train, 1)}
+    if not opts.keep_sets:
+        shutil.rmtree(here / "train", ignore_errors=True)
+    return row
+
+
+def run_fold(cfg: CellConfig, index: int, group: tuple[str, ...], opts: LofoOptions,
+             log: Any = sys.stderr) -> dict[str, dict[str, Any]]:
+    """Train without every kind of ``group`` (fold ``index`` of ``opts.folds``) and test on each of them
+    alone (module docstring); the rows of the table, by family."""
+    here = Path(opts.out) / f"fold-{index}-of-{opts.folds}"
+    train_seed = opts.seed + 1000 + 100 * opts.folds + 10 * index
+    t0 = time.perf_counter()
+    det_path, resumed, t_train = _train_without(cfg, group, here, train_seed, opts, log)
+    rows = {}
+    for family in group:
+        t1 = time.perf_counter()
+        row = _test_on(cfg, family, det_path, here / f"test-{family}", opts, train_seed, list(resumed), log)
+        row["fold"] = {"index": index, "of": opts.folds, "held_out_with": [f for f in group if f != family]}
+        row["seconds"] = {"test": round(time.perf_counter() - t1, 1), "training": round(t_train, 1),
+                          "fold_so_far": round(time.perf_counter() - t0, 1)}
+        rows[family] = row
+    if not opts.keep_sets:
+        shutil.rmtree(here / "train", ignore_errors=True)
+    return rows
+
+
+def _train_without(cfg: CellConfig, held_out: tuple[str, ...], here: Path, train_seed: int, opts: LofoOptions,
+                   log: Any) -> tuple[Path, list[str], float]:
+    """A training belt of every kind but ``held_out`` and a detector trained on it from scratch, in
+    ``here/train`` and ``here/det`` (each stage kept from an earlier run where it finished): the detector's
+    best checkpoint, the stages resumed, and the seconds the training took."""
+    from cell.run.dataset import make_dataset, random_scanner
+    from cell.sim.xray.devices import ALL_KINDS, LOOSE_CELL, Variety
+    from cell.vision_worker.training.train import TrainConfig, train_detector
+
+    others = [x for x in ALL_KINDS if x not in held_out]
+    variety = Variety(layout_variants=True, empty_share=0.25, upside_down_share=0.5,
+                      loose_cell_share=0.0 if LOOSE_CELL in held_out else 0.1)
     resumed = []
     if _rendered(here / "train", train_seed, opts.train_devices):
         resumed.append("train")
     else:
-        print(f"lofo: {family}: training belt of {opts.train_devices} devices without it (seed {train_seed})",
-              file=log)
+        print(f"lofo: {', '.join(held_out)}: training belt of {opts.train_devices} devices without "
+              f"{'it' if len(held_out) == 1 else 'them'} (seed {train_seed})", file=log)
         make_dataset(random_scanner(cfg, np.random.default_rng([train_seed, 7])), opts.train_devices, train_seed,
                      here / "train", kinds=[x for x in others if x != LOOSE_CELL], variety=variety, progress=None,
                      raw=False)
-    t_data = time.perf_counter() - t0
+    t0 = time.perf_counter()
     if _trained(here / "det", opts.epochs):
         resumed.append("det")
     else:
         train_detector(here / "train", here / "det", TrainConfig(epochs=opts.epochs,
                                                                  patience=max(5, opts.epochs // 4), lr=4e-3,
                                                                  threads=opts.threads), progress=None)
-    t_train = time.perf_counter() - t0 - t_data
-    if _rendered(here / "test", test_seed, opts.test_devices):
+    return here / "det" / "best.pt", resumed, time.perf_counter() - t0
+
+
+def _test_on(cfg: CellConfig, family: str, det_path: Path, test_dir: Path, opts: LofoOptions, train_seed: int,
+             resumed: list[str], log: Any) -> dict[str, Any]:
+    """The detector ``det_path``, trained without ``family`` on the belt of ``train_seed``, on a belt of
+    ``family`` alone (its seed ``seed + 10·k + 1``, rendered into ``test_dir`` unless it is there; removed
+    after unless ``keep_sets``): the family's row."""
+    from cell.run.dataset import make_dataset, random_scanner
+    from cell.sim.xray.devices import ALL_KINDS, Variety, holds_battery
+    from cell.vision_worker.evaluate import evaluate_models
+    from cell.vision_worker.models.checkpoint import load_detector
+    from cell.vision_worker.models.regions import open_belt_skip
+    from cell.vision_worker.models.shipped import device_score_threshold, load_shipped
+
+    test_seed = opts.seed + 10 * ALL_KINDS.index(family) + 1
+    if _rendered(test_dir, test_seed, opts.test_devices):
         resumed.append("test")
     else:
         make_dataset(random_scanner(cfg, np.random.default_rng([test_seed, 7])), opts.test_devices, test_seed,
-                     here / "test", kinds=[family], variety=Variety(layout_variants=True, upside_down_share=0.5),
+                     test_dir, kinds=[family], variety=Variety(layout_variants=True, upside_down_share=0.5),
                      progress=None, raw=False)
     _, segmenter = load_shipped()
-    det_path = here / "det" / "best.pt"
-    m = evaluate_models(load_detector(det_path), segmenter, here / "test",
+    m = evaluate_models(load_detector(det_path), segmenter, test_dir,
                         device_threshold=device_score_threshold(det_path), skip=open_belt_skip(cfg.vision))
     d = m.device
     battery = holds_battery(family)
@@ -139,13 +216,10 @@ def run_family(cfg: CellConfig, family: str, opts: LofoOptions, log: Any = sys.s
            "train_devices": opts.train_devices, "test_devices": opts.test_devices, "epochs": opts.epochs,
            "device_tpr": d.tpr if battery else None, "device_fpr": None if battery else d.fpr,
            "counts": {"tp": d.tp, "fn": d.fn, "fp": d.fp, "tn": d.tn},
-           "modified_recall": m.modified_recall["all"] if battery else None,
-           "seconds": {"datasets_and_eval": round(time.perf_counter() - t0 - t_train, 1),
-                       "training": round(t_train, 1)}, "resumed": resumed}
+           "modified_recall": m.modified_recall["all"] if battery else None, "resumed": resumed}
     print(f"lofo: {family}: " + (f"TPR {d.tpr}" if battery else f"FPR {d.fpr}"), file=log)
     if not opts.keep_sets:
-        for rendered in ("train", "test"):
-            shutil.rmtree(here / rendered, ignore_errors=True)
+        shutil.rmtree(test_dir, ignore_errors=True)
     return row
 
 
@@ -170,7 +244,8 @@ def _trained(run: Path, epochs: int) -> bool:
 
 
 def format_table(rows: dict[str, dict[str, Any]]) -> str:
-    """One line per family: held out, the figure its kind is judged by, and the counts behind it."""
+    """One line per family: held out, the figure its kind is judged by, the counts behind it, and the fold
+    it was held out in (with folds)."""
     lines = [f"{'family (held out)':22s} {'battery':>7s} | {'device TPR':>10s} | {'device FPR':>10s} | counts",
              "-" * 74]
 
@@ -181,6 +256,9 @@ def format_table(rows: dict[str, dict[str, Any]]) -> str:
         c = r["counts"]
         counts = (f"{c['tp']}/{c['tp'] + c['fn']} found" if r["holds_battery"]
                   else f"{c['fp']}/{c['fp'] + c['tn']} flagged")
+        fold = r.get("fold")
+        if fold:
+            counts += f" (fold {fold['index'] + 1} of {fold['of']}, held out with {len(fold['held_out_with'])})"
         lines.append(f"{name:22s} {'yes' if r['holds_battery'] else 'no':>7s} | {fmt(r['device_tpr']):>10s} | "
                      f"{fmt(r['device_fpr']):>10s} | {counts}")
     lines.append("(the shipped segmenter saw the default families: the held-out part is the detector)")

@@ -172,6 +172,7 @@ class EvalOptions:
     out_dir: str = "runs/lofo"  # --lofo: where each family's sets, detector and the table go
     threads: int | None = None  # --lofo: torch threads of the training
     keep_sets: bool = False  # --lofo: keep each family's rendered belts
+    folds: int = 0  # --lofo: ≥ 2 kinds held out together in that many groups (cell.run.lofo); 0: one at a time
 
 
 def _refuse_reserved_data(dirs: list[str], what: str) -> int:
@@ -219,7 +220,7 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
             return 2
         base = 5000 if opts.seed == EvalOptions.seed else opts.seed  # not the fresh set's default seed
         return lofo_command(cfg, LofoOptions(families, opts.out_dir, opts.train_devices, opts.devices, opts.epochs,
-                                             base, opts.threads, opts.keep_sets))
+                                             base, opts.threads, opts.keep_sets, opts.folds))
     if opts.force_again or opts.resume:
         print("cell eval: --force-again and --resume go with --blind", file=sys.stderr)
         return 2
