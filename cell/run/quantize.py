@@ -78,4 +78,9 @@ def quantize_shipped(shipped: Path | None = None, seed: int = CALIBRATION_SEED,
 
 
 if __name__ == "__main__":  # python -m cell.run.quantize: after the shipped graphs change
+    import argparse
+
+    argparse.ArgumentParser(prog="python -m cell.run.quantize",
+                            description="Quantize the shipped float graphs to the shipped int8 graphs, "
+                                        "calibrated on the twin belt of CALIBRATION_SEED.").parse_args()
     print(json.dumps(quantize_shipped(), indent=1))

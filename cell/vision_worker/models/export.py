@@ -123,4 +123,10 @@ def export_shipped(shipped: Path | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":  # python -m cell.vision_worker.models.export: the shipped graphs, after a new model ships
+    import argparse
+
+    argparse.ArgumentParser(prog="python -m cell.vision_worker.models.export",
+                            description="Export the shipped checkpoints to the shipped ONNX graphs and their "
+                                        "manifest (its int8 entry goes: run python -m cell.run.quantize after)."
+                            ).parse_args()
     print(json.dumps(export_shipped(), indent=1))
