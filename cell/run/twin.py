@@ -14,7 +14,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -155,7 +155,7 @@ def build_plant(cfg: CellConfig, models: Any, opts: SimOptions, line_sink: Any) 
     devices = devices_from_scene(scene)
     heights = stacked_heights_mm(devices)
     bodies = [DeviceBody(d.device_id, d.length_mm, d.width_mm, heights[d.device_id], d.mass_kg, d.start_x_mm,
-                         d.y_mm, d.angle_rad) for d in devices]
+                         d.y_mm, d.angle_rad, surface=d.surface) for d in devices]
     home = np.array([sc.to_rad(c) for sc, c in zip(PositionScaling.for_arms(cfg.robot.drive), home_counts(cfg)[:3],
                                                    strict=True)])
     robots = []
@@ -194,7 +194,8 @@ def write_plant_report(plant: Any, path: str | Path) -> None:
     """The plant's truth (JSON) and its tracking log (``.npz`` beside it)."""
     path = Path(path)
     summary = plant.summary()
-    summary["device_list"] = [asdict(d) for d in plant.devices.values()]
+    summary["device_list"] = [{f.name: getattr(d, f.name) for f in fields(d) if f.name != "surface"}
+                              for d in plant.devices.values()]  # the surface is the twin's grid, not truth
     path.write_text(json.dumps(summary, default=float))
     t = plant.tracking
     np.savez_compressed(path.with_suffix(".npz"), t_s=np.asarray(t.t_s), reference_mm=np.asarray(t.reference_mm),

@@ -92,6 +92,7 @@ class DeviceTruth:
     angle_rad: float  # belt frame
     scene_s_mm: float = 0.0  # the X-ray scene's coordinate of its centre
     lies_on: int | None = None  # the device it was laid partly on top of (the scene's overlap), or None
+    surface: Any = field(default=None, repr=False)  # where in its box it has parts (robot twin's Surface)
     scanned: bool = False
     gripped_at_s: float | None = None
     grip_error_mm: float | None = None
@@ -389,8 +390,23 @@ def devices_from_scene(scene: Any, device_height: Callable[[Any], float] | None 
         s, y = placed.centre_mm
         out.append(DeviceTruth(placed.device_id, dev.kind, dev.contains_battery, length, width,
                                max(height, 2.0), mass, -float(s), float(y), -float(placed.angle_rad),
-                               scene_s_mm=float(s), lies_on=placed.lies_on))
+                               scene_s_mm=float(s), lies_on=placed.lies_on, surface=device_surface(dev, lo, hi)))
     return out
+
+
+def device_surface(device: Any, lo: NDArray[np.float64], hi: NDArray[np.float64], grid_mm: float = 2.0) -> Any:
+    """Where a generated device has parts, as the robot twin's :class:`~cell.sim.robot.mjcf.Surface` of its
+    box (``lo``/``hi``: the device frame's box corners, centred on the device's origin as the twin's box
+    is). The twin's box x runs against the device frame's x (the belt frame's x runs against the scene's
+    s), so the grid is mirrored along x."""
+    from cell.sim.robot.mjcf import Surface
+
+    xs = np.arange(lo[0] + grid_mm / 2, hi[0], grid_mm)
+    ys = np.arange(lo[1] + grid_mm / 2, hi[1], grid_mm)
+    if not xs.size or not ys.size:
+        return None  # smaller than a cell: the whole box
+    on_part = device.inside(xs[:, None], ys[None, :])[::-1]  # box x = −device x
+    return Surface(np.ascontiguousarray(on_part), (-float(xs[-1]), float(ys[0])), grid_mm)
 
 
 def device_mass_kg(device: Any, lo: NDArray[np.float64], hi: NDArray[np.float64], grid_mm: float = 1.0) -> float:

@@ -25,7 +25,7 @@ import math
 import random
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,12 +84,31 @@ SIDES = ("a", "b")
 _DEVICE_TYPE, _ENV_TYPE, _BELT_TYPE = 1, 2, 4
 
 
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """Where a device has something under the cup, in its box's frame (x along its length, mm from the box's
+    centre): a grid of ``pitch_mm`` cells, the first cell's centre at ``first_mm``; True where a part of the
+    device lies under the cell's centre. A cable or an L-shaped device fills little of its box: the cup
+    seals only where it comes down on a part."""
+
+    on_part: NDArray[np.bool_]  # (cells along x, cells along y)
+    first_mm: tuple[float, float]
+    pitch_mm: float
+
+    def covers(self, x_mm: float, y_mm: float) -> bool:
+        """Whether a part lies under the box-frame point (x, y), to the grid's cell; False off the grid."""
+        i = round((x_mm - self.first_mm[0]) / self.pitch_mm)
+        j = round((y_mm - self.first_mm[1]) / self.pitch_mm)
+        return bool(0 <= i < self.on_part.shape[0] and 0 <= j < self.on_part.shape[1] and self.on_part[i, j])
+
+
 @dataclass(frozen=True)
 class DeviceBody:
     """A flat device as a box in the belt frame: footprint length (along its own x) × width × height, mm.
 
     ``x_mm``/``y_mm`` place its centre, ``angle_rad`` turns it about z; it rests on the belt surface.
-    ``sealable`` False: a top face the cup cannot seal on (vents, a textured back).
+    ``sealable`` False: a top face the cup cannot seal on (vents, a textured back). ``surface``: where in
+    the box the device really is (:class:`Surface`); None, the whole box.
     """
 
     device_id: int
@@ -101,6 +120,7 @@ class DeviceBody:
     y_mm: float
     angle_rad: float = 0.0
     sealable: bool = True
+    surface: Surface | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)

@@ -508,7 +508,8 @@ class RobotTwin:
         gap = local[2] - 0.5 * dev.height_mm
         return bool(-s.cup_compliance_mm <= gap <= s.seal_distance_mm
                     and abs(local[0]) <= 0.5 * dev.length_mm - s.seal_margin_mm
-                    and abs(local[1]) <= 0.5 * dev.width_mm - s.seal_margin_mm)
+                    and abs(local[1]) <= 0.5 * dev.width_mm - s.seal_margin_mm
+                    and (dev.surface is None or dev.surface.covers(float(local[0]), float(local[1]))))
 
     def _gap_mm(self, k: int) -> float:
         """Height of the suction point above device k's top face, in the device's frame (mm)."""
@@ -518,7 +519,8 @@ class RobotTwin:
         return float(local[2] / MM - 0.5 * self.devices[k].height_mm)
 
     def _try_grip(self) -> None:
-        """With the valve on and nothing held: seal on the first device whose top face the cup is on."""
+        """With the valve on and nothing held: seal on the first device whose top face the cup is on, where a
+        part of it lies under the cup (its :class:`~cell.sim.robot.mjcf.Surface`)."""
         if not self._valve or self._held is not None or not self._ids.size:
             return
         d, s = self.data, self.suction
@@ -528,13 +530,16 @@ class RobotTwin:
         ok = (self._sealable & (rot[:, 2, 2] >= math.cos(s.max_tilt_rad)) & (gap >= -s.cup_compliance_mm)
               & (gap <= s.seal_distance_mm) & (np.abs(local[:, 0]) <= self._half[:, 0] - s.seal_margin_mm)
               & (np.abs(local[:, 1]) <= self._half[:, 1] - s.seal_margin_mm))
-        hits = np.flatnonzero(ok)
-        if hits.size:
-            k = int(self._ids[hits[0]])
+        for h in np.flatnonzero(ok):  # within a box's face: sealed where a part of it is under the cup
+            k = int(self._ids[h])
+            surface = self.devices[k].surface
+            if surface is not None and not surface.covers(float(local[h, 0]), float(local[h, 1])):
+                continue
             self._held = k
             self._welded = False
             self._min_gap_mm = self._gap_mm(k)
             self.counters.grips += 1
+            return
 
     def _follow_press(self) -> None:
         """While sealed but not yet welded: the bellows gives as the arm presses; weld once it pulls.

@@ -288,6 +288,46 @@ def test_a_cup_brought_down_where_a_device_lies_on_another_lifts_the_one_on_top(
         assert tw.vacuum_ok and tw.held_device == held, (at_x_mm, tw.held_device)
 
 
+def test_the_surface_of_a_scene_device_in_its_box_frame_is_where_the_scene_has_its_parts() -> None:
+    # The box frame runs against the device frame along x (the belt frame's x runs against the scene's s):
+    # the plant's Surface, read at belt-frame points through the box's pose, against the scene's own mask.
+    from cell.sim.plant import devices_from_scene
+    from cell.sim.xray.scene import Layout, random_scene
+
+    scene = random_scene(23, 12, Layout(belt_width_mm=800.0), kinds=["cable", "bracket", "charger", "phone"])
+    rng = np.random.default_rng(0)
+    for placed, dev in zip(scene.devices, devices_from_scene(scene), strict=True):
+        assert dev.surface is not None
+        half = 0.5 * math.hypot(dev.length_mm, dev.width_mm)
+        x = dev.start_x_mm + rng.uniform(-half, half, 400)  # belt frame at travel 0: x = −s
+        y = dev.y_mm + rng.uniform(-half, half, 400)
+        c, s = math.cos(dev.angle_rad), math.sin(dev.angle_rad)
+        u, v = c * (x - dev.start_x_mm) + s * (y - dev.y_mm), -s * (x - dev.start_x_mm) + c * (y - dev.y_mm)
+        twin = np.array([dev.surface.covers(float(a), float(b)) for a, b in zip(u, v, strict=True)])
+        truth = np.array([placed.mask(np.array([-xi]), np.array([yi]))[0, 0] for xi, yi in zip(x, y, strict=True)])
+        assert truth.any()
+        assert np.mean(twin == truth) >= 0.97, (dev.kind, np.mean(twin == truth))
+
+
+@pytest.mark.parametrize("zone", POOLED)
+def test_the_cup_seals_only_where_a_part_of_the_device_lies_under_it(
+        cfg: CellConfig, geometry: DeltaGeometry, zone: tuple[float, float] | None) -> None:
+    # An L-shaped device fills half its box: within the box's face but off its parts the cup finds nothing.
+    from cell.sim.robot.mjcf import Surface
+
+    lay = cfg.layout
+    cells = np.zeros((70, 35), dtype=np.bool_)
+    cells[:35, :] = True  # the box's half at negative x (2 mm cells from −69 mm)
+    dev = DeviceBody(7, 140.0, 70.0, 8.0, 0.3, lay.robot_x_mm, lay.robot_y_mm,
+                     surface=Surface(cells, (-69.0, -34.0), 2.0))
+    for at_x_mm, held in ((40.0, None), (-40.0, 7)):
+        tw = RobotTwin(cfg, [dev], live_zone_x_mm=zone)
+        _move(tw, geometry, (at_x_mm, 0.0, lay.belt_z_robot_mm + 40.0), 0.4, hold_s=0.05)
+        tw.set_valve(True)
+        _move(tw, geometry, (at_x_mm, 0.0, lay.belt_z_robot_mm + cfg.pick.grip_height_mm), 0.2, hold_s=0.05)
+        assert tw.held_device == held and tw.vacuum_ok == (held is not None), at_x_mm
+
+
 def test_a_device_the_cup_cannot_seal_on_is_not_held(cfg: CellConfig, geometry: DeltaGeometry) -> None:
     dev = DeviceBody(7, 140.0, 70.0, 8.0, 0.3, cfg.layout.robot_x_mm, cfg.layout.robot_y_mm, sealable=False)
     tw = RobotTwin(cfg, [dev])
