@@ -511,18 +511,27 @@ def body_of(blob: NDArray[np.bool_], core_px: float, core_share: float) -> NDArr
     of ``core_px`` and ``core_share`` × the half-width of its thickest part (the largest distance from
     inside to its edge), so that parts narrower than that — a cable lying against it, a charger's prongs, a
     fringe of the mask, a watch's strap stub that the segmenter's contact cut off the other lug — do not
-    pull the grip point; the whole blob where nothing survives the opening. uint8, 1 on the body."""
+    pull the grip point; the whole blob where nothing survives the opening. uint8, 1 on the body.
+
+    The disk is Euclidean (every pixel whose centre lies within the radius, rounded to whole pixels), and the
+    opening is two exact distance transforms: the pixels farther than the radius from the blob's edge are
+    the centres of disks that fit inside it, and the body is every pixel within the radius of one of them.
+    That costs the same whatever the radius (a structuring element of that size cost seconds a belt)."""
     whole = blob.astype(np.uint8)
-    r_px = core_px
-    if core_share > 0.0 and whole.any():
-        inside = cv2.distanceTransform(np.pad(whole, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        r_px = max(r_px, core_share * float(inside.max()))
+    if not whole.any():
+        return whole
+    inside = cv2.distanceTransform(np.pad(whole, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    r_px = max(core_px, core_share * float(inside.max())) if core_share > 0.0 else core_px
     r = round(r_px)
     if r <= 0:
         return whole
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    opened = cv2.morphologyEx(np.pad(whole, r + 1), cv2.MORPH_OPEN, k)[r + 1:-r - 1, r + 1:-r - 1]
-    return np.ascontiguousarray(opened) if opened.any() else whole
+    # squared distances of whole pixels are whole numbers: half a unit apart from the radius's square
+    r2 = r * r + 0.5
+    centres = (inside * inside > r2).astype(np.uint8)
+    if not centres.any():
+        return whole
+    reach = cv2.distanceTransform(1 - centres, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.ascontiguousarray((reach * reach <= r2)[1:-1, 1:-1].astype(np.uint8))
 
 
 def neck_pieces(blob: NDArray[np.bool_], thread_px: float, depth_px: float, core_px: float

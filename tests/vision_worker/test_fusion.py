@@ -15,6 +15,7 @@ from cell.vision_worker.fusion import (
     Fusion,
     FusionSettings,
     belt_position_mm,
+    body_of,
     cut_waists,
     distinct_batteries,
     neck_pieces,
@@ -448,3 +449,50 @@ def test_a_watch_whose_other_strap_stub_was_cut_off_is_gripped_at_its_face_and_a
     s, y = belt_position_mm(job, CPM)
     assert math.hypot(s - _truth_s(1300.0), y - 250 * PITCH) < 1.0
     assert job.size_mm == pytest.approx((120.0, 56.0), abs=1.5)
+
+
+@pytest.mark.parametrize("radius_px", [0.4, 3.0, 6.6, 11.0, 25.0])
+def test_a_body_is_the_blob_opened_by_a_euclidean_disk_as_scipy_opens_it(radius_px: float) -> None:
+    """``body_of`` opens by distance transforms; scipy's binary opening with the disk as its footprint
+    (every pixel whose centre is within the rounded radius) is the independent reference, on a blob with a
+    thread, a notch, a fringe and a part thinner than the disk."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(7)
+    blob = np.zeros((160, 200), dtype=bool)
+    yy, xx = np.mgrid[:160, :200]
+    blob |= ((yy - 70) / 45.0) ** 2 + ((xx - 80) / 60.0) ** 2 <= 1.0
+    blob[60:68, 130:195] = True  # a cable
+    blob[100:150, 20:32] = True  # a strap stub
+    blob[30:40, 70:90] = False  # a notch
+    blob |= (rng.random(blob.shape) < 0.02) & ndimage.binary_dilation(blob, iterations=2)  # a fringe
+    r = round(radius_px)
+    got = body_of(blob, radius_px, 0.0)
+    if r <= 0:
+        assert np.array_equal(got, blob.astype(np.uint8))
+        return
+    disk = np.hypot(*np.mgrid[-r:r + 1, -r:r + 1]) <= r
+    padded = np.pad(blob, r + 1)
+    want = ndimage.binary_opening(padded, structure=disk)[r + 1:-r - 1, r + 1:-r - 1]
+    assert want.any()
+    assert np.array_equal(got.astype(bool), want)
+    assert got.dtype == np.uint8
+
+
+def test_a_body_whose_disk_fits_nowhere_is_the_whole_blob_and_the_share_sets_the_disk() -> None:
+    """Nothing survives an opening wider than the blob: the body is the blob. With ``core_share`` the disk's
+    radius is that share of the thickest part's half-width (scipy's exact distance transform)."""
+    from scipy import ndimage
+
+    line = np.zeros((40, 120), dtype=bool)
+    line[18:23, 5:115] = True
+    assert np.array_equal(body_of(line, 8.0, 0.0), line.astype(np.uint8))
+    blob = line.copy()
+    blob[5:36, 10:50] = True  # a block with the line running out of it
+    half_width = float(ndimage.distance_transform_edt(np.pad(blob, 1)).max())
+    r = round(0.6 * half_width)
+    disk = np.hypot(*np.mgrid[-r:r + 1, -r:r + 1]) <= r
+    want = ndimage.binary_opening(np.pad(blob, r + 1), structure=disk)[r + 1:-r - 1, r + 1:-r - 1]
+    got = body_of(blob, 2.0, 0.6)
+    assert np.array_equal(got.astype(bool), want)
+    assert not got[20, 60:115].any()  # the line is left out
