@@ -11,7 +11,7 @@ Subcommands and where their work is:
 - ``plant twin|ethercat|sim|belt|report``, the plant twin's processes (:mod:`cell.run.plant`);
 - ``sim net up|down`` (:mod:`cell.sim.ethercat.netns`), ``sim mjcf`` (:mod:`cell.sim.robot.mjcf`),
   ``bus scan`` (:mod:`cell.io.ethercat.soem`), ``cycles show`` (:mod:`cell.cyclic.cyclelog`);
-- ``bench motion|bus|cycle|pick|xray|vision-models|vision|e2e`` (:mod:`cell.bench`, one module each).
+- ``bench host|motion|bus|cycle|pick|xray|vision-models|vision|e2e`` (:mod:`cell.bench`, one module each).
 
 Each returns an exit status; configuration problems are printed all at once with their key paths.
 """
@@ -360,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_bench.add_argument("name", choices=list(BENCHES))
     p_bench.add_argument("--json", action="store_true", help="also print one JSON object on the last line")
     p_bench.add_argument("--points", type=int, default=1_000_000, help="motion: points for the kinematics")
-    p_bench.add_argument("--seconds", type=float, default=60.0, help="bus, cycle: how long to run in real time")
+    p_bench.add_argument("--seconds", type=float, default=60.0, help="bus, cycle, host: how long to run in real time")
     p_bench.add_argument("--devices", type=int, default=None, help="vision, e2e: devices on the twin's belt "
                          "(default 30, e2e 20 a run)")
     p_bench.add_argument("--seed", type=int, default=77, help="vision: the belt's seed")

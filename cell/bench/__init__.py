@@ -56,6 +56,7 @@ class Benchmark:
 
 
 BENCHES: dict[str, Benchmark] = {
+    "host": Benchmark("cell.bench.host"),
     "motion": Benchmark("cell.bench.motion"),
     "bus": Benchmark("cell.bench.bus"),
     "cycle": Benchmark("cell.bench.cycle"),

@@ -14,7 +14,7 @@ from cell.config.schema import CellConfig
 
 
 def test_every_benchmark_has_its_figures_and_its_table() -> None:
-    assert list(BENCHES) == ["motion", "bus", "cycle", "pick", "xray", "vision-models", "vision", "e2e"]
+    assert list(BENCHES) == ["host", "motion", "bus", "cycle", "pick", "xray", "vision-models", "vision", "e2e"]
     for bench in BENCHES.values():
         figures, table = bench.load()
         assert callable(figures) and callable(table)
