@@ -34,6 +34,7 @@ from cell.motion.pick import (
     plan_line_move,
     plan_pi_move,
     plan_pick,
+    settings_reaching,
     stretch_until_ok,
 )
 from cell.motion.profile import JointProfile, ProfileReport, Quantity, Violation, check_profile, sample_path
@@ -75,6 +76,7 @@ __all__ = [
     "plan_pick",
     "plan_place",
     "sample_path",
+    "settings_reaching",
     "smoothstep",
     "smoothstep_integral",
     "speed_match_offset",

@@ -224,6 +224,33 @@ def ruckig_through(settings: MotionSettings, spline: SplinePath) -> tuple[str, R
     return status.value, path
 
 
+RECOVERY_BEYOND_RANGE_RAD = math.radians(15.0)
+"""How far beyond the configured joint range a robot may stand and still be brought back by a planned move
+(:func:`settings_reaching`): a quick stop from a fast move carries a joint past its soft limit by a few
+degrees; farther than this, a drive's position or the geometry is wrong, and nothing is planned."""
+
+
+def settings_reaching(settings: MotionSettings, start_mm: ArrayLike,
+                      beyond_rad: float = RECOVERY_BEYOND_RANGE_RAD) -> MotionSettings | None:
+    """``settings`` with the joint range widened just enough to hold the joint angles at ``start_mm``, where
+    the start is reachable and lies beyond the configured range by at most ``beyond_rad``: a move planned
+    with them from the start may take no joint farther out than it already is, so it can only bring the
+    robot back. ``settings`` itself where the start is inside the range; None where it is unreachable or
+    farther out. Pure."""
+    ik = inverse_kinematics(settings.geometry, np.asarray(start_mm, dtype=np.float64).reshape(1, 3))
+    if not bool(ik.reachable[0]):
+        return None
+    theta = ik.theta_rad[0]
+    lo, hi = settings.position_limits_rad
+    low, high = float(theta.min()), float(theta.max())
+    if low >= lo and high <= hi:
+        return settings
+    if low < lo - beyond_rad or high > hi + beyond_rad:
+        return None
+    margin = 1e-6  # the start itself passes the check
+    return dataclasses.replace(settings, position_limits_rad=(min(lo, low - margin), max(hi, high + margin)))
+
+
 def plan_line_move(settings: MotionSettings, start_mm: ArrayLike, target_mm: ArrayLike, *,
                    duration_s: float | None = None) -> PlannedMove:
     """A straight rest-to-rest move (descend, lift), as fast as the limits allow unless timed."""

@@ -32,7 +32,17 @@ from transitions import Machine
 
 from cell.config.schema import CellConfig
 from cell.io.links.jobs import Job, JobSource
-from cell.motion import BeltTracker, Frames, JointLimits, MotionSettings, plan_line_move, plan_pi_move, smoothstep
+from cell.motion import (
+    BeltTracker,
+    Frames,
+    JointLimits,
+    MotionSettings,
+    PlanStatus,
+    plan_line_move,
+    plan_pi_move,
+    settings_reaching,
+    smoothstep,
+)
 from cell.states.commands import Action, Requests, decide
 from cell.states.ledger import Counters, Ledger, LedgerEntry, MissReason
 from cell.states.names import STATES, STOPPED, State
@@ -341,8 +351,14 @@ class PickCycle:
             if np.linalg.norm(here - target) < 0.5:
                 self._home_path = target.reshape(1, 3)
             else:
-                move = (plan_pi_move(self.settings, here, target) if self._homing_via_bin
-                        else plan_line_move(self.settings, here, target))
+                plan = plan_pi_move if self._homing_via_bin else plan_line_move
+                move = plan(self.settings, here, target)
+                if move.status is PlanStatus.JOINT_LIMIT:
+                    # A quick stop from a fast move can carry a joint past its range: the way back may take
+                    # no joint farther out than it stands (a soft limit lets the arm move back into range).
+                    wider = settings_reaching(self.settings, here)
+                    if wider is not None and wider is not self.settings:
+                        move = plan(wider, here, target)
                 if not move.ok or move.profile is None:
                     self._fail(f"cannot plan the homing move: {move.status.value} {move.detail}")
                     return

@@ -409,3 +409,48 @@ def test_an_e_stop_during_the_place_move_misses_the_job_admitted_ahead_once() ->
     assert rig.state == "estop"
     assert rig.missed()[2] == MissReason.ESTOP.value and rig.machine.scheduler.admitted is None
     _accounted(rig, [1, 2])
+
+
+def _displace_arm_beyond_its_range(rig: Rig, arm: int, beyond_deg: float) -> float:
+    """With the drives off, arm ``arm`` (0-based) is carried ``beyond_deg`` past the low end of its joint
+    range, as a quick stop from a fast move can carry it; the angle it now stands at (rad)."""
+    from cell.io.ethercat.cia402 import PositionScaling
+
+    cfg = rig.cfg
+    lo = cfg.robot.limits.position_min_rad
+    angle = lo - np.radians(beyond_deg)
+    scaling = PositionScaling.for_arms(cfg.robot.drive)[arm]
+    rig.bus.displace_drive(arm + 1, scaling.to_counts(angle))
+    return float(angle)
+
+
+def test_a_reset_brings_an_arm_that_a_stop_carried_past_its_range_back_and_picking_goes_on() -> None:
+    """A wall-clock run (host stalls, watchdog trips) left an arm 8.5° past its range after a quick stop; the
+    homing move was refused (joint limit) at every reset, and the robot stood for the rest of the belt."""
+    devices = [Device(1, x_mm=-1500.0, y_mm=300.0)]
+    rig = Rig(devices)
+    assert rig.run_until(lambda: rig.state == "idle", 3.0)
+    rig.machine.request_estop()
+    rig.run(0.3)
+    assert all(not d.enabled for d in rig.io.drives)
+    angle = _displace_arm_beyond_its_range(rig, 2, 8.5)
+    rig.run(0.05)
+    rig.machine.request_reset()
+    assert rig.run_until(lambda: rig.state == "idle", 5.0), (rig.states_seen, rig.machine.fault_reason)
+    lo = CellConfig().robot.limits.position_min_rad
+    assert angle < lo and all(d.actual_rad >= lo - 1e-3 for d in rig.io.drives)
+    assert rig.run_until(lambda: devices[0].where is Where.IN_BIN, 12.0), rig.states_seen
+    assert rig.picked() == [1]
+
+
+def test_an_arm_far_past_its_range_is_not_moved_and_the_fault_says_why() -> None:
+    rig = Rig([])
+    assert rig.run_until(lambda: rig.state == "idle", 3.0)
+    rig.machine.request_estop()
+    rig.run(0.3)
+    _displace_arm_beyond_its_range(rig, 2, 25.0)
+    rig.run(0.05)
+    rig.machine.request_reset()
+    assert rig.run_until(lambda: rig.state == "fault", 3.0), rig.states_seen
+    assert "cannot plan the homing move" in rig.machine.fault_reason
+    assert "joint" in rig.machine.fault_reason

@@ -131,6 +131,18 @@ class Cia402DriveModel:
         """Make the drive fault with error code ``code`` at its next step."""
         self._pending_fault = code
 
+    def displace(self, position_counts: int) -> None:
+        """The shaft turned while the drive did not hold it (a quick stop's coast, a released brake, a hand on
+        the arm): its position is now ``position_counts``. ValueError while the drive is enabled: its loop
+        holds the shaft."""
+        if self.state is DriveState.OPERATION_ENABLED:
+            raise ValueError("an enabled drive holds its shaft: disable it first")
+        self.position = float(position_counts)
+        self.velocity = 0.0
+        self.target = self._last_target = int(position_counts)
+        if not self.frozen:
+            self._frozen_position = int(position_counts)
+
     def freeze(self, frozen: bool = True) -> None:
         """Stop (or restart) the position feedback from changing, as a dead encoder would."""
         if frozen and not self.frozen:

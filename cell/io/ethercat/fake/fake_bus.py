@@ -253,6 +253,13 @@ class FakeBus:
             raise BusError(f"slave {position} is not a drive")
         m.drive.freeze(frozen)
 
+    def displace_drive(self, position: int, counts: int) -> None:
+        """The drive at ``position``, disabled, has been moved to ``counts`` (a coast, a released brake)."""
+        m = self._model(position)
+        if not isinstance(m, DriveSlave):
+            raise BusError(f"slave {position} is not a drive")
+        m.drive.displace(counts)
+
     def raise_drive_error(self, position: int, code: int) -> None:
         """The drive at ``position`` faults with error code ``code``."""
         m = self._model(position)
