@@ -351,14 +351,19 @@ class PickCycle:
             if np.linalg.norm(here - target) < 0.5:
                 self._home_path = target.reshape(1, 3)
             else:
-                plan = plan_pi_move if self._homing_via_bin else plan_line_move
-                move = plan(self.settings, here, target)
+                usual, other = ((plan_pi_move, plan_line_move) if self._homing_via_bin
+                                else (plan_line_move, plan_pi_move))
+                move = usual(self.settings, here, target)
                 if move.status is PlanStatus.JOINT_LIMIT:
-                    # A quick stop from a fast move can carry a joint past its range: the way back may take
-                    # no joint farther out than it stands (a soft limit lets the arm move back into range).
+                    # A stop mid-move can leave the arm where the usual way there leaves a joint's range (the
+                    # Pi move's lift, high in a place move), or carry a joint past it (a quick stop's coast):
+                    # the way back may take no joint farther out than it stands, and may be the other kind.
                     wider = settings_reaching(self.settings, here)
-                    if wider is not None and wider is not self.settings:
-                        move = plan(wider, here, target)
+                    if wider is not None:
+                        if wider is not self.settings:
+                            move = usual(wider, here, target)
+                        if not move.ok:
+                            move = other(wider, here, target)
                 if not move.ok or move.profile is None:
                     self._fail(f"cannot plan the homing move: {move.status.value} {move.detail}")
                     return

@@ -41,3 +41,21 @@ def test_a_move_home_from_past_the_range_is_refused_with_the_range_and_planned_w
     q = move.profile.q_rad
     assert q.min() >= wide.position_limits_rad[0]  # no joint farther out than it stood
     assert np.allclose(move.profile.position_mm[-1], home, atol=1e-6)
+
+
+def test_where_a_stop_leaves_the_arm_the_pi_move_to_the_bin_leaves_the_range_and_the_line_does_not() -> None:
+    """Stopped high in a place move's lift, the arm is where the Pi move to the bin (its lift) takes a joint
+    past its range; the homing after the reset takes the straight line there instead (the state machine)."""
+    from cell.motion import plan_pi_move
+    from cell.states.scheduler import PickModel
+
+    cfg = CellConfig()
+    s = MotionSettings.from_config(cfg)
+    pm = PickModel.from_config(cfg, s)
+    start = (-132.0, -74.0, -705.0)
+    assert settings_reaching(s, start) is s  # the arm itself is inside the range
+    assert plan_pi_move(s, start, pm.drop_mm).status.value == "beyond a joint's range"
+    line = plan_line_move(s, start, pm.drop_mm)
+    assert line.ok and line.profile is not None
+    lo, hi = s.position_limits_rad
+    assert line.profile.q_rad.min() >= lo and line.profile.q_rad.max() <= hi

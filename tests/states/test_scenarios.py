@@ -454,3 +454,27 @@ def test_an_arm_far_past_its_range_is_not_moved_and_the_fault_says_why() -> None
     assert rig.run_until(lambda: rig.state == "fault", 3.0), rig.states_seen
     assert "cannot plan the homing move" in rig.machine.fault_reason
     assert "joint" in rig.machine.fault_reason
+
+
+def test_a_device_held_where_the_pi_move_to_the_bin_would_leave_a_joints_range_still_reaches_the_bin() -> None:
+    """Stopped high in a place move's lift, holding a device: the Pi move to the bin would take a joint past
+    its range (its lift), so the homing takes the straight line to the bin and the device is not lost."""
+    from cell.io.ethercat.cia402 import PositionScaling
+    from cell.motion import MotionSettings
+    from cell.motion.kinematics import inverse_kinematics
+
+    rig = Rig([Device(1, x_mm=-200.0, y_mm=400.0)])
+    assert rig.run_until(lambda: rig.state == "place", 12.0)
+    rig.run(0.05)
+    rig.machine.request_estop()
+    rig.run(0.5)
+    assert rig.plant.devices[0].where is Where.HELD
+    s = MotionSettings.from_config(rig.cfg)
+    theta = inverse_kinematics(s.geometry, np.array([[-132.0, -74.0, -705.0]])).theta_rad[0]
+    for arm, (scaling, angle) in enumerate(zip(PositionScaling.for_arms(rig.cfg.robot.drive), theta,
+                                                strict=True)):
+        rig.bus.displace_drive(arm + 1, scaling.to_counts(float(angle)))
+    rig.run(0.05)
+    rig.machine.request_reset()
+    assert rig.run_until(lambda: rig.state == "idle", 5.0), (rig.states_seen, rig.machine.fault_reason)
+    assert rig.plant.devices[0].where is Where.IN_BIN
