@@ -66,6 +66,11 @@ def _stop(p: subprocess.Popen[bytes]) -> int | None:
     return p.returncode
 
 
+# Wall clock by nature: four processes in real time on two cores. On a host that stalls (2026-12-24: `cell bench
+# host` p99 lateness up to 2.8 ms; seven executive watchdog trips in this test's 30 s, decision 0039) a device
+# in reach during the simulated operator's reset is missed whatever the code does; such a run is repeated, up to
+# twice (a real regression fails every run), and CI's output lists every rerun (-rR).
+@pytest.mark.flaky(reruns=2, reruns_delay=1)
 @pytest.mark.skipif(not _CAN, reason=f"needs a network namespace: {_WHY}")
 @pytest.mark.timeout(600)
 def test_cell_run_on_a_hand_started_twin_removes_every_battery_device(tmp_path: Path) -> None:
