@@ -265,6 +265,7 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
         **line,
         "jobs": [job_to_dict(j) for j in jobs.jobs], "overflows": jobs.overflows,
         "resets": list(operator.resets) if operator is not None else [],
+        "operator_gave_up": operator.gave_up if operator is not None else "",
         "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
                   "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,
                   "exec_p99_us": s.exec_p99_us if s else None, "overruns": int(stats.skipped_periods),

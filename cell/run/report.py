@@ -109,7 +109,8 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, 
         "tracking_error_rms_mm": plant["tracking_error_rms_mm"],
         "tracking_error_max_mm": plant["tracking_error_max_mm"],
         "cycle": {**result["cycle"], "watchdog_trips": result.get("watchdog_trips", 0),
-                  "operator_resets": result.get("resets", [])},
+                  "operator_resets": result.get("resets", []),
+                  "operator_gave_up": result.get("operator_gave_up", "")},
         "outcomes": plant["outcomes"],
         "missed_devices": missed_devices,
         "jobs": len(jobs),
@@ -231,6 +232,8 @@ def format_report(report: dict[str, Any]) -> str:
     if c.get("operator_resets"):
         lines.append(f"faults reset by the simulated operator: {len(c['operator_resets'])} "
                      f"({'; '.join(sorted(set(c['operator_resets'])))})")
+    if c.get("operator_gave_up"):
+        lines.append(f"the simulated operator gave up: '{c['operator_gave_up']}' came back after every reset")
     if r["interrupted"]:
         lines.append("interrupted by Ctrl-C: the report covers the run so far")
     return "\n".join(lines)

@@ -269,7 +269,8 @@ def _run_processes(cfg: CellConfig, opts: SimOptions, scene: Any, state: RunStat
         r = _controller_lost(controller.returncode)
     return {"cycles": r["cycles"], "wall_s": time.monotonic() - t0, "vision_waits": 0,
             "interrupted": state.interrupted, "vision_restarts": state.vision_restarts, "resets": r["resets"],
-            "watchdog_trips": r["watchdog_trips"], "ledger": r["ledger"], "counters": r["counters"],
+            "operator_gave_up": r.get("operator_gave_up", ""), "watchdog_trips": r["watchdog_trips"],
+            "ledger": r["ledger"], "counters": r["counters"],
             "final_state": r["final_state"], "fault": r["fault"], "cycle": r["cycle"], "plant": plant,
             "time": r.get("time", []),
             "jobs": [job_from_dict(j) for j in r["jobs"]], "overflows": r["overflows"], "cpu": cpu.shares()}
@@ -602,7 +603,7 @@ def _drive_parts(cfg: CellConfig, opts: SimOptions, parts: Any, clock: Any, oper
     cycles = int(stats.cycles)
     return {"cycles": cycles, "wall_s": wall, "vision_waits": tick["waits"], "interrupted": state.interrupted,
             "vision_restarts": state.vision_restarts, "resets": list(operator.resets) if operator else [],
-            "watchdog_trips": int(stats.watchdog_trips),
+            "operator_gave_up": operator.gave_up if operator else "", "watchdog_trips": int(stats.watchdog_trips),
             **outcome,
             "cycle": {"late_p50_us": s.late_p50_us if s else None, "late_p99_us": s.late_p99_us if s else None,
                       "late_p999_us": s.late_p999_us if s else None, "late_max_us": s.late_max_us if s else None,

@@ -36,3 +36,33 @@ def test_a_reset_from_a_command_source_rearms_the_watchdog() -> None:
     cell.run(0.5)
     assert op.resets == ["watchdog: a test stall"]
     assert cell.state != "fault" and not cell.executive.tripped
+
+
+def test_the_simulated_operator_gives_up_on_a_fault_that_comes_back_before_the_cell_works() -> None:
+    op = SimulatedOperator(reset_after_ns=1_000, give_up_after=2)
+    t = 0
+    for _ in range(2):  # reset, the homing fails, fault again: futile twice
+        assert op.take_command(t, "fault", "homing: joint limit") is None
+        cmd = op.take_command(t + 1_000, "fault", "homing: joint limit")
+        assert cmd is not None
+        op.reply(cmd, True)
+        assert op.take_command(t + 1_500, "homing", "") is None
+        t += 2_000
+    assert op.take_command(t, "fault", "homing: joint limit") is None
+    assert op.gave_up == "homing: joint limit"
+    assert op.take_command(t + 10_000, "fault", "homing: joint limit") is None  # left standing
+    assert op.resets == ["homing: joint limit"] * 2
+
+
+def test_a_reset_that_brings_the_cell_back_to_work_keeps_the_simulated_operator_resetting() -> None:
+    op = SimulatedOperator(reset_after_ns=1_000, give_up_after=2)
+    t = 0
+    for _ in range(4):  # a watchdog trip now and then, the cell working in between: never given up
+        assert op.take_command(t, "fault", "watchdog") is None
+        cmd = op.take_command(t + 1_000, "fault", "watchdog")
+        assert cmd is not None
+        op.reply(cmd, True)
+        assert op.take_command(t + 1_500, "homing", "") is None
+        assert op.take_command(t + 1_800, "idle", "") is None
+        t += 2_000
+    assert op.gave_up == "" and len(op.resets) == 4
