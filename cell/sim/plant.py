@@ -343,12 +343,14 @@ class SimPlant:
         return math.sqrt(t.error_sq_sum / t.error_n) if t.error_n else 0.0
 
     def summary(self) -> dict[str, Any]:
-        """The truth for the run report."""
+        """The truth for the run report. The grip error is the battery devices' (cup to device centre at the
+        grip): a battery-free device gripped is counted as a false pick, and where its cup met it says
+        nothing of the pick's accuracy (a cable is gripped on its plug, a blade's length from its centre)."""
         self.finish()
         devs = list(self.devices.values())
         seen = [d for d in devs if d.scanned]
         bat = [d for d in seen if d.has_battery]
-        grips = [d.grip_error_mm for d in devs if d.grip_error_mm is not None]
+        grips = [d.grip_error_mm for d in devs if d.has_battery and d.grip_error_mm is not None]
         return {
             "devices": len(seen),
             "battery_devices": len(bat),

@@ -67,3 +67,17 @@ def test_an_emulator_that_stalls_hands_its_slaves_every_period_of_the_stall(monk
     assert ticker.skipped_ticks == 136 - 20  # 136 periods behind: the last 20 run one by one, 116 as one
     stamps = [t for _, t in seen]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+
+
+def test_the_run_s_grip_error_is_the_battery_devices_a_false_pick_is_counted_as_one() -> None:
+    cfg = CellConfig()
+    bus = build_fake_bus(cfg, home_counts(cfg))
+    plant = build_plant(cfg, bus.models, SimOptions(devices=8, seed=4, progress=False, hmi=False), lambda line: None)
+    devs = list(plant.devices.values())
+    battery = next(d for d in devs if d.has_battery)
+    free = next(d for d in devs if not d.has_battery)
+    for d, err in ((battery, 1.5), (free, 120.0)):  # a cable gripped on its plug, far from its centre
+        d.scanned, d.gripped_at_s, d.grip_error_mm = True, 1.0, err
+    s = plant.summary()
+    assert s["false_picks"] == 1
+    assert s["grip_error_rms_mm"] == pytest.approx(1.5) and s["grip_error_max_mm"] == pytest.approx(1.5)
