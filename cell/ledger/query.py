@@ -76,7 +76,9 @@ def figures(store: Store, run_id: str) -> dict[str, Any]:
     return out
 
 
-def _controller_clock(store: Store, run_id: str) -> tuple[float, int, str]:
+def controller_clock(store: Store, run_id: str) -> tuple[float, int, str]:
+    """The run controller's clock: its wall time at start (s), its clock's reading then (ns), and which clock
+    (``wall``, the simulated one); ``(0.0, 0, "unknown")`` where the ledger has no controller row."""
     rows = store.query("SELECT started_wall, clock_origin_ns, clock FROM processes WHERE run_id = ? AND "
                        "process = 'controller'", [run_id])
     if not rows:
@@ -87,7 +89,7 @@ def _controller_clock(store: Store, run_id: str) -> tuple[float, int, str]:
 def job_ends(store: Store, run_id: str) -> list[dict[str, Any]]:
     """The run's job ends, each with its wall time (``at``: the controller's clock turned into a date;
     on the simulated clock, the run's start plus simulated time) and the device's battery classes."""
-    wall0, origin, clock = _controller_clock(store, run_id)
+    wall0, origin, clock = controller_clock(store, run_id)
     classes = {int(j): c for j, c in store.query(
         "SELECT job_id, classes FROM devices WHERE run_id = ? AND job_id IS NOT NULL", [run_id])}
     out = []

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from cell.config import CellConfig
-from cell.ledger.query import figures
+from cell.ledger.query import controller_clock, figures
 from cell.ledger.rows import twin_row
 from cell.ledger.store import Store, open_store, rows_of
 
@@ -68,6 +68,15 @@ def record_truth(store: Store, run_id: str, devices: list[dict[str, Any]]) -> li
     return missed_devices
 
 
+def run_alarms(store: Store, run_id: str) -> list[dict[str, Any]]:
+    """The run's alarm events in order, each at ``t_s``: seconds since the controller started (its clock
+    on the wall clock is the host's monotonic clock, whose reading means nothing to a reader)."""
+    _wall0, t0, _clock = controller_clock(store, run_id)
+    return [{"t_s": round((int(t) - t0) * 1e-9, 3), "alarm": a, "event": e, "detail": d}
+            for t, a, e, d in store.query(
+                "SELECT t_ns, alarm, event, detail FROM alarm_events WHERE run_id = ? ORDER BY t_ns", [run_id])]
+
+
 def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, *, ledger: str,
                  run_id: str) -> dict[str, Any]:
     """The run report (the keys issue #8 names, and more). The twin's truth goes into the ledger at
@@ -82,8 +91,7 @@ def build_report(cfg: CellConfig, opts: Any, result: dict[str, Any], out: Path, 
         fig = figures(store, run_id)
         picked_t = sorted(int(r[0]) for r in store.query(
             "SELECT t_ns FROM job_ends WHERE run_id = ? AND outcome = 'picked'", [run_id]))
-        alarms = [{"t_s": round(int(t) * 1e-9, 3), "alarm": a, "event": e, "detail": d} for t, a, e, d in store.query(
-            "SELECT t_ns, alarm, event, detail FROM alarm_events WHERE run_id = ? ORDER BY t_ns", [run_id])]
+        alarms = run_alarms(store, run_id)
     finally:
         store.close()
     ppm = None
@@ -228,7 +236,7 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append("CPU (share of one core)      " + ", ".join(
             f"{name} {100 * share:.0f} %" for name, share in report["cpu_share"].items()))
     for a in report.get("alarms", []):
-        lines.append(f"alarm {a['event']:<22} {a['alarm']} at {a['t_s']:.1f} s: {a['detail']}")
+        lines.append(f"alarm {a['event']:<22} {a['alarm']} {a['t_s']:.1f} s into the run: {a['detail']}")
     if c.get("operator_resets"):
         lines.append(f"faults reset by the simulated operator: {len(c['operator_resets'])} "
                      f"({'; '.join(sorted(set(c['operator_resets'])))})")

@@ -38,3 +38,18 @@ def test_a_job_on_a_key_fob_under_a_cable_names_the_fob_and_says_the_cable_was_l
     store.close()
     assert rows[101]["job_id"] == 70 and rows[102]["job_id"] is None and rows[7]["job_id"] == 5
     assert {m["device_id"]: m["reason"] for m in missed} == {101: "another device lifted", 8: "dropped"}
+
+
+def test_the_report_gives_alarm_times_from_the_controller_s_start_not_its_clock_s_reading(tmp_path: Path) -> None:
+    from cell.ledger.rows import process_row
+    from cell.run.report import run_alarms
+
+    store = open_store(str(tmp_path / "ledger.sqlite"))
+    origin = 18_224_345_564_069  # a wall-clock controller's monotonic clock at its start (5 h after boot)
+    store.insert("processes", [process_row(RUN, "controller", "cell-1", "wall", origin)])
+    store.insert("alarm_events", [(RUN, 1, origin + 1_030_000_000, "watchdog", "raised", "a stall", "controller"),
+                                  (RUN, 2, origin + 1_031_000_000, "watchdog", "cleared", "a stall", "controller")])
+    store.commit()
+    alarms = run_alarms(store, RUN)
+    store.close()
+    assert [(a["t_s"], a["event"]) for a in alarms] == [(1.03, "raised"), (1.031, "cleared")]

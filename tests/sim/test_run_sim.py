@@ -77,4 +77,5 @@ def test_without_a_network_the_same_cell_runs_behind_the_fake_bus_says_so_and_re
     assert report["false_picks"] == 0
     # the worker said how old its flat field is; the controller raised the alarm, and the report lists it
     assert [(a["alarm"], a["event"]) for a in report["alarms"]] == [("calibration stale", "raised")]
-    assert "alarm raised                 calibration stale at" in format_report(report)
+    assert 0.0 <= report["alarms"][0]["t_s"] < 30.0  # seconds into the run, not the controller clock's reading
+    assert "alarm raised                 calibration stale " in format_report(report)
