@@ -43,9 +43,11 @@ class SimulatedOperator:
     again. ``resets`` lists the fault reasons it reset, in order. A reset is futile when the cell is back in
     fault without having left homing for work (idle, a pick, paused); after ``give_up_after`` futile
     resets in a row it resets no more, and ``gave_up`` holds the fault it left standing (empty until then).
+    Ten by default: on a loaded host a watchdog trip can stop the homing move that a reset started, and
+    a few such in a row are the host's, not a fault that stays.
     """
 
-    def __init__(self, reset_after_ns: int = 1_000_000_000, give_up_after: int = 3) -> None:
+    def __init__(self, reset_after_ns: int = 1_000_000_000, give_up_after: int = 10) -> None:
         if give_up_after < 1:
             raise ValueError(f"give_up_after must be at least 1, not {give_up_after}")
         self.reset_after_ns = reset_after_ns

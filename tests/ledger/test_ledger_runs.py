@@ -95,7 +95,10 @@ def test_a_controller_killed_mid_run_leaves_every_committed_row_and_a_readable_l
         deadline = time.monotonic() + 300.0
         seen: list[tuple[object, ...]] = []
         while len(seen) < 2:  # two jobs have ended and are committed: another connection sees them
-            assert proc.poll() is None and time.monotonic() < deadline, "the run ended before two jobs did"
+            if proc.poll() is not None:  # say what the run said: the reason is in its output
+                said = proc.communicate()[0].decode(errors="replace")
+                pytest.fail("the run ended before two jobs did:\n" + said[-4000:])
+            assert time.monotonic() < deadline, "two jobs did not end in 300 s"
             time.sleep(0.2)
             seen = _job_ends(ledger)
         pid = _controller_pid(out)
