@@ -509,6 +509,10 @@ def build_parser() -> argparse.ArgumentParser:
                          help="detector, segmenter: where to train (default: a GPU where torch sees one); "
                               "`torchrun --nproc_per_node N $(which cell) train ...` trains on N processes "
                               "(N GPUs, or N CPU processes), the same command")
+    p_train.add_argument("--gain", type=float, default=None, metavar="SIGMA",
+                         help="detector, segmenter: σ of a random log-gain on HE and TE per training window, "
+                              "a common scale of every path's attenuation (Beer-Lambert: thicker or thinner "
+                              "parts); the ratio channel stays (default: 0.03)")
     p_train.add_argument("--resume", action="store_true",
                          help="detector, segmenter: go on from the last finished epoch of a run stopped in --out "
                               "(its resume.pt), with the same data and options; it ends as the run would have")

@@ -41,6 +41,7 @@ class TrainOptions:
     channels: int | None = None  # detector: window channels it reads (2: HE, TE; 3: and the ratio)
     device: str | None = None  # "cpu" or "cuda"; None: a GPU where there is one
     resume: bool = False  # detector, segmenter: go on from --out's resume.pt
+    gain: float | None = None  # detector, segmenter: σ of the log-gain augmentation (None: TrainConfig's)
 
 
 @contextmanager
@@ -109,7 +110,8 @@ def _train(opts: TrainOptions) -> int:
                       patience=opts.patience, seed=opts.seed, max_images=opts.max_images,
                       threads=opts.threads, lr=2e-3 if opts.lr is None else opts.lr,
                       repeat_threshold=opts.repeat_threshold, init=opts.init, stem=opts.stem, channels=opts.channels,
-                      small_box_cells=opts.small_box_cells, device=opts.device, resume=opts.resume)
+                      small_box_cells=opts.small_box_cells, device=opts.device, resume=opts.resume,
+                      gain=TrainConfig.gain if opts.gain is None else opts.gain)
     fn = train_detector if opts.model == "detector" else train_segmenter
     where = placement(opts.device)  # under torchrun: joins the process group (distributed.py)
     try:

@@ -58,10 +58,11 @@ def test_cell_train_runs_the_recipe_shrunk_and_writes_checkpoints_and_a_manifest
     make_dataset(CellConfig(), 3, 21, data, progress=None)
     out = tmp_path / "det"
     assert main(["train", "detector", "--data", str(data), "--out", str(out), "--epochs", "1", "--max-images", "2",
-                 "--threads", "1"]) == 0
+                 "--threads", "1", "--gain", "0.2"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     assert (out / "best.pt").exists() and (out / "last.pt").exists()
     assert manifest["kind"] == "detector" and manifest["config"]["epochs"] == 1 and manifest["epochs_run"] == 1
+    assert manifest["config"]["gain"] == 0.2  # the option reaches the recipe
 
 
 def test_cell_eval_runs_models_on_a_held_out_set_and_reports_the_table_and_json(tmp_path: Path) -> None:

@@ -357,6 +357,29 @@ def test_the_patch_stem_starts_as_the_area_model_and_its_windows_flip_with_their
     assert tuned.epochs_run == 1 and load_detector(tmp_path / "patch" / "best.pt").config.stem == "patch"
 
 
+def test_the_gain_augmentation_scales_every_paths_attenuation_alike_and_leaves_the_ratio() -> None:
+    """Beer-Lambert: a part k times as thick has k times the log-transmission on both energies, which the
+    8-bit channels hold as 1 − v; their ratio (the material channel) does not move."""
+    from cell.vision_worker.training.data import Augment, Windows, batch
+
+    rng = np.random.default_rng(3)
+    he = rng.uniform(0.55, 1.0, (1, 8, 12))
+    te = 1.0 - (1.0 - he) * 1.6  # a material whose TE attenuation is 1.6 times its HE attenuation
+    ratio = rng.uniform(0.3, 0.7, (1, 8, 12))
+    w = Windows(["w"], [np.concatenate([he, te, ratio]).astype(np.float32)], [np.zeros((0, 5), np.float32)],
+                [np.zeros((2, 8, 12), np.float16)], scale=4)
+    aug = Augment(crop=None, flips=False, noise=0.0, gain=0.3)
+    scales = []
+    for k in range(6):
+        img = batch(w, [0], aug, np.random.default_rng(k))[0][0]
+        k_he, k_te = (1.0 - img[0]) / (1.0 - he[0]), (1.0 - img[1]) / (1.0 - te[0])
+        inside = img[1] > 0.0  # where TE is not clipped at the 8-bit floor
+        assert np.allclose(k_he, k_he.flat[0], rtol=1e-5) and np.allclose(k_te[inside], k_he.flat[0], rtol=1e-5)
+        assert np.array_equal(img[2], ratio[0].astype(np.float32))
+        scales.append(float(k_he.flat[0]))
+    assert np.std(np.log(scales)) > 0.05  # σ 0.3 draws thicknesses that differ
+
+
 def test_contact_is_where_two_devices_meet_and_carving_it_splits_them() -> None:
     from scipy import ndimage  # type: ignore[import-untyped]
 
