@@ -49,10 +49,10 @@ FURTHER_KINDS = ("dc_motor", "hard_disk", "transformer", "loudspeaker", "relay_b
 """The families the harder twin added (issue #17), and the loose cell."""
 
 RESERVED: tuple[ReservedSet, ...] = (
-    ReservedSet("blind-a3", 48584, 200, variety=True, touching=0.3, random_scanner=True),
-    ReservedSet("blind-b3", 55782, 200, variety=True, touching=0.3, random_scanner=True),
-    ReservedSet("blind-hard3", 29955, 200, HARD_KINDS, variety=True, touching=0.3, random_scanner=True),
-    ReservedSet("blind-families3", 82892, 200, FURTHER_KINDS, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-a4", 70719, 200, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-b4", 79742, 200, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-hard4", 98793, 200, HARD_KINDS, variety=True, touching=0.3, random_scanner=True),
+    ReservedSet("blind-families4", 53872, 200, FURTHER_KINDS, variety=True, touching=0.3, random_scanner=True),
 )
 """The reserved sets (decision 0019 keeps their history: a set used for a decision is replaced)."""
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from cell.vision_worker.models.checkpoint import file_sha256
@@ -43,9 +41,8 @@ def test_the_shipped_verifier_belongs_to_the_shipped_detector_and_holds_the_pair
     assert m["kind"] == "verifier" and m["detector"]["sha256"] == file_sha256(shipped_path("detector"))
     assert {d["seed"] for d in m["data"]["datasets"]} and "commit" in m["code_version"]
     entry = m["device_threshold"]
-    # the val rule (a miss costs ten false picks) chose it; it misses at most 1 % of the val battery devices,
-    # rounded up to a whole device (det8 + ver8: 5 of 487, 120 of them loose cells)
-    assert entry["score"] == "verified" and entry["missed"] <= math.ceil(0.01 * entry["battery_devices"])
+    # the val rule (a miss costs ten false picks) chose it; it misses at most 1 % of the val battery devices
+    assert entry["score"] == "verified" and entry["missed"] <= 0.01 * entry["battery_devices"]
     assert device_score_threshold() == entry["threshold"]  # the worker's threshold is the pair's
     verifier = load_shipped_verifier()
     assert verifier is not None
