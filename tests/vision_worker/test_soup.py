@@ -67,6 +67,9 @@ def test_the_soup_command_writes_a_loadable_detector_and_names_its_ingredients(t
     assert torch.isfinite(heat).all()
     wide = _checkpoint(tmp_path / "w" / "best.pt", 1, width=16)
     assert main([str(a), str(wide), "--out", str(tmp_path / "bad")]) == 2
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint")
+    assert main([str(a), str(corrupt), "--out", str(tmp_path / "bad2")]) == 2  # said, not a traceback
     assert write_soup([a, b], [0.9, 0.1], tmp_path / "s2")["soup"][0]["weight"] == 0.9
     shipped = tmp_path / "shipped"  # the shipped layout: NAME.pt beside NAME.manifest.json
     shipped.mkdir()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -118,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     weights = args.weights or [1.0 / len(args.checkpoints)] * len(args.checkpoints)
     try:
         m = write_soup(args.checkpoints, weights, args.out)
-    except (SoupError, OSError) as exc:
+    except (ValueError, OSError, RuntimeError, pickle.UnpicklingError) as exc:  # SoupError, a corrupt file
         print(f"soup: {exc}", file=sys.stderr)
         return 2
     print(f"soup of {len(m['soup'])} checkpoints -> {Path(args.out) / 'best.pt'}")
