@@ -48,7 +48,8 @@ def run_bus_bench(cfg: CellConfig, seconds: float = 60.0, config_path: str | Non
                 d.command(Goal.ENABLED)
             # The master beside the emulator on one core (no cross-core wake-up), real-time, memory locked,
             # the collector frozen: what the cell's executive does too.
-            rt_warnings = setup_realtime(priority=45, cpus={cpu}, lock_memory=True)
+            rt_warnings = setup_realtime(priority=45, cpus={cpu}, lock_memory=True,
+                                         cpu_wake_latency_us=cfg.cycle.wake_latency_request_us)
             gc.collect()
             gc.freeze()
             gc.disable()

@@ -145,7 +145,8 @@ def realtime(cfg: CellConfig, seconds: float = 60.0, config_path: str | None = N
             load = mp.get_context("spawn").Process(target=_burn, args=(time.time() + seconds + 5.0, load_cpu),
                                                    daemon=True)
             load.start()
-            warnings = setup_realtime(priority=50, cpus={control_cpu}, lock_memory=True)
+            warnings = setup_realtime(priority=50, cpus={control_cpu}, lock_memory=True,
+                                      cpu_wake_latency_us=cfg.cycle.wake_latency_request_us)
             executive.run(round(seconds / cfg.cycle.period_s))
             s = executive.log.summary()
             return {"late_p50_us": s.late_p50_us, "late_p99_us": s.late_p99_us, "late_p999_us": s.late_p999_us,

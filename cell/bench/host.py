@@ -12,7 +12,8 @@ watchdogs: the executive makes a safe stop after ``[cycle] watchdog_overruns`` u
 longer than a period, and the slaves' process-data watchdog (``[ethercat] watchdog_ms``) faults the drives
 on a stall that long. Fit: neither would trip on the host alone. The cell adds its own load, and its update
 waits on the bus exchange with the other CPU, so fit is needed, not enough. The share of wake-ups later
-than a fifth of a period is given as a figure, not judged.
+than a fifth of a period is given as a figure, not judged. The loops hold the CPUs' wake-up latency as the
+controller does (``[cycle] cpu_wake_latency_us``; ``--config`` with -1 measures the host without it).
 """
 
 from __future__ import annotations
@@ -92,13 +93,14 @@ def _timed(n: int, now: Any) -> int:
     return int(now() - t)
 
 
-def _loop(cpu: int, seconds: float, period_ns: int, spin_ns: int, work_ns: int, out: Any) -> None:
+def _loop(cpu: int, seconds: float, period_ns: int, spin_ns: int, work_ns: int, out: Any,
+          wake_latency_us: int | None = None) -> None:
     """One CPU's loop (in a process of its own): each wake-up's lateness and how long the same fixed work
     took after it, or the reasons the real-time set-up was refused, on ``out``."""
     from cell.cyclic.clock import RealClock
     from cell.cyclic.realtime import setup_realtime
 
-    refused = setup_realtime(PRIORITY, {cpu})
+    refused = setup_realtime(PRIORITY, {cpu}, cpu_wake_latency_us=wake_latency_us)
     turns = _turns_for(work_ns) if work_ns > 0 else 0
     clock = RealClock(spin_ns)
     n = max(1, int(seconds * 1e9 / period_ns))
@@ -127,8 +129,9 @@ def run_host_bench(cfg: CellConfig, seconds: float = 20.0, work_us: float = WORK
     ctx = mp.get_context("fork")
     out = ctx.Queue()
     work_ns = int(work_us * 1e3)
-    procs = [ctx.Process(target=_loop, args=(c, seconds, period_ns, cfg.cycle.wake_spin_ns, work_ns, out),
-                         daemon=True) for c in cpus]
+    latency = cfg.cycle.wake_latency_request_us  # what the controller holds while it runs
+    procs = [ctx.Process(target=_loop, args=(c, seconds, period_ns, cfg.cycle.wake_spin_ns, work_ns, out,
+                                             latency), daemon=True) for c in cpus]
     for p in procs:
         p.start()
     results = [out.get(timeout=seconds + 60.0) for _ in procs]
@@ -142,7 +145,8 @@ def run_host_bench(cfg: CellConfig, seconds: float = 20.0, work_us: float = WORK
                                                        stall_ns)})
         refused += [f"CPU {cpu}: {w}" for w in why]
     return {"period_us": period_ns * 1e-3, "seconds": seconds, "work_us": work_us,
-            "watchdog_overruns": cfg.cycle.watchdog_overruns, "stall_limit_ms": cfg.ethercat.watchdog_ms,
+            "cpu_wake_latency_us": latency, "watchdog_overruns": cfg.cycle.watchdog_overruns,
+            "stall_limit_ms": cfg.ethercat.watchdog_ms,
             "cpus": per_cpu, "fit": all(c["fit"] for c in per_cpu),
             "realtime_refused": "; ".join(refused)}
 
@@ -152,10 +156,17 @@ def figures(cfg: CellConfig, options: BenchOptions) -> dict[str, Any]:
     return run_host_bench(cfg, seconds=options.seconds)
 
 
+def _latency_words(latency_us: int | None) -> str:
+    if latency_us is None:
+        return "the CPUs' idle states left alone ([cycle] cpu_wake_latency_us -1)"
+    return f"CPU wake-up latency held to {latency_us} µs, as the controller holds it ([cycle] cpu_wake_latency_us)"
+
+
 def format_table(f: dict[str, Any]) -> str:
     """The figures as a table, one row per CPU, with the verdict."""
     head = (f"host benchmark: a SCHED_FIFO loop on every CPU at once, {f['period_us']:.0f} µs period, "
-            f"{f['work_us']:.0f} µs of fixed work a cycle, {f['seconds']:.0f} s (nothing of the cell running)\n\n")
+            f"{f['work_us']:.0f} µs of fixed work a cycle, {f['seconds']:.0f} s (nothing of the cell running); "
+            f"{_latency_words(f.get('cpu_wake_latency_us'))}\n\n")
     cols = ("CPU", "cycles", "late p50 / p99 / p99.9 / max (µs)", f"late > {LATE_FRACTION_OF_PERIOD:.0%}",
             "work p50 / p99 / max (µs)", "work > period", "in a row")
     rows = [cols] + [(str(c["cpu"]), str(c["cycles"]),

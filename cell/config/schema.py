@@ -283,6 +283,11 @@ class CycleConfig:
     wake_spin_ns: int = setting(100_000, 0, 1_000_000, "the loop sleeps until this long before each deadline, "
                                 "then spins (an idle VM CPU wakes late by up to ~300 us, a loaded one rarely; a "
                                 "PREEMPT_RT host needs ~20 us; decision 0031)")
+    cpu_wake_latency_us: int = setting(0, -1, 100_000, "while the cycle runs, no CPU may take longer than this "
+                                       "to leave its idle state (PM QoS, /dev/cpu_dma_latency, as cyclictest "
+                                       "asks): 0 keeps idle CPUs polling, so the bus exchange and the wake-ups "
+                                       "are not held up by a halted CPU (a VM's vCPU, a deep C-state; decision "
+                                       "0040); -1 leaves the idle states alone")
     planner_priority: int = setting(10, 0, 99, "SCHED_FIFO priority of the motion planner's process (0: "
                                     "ordinary): below the cycle's and the hardware's, above the vision worker; "
                                     "on every CPU (the cycle's only while the cycle sleeps)")
@@ -291,6 +296,11 @@ class CycleConfig:
     def period_s(self) -> float:
         """The period in seconds."""
         return self.period_ns * 1e-9
+
+    @property
+    def wake_latency_request_us(self) -> int | None:
+        """The PM QoS bound to hold while the cycle runs, or None to leave the CPUs' idle states alone."""
+        return None if self.cpu_wake_latency_us < 0 else self.cpu_wake_latency_us
 
 
 @dataclass(frozen=True)

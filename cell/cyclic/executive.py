@@ -57,6 +57,7 @@ class ExecutiveSettings:
     cpus: frozenset[int] | None = None  # CPU affinity for the loop's thread
     lock_memory: bool = False  # mlockall before the loop
     helper_priority: int | None = None  # the process's other threads to SCHED_FIFO at this priority, on ``cpus``
+    cpu_wake_latency_us: int | None = None  # hold every CPU's wake-up latency to this (PM QoS) while running
 
 
 @dataclass
@@ -99,8 +100,9 @@ class Executive:
         budget = s.budget_ns if s.budget_ns is not None else period
         task, clock, clog, stats = self.task, self.clock, self.log, self.stats
         gc_was_enabled = gc.isenabled()
-        if s.realtime_priority or s.cpus or s.lock_memory:
-            for warning in setup_realtime(s.realtime_priority, set(s.cpus) if s.cpus else None, s.lock_memory):
+        if s.realtime_priority or s.cpus or s.lock_memory or s.cpu_wake_latency_us is not None:
+            for warning in setup_realtime(s.realtime_priority, set(s.cpus) if s.cpus else None, s.lock_memory,
+                                          s.cpu_wake_latency_us):
                 log.warning("real-time set-up: %s; carrying on without it", warning)
         if s.helper_priority:
             for warning in promote_other_threads(s.helper_priority, set(s.cpus) if s.cpus else None):

@@ -2,6 +2,12 @@
 
 Each step may be refused (no root, a container without CAP_SYS_NICE, memory limits); a refusal is a
 warning in the returned list and the cell carries on — slower to answer, never stopped by it.
+
+Besides the scheduling policy, a cycle needs its CPUs to wake fast: an idle CPU in a deep idle state (a
+C-state on metal; on a virtual machine a halted vCPU, which the hypervisor must schedule again) answers an
+interrupt or a wake-up hundreds of microseconds late. :func:`hold_cpu_wake_latency` asks the kernel's PM QoS
+for a bound on that latency through ``/dev/cpu_dma_latency``, as ``cyclictest`` does by default; the request
+holds while the file stays open, that is for the life of the process (decision 0040).
 """
 
 from __future__ import annotations
@@ -13,11 +19,54 @@ import os
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+CPU_LATENCY_FILE = "/dev/cpu_dma_latency"
+
+_latency_fd: int | None = None  # the open PM QoS request (closing it ends the request)
+_latency_us: int | None = None
+
+
+def hold_cpu_wake_latency(latency_us: int, path: str | None = None) -> str | None:
+    """Ask that no CPU take longer than ``latency_us`` to leave its idle state (0: idle CPUs poll instead of
+    halting), for the rest of this process's life; None when granted, else why not. A second call with
+    another bound replaces the first; the kernel takes the smallest bound any process holds."""
+    global _latency_fd, _latency_us
+    if latency_us < 0:
+        raise ValueError(f"a wake-up latency is not negative: {latency_us}")
+    if _latency_fd is not None and _latency_us == latency_us:
+        return None
+    path = path or CPU_LATENCY_FILE
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        return f"CPU wake-up latency {latency_us} µs refused: {path}: {exc.strerror or exc}"
+    try:
+        os.write(fd, latency_us.to_bytes(4, "little", signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return f"CPU wake-up latency {latency_us} µs refused: {path}: {exc.strerror or exc}"
+    release_cpu_wake_latency()
+    _latency_fd, _latency_us = fd, latency_us
+    return None
+
+
+def release_cpu_wake_latency() -> None:
+    """End this process's PM QoS request, if it holds one."""
+    global _latency_fd, _latency_us
+    if _latency_fd is not None:
+        with contextlib.suppress(OSError):
+            os.close(_latency_fd)
+    _latency_fd = _latency_us = None
+
+
+def held_cpu_wake_latency() -> int | None:
+    """The bound this process holds (µs), or None."""
+    return _latency_us
 
 
 def setup_realtime(priority: int | None = 50, cpus: set[int] | None = None,
-                   lock_memory: bool = True) -> list[str]:
-    """SCHED_FIFO at ``priority``, affinity to ``cpus``, mlockall; returns a warning per refusal."""
+                   lock_memory: bool = True, cpu_wake_latency_us: int | None = None) -> list[str]:
+    """SCHED_FIFO at ``priority``, affinity to ``cpus``, mlockall, and with ``cpu_wake_latency_us`` a bound
+    on every CPU's wake-up latency (:func:`hold_cpu_wake_latency`); returns a warning per refusal."""
     warnings: list[str] = []
     if cpus:
         try:
@@ -35,6 +84,10 @@ def setup_realtime(priority: int | None = 50, cpus: set[int] | None = None,
         if libc is None or libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
             err = ctypes.get_errno() if libc is not None else 0
             warnings.append(f"mlockall refused: {os.strerror(err) if err else 'no libc'}")
+    if cpu_wake_latency_us is not None:
+        refused = hold_cpu_wake_latency(cpu_wake_latency_us)
+        if refused:
+            warnings.append(refused)
     return warnings
 
 
@@ -72,7 +125,9 @@ def current_policy() -> tuple[str, int]:
 
 
 def reset_realtime() -> None:
-    """Back to SCHED_OTHER and unlocked memory (for tests and benchmarks that set it up temporarily)."""
+    """Back to SCHED_OTHER, unlocked memory and no wake-up latency request (for tests and benchmarks that set
+    it up temporarily)."""
+    release_cpu_wake_latency()
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     name = ctypes.util.find_library("c")

@@ -204,7 +204,8 @@ def _run(cfg: CellConfig, opts: ControllerOptions, bus: Any, jobs_inner: Any, vi
     cpu = opts.cpu if opts.cpu is not None else ncpu - 1
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=opts.summary_every_cycles,
                                  realtime_priority=opts.realtime_priority, cpus=frozenset({cpu}), lock_memory=True,
-                                 helper_priority=max(1, opts.realtime_priority - 5))
+                                 helper_priority=max(1, opts.realtime_priority - 5),
+                                 cpu_wake_latency_us=cfg.cycle.wake_latency_request_us)
     # the status endpoint's thread must hand the interpreter back to the cycle within 0.2 ms, not 5 ms
     sys.setswitchinterval(0.0002)
     endpoint = start_endpoint(cfg, out_log) if opts.hmi else None

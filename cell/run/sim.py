@@ -469,7 +469,8 @@ def _drive(cfg: CellConfig, opts: SimOptions, scene: Any, bus: Any, jobs: Record
     max_belt_s = opts.max_belt_s or (end / speed + 30.0)
     clock = LockstepClock(0) if opts.lockstep else RealClock(cfg.cycle.wake_spin_ns)
     ncpu = os.cpu_count() or 1
-    rt = {} if opts.lockstep else {"realtime_priority": 50, "cpus": frozenset({ncpu - 1}), "lock_memory": True}
+    rt = {} if opts.lockstep else {"realtime_priority": 50, "cpus": frozenset({ncpu - 1}), "lock_memory": True,
+                                   "cpu_wake_latency_us": cfg.cycle.wake_latency_request_us}
     settings = ExecutiveSettings(period_ns=cfg.cycle.period_ns, summary_every_cycles=0, **rt)  # type: ignore[arg-type]
     operator = SimulatedOperator() if not opts.lockstep and opts.auto_reset else None
     endpoint = start_endpoint(cfg, sys.stderr) if opts.hmi else None

@@ -81,3 +81,17 @@ def test_the_run_s_grip_error_is_the_battery_devices_a_false_pick_is_counted_as_
     s = plant.summary()
     assert s["false_picks"] == 1
     assert s["grip_error_rms_mm"] == pytest.approx(1.5) and s["grip_error_max_mm"] == pytest.approx(1.5)
+
+
+def test_an_emulator_catching_up_on_a_stall_answers_frames_between_its_periods(monkeypatch: Any) -> None:
+    chain = build_chain(CellConfig())
+    order: list[str] = []
+    ticker = Ticker(chain, on_tick=lambda dt_s, t_ns: order.append("tick"))
+    now = [ticker.next_tick]
+    monkeypatch.setattr(emulator.time, "monotonic_ns", lambda: now[0])
+    ticker.run_due(lambda: order.append("answer"))
+    assert order == ["tick"]  # one period due: nothing to answer between
+    order.clear()
+    now[0] += 5_000_000  # 5 ms without a look: five periods due
+    ticker.run_due(lambda: order.append("answer"))
+    assert order == ["tick", "answer"] * 4 + ["tick"]  # an ESC answers while its application catches up

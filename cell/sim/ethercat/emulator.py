@@ -166,8 +166,12 @@ class Ticker:
         if self.on_tick is not None:
             self.on_tick(cycle * 1e-9, t_ns)
 
-    def run_due(self) -> float:
-        """Wall clock: run every period that is due; the seconds until the next one (lockstep: a poll)."""
+    def run_due(self, between: Callable[[], None] | None = None) -> float:
+        """Wall clock: run every period that is due; the seconds until the next one (lockstep: a poll).
+        ``between`` is called after each period run while more are due: an ESC answers frames in hardware
+        whatever its application is doing, so the frames that arrive while the slaves catch up on a stall are
+        answered then, not after the whole catch-up (which made the master's exchanges late several cycles in
+        a row after one stall, and its watchdog trip)."""
         if self.lockstep:
             return 0.05
         now = time.monotonic_ns()
@@ -184,6 +188,8 @@ class Ticker:
             while self.next_tick <= now:
                 self._one(cycle, self.next_tick)
                 self.next_tick += cycle
+                if between is not None and self.next_tick <= now:
+                    between()
         return max(0.0, (self.next_tick - time.monotonic_ns()) * 1e-9)
 
     def command(self, msg: dict[str, Any]) -> dict[str, Any]:
@@ -243,9 +249,12 @@ def serve(chain: EscChain, interface: str, control_path: str | None = None, *, c
     if log is not None:
         log.write(f"emulator on {interface}: {len(chain.slaves)} slaves\n")
         log.flush()
+    def answer() -> None:
+        _answer_frames(chain, raw, ticker.now_ns())
+
     try:
         while running[0]:
-            timeout = ticker.run_due()
+            timeout = ticker.run_due(answer)
             ready, _, _ = select.select(sockets, [], [], timeout)
             for sock in ready:
                 if sock is raw:
