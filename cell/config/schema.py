@@ -280,9 +280,10 @@ class CycleConfig:
     bad_wkc_limit: int = setting(3, 1, 1000, "more consecutive bad working counters than this make a "
                                  "bus fault")
     watchdog_overruns: int = setting(5, 1, 100000, "consecutive update overruns that make a safe stop")
-    wake_spin_ns: int = setting(100_000, 0, 1_000_000, "the loop sleeps until this long before each deadline, "
-                                "then spins (an idle VM CPU wakes late by up to ~300 us, a loaded one rarely; a "
-                                "PREEMPT_RT host needs ~20 us; decision 0031)")
+    wake_spin_ns: int = setting(20_000, 0, 1_000_000, "the loop sleeps until this long before each deadline, "
+                                "then spins: with the CPUs' wake-up latency held (cpu_wake_latency_us 0) a "
+                                "sleep ends 8-25 us late, so 20 us; without it an idle VM CPU wakes up to ~300 us "
+                                "late and 100-300 us are needed (decisions 0031, 0040)")
     cpu_wake_latency_us: int = setting(0, -1, 100_000, "while the cycle runs, no CPU may take longer than this "
                                        "to leave its idle state (PM QoS, /dev/cpu_dma_latency, as cyclictest "
                                        "asks): 0 keeps idle CPUs polling, so the bus exchange and the wake-ups "
