@@ -62,7 +62,11 @@ def test_the_configured_bound_is_zero_and_minus_one_leaves_the_idle_states_alone
     assert CycleConfig(cpu_wake_latency_us=20).wake_latency_request_us == 20
 
 
-@pytest.mark.skipif(not os.access(CPU_LATENCY_FILE, os.W_OK), reason=f"{CPU_LATENCY_FILE} is not writable here")
-def test_the_kernel_takes_the_request_on_this_host() -> None:
-    assert hold_cpu_wake_latency(0) is None
-    assert held_cpu_wake_latency() == 0
+def test_the_kernel_takes_the_request_where_it_may_and_a_host_that_refuses_says_why() -> None:
+    why = hold_cpu_wake_latency(0)
+    if os.access(CPU_LATENCY_FILE, os.W_OK):  # root on Linux (CI): the request is granted and held
+        assert why is None
+        assert held_cpu_wake_latency() == 0
+    else:  # no root, or no PM QoS device: a warning naming the file, nothing held
+        assert why is not None and CPU_LATENCY_FILE in why
+        assert held_cpu_wake_latency() is None
