@@ -101,6 +101,8 @@ def render_state(s: StatusSnapshot) -> Text:
                      + ": devices scanned now get no decision", style="red")
         if vision.restarts:
             t.append(f"  (restarted {vision.restarts}×)", style="yellow")
+        if vision.lines_lost:
+            t.append(f"  {vision.lines_lost} scanner lines lost", style="bold yellow")
     if s.fault:
         t.append("\nfault: ", style="bold red")
         t.append(s.fault, style="red")

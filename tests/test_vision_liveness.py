@@ -22,7 +22,8 @@ def test_a_worker_that_beats_is_alive_and_one_that_went_quiet_is_lost() -> None:
     name = f"cell-test-{uuid.uuid4().hex[:8]}"
     with JobConsumer.create(name, capacity=8) as ring:
         status = vision_liveness(cfg, ring, lambda: 2)
-        assert status() == {"alive": False, "silent_s": None, "restarts": 2, "flat_age_h": None}  # it never beat
+        assert status() == {"alive": False, "silent_s": None, "restarts": 2, "flat_age_h": None,
+                            "lines_lost": 0}  # it never beat
         with JobProducer.attach(name) as worker:
             worker.beat(time.monotonic_ns())
             now = status()
@@ -35,17 +36,19 @@ def test_a_worker_that_beats_is_alive_and_one_that_went_quiet_is_lost() -> None:
 def test_the_status_snapshot_carries_the_vision_state() -> None:
     cell = LockstepCell([])
     assert cell.controller.snapshot().vision is None  # nothing to say without a worker
-    cell.controller.vision = lambda: {"alive": False, "silent_s": 3.2, "restarts": 0, "flat_age_h": 2.5}
-    assert cell.controller.snapshot().vision == VisionStatus(alive=False, silent_s=3.2, restarts=0, flat_age_h=2.5)
+    cell.controller.vision = lambda: {"alive": False, "silent_s": 3.2, "restarts": 0, "flat_age_h": 2.5,
+                                      "lines_lost": 7}
+    assert cell.controller.snapshot().vision == VisionStatus(alive=False, silent_s=3.2, restarts=0, flat_age_h=2.5,
+                                                             lines_lost=7)
 
 
 def test_the_state_bar_says_plainly_when_the_vision_is_lost() -> None:
     base = dataclasses.replace(LockstepCell([]).controller.snapshot(), state="idle", vision=None)
-    lost = render_state(dataclasses.replace(base, vision=VisionStatus(False, 3.2, 0, None))).plain
+    lost = render_state(dataclasses.replace(base, vision=VisionStatus(False, 3.2, 0, None, 0))).plain
     assert "vision LOST" in lost and "no heartbeat for 3.2 s" in lost and "no decision" in lost
-    assert "vision ok" in render_state(dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0, None))).plain
+    assert "vision ok" in render_state(dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0, None, 0))).plain
     assert "vision ok (flat field 3.5 h old)" in render_state(
-        dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0, 3.5))).plain
+        dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0, 3.5, 0))).plain
     assert "vision" not in render_state(base).plain
 
 
@@ -89,3 +92,26 @@ def test_the_worker_tells_the_controller_how_old_its_flat_field_is_and_the_contr
         snap = cell.controller.snapshot()
         assert snap.vision is not None and snap.vision.flat_age_h == status["flat_age_h"]
         assert [a.code for a in snap.alarms] == ["calibration stale"]
+
+
+def test_scanner_lines_the_worker_lost_raise_an_alarm_for_each_new_loss_until_acknowledged() -> None:
+    alarms = Alarms()
+    alarms.update(Conditions(lines_lost=0), 1)
+    assert not alarms.listed
+    alarms.update(Conditions(lines_lost=2800), 2)
+    lost = alarms.listed[AlarmCode.LINES_LOST]
+    assert not lost.active and not lost.acked  # momentary: raised, cleared, waiting for an operator
+    assert "never got 2800 scanner lines (2800 in all): a device in them gets no job" in lost.detail
+    alarms.update(Conditions(lines_lost=2800), 3)  # nothing more lost: nothing new
+    assert [e.event for e in alarms.events] == ["raised", "cleared"]
+    alarms.update(Conditions(lines_lost=2900), 4)
+    assert "never got 100 scanner lines (2900 in all)" in alarms.listed[AlarmCode.LINES_LOST].detail
+    assert alarms.acknowledge("lines lost", "operator", 5) == (True, "")
+    assert AlarmCode.LINES_LOST not in alarms.listed
+
+
+def test_the_state_bar_says_how_many_scanner_lines_the_vision_lost() -> None:
+    base = dataclasses.replace(LockstepCell([]).controller.snapshot(), state="idle", vision=None)
+    bar = render_state(dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0, None, 2800))).plain
+    assert "vision ok" in bar and "2800 scanner lines lost" in bar
+    assert "lines lost" not in render_state(dataclasses.replace(base, vision=VisionStatus(True, 0.1, 0, None, 0))).plain

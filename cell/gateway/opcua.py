@@ -12,7 +12,8 @@ under ``Objects/Cell`` (namespace :data:`NAMESPACE`):
   controller cannot be reached: then ``StateCurrent`` is 0, Undefined);
 - ``Counters``: ``JobsSeen``, ``Picked``, ``Missed``, ``QueueOverflows`` (UInt64), ``MissedByReason`` (JSON);
 - ``Vision``: ``Watched`` (whether the controller watches a vision worker), ``Alive``, ``Restarts``
-  (UInt32), ``FlatFieldAge_h`` (Double: how old the worker's flat field is, −1 where it does not say);
+  (UInt32), ``FlatFieldAge_h`` (Double: how old the worker's flat field is, −1 where it does not say),
+  ``LinesLost`` (UInt64: scanner lines the worker never got);
 - ``Alarms``: ``Active`` (one text per listed alarm), ``Unacknowledged``; the method ``AcknowledgeAlarms``;
 - ``LastDevices``: the last jobs' ends as texts;
 - ``Robots``: one object per robot of the line (``Robot1`` upstream …), each with ``State``, ``Fault``,
@@ -149,6 +150,7 @@ class Gateway:
         await var(vision, "Alive", False, ua.VariantType.Boolean)
         await var(vision, "Restarts", 0, ua.VariantType.UInt32)
         await var(vision, "FlatFieldAge_h", -1.0, ua.VariantType.Double)
+        await var(vision, "LinesLost", 0, ua.VariantType.UInt64)
         counters = await cell.add_object(idx, "Counters")
         for name in ("JobsSeen", "Picked", "Missed", "QueueOverflows"):
             await var(counters, name, 0, ua.VariantType.UInt64)
@@ -238,7 +240,8 @@ class Gateway:
                        "Alive": (v is not None and v.alive, ua.VariantType.Boolean),
                        "Restarts": (v.restarts if v is not None else 0, ua.VariantType.UInt32),
                        "FlatFieldAge_h": (float(v.flat_age_h) if v is not None and v.flat_age_h is not None else -1.0,
-                                          ua.VariantType.Double)})
+                                          ua.VariantType.Double),
+                       "LinesLost": (v.lines_lost if v is not None else 0, ua.VariantType.UInt64)})
         for k, r in enumerate(s.robots):
             key = f"Robot{k + 1}."
             if key + "State" not in n:

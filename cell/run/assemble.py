@@ -121,9 +121,10 @@ def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] 
     """A function saying whether the vision worker beat on ``job_ring`` within ``vision.silence_alarm_ms``.
 
     It returns ``alive``, ``silent_s`` (since the last heartbeat; None before the first), ``restarts``
-    (of the worker, by this run) and ``flat_age_h`` (:func:`flat_age_h` of what the worker wrote in the
-    ring); the worker beats on the host's monotonic clock, read here (the snapshot is made outside the hot
-    path, every ``snapshot_every_cycles``).
+    (of the worker, by this run), ``flat_age_h`` (:func:`flat_age_h` of what the worker wrote in the
+    ring) and ``lines_lost`` (scanner lines the workers never got, as they counted them in the ring); the
+    worker beats on the host's monotonic clock, read here (the snapshot is made outside the hot path, every
+    ``snapshot_every_cycles``).
     """
     timeout_ns = round(cfg.vision.silence_alarm_ms * 1e6)
 
@@ -132,7 +133,8 @@ def vision_liveness(cfg: CellConfig, job_ring: Any, restarts: Callable[[], int] 
         beat = int(job_ring.producer_heartbeat_ns)
         return {"alive": bool(job_ring.producer_alive(now, timeout_ns)),
                 "silent_s": round((now - beat) * 1e-9, 2) if beat > 0 else None, "restarts": int(restarts()),
-                "flat_age_h": flat_age_h(int(job_ring.flat_taken_s), time.time())}
+                "flat_age_h": flat_age_h(int(job_ring.flat_taken_s), time.time()),
+                "lines_lost": int(job_ring.lines_lost)}
 
     return status
 

@@ -130,7 +130,8 @@ def _job_source(cfg: CellConfig, opts: ControllerOptions) -> tuple[Any, Any, Any
     client = JobLinkClient(opts.link, token)
     client.start()
     return client, client.stop, lambda: {"alive": client.connected, "silent_s": None, "restarts": 0,
-                                         "flat_age_h": flat_age_h(client.flat_taken_s, time.time())}
+                                         "flat_age_h": flat_age_h(client.flat_taken_s, time.time()),
+                                         "lines_lost": client.lines_lost}
 
 
 def _bring_up(cfg: CellConfig, iface: str) -> Any:

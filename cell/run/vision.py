@@ -399,12 +399,14 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
                                   on_decisions=writer.decisions if writer is not None else None,
                                   crop_px=cfg.ledger.crop_px)
         checkpoint = None
+        lost_at_start = 0
         if ring_reader is not None:
             cp = ring_reader.stored_checkpoint()
             if cp is not None and history:
                 first = ring_reader.seek(cp)
                 log.warning("vision worker resumes at line %d (checkpoint %d), %d jobs already sent", first, cp,
                             len(history))
+                lost_at_start = max(first - cp, 0)  # overwritten while no worker read them
             else:
                 ring_reader.seek(0)
             checkpoint = ring_reader.checkpoint
@@ -431,7 +433,7 @@ def worker_main(cfg: CellConfig, *, lines: str, jobs: str | None, calibration: s
         if until_end is None:
             until_end = not lines.startswith("shm:")
         result = run_worker(cfg, source, pipeline, ring, sinks, until_end=until_end, checkpoint=checkpoint,
-                            stats_path=stats, stop=stop)
+                            stats_path=stats, stop=stop, lines_lost_at_start=lost_at_start)
     out = {"worker": result.as_dict(), "pipeline": pipeline.stats.as_dict(), "fusion": pipeline.fusion.stats.__dict__,
            "acquisition": pipeline.acquisition.stats.__dict__}
     if "truth" in meta and jobs_out:

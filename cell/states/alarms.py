@@ -3,9 +3,10 @@
 The states follow ISA-18.2 in short: an alarm is *active* while its condition holds; one that has been
 raised stays listed until it has both cleared and been acknowledged (acknowledged while active, it stays
 active and acknowledged; cleared before anyone acknowledged it, it is listed as cleared, unacknowledged).
-A momentary condition (a queue overflow, a watchdog trip) is raised and cleared at once and waits for its
-acknowledgement. :class:`Alarms` decides only from the conditions and the time it is handed (it never reads
-a clock); every change is appended to :attr:`Alarms.events`, which the ledger's writer follows.
+A momentary condition (a queue overflow, lost scanner lines, a watchdog trip) is raised and cleared at once
+and waits for its acknowledgement. :class:`Alarms` decides only from the conditions and the time it is
+handed (it never reads a clock); every change is appended to :attr:`Alarms.events`, which the ledger's
+writer follows.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ class AlarmCode(enum.Enum):
     VACUUM_NEVER_SEALED = "vacuum never sealed"
     VISION_LOST = "vision lost"
     CALIBRATION_STALE = "calibration stale"
+    LINES_LOST = "lines lost"
     QUEUE_OVERFLOW = "queue overflow"
     WATCHDOG = "watchdog"
 
@@ -55,7 +57,8 @@ class Conditions:
     ``bus_fault`` / ``drive_fault``: the fault's text while it lasts ("" without one); ``vacuum_misses_in_row``:
     the latest job ends that were "vacuum never sealed", counted back to the last other end; ``vision_alive``:
     None where no vision worker is watched; ``flat_age_h``: how old the vision worker's flat field is (None:
-    not said); ``overflows``: the job queue's overflow count so far; ``watchdog_trips``: the executive's
+    not said); ``lines_lost``: the scanner lines the vision worker never got so far (a device in them gets
+    no job); ``overflows``: the job queue's overflow count so far; ``watchdog_trips``: the executive's
     count so far.
     """
 
@@ -64,6 +67,7 @@ class Conditions:
     vacuum_misses_in_row: int = 0
     vision_alive: bool | None = None
     flat_age_h: float | None = None
+    lines_lost: int = 0
     overflows: int = 0
     watchdog_trips: int = 0
     watchdog_reason: str = ""
@@ -81,6 +85,7 @@ class Alarms:
         self.events: list[AlarmEvent] = []
         self._overflows = 0
         self._trips = 0
+        self._lines_lost = 0
 
     def update(self, c: Conditions, now_ns: int) -> None:
         """Raise what has started and clear what has ended since the last call."""
@@ -98,6 +103,10 @@ class Alarms:
             self._momentary(AlarmCode.QUEUE_OVERFLOW, f"{c.overflows - self._overflows} jobs not queued "
                             f"({c.overflows} in all)", now_ns)
         self._overflows = max(self._overflows, c.overflows)
+        if c.lines_lost > self._lines_lost:
+            self._momentary(AlarmCode.LINES_LOST, f"the vision worker never got {c.lines_lost - self._lines_lost} "
+                            f"scanner lines ({c.lines_lost} in all): a device in them gets no job", now_ns)
+        self._lines_lost = max(self._lines_lost, c.lines_lost)
         if c.watchdog_trips > self._trips:
             self._momentary(AlarmCode.WATCHDOG, c.watchdog_reason or f"{c.watchdog_trips} trips", now_ns)
         self._trips = max(self._trips, c.watchdog_trips)

@@ -361,6 +361,7 @@ class Controller:
             vacuum_misses_in_row=streak,
             vision_alive=None if vision is None else bool(vision["alive"]),
             flat_age_h=None if vision is None else vision.get("flat_age_h"),
+            lines_lost=0 if vision is None else int(vision.get("lines_lost", 0)),
             overflows=int(self.machine.jobs.overflows), watchdog_trips=self._watchdog_trips,
             watchdog_reason=self._watchdog_reason), now_ns)
 

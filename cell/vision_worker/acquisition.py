@@ -311,6 +311,7 @@ class AcquisitionStats:
     good: int = 0
     flagged: dict[str, int] = field(default_factory=dict)
     filled: int = 0
+    gap_lines: int = 0  # lines missing from the stream (gaps in the line index or encoder count), filled
     dropped: int = 0
     windows: int = 0
     flat_drift_rms: float = 0.0  # RMS of the tracked flat-field correction − 1 (0: none, or tracking off)
@@ -612,6 +613,7 @@ class Acquisition:
                         gap = count_gap
                 if step > 1:
                     st.flag(LineFlag.INDEX_GAP)
+                st.gap_lines += gap
                 for k in range(gap):
                     source.append(-len(good_he))  # stand-in for the last good line (−0: the one before)
                     counts.append((self._last_count or 0) + (k + 1) * self.counts_per_line)

@@ -57,6 +57,10 @@ class JobSink(Protocol):
         """``n`` more jobs had to wait because the ring was full."""
         ...
 
+    def report_lines_lost(self, n: int) -> None:
+        """``n`` more scanner lines never reached the worker."""
+        ...
+
 
 class JsonLinesSink:
     """Jobs as JSON lines (the link's schema) in a file, for regression runs."""
@@ -75,6 +79,9 @@ class JsonLinesSink:
     def report_overflows(self, n: int) -> None:
         """Nothing to tell a file."""
 
+    def report_lines_lost(self, n: int) -> None:
+        """Nothing to tell a file (the worker's figures count them)."""
+
     def close(self) -> None:
         """Close the file."""
         self._fh.close()
@@ -88,6 +95,7 @@ class WorkerStats:
     jobs_sent: int = 0
     overflows: int = 0
     lost_jobs: int = 0
+    lines_lost: int = 0  # scanner lines that never reached the pipeline (gaps in the line stream)
     backlog: int = 0
     started_ns: int = 0
     last_beat_ns: int = 0
@@ -126,6 +134,7 @@ class VisionWorker:
         self._next_seq = ring.head + 1 if ring is not None else first_seq
         self._bands_seen = 0
         self._waited: set[int] = set()
+        self._gaps_told = 0
 
     def step(self, now_ns: int, max_lines: int = MAX_LINES_PER_STEP) -> int:
         """Process up to ``max_lines`` waiting lines, all at once (:meth:`VisionPipeline.push_lines`), and
@@ -151,10 +160,30 @@ class VisionWorker:
                     self._bands_seen = self.pipeline.stats.bands
                     self.checkpoint(self.pipeline.restart_line)
         self.stats.lines += n
+        self._count_lost_lines()
         self._deliver(now_ns)
         if now_ns - self.stats.last_beat_ns >= self.heartbeat_ns:
             self.beat(now_ns)
         return n
+
+    def note_lines_lost(self, n: int) -> None:
+        """Count ``n`` scanner lines that never reached the pipeline and tell the ring and the sinks: a device
+        in them gets no job, so the controller raises an alarm (a worker more than the line ring behind
+        loses the oldest; a restarted one, the lines overwritten while it was down)."""
+        if n <= 0:
+            return
+        self.stats.lines_lost += n
+        if self.ring is not None:
+            self.ring.note_lines_lost(n)
+        for s in self.sinks:
+            s.report_lines_lost(n)
+        log.error("%d scanner lines lost (%d in all): the worker fell behind the line stream; a device in them "
+                  "gets no job", n, self.stats.lines_lost)
+
+    def _count_lost_lines(self) -> None:
+        gaps = self.pipeline.acquisition.stats.gap_lines  # gaps in the stream's line index, filled
+        self.note_lines_lost(gaps - self._gaps_told)
+        self._gaps_told = gaps
 
     def finish(self, now_ns: int) -> None:
         """The source ended: close the last window's devices and deliver them."""
@@ -210,9 +239,11 @@ class VisionWorker:
 def run_worker(cfg: CellConfig, source: LineSource, pipeline: VisionPipeline, ring: JobProducer | None,
                sinks: list[JobSink], *, until_end: bool = False, stop: threading.Event | None = None,
                checkpoint: Callable[[int], None] | None = None, stats_path: str | Path | None = None,
-               clock: Callable[[], int] = time.monotonic_ns, idle_sleep_s: float = IDLE_SLEEP_S) -> WorkerStats:
+               clock: Callable[[], int] = time.monotonic_ns, idle_sleep_s: float = IDLE_SLEEP_S,
+               lines_lost_at_start: int = 0) -> WorkerStats:
     """Run the worker loop until ``stop`` is set, SIGTERM/SIGINT arrives or (``until_end``) the source has
-    been empty for a while after lines came; writes its figures to ``stats_path`` every second."""
+    been empty for a while after lines came; writes its figures to ``stats_path`` every second.
+    ``lines_lost_at_start``: lines a restarted worker cannot read any more (:meth:`VisionWorker.note_lines_lost`)."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -220,6 +251,7 @@ def run_worker(cfg: CellConfig, source: LineSource, pipeline: VisionPipeline, ri
     worker = VisionWorker(pipeline, source, ring, sinks,
                           heartbeat_ns=round(cfg.vision.heartbeat_ms * 1e6), checkpoint=checkpoint)
     worker.stats.started_ns = clock()
+    worker.note_lines_lost(lines_lost_at_start)
     last_stats = 0
     idle_since: int | None = None
     while not stop.is_set():

@@ -102,13 +102,17 @@ def test_a_client_reads_the_packml_state_and_counters_and_commands_only_with_cre
             assert await (await child("Cell", "Robots", "Robot1", "State")).read_value() != ""
             assert await (await child("Cell", "Status", "Connected")).read_value() is True
             assert await (await child("Cell", "Vision", "Watched")).read_value() is False  # no worker here
-            live.cell.controller.vision = lambda: {"alive": True, "silent_s": 0.05, "restarts": 1, "flat_age_h": 30.5}
+            live.cell.controller.vision = lambda: {"alive": True, "silent_s": 0.05, "restarts": 1, "flat_age_h": 30.5,
+                                                  "lines_lost": 2800}
             age = await child("Cell", "Vision", "FlatFieldAge_h")
             assert await _until(age.read_value, lambda v: v == 30.5) == 30.5
             assert await (await child("Cell", "Vision", "Alive")).read_value() is True
             active = await child("Cell", "Alarms", "Active")
             assert any(a.startswith("calibration stale: ") for a in await _until(
                 active.read_value, lambda v: any(a.startswith("calibration stale") for a in v)))
+            assert await (await child("Cell", "Vision", "LinesLost")).read_value() == 2800
+            assert any(a.startswith("lines lost: the vision worker never got 2800 scanner lines") for a in await _until(
+                active.read_value, lambda v: any(a.startswith("lines lost") for a in v)))
             hold = await child("Cell", "PackML", "Hold")
             with pytest.raises(ua.uaerrors.BadUserAccessDenied):
                 await (await child("Cell", "PackML")).call_method(hold)

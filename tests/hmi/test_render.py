@@ -46,7 +46,7 @@ def full_snapshot() -> StatusSnapshot:
                 DriveStatus("arm 3", "SWITCH_ON_DISABLED", 1.0101, 5, 0)),
         cycle=CycleStats(12.3, 45.6, 78.9, 23.4, 3),
         events=(Event(12.345, "grip"), Event(13.456, "lift")),
-        vision=VisionStatus(alive=False, silent_s=4.5, restarts=2, flat_age_h=None),
+        vision=VisionStatus(alive=False, silent_s=4.5, restarts=2, flat_age_h=None, lines_lost=0),
         alarms=(AlarmRow("drive fault", "arm 2 0x7500", 11.5, True, False),
                 AlarmRow("queue overflow", "3 jobs not queued", 9.25, False, False)),
         recent=(EndRow(39, 1039, "picked", "", 1), EndRow(40, 1040, "missed", "too close", 2)),

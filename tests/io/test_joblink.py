@@ -214,9 +214,32 @@ def test_the_client_learns_when_the_workers_flat_field_was_taken_and_an_older_cl
     async def old_client() -> list[str]:  # what a client that predates the message sees: one more type
         async with connect(server.url) as ws:
             await ws.send(json.dumps({"v": 1, "type": "hello", "token": TOKEN, "resume_after": 0}))
-            return [json.loads(await asyncio.wait_for(ws.recv(), 3.0))["type"] for _ in range(3)]
+            return [json.loads(await asyncio.wait_for(ws.recv(), 3.0))["type"] for _ in range(4)]
 
-    assert asyncio.run(old_client()) == ["welcome", "calibration", "job"]
+    assert asyncio.run(old_client()) == ["welcome", "calibration", "acquisition", "job"]
+
+
+def test_the_client_hears_of_scanner_lines_the_worker_lost_and_adds_up_successive_workers(
+        server: JobLinkServer, clients: Callable[..., JobLinkClient]) -> None:
+    client = clients(server.url)
+    wait_until(lambda: client.connected, what="the client to connect")
+    assert client.lines_lost == 0
+    server.report_lines_lost(744)
+    wait_until(lambda: client.lines_lost == 744, what="the lost lines")
+    server.report_lines_lost(6)
+    wait_until(lambda: client.lines_lost == 750, what="more lost lines")
+    with pytest.raises(ValueError, match="a line count"):
+        server.report_lines_lost(-1)
+    port = server.bound[0][1]
+    server.stop()  # the worker died; its successor serves on the same port and counts from 0
+    successor = JobLinkServer(TOKEN, "127.0.0.1", port, heartbeat_s=0.2)
+    successor.report_lines_lost(300)  # overwritten while no worker read them
+    successor.start()
+    try:
+        wait_until(lambda: client.lines_lost == 1050, timeout_s=15.0, what="the successor's lost lines")
+        assert client.rejected == {}
+    finally:
+        successor.stop()
 
 
 @pytest.mark.parametrize("drop", ["abort", "restart"])

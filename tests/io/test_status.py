@@ -62,6 +62,6 @@ def test_a_malformed_snapshot_is_refused_naming_the_field(edit: Any, match: str)
 
 
 def test_a_snapshot_with_a_nan_is_not_encoded() -> None:
-    s = dataclasses.replace(full_snapshot(), vision=VisionStatus(False, float("nan"), 0, None))
+    s = dataclasses.replace(full_snapshot(), vision=VisionStatus(False, float("nan"), 0, None, 0))
     with pytest.raises(ValueError, match="Out of range float"):
         s.to_json()

@@ -250,3 +250,80 @@ def test_a_recorded_file_replays_to_the_same_jobs(onnx_cache: Path, tmp_path: Pa
         assert b"against the truth" in r.stdout
     assert out1.read_text() == out2.read_text()
     assert out1.read_text().count("\n") >= 1
+
+
+def test_lines_a_worker_lost_behind_the_line_ring_reach_the_controller_by_ring_and_link_and_raise_an_alarm(
+        onnx_cache: Path) -> None:
+    """A worker that falls more than the line ring behind loses the oldest lines; it counts them (the ring
+    reader and the acquisition agree), adds them to the job ring's header and tells the link's clients, and
+    the controller's alarms say so: a device in them gets no job."""
+    from cell.io.links.jobqueue import JobProducer
+    from cell.io.links.linering import LineRingReader
+    from cell.run.assemble import vision_liveness
+    from cell.states.alarms import AlarmCode, Alarms, Conditions
+
+    lines = list(scene_lines(twin_scene(4, 777), CFG, 777))
+    assert len(lines) > 1300
+    uid = uuid.uuid4().hex[:8]
+    line_name, job_name = f"cell-l-{uid}", f"cell-j-{uid}"
+    pipe = VisionPipeline(CFG, twin_calibration(CFG, 777), load_models("onnx", 2), score_threshold=device_threshold())
+    server = JobLinkServer("s3cret")
+    server.start()
+    client = JobLinkClient(server.url, "s3cret")
+    client.start()
+    try:
+        with LineRingWriter.create(line_name, lines[0].he.shape[0], 256) as ring, \
+                JobConsumer.create(job_name, capacity=64) as cons:
+            reader, prod = LineRingReader.attach(line_name), JobProducer.attach(job_name)
+            worker = VisionWorker(pipe, reader, prod, [server])
+            for line in lines[:250]:
+                ring.write(line)
+            while worker.step(0) > 0:
+                pass
+            assert worker.stats.lines_lost == 0 and cons.lines_lost == 0  # it kept up
+            for line in lines[250:1250]:  # 1000 lines while the worker is away: the ring holds 256
+                ring.write(line)
+            while worker.step(0) > 0:
+                pass
+            assert reader.lost == 1000 - 256
+            assert worker.stats.lines_lost == pipe.acquisition.stats.gap_lines == reader.lost
+            assert cons.lines_lost == reader.lost  # in the job ring's header, for the controller
+            status = vision_liveness(CFG, cons)()
+            assert status["lines_lost"] == reader.lost
+            alarms = Alarms()
+            alarms.update(Conditions(lines_lost=status["lines_lost"]), 1)
+            lost = alarms.listed[AlarmCode.LINES_LOST]
+            assert f"never got {reader.lost} scanner lines" in lost.detail and not lost.acked
+            deadline = time.monotonic() + 20
+            while client.lines_lost < reader.lost and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert client.lines_lost == reader.lost  # the link's client hears of it too
+            reader.close()
+            prod.close()
+    finally:
+        client.stop()
+        server.stop()
+
+
+def test_a_restarted_worker_counts_the_lines_overwritten_while_it_was_down(onnx_cache: Path) -> None:
+    from cell.io.links.jobqueue import JobProducer
+    from cell.vision_worker.worker import run_worker
+
+    name = f"cell-j-{uuid.uuid4().hex[:8]}"
+    pipe = VisionPipeline(CFG, twin_calibration(CFG, 777), load_models("onnx", 2), score_threshold=device_threshold())
+    with JobConsumer.create(name, capacity=8) as cons, JobProducer.attach(name) as prod:
+        prod.note_lines_lost(40)  # what its predecessor counted
+        stop = threading.Event()
+        stop.set()
+
+        class Nothing:
+            def read(self) -> None:
+                return None
+
+        out = []  # run off the main thread: there it would take over SIGTERM and SIGINT
+        t = threading.Thread(target=lambda: out.append(run_worker(CFG, Nothing(), pipe, prod, [], stop=stop,
+                                                                  lines_lost_at_start=300)))
+        t.start()
+        t.join(30)
+        assert out and out[0].lines_lost == 300
+        assert cons.lines_lost == 340  # the header adds up every producer's

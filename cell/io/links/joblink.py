@@ -28,12 +28,16 @@ and reject anything else with a logged reason (logger
     ← {"v": 1, "type": "stats", "instance": "9f…", "last_seq": 57, "oldest_seq": 1, "published": 57,
        "overflows": 0, "clients": 1}                               every heartbeat_s, and at once on an overflow
     ← {"v": 1, "type": "calibration", "flat_taken_s": 1766570400}   first of all, and again when it changes
+    ← {"v": 1, "type": "acquisition", "instance": "9f…", "lines_lost": 0}   first, and again when it grows
     ← {"v": 1, "type": "error", "reason": "…"}                      answer to anything a client sends after hello
 
 ``calibration`` says when the worker's scanner calibration took its flat field, in seconds since 1970 (UTC;
 0 where the calibration's record does not say): the controller raises its "calibration stale" alarm from
 it. It is a message of its own, not a field of ``welcome`` or ``stats``, so that a client older than it
-counts it as a message of a type it does not know and goes on taking jobs.
+counts it as a message of a type it does not know and goes on taking jobs. ``acquisition`` is one of the
+same kind: how many scanner lines the worker never got (a worker that fell more than the line ring behind);
+a device in them gets no job, so the controller raises its "lines lost" alarm from it (the client adds up
+the counts of successive server instances).
 
 After ``hello`` a client sends nothing; anything it does send is answered with an ``error`` and otherwise
 ignored. ``instance`` names one server object (it keeps history and counters across stop/start), so the
@@ -214,6 +218,7 @@ _MESSAGES: dict[str, dict[str, _Check]] = {
     "stats": {"instance": _text(64), "last_seq": _seq0, "oldest_seq": _seq1, "published": _seq0,
               "overflows": _seq0, "clients": _seq0},
     "calibration": {"flat_taken_s": _seq0},
+    "acquisition": {"instance": _text(64), "lines_lost": _seq0},
     "error": {"reason": _text(_MAX_TEXT_CHARS)},
 }
 
@@ -291,6 +296,9 @@ class JobLinkServer:
         """When the worker's scanner calibration took its flat field (s since 1970, UTC; 0: not recorded): sent
         to every client first, and again when it changes, so the controller can raise the alarm for a stale
         one."""
+        self.lines_lost = 0
+        """Scanner lines the worker never got (gaps in its line stream): sent to every client first, and again
+        when it grows, so the controller can raise the "lines lost" alarm."""
         self._clients: set[ServerConnection] = set()
         self._lt: LoopThread | None = None  # while serving
         self._server: Server | None = None
@@ -331,6 +339,15 @@ class JobLinkServer:
         if n:
             log.warning("job link: the vision worker reports %d jobs it could not queue (%d in all)",
                         n, self._overflows)
+        self._wake(lt)
+
+    def report_lines_lost(self, n: int) -> None:
+        """Add ``n`` scanner lines the worker never got to the count every client is told (at once)."""
+        if type(n) is not int or n < 0:
+            raise ValueError(f"a line count is an integer ≥ 0, not {n!r}")
+        with self._lock:
+            self.lines_lost += n
+            lt = self._lt
         self._wake(lt)
 
     @property
@@ -499,6 +516,7 @@ class JobLinkServer:
         loop = asyncio.get_running_loop()
         next_beat = loop.time() + self.heartbeat_s
         told_flat: int | None = None
+        told_lines: int | None = None
         try:
             while True:
                 tick = self._tick
@@ -506,6 +524,11 @@ class JobLinkServer:
                 if told_flat != self.flat_taken_s:
                     told_flat = int(self.flat_taken_s)
                     await conn.send(_dumps({"v": VERSION, "type": "calibration", "flat_taken_s": told_flat}))
+                    continue
+                if told_lines != self.lines_lost:
+                    told_lines = int(self.lines_lost)
+                    await conn.send(_dumps({"v": VERSION, "type": "acquisition", "instance": self.instance,
+                                            "lines_lost": told_lines}))
                     continue
                 if now >= next_beat or self._overflows != told_overflows:
                     state = self._state()
@@ -562,6 +585,7 @@ class JobLinkClient:
         self.last_refusal = ""
         self.server_stats: dict[str, Any] | None = None
         self._flat_taken_s = 0
+        self._lines_lost: dict[str, int] = {}  # server instance → the lines it said it lost
         self._jobs: deque[Job] = deque()
         self._last_seq = resume_after_seq
         self._instance: str | None = None
@@ -598,6 +622,12 @@ class JobLinkClient:
         """The server's latest word on when its calibration took the flat field (0: not recorded, or no word
         yet: a server older than the ``calibration`` message)."""
         return self._flat_taken_s
+
+    @property
+    def lines_lost(self) -> int:
+        """Scanner lines the vision worker never got, over every server instance seen (0: none, or no word: a
+        server older than the ``acquisition`` message)."""
+        return sum(self._lines_lost.values())
 
     @property
     def connected(self) -> bool:
@@ -690,11 +720,14 @@ class JobLinkClient:
                     log.warning("job link: %s silent for %.1f s; reconnecting", self.url, silence_s)
                     return
                 try:
-                    msg = parse_link_message(raw, ("job", "stats", "calibration", "error"), self.max_message_bytes)
+                    msg = parse_link_message(raw, ("job", "stats", "calibration", "acquisition", "error"),
+                                             self.max_message_bytes)
                     if msg["type"] == "job":
                         await self._on_job(msg["seq"], job_from_dict(msg["job"]))
                     elif msg["type"] == "calibration":
                         self._flat_taken_s = int(msg["flat_taken_s"])
+                    elif msg["type"] == "acquisition":
+                        self._on_lines_lost(msg["instance"], int(msg["lines_lost"]))
                     elif msg["type"] == "stats":
                         if msg["instance"] == self._instance:
                             self._on_counts(msg["instance"], msg["overflows"])
@@ -715,6 +748,13 @@ class JobLinkClient:
             self._instance_overflows = overflows
             log.warning("job link: the vision worker could not queue %d more jobs (%d in all)",
                         more, self.server_overflows)
+
+    def _on_lines_lost(self, instance: str, lost: int) -> None:
+        before = self._lines_lost.get(instance, 0)
+        if lost > before:
+            self._lines_lost[instance] = lost
+            log.warning("job link: the vision worker lost %d more scanner lines (%d in all)", lost - before,
+                        self.lines_lost)
 
     async def _on_job(self, seq: int, job: Job) -> None:
         if seq <= self._last_seq:

@@ -12,6 +12,8 @@ Header (little-endian, 128 bytes)::
     overflows u64   jobs the producer could not enqueue because the ring was full (producer)
     producer pid u64 | producer heartbeat ns u64 | producer attaches u64 | consumer pid u64
     flat taken s u64 when the producer's calibration took its flat field (s since 1970, UTC; 0: not recorded)
+    lines lost u64  scanner lines the producers never got (gaps in the line stream: a worker that fell more
+                    than the line ring behind), added up over every producer that attached (producer)
 
 Slot: ``seq u64`` (the job's number, 0 while being written) | ``crc32 u32`` of the payload | payload.
 
@@ -46,9 +48,10 @@ MAGIC = b"CELLJOBQ"
 VERSION = 1
 MAX_BATTERIES = 8  # per job in a slot; more are cut to the most confident eight (and counted)
 
-_HEADER = struct.Struct("<8sIIII8Q")
+_HEADER = struct.Struct("<8sIIII9Q")
 HEADER_BYTES = 128
-_H_HEAD, _H_TAIL, _H_OVERFLOWS, _H_PID, _H_BEAT, _H_ATTACHES, _H_CONSUMER, _H_FLAT = (24 + 8 * i for i in range(8))
+(_H_HEAD, _H_TAIL, _H_OVERFLOWS, _H_PID, _H_BEAT, _H_ATTACHES, _H_CONSUMER, _H_FLAT,
+ _H_LINES_LOST) = (24 + 8 * i for i in range(9))
 _SLOT_HEAD = struct.Struct("<QI4x")
 _JOB = struct.Struct("<qqdddddqqqII")  # id, device, cx, cy, length, width, angle, count, ns, window, n, n_total
 _BATTERY = struct.Struct("<B7xddddd")  # class index, cx, cy, length, width, confidence
@@ -130,7 +133,7 @@ class JobRing(segments.Segment):
         shm = segments.create(name, HEADER_BYTES + capacity * SLOT_BYTES)
         assert shm.buf is not None
         shm.buf[:HEADER_BYTES + capacity * SLOT_BYTES] = bytes(HEADER_BYTES + capacity * SLOT_BYTES)
-        _HEADER.pack_into(shm.buf, 0, MAGIC, VERSION, SLOT_BYTES, capacity, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        _HEADER.pack_into(shm.buf, 0, MAGIC, VERSION, SLOT_BYTES, capacity, 0, *(0,) * 9)
         return cls(shm, owner=True)
 
 
@@ -168,6 +171,11 @@ class JobRing(segments.Segment):
         """When the producer's scanner calibration took its flat field (s since 1970, UTC; 0: not recorded,
         or a producer that does not say)."""
         return self._get(_H_FLAT)
+
+    @property
+    def lines_lost(self) -> int:
+        """Scanner lines the producers never got (a gap in the line stream), over every producer so far."""
+        return self._get(_H_LINES_LOST)
 
     @property
     def producer_pid(self) -> int:
@@ -246,6 +254,10 @@ class JobProducer(JobRing):
     def set_flat_taken(self, unix_s: int) -> None:
         """Say when this producer's calibration took its flat field (:attr:`flat_taken_s`; 0: unknown)."""
         self._set(_H_FLAT, max(int(unix_s), 0))
+
+    def note_lines_lost(self, n: int) -> None:
+        """Count ``n`` more scanner lines this producer never got (:attr:`lines_lost`)."""
+        self._set(_H_LINES_LOST, self._get(_H_LINES_LOST) + max(int(n), 0))
 
     def history(self) -> list[tuple[int, Job]]:
         """The committed jobs still in the slots (the last ``capacity`` at most), oldest first, with their seq."""

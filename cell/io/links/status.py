@@ -88,12 +88,13 @@ class Event:
 class VisionStatus:
     """Whether the vision worker beats: alive, seconds since its last heartbeat (None before the first),
     restarts by this run; how old its scanner's flat field is (hours; None where its calibration does not
-    say)."""
+    say); how many scanner lines it never got (a device in them gets no job)."""
 
     alive: bool
     silent_s: float | None
     restarts: int = dataclasses.field(metadata=_COUNT)
     flat_age_h: float | None
+    lines_lost: int = dataclasses.field(metadata=_COUNT)
 
 
 @dataclass(frozen=True)
