@@ -513,6 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="detector, segmenter: σ of a random log-gain on HE and TE per training window, "
                               "a common scale of every path's attenuation (Beer-Lambert: thicker or thinner "
                               "parts); the ratio channel stays (default: 0.03)")
+    p_train.add_argument("--width", type=int, default=None,
+                         help="verifier: channels of the network's first stage; later stages have 2 and 4 times "
+                              "as many (default: 16)")
     p_train.add_argument("--resume", action="store_true",
                          help="detector, segmenter: go on from the last finished epoch of a run stopped in --out "
                               "(its resume.pt), with the same data and options; it ends as the run would have")

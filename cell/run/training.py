@@ -9,7 +9,7 @@ import sys
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -17,6 +17,7 @@ from cell.config.schema import CellConfig
 
 if TYPE_CHECKING:
     from cell.vision_worker.blind import ReservedSet
+    from cell.vision_worker.training.verifier import VerifierTrainConfig
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class TrainOptions:
     device: str | None = None  # "cpu" or "cuda"; None: a GPU where there is one
     resume: bool = False  # detector, segmenter: go on from --out's resume.pt
     gain: float | None = None  # detector, segmenter: σ of the log-gain augmentation (None: TrainConfig's)
+    width: int | None = None  # verifier: the network's first stage's channels (None: VerifierConfig's)
 
 
 @contextmanager
@@ -128,15 +130,24 @@ def _train(opts: TrainOptions) -> int:
     return 0
 
 
+def verifier_train_config(opts: TrainOptions) -> VerifierTrainConfig:
+    """The verifier's recipe `cell train verifier` was asked for: :class:`VerifierTrainConfig`'s defaults
+    where an option was not given (``--epochs``, ``--lr``, ``--seed``, ``--threads``, ``--width``)."""
+    from cell.vision_worker.training.verifier import VerifierTrainConfig
+
+    d = VerifierTrainConfig()
+    return VerifierTrainConfig(epochs=d.epochs if opts.epochs is None else opts.epochs,
+                               lr=d.lr if opts.lr is None else opts.lr, seed=opts.seed,
+                               threads=opts.threads or d.threads,
+                               model=d.model if opts.width is None else replace(d.model, width=opts.width))
+
+
 def _train_verifier(opts: TrainOptions) -> int:
     from cell.vision_worker.models.shipped import shipped_path
-    from cell.vision_worker.training.verifier import VerifierTrainConfig, train_verifier
+    from cell.vision_worker.training.verifier import train_verifier
 
     detector = opts.detector or shipped_path("detector")
-    d = VerifierTrainConfig()
-    cfg = VerifierTrainConfig(epochs=d.epochs if opts.epochs is None else opts.epochs,
-                              lr=d.lr if opts.lr is None else opts.lr, seed=opts.seed,
-                              threads=opts.threads or d.threads)
+    cfg = verifier_train_config(opts)
     m = train_verifier(opts.data, detector, opts.out, cfg)
     t = m.get("device_threshold", {})
     print(f"verifier: {m['data']['train_candidates']} candidates ({m['data']['train_on_batteries']} on batteries), "

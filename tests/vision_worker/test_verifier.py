@@ -205,3 +205,14 @@ def test_training_a_verifier_on_a_twin_dataset_writes_it_and_the_pair_s_device_t
                     verifier=verifier)
     assert rows and all(r["flagged"] == (float(r["top_score"]) >= entry["threshold"])  # type: ignore[arg-type]
                         for r in rows)
+
+
+def test_cell_train_verifier_takes_the_network_width_and_keeps_the_recipe_s_defaults_otherwise() -> None:
+    from cell.cli import _options, build_parser
+    from cell.run.training import TrainOptions, verifier_train_config
+
+    args = build_parser().parse_args(["train", "verifier", "--data", "d", "--out", "o", "--width", "24"])
+    cfg = verifier_train_config(_options(TrainOptions, args))  # as `cell train` maps its options
+    assert cfg.model.width == 24 and cfg.model.crop_px == VerifierConfig().crop_px
+    assert cfg.epochs == VerifierTrainConfig().epochs and cfg.lr == VerifierTrainConfig().lr
+    assert verifier_train_config(TrainOptions(model="verifier", data=["d"], out="o")).model == VerifierConfig()
