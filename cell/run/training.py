@@ -271,7 +271,13 @@ def eval_command(cfg: CellConfig, opts: EvalOptions) -> int:
         return 2
     print(result.table())
     if opts.json:
-        write_json(result, opts.json)
+        from cell.vision_worker.blind import weight_hashes
+
+        weights = {"detector": det_path, "segmenter": seg_path, **({} if ver_path is None else {"verifier": ver_path})}
+        belt = {"data": str(opts.data)} if opts.data is not None else {
+            "seed": opts.seed, "devices": opts.devices, "variety": opts.variety, "touching": opts.touching,
+            "overlap": opts.overlap, "random_scanner": opts.random_scanner}
+        write_json(result, opts.json, {"models": weight_hashes(weights), "set": belt})
     if opts.device_scores:
         Path(opts.device_scores).write_text("".join(json.dumps(r) + "\n" for r in rows))
     return 0
@@ -373,12 +379,15 @@ def robustness_command(cfg: CellConfig, opts: EvalOptions) -> int:
 
 
 def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | None = None,
-                  sets: Sequence[ReservedSet] | None = None) -> int:
+                  sets: Sequence[ReservedSet] | None = None, acceptance: str | Path | None = None) -> int:
     """`cell eval --blind`: the shipped models on every reserved set of :mod:`cell.vision_worker.blind`
     (decision 0019), each rendered from the twin as `cell dataset make` would; prints one table per set and
     appends the figures to the record under the SHA-256 of the weight files. 2 (said on stderr) when other
-    models or data are named, or when the record holds these weights already and ``opts.force_again`` is not
-    set. ``record`` and ``sets`` replace the repository's record and the reserved sets (for tests)."""
+    models or data are named, when the shipped models' figures on issue #6's acceptance set are missing, of
+    other weights or short of its targets (:func:`~cell.vision_worker.blind.acceptance_refusal`: that set
+    comes first), or when the record holds these weights already and ``opts.force_again`` is not set.
+    ``record``, ``sets`` and ``acceptance`` replace the repository's record, the reserved sets and the
+    acceptance figures' file (for tests)."""
     import numpy as np
 
     from cell.run.dataset import make_dataset, random_scanner
@@ -409,6 +418,10 @@ def blind_command(cfg: CellConfig, opts: EvalOptions, *, record: str | Path | No
         print(exc, file=sys.stderr)
         return 2
     hashes = blind.weight_hashes(paths)
+    why = blind.acceptance_refusal(hashes, blind.ACCEPTANCE_RECORD if acceptance is None else acceptance)
+    if why:
+        print(f"cell eval --blind: {why}", file=sys.stderr)
+        return 2
     threshold = device_score_threshold()
     detector, segmenter = load_detector(paths["detector"]), load_segmenter(paths["segmenter"])
 

@@ -26,6 +26,62 @@ NOTE = "docs/decisions/0019-blind-protocol.md"
 RECORD = Path(__file__).resolve().parents[2] / "docs" / "blind-evaluations.json"
 """The record of blind evaluations, kept in the repository."""
 
+ACCEPTANCE_SET: dict[str, Any] = {"seed": 60606, "devices": 100, "variety": False, "touching": 0.0, "overlap": 0.0,
+                                  "random_scanner": False}
+"""Issue #6's acceptance set, as ``cell eval --json`` names the belt it rendered (``cell eval --devices 100
+--seed 60606``): a development set, not a reserved one."""
+
+ACCEPTANCE_RECORD = Path(__file__).resolve().parent / "models" / "shipped" / "eval-seed60606-100devices.json"
+"""Where the shipped models' figures on :data:`ACCEPTANCE_SET` are kept (``cell eval --devices 100 --seed
+60606 --json`` this file): a blind look waits for them (:func:`acceptance_refusal`)."""
+
+
+def issue6_failures(figures: Mapping[str, Any]) -> list[str]:
+    """What misses issue #6's targets in ``figures`` (the JSON of ``cell eval --json``; empty: all met):
+    Modified Recall ≥ 0.97 overall and ≥ 0.90 per battery class, mAP50 ≥ 0.93, device TPR ≥ 0.99 at FPR
+    ≤ 0.05, device mask IoU ≥ 0.95."""
+    fails = []
+
+    def need(name: str, value: Any, ok: Callable[[float], bool]) -> None:
+        if value is None or not ok(float(value)):
+            fails.append(f"{name} = {value}")
+
+    mr = figures["modified_recall"]
+    need("Modified Recall (all) >= 0.97", mr["all"], lambda v: v >= 0.97)
+    for c in ("cylindrical", "pouch", "button", "other"):
+        need(f"Modified Recall ({c}) >= 0.90", mr[c], lambda v: v >= 0.90)
+    need("mAP50 >= 0.93", figures["map50"]["all"], lambda v: v >= 0.93)
+    need("device TPR >= 0.99", figures["device"]["tpr"], lambda v: v >= 0.99)
+    need("device FPR <= 0.05", figures["device"]["fpr"], lambda v: v <= 0.05)
+    need("mask IoU >= 0.95", figures["mask_iou"], lambda v: v >= 0.95)
+    return fails
+
+
+def acceptance_refusal(hashes: Mapping[str, str], path: str | Path = ACCEPTANCE_RECORD) -> str:
+    """Why a blind look at the weights ``hashes`` (:func:`weight_hashes`) must wait ("" when it need not):
+    issue #6's acceptance set comes first (decision 0019). The file at ``path`` must hold ``cell eval
+    --json`` figures of these very weights on :data:`ACCEPTANCE_SET` that meet :func:`issue6_failures`."""
+    how = (f"run `cell eval --devices 100 --seed 60606 --json {path}` with these models first (issue #6's "
+           f"acceptance set comes before a blind look, {NOTE})")
+    p = Path(path)
+    try:
+        figures = json.loads(p.read_text())
+    except FileNotFoundError:
+        return f"no figures of issue #6's acceptance set at {p}: {how}"
+    except ValueError as exc:
+        return f"{p} is not JSON ({exc}): {how}"
+    if not isinstance(figures, dict) or figures.get("models") != dict(hashes):
+        return f"{p} holds figures of other weights (or names none): {how}"
+    if figures.get("set") != ACCEPTANCE_SET:
+        return f"{p} holds figures of another belt ({figures.get('set')}): {how}"
+    try:
+        fails = issue6_failures(figures)
+    except (KeyError, TypeError, ValueError) as exc:
+        return f"{p} lacks a figure ({exc}): {how}"
+    if fails:
+        return f"these weights miss issue #6 on its acceptance set ({'; '.join(fails)}): they are not shippable"
+    return ""
+
 
 @dataclass(frozen=True)
 class ReservedSet:

@@ -127,6 +127,6 @@ def _annotate(image: np.ndarray[Any, Any], dets: list[Any], mask: np.ndarray[Any
     return cv2.resize(overlay, (overlay.shape[1] // 3, overlay.shape[0] // 3))
 
 
-def write_json(result: VisionMetrics, path: str | Path) -> None:
-    """The figures as the issue names them."""
-    Path(path).write_text(json.dumps(result.to_json(), indent=1))
+def write_json(result: VisionMetrics, path: str | Path, about: dict[str, Any] | None = None) -> None:
+    """The figures as the issue names them, and what ``about`` says of them (which models, which belt)."""
+    Path(path).write_text(json.dumps({**result.to_json(), **(about or {})}, indent=1))

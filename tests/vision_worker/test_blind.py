@@ -150,7 +150,8 @@ def test_cell_eval_blind_refuses_weights_already_recorded_without_rendering(
     record = tmp_path / "blind.json"
     record.write_text(json.dumps({"protocol": blind.NOTE, "evaluations": [
         {"date": "2026-12-18", "command": "cell eval --blind", "models": hashes, "look": 1, "figures": {}}]}))
-    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record) == 2
+    passed = _acceptance_file(tmp_path, hashes)
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, acceptance=passed) == 2
     assert "--force-again" in capsys.readouterr().err
     assert blind_command(CellConfig(), EvalOptions(blind=True, data=str(tmp_path)), record=record) == 2
     assert "takes no --data" in capsys.readouterr().err
@@ -205,7 +206,8 @@ def test_cell_eval_blind_runs_the_shipped_models_and_records_them(tmp_path: Path
     tiny = blind.ReservedSet("tiny", 11, 3)
     assert tiny.seed not in blind.RESERVED_SEEDS
     record = tmp_path / "blind.json"
-    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny]) == 0
+    passed = _acceptance_file(tmp_path, _shipped_hashes())
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny], acceptance=passed) == 0
     (entry,) = json.loads(record.read_text())["evaluations"]
     assert entry["look"] == 1 and set(entry["models"]) >= {"detector", "segmenter"}
     assert entry["code_version"]["commit"]
@@ -214,7 +216,76 @@ def test_cell_eval_blind_runs_the_shipped_models_and_records_them(tmp_path: Path
     assert (f["seed"], f["devices"]) == (11, 3) and sum(counts.values()) == 3
     assert set(f["metrics"]["precision"]) == {"all", "cylindrical", "pouch", "button", "other"}
     assert "tiny (3 devices)" in capsys.readouterr().out
-    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny]) == 2
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, sets=[tiny], acceptance=passed) == 2
+
+
+def _shipped_hashes() -> dict[str, str]:
+    from cell.vision_worker.models.shipped import shipped_path, verifier_ships
+
+    kinds = ["detector", "segmenter"] + (["verifier"] if verifier_ships() else [])
+    return blind.weight_hashes({k: shipped_path(k) for k in kinds})
+
+
+def _figures(mr: float = 1.0, map50: float = 0.95, tpr: float = 1.0, fpr: float = 0.0, iou: float = 0.99,
+             button_mr: float = 1.0) -> dict[str, Any]:
+    per = {"all": mr, "cylindrical": 1.0, "pouch": 1.0, "button": button_mr, "other": 1.0}
+    return {"modified_recall": per, "map50": {"all": map50}, "device": {"tpr": tpr, "fpr": fpr}, "mask_iou": iou}
+
+
+def _acceptance_file(tmp_path: Path, hashes: dict[str, str], **figures: float) -> Path:
+    path = tmp_path / "eval-seed60606-100devices.json"
+    path.write_text(json.dumps({**_figures(**figures), "models": hashes, "set": blind.ACCEPTANCE_SET}))
+    return path
+
+
+def test_a_blind_look_waits_for_issue_6s_acceptance_figures_of_the_same_weights(tmp_path: Path) -> None:
+    hashes = {"detector": "a" * 64, "segmenter": "b" * 64}
+    assert blind.acceptance_refusal(hashes, tmp_path / "none.json").startswith("no figures of issue #6")
+    assert blind.acceptance_refusal(hashes, _acceptance_file(tmp_path, hashes)) == ""
+    other = _acceptance_file(tmp_path, {"detector": "c" * 64, "segmenter": "b" * 64})
+    assert "other weights" in blind.acceptance_refusal(hashes, other)
+    belt = tmp_path / "belt.json"
+    belt.write_text(json.dumps({**_figures(), "models": hashes, "set": {**blind.ACCEPTANCE_SET, "seed": 4201}}))
+    assert "another belt" in blind.acceptance_refusal(hashes, belt)
+    short = blind.acceptance_refusal(hashes, _acceptance_file(tmp_path, hashes, map50=0.927))
+    assert "mAP50 >= 0.93 = 0.927" in short and "not shippable" in short
+    assert "Modified Recall (button) >= 0.90 = 0.8" in blind.acceptance_refusal(
+        hashes, _acceptance_file(tmp_path, hashes, button_mr=0.8))
+    assert "device FPR <= 0.05 = 0.06" in blind.acceptance_refusal(hashes, _acceptance_file(tmp_path, hashes, fpr=0.06))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert "is not JSON" in blind.acceptance_refusal(hashes, bad)
+
+
+def test_cell_eval_blind_refuses_before_rendering_when_issue_6s_figures_are_missing_or_short(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    def no_render(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a reserved set was rendered")
+
+    monkeypatch.setattr("cell.run.dataset.make_dataset", no_render)
+    record = tmp_path / "blind.json"
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record,
+                         acceptance=tmp_path / "none.json") == 2
+    assert "cell eval --devices 100 --seed 60606 --json" in capsys.readouterr().err
+    short = _acceptance_file(tmp_path, _shipped_hashes(), tpr=0.985)
+    assert blind_command(CellConfig(), EvalOptions(blind=True), record=record, acceptance=short) == 2
+    assert "device TPR >= 0.99 = 0.985" in capsys.readouterr().err
+    assert not record.exists()
+
+
+def test_the_shipped_models_figures_on_issue_6s_set_are_theirs_and_meet_it() -> None:
+    """Shipping new weights means running issue #6's set on them (into the shipped directory) before anything
+    else; this fails until that is done."""
+    assert blind.acceptance_refusal(_shipped_hashes()) == ""
+
+
+def test_cell_eval_json_names_the_weights_and_the_belt_it_measured(tmp_path: Path) -> None:
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--devices", "3", "--seed", "11", "--json", str(out), "--png", str(tmp_path / "s.png")]) == 0
+    j = json.loads(out.read_text())
+    assert j["models"] == _shipped_hashes()
+    assert j["set"] == {**blind.ACCEPTANCE_SET, "seed": 11, "devices": 3}
+    assert {"modified_recall", "map50", "device", "mask_iou"} <= set(j)
 
 
 def test_a_look_that_stopped_half_way_resumes_with_only_the_sets_it_had_not_reached(tmp_path: Path) -> None:

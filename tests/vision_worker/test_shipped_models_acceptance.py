@@ -12,13 +12,12 @@ class 1.000), mAP50 0.981 (button 0.924), device TPR 1.000 (67/67) at FPR 0.000 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from cell.config import CellConfig
-from cell.io.links.jobs import BATTERY_CLASSES
 from cell.run.dataset import make_dataset
+from cell.vision_worker.blind import issue6_failures
 from cell.vision_worker.evaluate import evaluate_models
 from cell.vision_worker.metrics import VisionMetrics
 from cell.vision_worker.models.detector import Detector
@@ -36,26 +35,9 @@ HELDOUT_DEVICES = 100
 pytestmark = pytest.mark.timeout(900)
 
 def acceptance_failures(result: VisionMetrics) -> list[str]:
-    """What misses issue #6's targets (empty: all met)."""
-    j: dict[str, Any] = result.to_json()
-    fails = []
-
-    def need(name: str, value: float | None, ok: bool) -> None:
-        if value is None or not ok:
-            fails.append(f"{name} = {value}")
-
-    mr = j["modified_recall"]
-    need("Modified Recall (all) >= 0.97", mr["all"], mr["all"] is not None and mr["all"] >= 0.97)
-    for c in BATTERY_CLASSES:
-        need(f"Modified Recall ({c}) >= 0.90", mr[c], mr[c] is not None and mr[c] >= 0.90)
-    m = j["map50"]["all"]
-    need("mAP50 >= 0.93", m, m is not None and m >= 0.93)
-    tpr, fpr = j["device"]["tpr"], j["device"]["fpr"]
-    need("device TPR >= 0.99", tpr, tpr is not None and tpr >= 0.99)
-    need("device FPR <= 0.05", fpr, fpr is not None and fpr <= 0.05)
-    iou = j["mask_iou"]
-    need("mask IoU >= 0.95", iou, iou is not None and iou >= 0.95)
-    return fails
+    """What misses issue #6's targets (empty: all met): the blind protocol's own check, which a blind look
+    waits for."""
+    return issue6_failures(result.to_json())
 
 
 def _seeds_of_training() -> set[int]:
