@@ -147,7 +147,7 @@ def load_verifier_for(verifier: str | Path, detector: str | Path) -> Verifier:
     """The verifier checkpoint ``verifier``, after checking that its manifest names ``detector`` (by
     SHA-256): a verifier learnt one detector's candidates, and its threshold is that pair's. ValueError
     when the manifest names another detector or none."""
-    manifest = _manifest_of(verifier)
+    manifest = manifest_of(verifier)
     named = None if manifest is None else json.loads(manifest.read_text()).get("detector", {}).get("sha256")
     if named != file_sha256(detector):
         raise ValueError(f"the verifier {verifier} was not trained with the detector {detector} "
@@ -164,7 +164,7 @@ def load_shipped_verifier() -> Verifier | None:
     return load_verifier_for(shipped_path("verifier"), shipped_path("detector"))
 
 
-def _manifest_of(checkpoint: str | Path) -> Path | None:
+def manifest_of(checkpoint: str | Path) -> Path | None:
     """The manifest beside a checkpoint: ``<stem>.manifest.json`` (shipped) or the run's ``manifest.json``."""
     path = Path(checkpoint)
     for candidate in (path.with_name(f"{path.stem}.manifest.json"), path.with_name("manifest.json")):
@@ -181,7 +181,7 @@ def device_score_threshold(checkpoint: str | Path | None = None) -> float:
     :data:`~cell.vision_worker.models.decision.DEFAULT_SCORE_THRESHOLD` when the manifest has none."""
     if checkpoint is None:
         checkpoint = shipped_path("verifier") if verifier_ships() else shipped_path("detector")
-    manifest = _manifest_of(checkpoint)
+    manifest = manifest_of(checkpoint)
     if manifest is None:
         return DEFAULT_SCORE_THRESHOLD
     return manifest_threshold(json.loads(manifest.read_text()))
