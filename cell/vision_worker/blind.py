@@ -20,6 +20,8 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
+from cell.io.links.jobs import BATTERY_CLASSES
+
 NOTE = "docs/decisions/0019-blind-protocol.md"
 """The decision note that states the protocol (named in every refusal)."""
 
@@ -48,7 +50,7 @@ def issue6_failures(figures: Mapping[str, Any]) -> list[str]:
 
     mr = figures["modified_recall"]
     need("Modified Recall (all) >= 0.97", mr["all"], lambda v: v >= 0.97)
-    for c in ("cylindrical", "pouch", "button", "other"):
+    for c in BATTERY_CLASSES:
         need(f"Modified Recall ({c}) >= 0.90", mr[c], lambda v: v >= 0.90)
     need("mAP50 >= 0.93", figures["map50"]["all"], lambda v: v >= 0.93)
     need("device TPR >= 0.99", figures["device"]["tpr"], lambda v: v >= 0.99)
